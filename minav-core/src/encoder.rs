@@ -1,0 +1,305 @@
+//! The [`Encoder`] trait (images to embeddings) and the goal filters that decide which frames
+//! may serve as goals (sigma_spa > delta_ssd, specs/method.md "Problem").
+
+use ndarray::{Array2, Array3, ArrayView2};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::types::RgbImage;
+
+/// What an encoder returns for a batch: one embedding per image and, where the model has them,
+/// its patch tokens.
+#[derive(Debug, Clone)]
+pub struct Encoded {
+    /// `[B, d]` embeddings, one row per input image, in input order.
+    pub embeddings: Array2<f32>,
+    /// `[B, P, D]` patch tokens (for example DINOv3's normalised patch grid), if available.
+    pub patches: Option<Array3<f32>>,
+}
+
+/// A frozen image encoder: phi(o) in R^d.
+///
+/// Implement [`dim`](Encoder::dim), [`identity`](Encoder::identity) and
+/// [`encode`](Encoder::encode); override [`encode_with_patches`](Encoder::encode_with_patches)
+/// when the model has patch tokens for the patch goal filter.
+///
+/// Contract (checked by `minav_core::testing::check_encoder`): `encode` returns `[B, dim()]`
+/// finite values in input order for any batch size (including 0), the same image gives the same
+/// embedding whatever batch it is in (to float tolerance), and `identity` names the model and its
+/// weights so that two encoders with the same identity give the same features.
+pub trait Encoder {
+    /// The embedding dimension d.
+    fn dim(&self) -> usize;
+
+    /// A stable name for the model and its weights (model name plus a weight hash), recorded in
+    /// every processed dataset's `meta.json`.
+    fn identity(&self) -> String;
+
+    /// Encodes a batch of RGB images into a `[B, d]` matrix, in input order.
+    ///
+    /// # Errors
+    ///
+    /// The implementation's own failures, typically as [`Error::Plugin`].
+    fn encode(&mut self, images: &[RgbImage]) -> Result<Array2<f32>>;
+
+    /// Encodes a batch and returns the patch tokens too, when the model has them.
+    /// The default calls [`encode`](Encoder::encode) and returns no patches.
+    ///
+    /// # Errors
+    ///
+    /// As [`encode`](Encoder::encode).
+    fn encode_with_patches(&mut self, images: &[RgbImage]) -> Result<Encoded> {
+        Ok(Encoded { embeddings: self.encode(images)?, patches: None })
+    }
+
+    /// The batch size this encoder runs best at; the processing stage chunks by it. Default 16.
+    fn preferred_batch_size(&self) -> usize {
+        16
+    }
+}
+
+impl<E: Encoder + ?Sized> Encoder for &mut E {
+    fn dim(&self) -> usize {
+        (**self).dim()
+    }
+    fn identity(&self) -> String {
+        (**self).identity()
+    }
+    fn encode(&mut self, images: &[RgbImage]) -> Result<Array2<f32>> {
+        (**self).encode(images)
+    }
+    fn encode_with_patches(&mut self, images: &[RgbImage]) -> Result<Encoded> {
+        (**self).encode_with_patches(images)
+    }
+    fn preferred_batch_size(&self) -> usize {
+        (**self).preferred_batch_size()
+    }
+}
+
+impl<E: Encoder + ?Sized> Encoder for Box<E> {
+    fn dim(&self) -> usize {
+        (**self).dim()
+    }
+    fn identity(&self) -> String {
+        (**self).identity()
+    }
+    fn encode(&mut self, images: &[RgbImage]) -> Result<Array2<f32>> {
+        (**self).encode(images)
+    }
+    fn encode_with_patches(&mut self, images: &[RgbImage]) -> Result<Encoded> {
+        (**self).encode_with_patches(images)
+    }
+    fn preferred_batch_size(&self) -> usize {
+        (**self).preferred_batch_size()
+    }
+}
+
+/// Decides whether a frame may be a goal: its spatial standard deviation sigma_spa must exceed
+/// the threshold delta_ssd (default 0.02, given). Frames of a blank wall fail it.
+pub trait GoalFilter {
+    /// sigma_spa of one frame, given the image and, where the encoder has them, its `[P, D]`
+    /// patch tokens.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] if the filter needs patches and none (or misshapen ones) are given.
+    fn spatial_std(&self, image: &RgbImage, patches: Option<ArrayView2<'_, f32>>) -> Result<f32>;
+
+    /// delta_ssd.
+    fn threshold(&self) -> f32;
+
+    /// True if this filter reads patch tokens (so the encoder must produce them).
+    fn needs_patches(&self) -> bool {
+        false
+    }
+
+    /// A short name recorded in `meta.json`.
+    fn name(&self) -> String;
+}
+
+/// The goal filter's one parameter.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GoalFilterConfig {
+    /// delta_ssd: frames with sigma_spa at or below it are not goals. Default 0.02 (given).
+    pub threshold: f32,
+}
+
+impl Default for GoalFilterConfig {
+    fn default() -> Self {
+        Self { threshold: 0.02 }
+    }
+}
+
+impl GoalFilterConfig {
+    fn validate(&self) -> Result<()> {
+        if !self.threshold.is_finite() || self.threshold < 0.0 {
+            return Err(Error::config("threshold", self.threshold, "must be finite and >= 0"));
+        }
+        Ok(())
+    }
+}
+
+/// sigma_spa over pixels: the standard deviation of the grayscale image in [0, 1]
+/// (ITU-R BT.601 luma weights), for encoders without patch tokens.
+pub fn pixel_spatial_std(image: &RgbImage) -> f32 {
+    let (mut sum, mut sum_sq) = (0.0f64, 0.0f64);
+    let n = f64::from(image.width()) * f64::from(image.height());
+    for px in image.as_bytes().chunks_exact(3) {
+        let g = (0.299 * f64::from(px[0]) + 0.587 * f64::from(px[1]) + 0.114 * f64::from(px[2])) / 255.0;
+        sum += g;
+        sum_sq += g * g;
+    }
+    let mean = sum / n;
+    (sum_sq / n - mean * mean).max(0.0).sqrt() as f32
+}
+
+/// sigma_spa over patch tokens: the tokens `[P, D]` are L2-normalised, then the population
+/// standard deviation of each channel across the P tokens is averaged over the D channels.
+///
+/// # Errors
+///
+/// [`Error::Shape`] if there are no tokens or no channels.
+pub fn patch_spatial_std(patches: ArrayView2<'_, f32>) -> Result<f32> {
+    let (p, d) = patches.dim();
+    if p == 0 || d == 0 {
+        return Err(Error::shape("patch tokens", "[P > 0, D > 0]", format!("[{p}, {d}]")));
+    }
+    let mut sum = vec![0.0f64; d];
+    let mut sum_sq = vec![0.0f64; d];
+    for token in patches.rows() {
+        let norm = token.iter().map(|&v| f64::from(v) * f64::from(v)).sum::<f64>().sqrt();
+        let inv = if norm > 0.0 { 1.0 / norm } else { 0.0 };
+        for (c, &v) in token.iter().enumerate() {
+            let x = f64::from(v) * inv;
+            sum[c] += x;
+            sum_sq[c] += x * x;
+        }
+    }
+    let n = p as f64;
+    let mean_std = sum
+        .iter()
+        .zip(&sum_sq)
+        .map(|(s, ss)| {
+            let m = s / n;
+            (ss / n - m * m).max(0.0).sqrt()
+        })
+        .sum::<f64>()
+        / d as f64;
+    Ok(mean_std as f32)
+}
+
+/// The pixel-variant goal filter: grayscale standard deviation ([`pixel_spatial_std`]).
+#[derive(Debug, Clone)]
+pub struct PixelGoalFilter {
+    config: GoalFilterConfig,
+}
+
+impl PixelGoalFilter {
+    /// A filter with a validated threshold.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] if the threshold is negative or not finite.
+    pub fn new(config: GoalFilterConfig) -> Result<Self> {
+        config.validate()?;
+        Ok(Self { config })
+    }
+}
+
+impl GoalFilter for PixelGoalFilter {
+    fn spatial_std(&self, image: &RgbImage, _patches: Option<ArrayView2<'_, f32>>) -> Result<f32> {
+        Ok(pixel_spatial_std(image))
+    }
+    fn threshold(&self) -> f32 {
+        self.config.threshold
+    }
+    fn name(&self) -> String {
+        "pixel-std".into()
+    }
+}
+
+/// The patch-feature goal filter (the default with DINOv3): [`patch_spatial_std`].
+#[derive(Debug, Clone)]
+pub struct PatchGoalFilter {
+    config: GoalFilterConfig,
+}
+
+impl PatchGoalFilter {
+    /// A filter with a validated threshold.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] if the threshold is negative or not finite.
+    pub fn new(config: GoalFilterConfig) -> Result<Self> {
+        config.validate()?;
+        Ok(Self { config })
+    }
+}
+
+impl GoalFilter for PatchGoalFilter {
+    fn spatial_std(&self, _image: &RgbImage, patches: Option<ArrayView2<'_, f32>>) -> Result<f32> {
+        let patches = patches.ok_or_else(|| {
+            Error::shape(
+                "PatchGoalFilter input",
+                "patch tokens from the encoder",
+                "none (the encoder has no patch tokens)",
+            )
+        })?;
+        patch_spatial_std(patches)
+    }
+    fn threshold(&self) -> f32 {
+        self.config.threshold
+    }
+    fn needs_patches(&self) -> bool {
+        true
+    }
+    fn name(&self) -> String {
+        "patch-std".into()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::array;
+
+    #[test]
+    fn pixel_std_of_flat_and_checkerboard_images() {
+        let flat = RgbImage::filled(8, 8, [120, 30, 200]).unwrap();
+        assert!(pixel_spatial_std(&flat) < 1e-6);
+        // Half black, half white: grayscale 0 and 1, std exactly 0.5.
+        let mut data = vec![0u8; 8 * 8 * 3];
+        for (i, px) in data.chunks_exact_mut(3).enumerate() {
+            if i % 2 == 0 {
+                px.copy_from_slice(&[255, 255, 255]);
+            }
+        }
+        let board = RgbImage::new(8, 8, data).unwrap();
+        assert!((pixel_spatial_std(&board) - 0.5).abs() < 1e-5);
+        let f = PixelGoalFilter::new(GoalFilterConfig::default()).unwrap();
+        assert!(f.spatial_std(&flat, None).unwrap() <= f.threshold());
+        assert!(f.spatial_std(&board, None).unwrap() > f.threshold());
+    }
+
+    #[test]
+    fn patch_std_hand_computed() {
+        // Two tokens, unit already: e0 and e1. Channel 0 values {1, 0}: std 0.5; channel 1 the same.
+        let p = array![[2.0f32, 0.0], [0.0, 3.0]];
+        assert!((patch_spatial_std(p.view()).unwrap() - 0.5).abs() < 1e-6);
+        // Identical tokens (after normalisation) have zero spread.
+        let q = array![[1.0f32, 1.0], [2.0, 2.0], [5.0, 5.0]];
+        assert!(patch_spatial_std(q.view()).unwrap() < 1e-6);
+        assert!(patch_spatial_std(ndarray::Array2::<f32>::zeros((0, 3)).view()).is_err());
+    }
+
+    #[test]
+    fn patch_filter_requires_patches_and_bad_thresholds_fail() {
+        let f = PatchGoalFilter::new(GoalFilterConfig::default()).unwrap();
+        let img = RgbImage::filled(2, 2, [0, 0, 0]).unwrap();
+        assert!(f.needs_patches());
+        assert!(f.spatial_std(&img, None).is_err());
+        assert!(PixelGoalFilter::new(GoalFilterConfig { threshold: -1.0 }).is_err());
+        assert!(PatchGoalFilter::new(GoalFilterConfig { threshold: f32::NAN }).is_err());
+    }
+}

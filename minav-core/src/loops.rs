@@ -1,0 +1,308 @@
+//! The collect and navigate loops, written against the traits only.
+//!
+//! Both loops read time from the robot and wait through it ([`Robot::now_s`],
+//! [`Robot::wait_until`]), so they run at wall-clock rate on hardware and as fast as the CPU
+//! allows in a simulator. Both stop the robot on every exit path, including errors.
+
+use std::ops::ControlFlow;
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::agent::OfflineAgent;
+use crate::encoder::Encoder;
+use crate::error::{Error, Result};
+use crate::frame_stack::{FrameStack, STACK_LEN};
+use crate::noise::NoiseProcess;
+use crate::recording::{EpisodeEnd, Frame, Record, RecordingWriter};
+use crate::reward::{RewardConfig, similarity};
+use crate::robot::Robot;
+use crate::types::{Action, Pose2, RgbImage};
+
+/// What the collect loop does.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CollectConfig {
+    /// Action steps in total (the budget). Default 18,000: one hour at 5 Hz.
+    pub total_steps: u64,
+    /// Steps per episode: one fresh noise sequence each. Default 2048. The last episode is
+    /// shorter when the budget is not a multiple.
+    pub steps_per_episode: u32,
+    /// Action steps per second. Default 5.
+    pub action_rate_hz: f64,
+    /// JPEG quality of stored frames, 1 to 100. Default 90.
+    pub jpeg_quality: u8,
+    /// The id of the first episode (to continue a recording). Default 0.
+    pub first_episode: u32,
+}
+
+impl Default for CollectConfig {
+    fn default() -> Self {
+        Self { total_steps: 18_000, steps_per_episode: 2048, action_rate_hz: 5.0, jpeg_quality: 90, first_episode: 0 }
+    }
+}
+
+impl CollectConfig {
+    /// Checks every field.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        if self.total_steps == 0 {
+            return Err(Error::config("total_steps", self.total_steps, "must be >= 1"));
+        }
+        if self.steps_per_episode == 0 {
+            return Err(Error::config("steps_per_episode", self.steps_per_episode, "must be >= 1"));
+        }
+        if !(self.action_rate_hz.is_finite() && self.action_rate_hz > 0.0) {
+            return Err(Error::config("action_rate_hz", self.action_rate_hz, "must be finite and > 0"));
+        }
+        if !(1..=100).contains(&self.jpeg_quality) {
+            return Err(Error::config("jpeg_quality", self.jpeg_quality, "must be in 1..=100"));
+        }
+        Ok(())
+    }
+
+    /// The episode lengths the budget splits into.
+    pub fn episode_lengths(&self) -> Vec<u32> {
+        let full = self.total_steps / u64::from(self.steps_per_episode);
+        let rest = (self.total_steps % u64::from(self.steps_per_episode)) as u32;
+        let mut v = vec![self.steps_per_episode; full as usize];
+        if rest > 0 {
+            v.push(rest);
+        }
+        v
+    }
+}
+
+/// Where a long loop is, passed to its progress callback.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    /// Steps done.
+    pub done: u64,
+    /// Steps in total.
+    pub total: u64,
+    /// The current episode.
+    pub episode: u32,
+}
+
+/// What the collect loop did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CollectSummary {
+    /// Records written.
+    pub steps: u64,
+    /// Episodes started.
+    pub episodes: u32,
+    /// Steps where the safety layer changed the command.
+    pub safety_modified: u64,
+    /// The robot's clock at the first and last observation, seconds.
+    pub time_span_s: (f64, f64),
+    /// True if the progress callback asked to stop early.
+    pub stopped_early: bool,
+}
+
+/// Runs `op`, then stops the robot whatever happened; an error from `op` wins over one from stop.
+fn with_stop<T>(robot: &mut dyn Robot, op: impl FnOnce(&mut dyn Robot) -> Result<T>) -> Result<T> {
+    let out = op(robot);
+    let stopped = robot.stop();
+    match (out, stopped) {
+        (Err(e), _) => Err(e),
+        (Ok(_), Err(e)) => Err(e),
+        (Ok(v), Ok(())) => Ok(v),
+    }
+}
+
+/// Explores with `noise` for `config.total_steps` steps and appends every step to `writer`:
+/// the frame seen, the commanded and the executed action, the pose and the obstacle distance.
+///
+/// `progress` is called after every step; returning [`ControlFlow::Break`] stops cleanly (the
+/// robot is stopped and the recording synced). The robot is stopped on every exit.
+///
+/// # Errors
+///
+/// [`Error::InvalidConfig`] for a bad config, [`Error::Shape`] if the noise does not have 3
+/// dimensions, and any error of the robot, the noise or the writer.
+pub fn collect(
+    robot: &mut dyn Robot,
+    noise: &mut dyn NoiseProcess,
+    writer: &mut RecordingWriter,
+    config: &CollectConfig,
+    rng: &mut dyn Rng,
+    progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
+) -> Result<CollectSummary> {
+    config.validate()?;
+    if noise.dims() != 3 {
+        return Err(Error::shape("noise dimensions", 3, noise.dims()));
+    }
+    robot.start()?;
+    let result = with_stop(robot, |robot| {
+        let period = 1.0 / config.action_rate_hz;
+        let mut summary =
+            CollectSummary { steps: 0, episodes: 0, safety_modified: 0, time_span_s: (0.0, 0.0), stopped_early: false };
+        let mut sample = [0f32; 3];
+        let mut t_next = robot.now_s();
+        'episodes: for (e, &len) in config.episode_lengths().iter().enumerate() {
+            let episode = config.first_episode + e as u32;
+            noise.reset(rng)?;
+            summary.episodes += 1;
+            for step in 0..len {
+                let obs = robot.observe()?;
+                noise.sample(rng, &mut sample)?;
+                let commanded = Action::clamped(sample[0], sample[1], sample[2])?;
+                let executed = robot.command(commanded)?;
+                let end = if step + 1 == len { EpisodeEnd::Truncated } else { EpisodeEnd::Continues };
+                writer.append(&Record {
+                    timestamp_s: obs.timestamp_s,
+                    episode,
+                    step,
+                    commanded,
+                    executed,
+                    pose: obs.pose,
+                    nearest_obstacle_m: obs.nearest_obstacle_m,
+                    end,
+                    frame: Frame::jpeg(&obs.frame, config.jpeg_quality)?,
+                })?;
+                if summary.steps == 0 {
+                    summary.time_span_s.0 = obs.timestamp_s;
+                }
+                summary.time_span_s.1 = obs.timestamp_s;
+                summary.steps += 1;
+                summary.safety_modified += u64::from(executed != commanded);
+                t_next += period;
+                robot.wait_until(t_next)?;
+                let p = Progress { done: summary.steps, total: config.total_steps, episode };
+                if progress(&p).is_break() {
+                    summary.stopped_early = true;
+                    break 'episodes;
+                }
+            }
+        }
+        Ok(summary)
+    });
+    writer.sync()?;
+    result
+}
+
+/// What the navigate loop does.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NavigateConfig {
+    /// Actions at most before giving up. Default 300.
+    pub max_steps: u32,
+    /// Action steps per second. Default 5.
+    pub action_rate_hz: f64,
+    /// The arrival threshold delta_done.
+    pub reward: RewardConfig,
+}
+
+impl Default for NavigateConfig {
+    fn default() -> Self {
+        Self { max_steps: 300, action_rate_hz: 5.0, reward: RewardConfig::default() }
+    }
+}
+
+impl NavigateConfig {
+    /// Checks every field.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        if self.max_steps == 0 {
+            return Err(Error::config("max_steps", self.max_steps, "must be >= 1"));
+        }
+        if !(self.action_rate_hz.is_finite() && self.action_rate_hz > 0.0) {
+            return Err(Error::config("action_rate_hz", self.action_rate_hz, "must be finite and > 0"));
+        }
+        self.reward.validate()
+    }
+}
+
+/// How a navigation attempt ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NavigateOutcome {
+    /// The agent declared arrival: S(s_t, g) >= delta_done.
+    pub declared_arrival: bool,
+    /// Actions taken.
+    pub steps: u32,
+    /// `steps / action_rate_hz`, seconds.
+    pub time_s: f64,
+    /// S(s_t, g) at the last observation.
+    pub final_similarity: f32,
+    /// The pose at every observation, when the robot reports one.
+    pub path: Vec<Pose2>,
+}
+
+/// Encodes one goal image into its embedding.
+///
+/// # Errors
+///
+/// The encoder's error, or [`Error::Shape`] if it does not return one row of `dim()` values.
+pub fn encode_goal(encoder: &mut dyn Encoder, goal: &RgbImage) -> Result<Vec<f32>> {
+    encode_one(encoder, goal)
+}
+
+fn encode_one(encoder: &mut dyn Encoder, image: &RgbImage) -> Result<Vec<f32>> {
+    let emb = encoder.encode(std::slice::from_ref(image))?;
+    if emb.dim() != (1, encoder.dim()) {
+        return Err(Error::shape("encoder output", format!("[1, {}]", encoder.dim()), format!("{:?}", emb.dim())));
+    }
+    let v = emb.row(0).to_vec();
+    crate::error::ensure_finite("encoder output", &v)?;
+    Ok(v)
+}
+
+/// Drives towards the goal embedding `goal` with `agent`, until the agent's view matches the
+/// goal (S >= delta_done: it declares arrival) or `max_steps` actions have been taken. The robot
+/// is stopped on every exit.
+///
+/// # Errors
+///
+/// [`Error::Shape`] if the goal's length differs from the encoder's dimension, and any error of
+/// the robot, encoder or agent.
+pub fn navigate(
+    robot: &mut dyn Robot,
+    encoder: &mut dyn Encoder,
+    agent: &dyn OfflineAgent,
+    goal: &[f32],
+    config: &NavigateConfig,
+) -> Result<NavigateOutcome> {
+    config.validate()?;
+    if goal.len() != encoder.dim() {
+        return Err(Error::shape("goal embedding", encoder.dim(), goal.len()));
+    }
+    crate::error::ensure_finite("goal embedding", goal)?;
+    robot.start()?;
+    with_stop(robot, |robot| {
+        let period = 1.0 / config.action_rate_hz;
+        let mut stack = FrameStack::new(STACK_LEN, encoder.dim())?;
+        let mut path = Vec::new();
+        let mut t_next = robot.now_s();
+        let mut steps = 0u32;
+        loop {
+            let obs = robot.observe()?;
+            if let Some(p) = obs.pose {
+                path.push(p);
+            }
+            stack.push(&encode_one(encoder, &obs.frame)?)?;
+            let state = stack.state();
+            let s = similarity(&state, goal)?;
+            let arrived = s >= config.reward.delta_done;
+            if arrived || steps >= config.max_steps {
+                return Ok(NavigateOutcome {
+                    declared_arrival: arrived,
+                    steps,
+                    time_s: f64::from(steps) / config.action_rate_hz,
+                    final_similarity: s,
+                    path,
+                });
+            }
+            let action = agent.act(&state, goal)?;
+            robot.command(action)?;
+            steps += 1;
+            t_next += period;
+            robot.wait_until(t_next)?;
+        }
+    })
+}

@@ -1,0 +1,227 @@
+//! Evaluation metrics: coverage entropy, success, false arrivals, completion time, STL and
+//! Spearman rank correlation (specs/method.md "Evaluation", specs/rl.md section 5).
+
+use std::collections::HashMap;
+
+use ndarray::ArrayView2;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// Equal-width bins over `[low, high]` for one variable. Values below `low` fall in the first bin
+/// and values above `high` in the last, so every finite sample is counted.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BinSpec {
+    /// Lower edge of the first bin.
+    pub low: f64,
+    /// Upper edge of the last bin.
+    pub high: f64,
+    /// Number of bins, at least 1.
+    pub bins: usize,
+}
+
+impl BinSpec {
+    /// Validated bins.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] unless `low < high`, both finite, and `bins >= 1`.
+    pub fn new(low: f64, high: f64, bins: usize) -> Result<Self> {
+        let b = Self { low, high, bins };
+        b.validate()?;
+        Ok(b)
+    }
+
+    fn validate(&self) -> Result<()> {
+        if !(self.low.is_finite() && self.high.is_finite() && self.low < self.high) {
+            return Err(Error::config("low/high", (self.low, self.high), "need finite low < high"));
+        }
+        if self.bins == 0 {
+            return Err(Error::config("bins", self.bins, "must be >= 1"));
+        }
+        Ok(())
+    }
+
+    /// The bin holding `v`.
+    pub fn bin(&self, v: f64) -> usize {
+        let t = (v - self.low) / (self.high - self.low) * self.bins as f64;
+        if t <= 0.0 { 0 } else { (t as usize).min(self.bins - 1) }
+    }
+}
+
+/// The entropy of a histogram, with what it was measured against.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EntropyReport {
+    /// H = -sum p ln p over occupied bins, nats.
+    pub entropy_nats: f64,
+    /// ln B, B the total number of bins (the product over variables).
+    pub max_entropy_nats: f64,
+    /// H / ln B in [0, 1] (0 when B = 1).
+    pub normalized: f64,
+    /// Bins with at least one sample.
+    pub occupied_bins: u64,
+    /// B.
+    pub total_bins: f64,
+    /// Samples counted.
+    pub samples: u64,
+}
+
+/// The normalised entropy of the joint histogram of the columns of `samples` (one row per
+/// sample, one column per variable, `bins[j]` for column j).
+///
+/// # Errors
+///
+/// [`Error::Shape`] if `bins.len()` differs from the column count or there are no samples;
+/// [`Error::InvalidConfig`] for bad bins; [`Error::NonFinite`] for a NaN or infinite sample.
+pub fn histogram_entropy(samples: ArrayView2<'_, f64>, bins: &[BinSpec]) -> Result<EntropyReport> {
+    let (n, k) = samples.dim();
+    if bins.len() != k || k == 0 {
+        return Err(Error::shape("histogram bins", format!("one BinSpec per column ({k})"), bins.len()));
+    }
+    if n == 0 {
+        return Err(Error::shape("histogram samples", "at least one row", 0));
+    }
+    for b in bins {
+        b.validate()?;
+    }
+    let mut counts: HashMap<Vec<usize>, u64> = HashMap::new();
+    for (r, row) in samples.rows().into_iter().enumerate() {
+        let mut key = Vec::with_capacity(k);
+        for (j, (&v, b)) in row.iter().zip(bins).enumerate() {
+            if !v.is_finite() {
+                return Err(Error::NonFinite { what: "histogram samples".into(), index: r * k + j });
+            }
+            key.push(b.bin(v));
+        }
+        *counts.entry(key).or_insert(0) += 1;
+    }
+    let total = n as f64;
+    let entropy: f64 = counts
+        .values()
+        .map(|&c| {
+            let p = c as f64 / total;
+            -p * p.ln()
+        })
+        .sum();
+    let total_bins: f64 = bins.iter().map(|b| b.bins as f64).product();
+    let max = total_bins.ln();
+    Ok(EntropyReport {
+        entropy_nats: entropy,
+        max_entropy_nats: max,
+        normalized: if max > 0.0 { entropy / max } else { 0.0 },
+        occupied_bins: counts.len() as u64,
+        total_bins,
+        samples: n as u64,
+    })
+}
+
+/// One evaluation episode, as the metrics see it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeOutcome {
+    /// S_i: the agent declared arrival within the success radius of the goal.
+    pub success: bool,
+    /// The agent declared arrival (S >= delta_done), near the goal or not.
+    pub declared_arrival: bool,
+    /// T_i: completion time, seconds, already capped at the time limit on failure
+    /// (see [`completion_time_s`]).
+    pub time_s: f64,
+    /// T*_i: the shortest-path length divided by the robot's top speed, seconds.
+    pub shortest_time_s: f64,
+}
+
+/// T_i: `steps / action_rate_hz` on success, the limit `limit_steps / action_rate_hz` on failure.
+pub fn completion_time_s(steps: u64, success: bool, limit_steps: u64, action_rate_hz: f64) -> f64 {
+    let s = if success { steps.min(limit_steps) } else { limit_steps };
+    s as f64 / action_rate_hz
+}
+
+/// The success rate (1/N) sum S_i; 0 for no episodes.
+pub fn success_rate(episodes: &[EpisodeOutcome]) -> f64 {
+    mean(episodes.iter().map(|e| f64::from(u8::from(e.success))))
+}
+
+/// The false-arrival rate: the fraction of episodes where the agent declared arrival away from
+/// the goal; 0 for no episodes.
+pub fn false_arrival_rate(episodes: &[EpisodeOutcome]) -> f64 {
+    mean(episodes.iter().map(|e| f64::from(u8::from(e.declared_arrival && !e.success))))
+}
+
+/// The mean completion time (1/N) sum T_i, seconds; 0 for no episodes.
+pub fn mean_time_s(episodes: &[EpisodeOutcome]) -> f64 {
+    mean(episodes.iter().map(|e| e.time_s))
+}
+
+/// STL, success weighted by time: (1/N) sum_i S_i T*_i / max(T_i, T*_i).
+///
+/// minav's definition: the source names the metric without a formula; this is the SCT metric
+/// of Yokoyama et al. (2021) with T*_i = shortest-path length / top speed. 0 for no episodes.
+pub fn stl(episodes: &[EpisodeOutcome]) -> f64 {
+    mean(episodes.iter().map(|e| {
+        if !e.success {
+            return 0.0;
+        }
+        let denom = e.time_s.max(e.shortest_time_s);
+        if denom > 0.0 { e.shortest_time_s / denom } else { 1.0 }
+    }))
+}
+
+fn mean(it: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = it.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    if n == 0 { 0.0 } else { s / n as f64 }
+}
+
+/// Ranks from 1, ties given the average of the ranks they span (scipy's `rankdata(method="average")`).
+pub fn average_ranks(values: &[f64]) -> Vec<f64> {
+    let mut order: Vec<usize> = (0..values.len()).collect();
+    order.sort_by(|&a, &b| values[a].total_cmp(&values[b]));
+    let mut ranks = vec![0.0; values.len()];
+    let mut i = 0;
+    while i < order.len() {
+        let mut j = i;
+        while j + 1 < order.len() && values[order[j + 1]] == values[order[i]] {
+            j += 1;
+        }
+        let avg = (i + j) as f64 / 2.0 + 1.0;
+        for &o in &order[i..=j] {
+            ranks[o] = avg;
+        }
+        i = j + 1;
+    }
+    ranks
+}
+
+/// Spearman's rank correlation: the Pearson correlation of average ranks.
+///
+/// Returns `None` where it is undefined: fewer than two pairs, or one series constant
+/// (scipy returns NaN there).
+///
+/// # Errors
+///
+/// [`Error::Shape`] if the lengths differ; [`Error::NonFinite`] for NaN or infinite values.
+pub fn spearman(x: &[f64], y: &[f64]) -> Result<Option<f64>> {
+    if x.len() != y.len() {
+        return Err(Error::shape("spearman y", x.len(), y.len()));
+    }
+    for (what, v) in [("spearman x", x), ("spearman y", y)] {
+        if let Some(index) = v.iter().position(|a| !a.is_finite()) {
+            return Err(Error::NonFinite { what: what.into(), index });
+        }
+    }
+    if x.len() < 2 {
+        return Ok(None);
+    }
+    let (rx, ry) = (average_ranks(x), average_ranks(y));
+    let n = rx.len() as f64;
+    let (mx, my) = (rx.iter().sum::<f64>() / n, ry.iter().sum::<f64>() / n);
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for (a, b) in rx.iter().zip(&ry) {
+        sxy += (a - mx) * (b - my);
+        sxx += (a - mx) * (a - mx);
+        syy += (b - my) * (b - my);
+    }
+    if sxx == 0.0 || syy == 0.0 {
+        return Ok(None);
+    }
+    Ok(Some((sxy / (sxx * syy).sqrt()).clamp(-1.0, 1.0)))
+}

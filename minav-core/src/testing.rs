@@ -1,0 +1,358 @@
+//! The conformance kit: checks any implementation of the five traits against their contracts,
+//! plus proptest strategies for the shared types. Enabled by the `testing` feature.
+//!
+//! Every built-in implementation in the minav crates passes these checks in its own tests; run
+//! them on yours:
+//!
+//! ```
+//! use minav_core::testing::check_noise;
+//! use minav_core::{NoiseProcess, Result};
+//! use rand::Rng;
+//!
+//! struct Zero;
+//! impl NoiseProcess for Zero {
+//!     fn dims(&self) -> usize { 3 }
+//!     fn sample(&mut self, _rng: &mut dyn Rng, out: &mut [f32]) -> Result<()> {
+//!         if out.len() != 3 { return Err(minav_core::Error::shape("out", 3, out.len())); }
+//!         out.fill(0.0);
+//!         Ok(())
+//!     }
+//! }
+//! check_noise(&mut || Box::new(Zero), 100).unwrap();
+//! ```
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use ndarray::Array2;
+use rand::{RngExt, SeedableRng};
+
+use crate::agent::{Batch, OfflineAgent};
+use crate::encoder::Encoder;
+use crate::goal::{DatasetIndex, GoalRole, GoalSampler};
+use crate::noise::NoiseProcess;
+use crate::robot::Robot;
+use crate::types::{Action, RgbImage};
+
+/// A broken contract: which check failed and what was seen.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("conformance check `{check}` failed: {detail}")]
+pub struct Violation {
+    /// The check's name.
+    pub check: &'static str,
+    /// What was seen.
+    pub detail: String,
+}
+
+fn fail<T>(check: &'static str, detail: impl Into<String>) -> Result<T, Violation> {
+    Err(Violation { check, detail: detail.into() })
+}
+
+fn ensure(cond: bool, check: &'static str, detail: impl FnOnce() -> String) -> Result<(), Violation> {
+    if cond { Ok(()) } else { fail(check, detail()) }
+}
+
+fn rng(seed: u64) -> rand::rngs::ChaCha8Rng {
+    rand::rngs::ChaCha8Rng::seed_from_u64(seed)
+}
+
+fn close(a: f32, b: f32, tol: f32) -> bool {
+    (a - b).abs() <= tol * (1.0 + a.abs().max(b.abs()))
+}
+
+/// Checks a [`NoiseProcess`]: dimensions and bounds agree, a wrong output length is an error
+/// (not a panic), `steps` samples after a reset are finite and inside their bounds (across at
+/// least one more reset), and two fresh instances driven by equally seeded RNGs give identical
+/// samples.
+///
+/// # Errors
+///
+/// The first [`Violation`].
+pub fn check_noise(make: &mut dyn FnMut() -> Box<dyn NoiseProcess>, steps: usize) -> Result<(), Violation> {
+    let run = |noise: &mut dyn NoiseProcess, seed: u64| -> Result<Vec<f32>, Violation> {
+        let mut r = rng(seed);
+        let dims = noise.dims();
+        let bounds = noise.bounds();
+        let mut out = vec![0f32; dims];
+        let mut all = Vec::with_capacity(steps * dims);
+        noise.reset(&mut r).or_else(|e| fail("reset", e.to_string()))?;
+        for t in 0..steps {
+            if t == steps / 2 {
+                noise.reset(&mut r).or_else(|e| fail("reset", e.to_string()))?;
+            }
+            noise.sample(&mut r, &mut out).or_else(|e| fail("sample", e.to_string()))?;
+            for (d, (&v, &(lo, hi))) in out.iter().zip(&bounds).enumerate() {
+                ensure(v.is_finite() && v >= lo && v <= hi, "sample in bounds", || {
+                    format!("step {t}, dimension {d}: {v} outside [{lo}, {hi}]")
+                })?;
+            }
+            all.extend_from_slice(&out);
+        }
+        Ok(all)
+    };
+    let mut a = make();
+    let dims = a.dims();
+    ensure(dims > 0, "dims", || "dims() is 0".into())?;
+    let bounds = a.bounds();
+    ensure(bounds.len() == dims, "bounds", || format!("{} bounds for {dims} dimensions", bounds.len()))?;
+    for (d, &(lo, hi)) in bounds.iter().enumerate() {
+        ensure(lo.is_finite() && hi.is_finite() && lo <= hi, "bounds", || format!("dimension {d}: [{lo}, {hi}]"))?;
+    }
+    let mut wrong = vec![0f32; dims + 1];
+    ensure(a.sample(&mut rng(0), &mut wrong).is_err(), "wrong output length", || {
+        format!("sample() accepted an output of length {} for {dims} dimensions", dims + 1)
+    })?;
+    let mut a = make();
+    let first = run(&mut *a, 11)?;
+    let mut b = make();
+    let second = run(&mut *b, 11)?;
+    ensure(first == second, "determinism", || {
+        "two fresh instances with equally seeded RNGs gave different samples".into()
+    })
+}
+
+/// Checks an [`Encoder`] on `images` (at least two): `dim() > 0`, a non-empty identity, `[B, d]`
+/// finite output in input order for the batch, for an empty batch and for single images (each
+/// equal to its row of the batch within 1e-4 relative), repeatable output, and embeddings from
+/// `encode_with_patches` equal to `encode`'s with one patch grid per image if any.
+///
+/// # Errors
+///
+/// The first [`Violation`].
+pub fn check_encoder(encoder: &mut dyn Encoder, images: &[RgbImage]) -> Result<(), Violation> {
+    let d = encoder.dim();
+    ensure(d > 0, "dim", || "dim() is 0".into())?;
+    ensure(!encoder.identity().trim().is_empty(), "identity", || "identity() is empty".into())?;
+    ensure(images.len() >= 2, "inputs", || "check_encoder needs at least two images".into())?;
+    let batch = encoder.encode(images).or_else(|e| fail("encode", e.to_string()))?;
+    ensure(batch.dim() == (images.len(), d), "batch shape", || {
+        format!("{:?}, expected ({}, {d})", batch.dim(), images.len())
+    })?;
+    ensure(batch.iter().all(|v| v.is_finite()), "finite", || "non-finite embedding values".into())?;
+    let empty = encoder.encode(&[]).or_else(|e| fail("encode empty batch", e.to_string()))?;
+    ensure(empty.dim() == (0, d), "empty batch shape", || format!("{:?}, expected (0, {d})", empty.dim()))?;
+    for (i, img) in images.iter().enumerate() {
+        let one = encoder.encode(std::slice::from_ref(img)).or_else(|e| fail("encode one", e.to_string()))?;
+        ensure(one.dim() == (1, d), "single shape", || format!("{:?}", one.dim()))?;
+        for (j, (&x, &y)) in one.row(0).iter().zip(batch.row(i)).enumerate() {
+            ensure(close(x, y, 1e-4), "batch independence", || {
+                format!("image {i} alone gives {x} at {j}, in the batch {y}: results must not depend on the batch")
+            })?;
+        }
+    }
+    let again = encoder.encode(images).or_else(|e| fail("encode", e.to_string()))?;
+    ensure(again.iter().zip(batch.iter()).all(|(a, b)| close(*a, *b, 1e-6)), "repeatable", || {
+        "the same images encoded twice differ".into()
+    })?;
+    let full = encoder.encode_with_patches(images).or_else(|e| fail("encode_with_patches", e.to_string()))?;
+    ensure(full.embeddings.iter().zip(batch.iter()).all(|(a, b)| close(*a, *b, 1e-4)), "encode_with_patches", || {
+        "embeddings differ from encode()".into()
+    })?;
+    if let Some(p) = &full.patches {
+        ensure(p.dim().0 == images.len() && p.dim().1 > 0 && p.dim().2 > 0, "patch shape", || {
+            format!("{:?}", p.dim())
+        })?;
+        ensure(p.iter().all(|v| v.is_finite()), "finite patches", || "non-finite patch values".into())?;
+    }
+    Ok(())
+}
+
+/// Checks a [`GoalSampler`] on `data`: `draws` goals for random transitions in both roles are
+/// valid goals of `data`, and equally seeded RNGs give the same goals.
+///
+/// # Errors
+///
+/// The first [`Violation`].
+pub fn check_goal_sampler(sampler: &dyn GoalSampler, data: &DatasetIndex, draws: usize) -> Result<(), Violation> {
+    let transitions = data.transitions();
+    ensure(!transitions.is_empty(), "inputs", || "the dataset has no transitions".into())?;
+    let draw = |seed: u64| -> Result<Vec<usize>, Violation> {
+        let mut r = rng(seed);
+        let mut out = Vec::with_capacity(2 * draws);
+        for k in 0..draws {
+            let i = transitions[r.random_range(0..transitions.len())];
+            let role = if k % 2 == 0 { GoalRole::Critic } else { GoalRole::Actor };
+            let g = sampler.sample_goal(i, role, data, &mut r).or_else(|e| fail("sample_goal", e.to_string()))?;
+            ensure(g < data.len() && data.is_valid_goal(g), "valid goal", || {
+                format!("transition {i} ({role:?}) got goal {g}, not a valid goal")
+            })?;
+            out.push(g);
+        }
+        Ok(out)
+    };
+    let a = draw(5)?;
+    let b = draw(5)?;
+    ensure(a == b, "determinism", || "equally seeded RNGs gave different goals".into())
+}
+
+static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let n = TEMP_COUNTER.fetch_add(1, Ordering::Relaxed);
+    std::env::temp_dir().join(format!("minav-conformance-{tag}-{}-{n}", std::process::id()))
+}
+
+/// Checks an [`OfflineAgent`] made by `make` (which must build equal agents on every call):
+/// `updates` updates on `batch` return finite metrics and count steps one by one; actions for the
+/// batch's states are valid; an input of the wrong size is an error; `save` then `load` into a
+/// fresh agent gives the same actions (1e-6) and step count; two fresh agents updated with
+/// equally seeded RNGs act alike.
+///
+/// # Errors
+///
+/// The first [`Violation`].
+pub fn check_agent(
+    make: &mut dyn FnMut() -> Box<dyn OfflineAgent>,
+    batch: &Batch,
+    updates: usize,
+) -> Result<(), Violation> {
+    batch.validate().or_else(|e| fail("inputs", e.to_string()))?;
+    let mut a = make();
+    ensure(a.steps() == 0, "fresh steps", || format!("a fresh agent reports {} steps", a.steps()))?;
+    let mut r = rng(3);
+    for k in 0..updates {
+        let m = a.update(batch, &mut r).or_else(|e| fail("update", e.to_string()))?;
+        for (name, v) in &m {
+            ensure(v.is_finite(), "finite metrics", || format!("update {k}: metric {name} = {v}"))?;
+        }
+        ensure(a.steps() == k as u64 + 1, "step count", || {
+            format!("after {} updates steps() is {}", k + 1, a.steps())
+        })?;
+    }
+    let actions = a.act_batch(batch.states.view(), batch.goals.view()).or_else(|e| fail("act_batch", e.to_string()))?;
+    ensure(actions.dim() == (batch.len(), 3), "act_batch shape", || format!("{:?}", actions.dim()))?;
+    for (i, row) in actions.rows().into_iter().enumerate() {
+        let s = batch.states.row(i).to_vec();
+        let g = batch.goals.row(i).to_vec();
+        let one = a.act(&s, &g).or_else(|e| fail("act", e.to_string()))?;
+        ensure(Action::new(row[0], row[1], row[2]).is_ok(), "valid actions", || format!("row {i}: {row:?}"))?;
+        ensure(
+            one.to_array().iter().zip(row.iter()).all(|(x, y)| close(*x, *y, 1e-5)),
+            "act_batch matches act",
+            || format!("row {i}: act {:?}, act_batch {row:?}", one.to_array()),
+        )?;
+    }
+    let s0 = batch.states.row(0).to_vec();
+    let g0 = batch.goals.row(0).to_vec();
+    ensure(a.act(&s0[1..], &g0).is_err(), "wrong state size", || "act() accepted a state one value short".into())?;
+    ensure(a.act(&s0, &g0[1..]).is_err(), "wrong goal size", || "act() accepted a goal one value short".into())?;
+    let mut bad = s0.clone();
+    bad[0] = f32::NAN;
+    ensure(a.act(&bad, &g0).is_err(), "NaN state", || "act() accepted a NaN state".into())?;
+
+    let dir = temp_dir("agent");
+    let saved = a.save(&dir).or_else(|e| fail("save", e.to_string()));
+    let result = saved.and_then(|()| {
+        let mut b = make();
+        b.load(&dir).or_else(|e| fail("load", e.to_string()))?;
+        ensure(b.steps() == a.steps(), "save/load steps", || format!("{} after load, {} saved", b.steps(), a.steps()))?;
+        let loaded =
+            b.act_batch(batch.states.view(), batch.goals.view()).or_else(|e| fail("act_batch", e.to_string()))?;
+        ensure(loaded.iter().zip(actions.iter()).all(|(x, y)| (x - y).abs() <= 1e-6), "save/load actions", || {
+            "a loaded agent acts differently from the saved one".into()
+        })
+    });
+    let _ = std::fs::remove_dir_all(&dir);
+    result?;
+
+    let mut c = make();
+    let mut d = make();
+    let (mut rc, mut rd) = (rng(9), rng(9));
+    for _ in 0..updates.max(1) {
+        c.update(batch, &mut rc).or_else(|e| fail("update", e.to_string()))?;
+        d.update(batch, &mut rd).or_else(|e| fail("update", e.to_string()))?;
+    }
+    let ac: Array2<f32> =
+        c.act_batch(batch.states.view(), batch.goals.view()).or_else(|e| fail("act_batch", e.to_string()))?;
+    let ad = d.act_batch(batch.states.view(), batch.goals.view()).or_else(|e| fail("act_batch", e.to_string()))?;
+    ensure(ac == ad, "determinism", || "two fresh agents updated with equally seeded RNGs act differently".into())
+}
+
+/// Checks a [`Robot`] over `steps` control steps: valid limits; `start`, `stop` and `shutdown`
+/// succeed; observations have a non-empty frame, a finite timestamp that never goes backwards,
+/// a finite pose and a non-negative obstacle distance when present; every command (zero, the
+/// extremes and seeded random actions) returns a valid executed action; time advances through
+/// `wait_until`.
+///
+/// # Errors
+///
+/// The first [`Violation`].
+pub fn check_robot(robot: &mut dyn Robot, steps: usize) -> Result<(), Violation> {
+    robot.limits().validate().or_else(|e| fail("limits", e.to_string()))?;
+    robot.start().or_else(|e| fail("start", e.to_string()))?;
+    let mut r = rng(21);
+    let mut last_t = f64::NEG_INFINITY;
+    let fixed =
+        [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, -1.0, -1.0]];
+    for k in 0..steps {
+        let obs = robot.observe().or_else(|e| fail("observe", e.to_string()))?;
+        ensure(obs.timestamp_s.is_finite() && obs.timestamp_s >= last_t, "monotonic time", || {
+            format!("step {k}: timestamp {} after {last_t}", obs.timestamp_s)
+        })?;
+        last_t = obs.timestamp_s;
+        ensure(obs.frame.width() > 0 && obs.frame.height() > 0, "frame", || "empty frame".into())?;
+        if let Some(p) = obs.pose {
+            ensure(p.is_finite(), "pose", || format!("step {k}: {p:?}"))?;
+        }
+        if let Some(d) = obs.nearest_obstacle_m {
+            ensure(!d.is_nan() && d >= 0.0, "obstacle distance", || format!("step {k}: {d}"))?;
+        }
+        let a = fixed
+            .get(k)
+            .copied()
+            .unwrap_or_else(|| [r.random_range(-1.0..=1.0), r.random_range(-1.0..=1.0), r.random_range(-1.0..=1.0)]);
+        let action = Action::from_array(a).expect("in range");
+        let executed = robot.command(action).or_else(|e| fail("command", e.to_string()))?;
+        ensure(Action::from_array(executed.to_array()).is_ok(), "executed action", || format!("{executed:?}"))?;
+        let now = robot.now_s();
+        robot.wait_until(now + 0.2).or_else(|e| fail("wait_until", e.to_string()))?;
+        ensure(robot.now_s() >= now + 0.2 - 1e-9, "wait_until", || {
+            format!("asked for {} but the clock reads {}", now + 0.2, robot.now_s())
+        })?;
+    }
+    robot.stop().or_else(|e| fail("stop", e.to_string()))?;
+    robot.observe().or_else(|e| fail("observe after stop", e.to_string()))?;
+    robot.shutdown().or_else(|e| fail("shutdown", e.to_string()))
+}
+
+/// proptest strategies for the shared types.
+pub mod strategies {
+    use proptest::prelude::*;
+
+    use crate::types::{Action, Pose2, RgbImage};
+
+    /// Any valid action.
+    pub fn action() -> impl Strategy<Value = Action> {
+        (-1.0f32..=1.0, -1.0f32..=1.0, -1.0f32..=1.0).prop_map(|(a, b, c)| Action::new(a, b, c).expect("in range"))
+    }
+
+    /// Raw components that may be invalid (NaN, infinite, out of range), for rejection tests.
+    pub fn raw_action_components() -> impl Strategy<Value = [f32; 3]> {
+        let c = prop_oneof![-2.0f32..2.0, Just(f32::NAN), Just(f32::INFINITY), Just(f32::NEG_INFINITY)];
+        [c.clone(), c.clone(), c]
+    }
+
+    /// A pose within `extent` metres of the origin, any heading.
+    pub fn pose(extent: f64) -> impl Strategy<Value = Pose2> {
+        (-extent..extent, -extent..extent, -std::f64::consts::PI..std::f64::consts::PI)
+            .prop_map(|(x, y, t)| Pose2::new(x, y, t))
+    }
+
+    /// An RGB image of random size up to `max_w` x `max_h` and random content.
+    pub fn image(max_w: u32, max_h: u32) -> impl Strategy<Value = RgbImage> {
+        (1..=max_w, 1..=max_h).prop_flat_map(|(w, h)| {
+            proptest::collection::vec(any::<u8>(), (w * h * 3) as usize)
+                .prop_map(move |d| RgbImage::new(w, h, d).expect("sized"))
+        })
+    }
+
+    /// An embedding of dimension `d` with values in [-1, 1].
+    pub fn embedding(d: usize) -> impl Strategy<Value = Vec<f32>> {
+        proptest::collection::vec(-1.0f32..1.0, d)
+    }
+
+    /// Episode lengths (each >= 2) for building datasets.
+    pub fn episode_lengths(max_episodes: usize, max_len: usize) -> impl Strategy<Value = Vec<usize>> {
+        proptest::collection::vec(2..=max_len.max(2), 1..=max_episodes.max(1))
+    }
+}

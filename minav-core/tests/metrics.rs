@@ -1,0 +1,113 @@
+//! Metrics on cases with known answers.
+
+use minav_core::metrics::{
+    BinSpec, EpisodeOutcome, average_ranks, completion_time_s, false_arrival_rate, histogram_entropy, mean_time_s,
+    spearman, stl, success_rate,
+};
+use ndarray::Array2;
+use proptest::prelude::*;
+
+#[test]
+fn entropy_of_uniform_single_bin_and_joint_histograms() {
+    // 4 bins, one sample in each: H = ln 4, normalised 1.
+    let x = Array2::from_shape_vec((4, 1), vec![0.1, 0.3, 0.6, 0.9]).unwrap();
+    let r = histogram_entropy(x.view(), &[BinSpec::new(0.0, 1.0, 4).unwrap()]).unwrap();
+    assert!((r.entropy_nats - 4f64.ln()).abs() < 1e-12);
+    assert!((r.normalized - 1.0).abs() < 1e-12);
+    assert_eq!(r.occupied_bins, 4);
+    // Everything in one bin: H = 0.
+    let y = Array2::from_shape_vec((3, 1), vec![0.5, 0.51, 0.52]).unwrap();
+    assert_eq!(histogram_entropy(y.view(), &[BinSpec::new(0.0, 1.0, 4).unwrap()]).unwrap().entropy_nats, 0.0);
+    // Joint over 2 x 2 bins, samples on the diagonal only: H = ln 2 of max ln 4, normalised 0.5.
+    let z = Array2::from_shape_vec((4, 2), vec![0.1, 0.1, 0.9, 0.9, 0.2, 0.2, 0.8, 0.8]).unwrap();
+    let bins = [BinSpec::new(0.0, 1.0, 2).unwrap(), BinSpec::new(0.0, 1.0, 2).unwrap()];
+    let j = histogram_entropy(z.view(), &bins).unwrap();
+    assert!((j.normalized - 0.5).abs() < 1e-12, "{j:?}");
+    assert_eq!(j.total_bins, 4.0);
+    // Out-of-range values go to the edge bins.
+    assert_eq!(BinSpec::new(0.0, 1.0, 4).unwrap().bin(-5.0), 0);
+    assert_eq!(BinSpec::new(0.0, 1.0, 4).unwrap().bin(7.0), 3);
+    assert_eq!(BinSpec::new(0.0, 1.0, 4).unwrap().bin(1.0), 3);
+}
+
+#[test]
+fn entropy_rejects_bad_input() {
+    let x = Array2::from_shape_vec((2, 1), vec![0.1, f64::NAN]).unwrap();
+    assert!(histogram_entropy(x.view(), &[BinSpec { low: 0.0, high: 1.0, bins: 4 }]).is_err());
+    let x = Array2::from_shape_vec((2, 1), vec![0.1, 0.2]).unwrap();
+    assert!(histogram_entropy(x.view(), &[]).is_err());
+    assert!(histogram_entropy(x.view(), &[BinSpec { low: 1.0, high: 0.0, bins: 4 }]).is_err());
+    assert!(histogram_entropy(x.view(), &[BinSpec { low: 0.0, high: 1.0, bins: 0 }]).is_err());
+    assert!(BinSpec::new(0.0, f64::INFINITY, 3).is_err());
+}
+
+#[test]
+fn stl_success_and_false_arrivals_on_known_cases() {
+    let e = |success, declared_arrival, time_s, shortest_time_s| EpisodeOutcome {
+        success,
+        declared_arrival,
+        time_s,
+        shortest_time_s,
+    };
+    let eps = [
+        e(true, true, 20.0, 10.0),  // S T*/max(T, T*) = 0.5
+        e(true, true, 8.0, 10.0),   // faster than T* (a loose T*): capped at 1
+        e(false, true, 60.0, 5.0),  // false arrival: 0
+        e(false, false, 60.0, 5.0), // timeout: 0
+    ];
+    assert!((stl(&eps) - (0.5 + 1.0) / 4.0).abs() < 1e-12);
+    assert!((success_rate(&eps) - 0.5).abs() < 1e-12);
+    assert!((false_arrival_rate(&eps) - 0.25).abs() < 1e-12);
+    assert!((mean_time_s(&eps) - (20.0 + 8.0 + 60.0 + 60.0) / 4.0).abs() < 1e-12);
+    assert_eq!(stl(&[]), 0.0);
+    assert_eq!(completion_time_s(40, true, 300, 5.0), 8.0);
+    assert_eq!(completion_time_s(40, false, 300, 5.0), 60.0);
+}
+
+/// Expected values from scipy 1.17.1 (numpy 2.4.6): `scipy.stats.spearmanr(x, y).statistic`.
+#[test]
+fn spearman_matches_scipy() {
+    let cases: [(&[f64], &[f64], f64); 4] = [
+        (&[1., 2., 3., 4., 5.], &[5., 6., 7., 8., 7.], 0.8207826816681233),
+        (&[1., 2., 2., 3., 4., 4., 4., 5.], &[3., 1., 2., 2., 5., 4., 6., 6.], 0.7889568540593018),
+        (&[0.1, 0.4, 0.35, 0.8, 0.2, 0.9], &[10., 30., 25., 70., 40., 50.], 0.7714285714285715),
+        (&[1., 2., 3.], &[3., 2., 1.], -1.0),
+    ];
+    for (x, y, want) in cases {
+        let got = spearman(x, y).unwrap().unwrap();
+        assert!((got - want).abs() < 1e-12, "{x:?} {y:?}: {got} vs scipy {want}");
+    }
+    assert_eq!(spearman(&[1.0], &[2.0]).unwrap(), None);
+    assert_eq!(spearman(&[1.0, 1.0, 1.0], &[1.0, 2.0, 3.0]).unwrap(), None);
+    assert!(spearman(&[1.0, 2.0], &[1.0]).is_err());
+    assert!(spearman(&[1.0, f64::NAN], &[1.0, 2.0]).is_err());
+    assert_eq!(average_ranks(&[10.0, 20.0, 10.0, 30.0]), vec![1.5, 3.0, 1.5, 4.0]);
+}
+
+proptest! {
+    /// Spearman is invariant under strictly increasing transforms and flips sign under negation.
+    #[test]
+    fn spearman_is_rank_based(pairs in proptest::collection::vec((-100.0f64..100.0, -100.0f64..100.0), 3..30)) {
+        let (x, y): (Vec<f64>, Vec<f64>) = pairs.into_iter().unzip();
+        if let Some(r) = spearman(&x, &y).unwrap() {
+            prop_assert!((-1.0..=1.0).contains(&r));
+            let x3: Vec<f64> = x.iter().map(|v| v.powi(3) + 2.0 * v).collect();
+            prop_assert!((spearman(&x3, &y).unwrap().unwrap() - r).abs() < 1e-9);
+            let neg: Vec<f64> = y.iter().map(|v| -v).collect();
+            prop_assert!((spearman(&x, &neg).unwrap().unwrap() + r).abs() < 1e-9);
+        }
+        prop_assert!((spearman(&x, &x).unwrap().unwrap_or(1.0) - 1.0).abs() < 1e-12);
+    }
+
+    /// Normalised entropy always lies in [0, 1] and counts every sample.
+    #[test]
+    fn entropy_is_normalised(rows in proptest::collection::vec((-2.0f64..2.0, -2.0f64..2.0), 1..200), b1 in 1usize..12, b2 in 1usize..12) {
+        let n = rows.len();
+        let flat: Vec<f64> = rows.into_iter().flat_map(|(a, b)| [a, b]).collect();
+        let x = Array2::from_shape_vec((n, 2), flat).unwrap();
+        let r = histogram_entropy(x.view(), &[BinSpec::new(-1.0, 1.0, b1).unwrap(), BinSpec::new(-1.0, 1.0, b2).unwrap()]).unwrap();
+        prop_assert!((0.0..=1.0 + 1e-12).contains(&r.normalized));
+        prop_assert!(r.entropy_nats <= (n as f64).ln() + 1e-9);
+        prop_assert_eq!(r.samples, n as u64);
+    }
+}

@@ -1,0 +1,1 @@
+//! Helpers shared by the minav integration tests.
