@@ -1,0 +1,269 @@
+//! The collect and navigate loops against small fakes: arrival, step limits, early stop, and
+//! the robot stopped on every exit path, errors included.
+
+use std::ops::ControlFlow;
+use std::path::Path;
+
+use minav_core::clock::{Clock, ManualClock};
+use minav_core::loops::{CollectConfig, NavigateConfig, collect, encode_goal, navigate};
+use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
+use minav_core::{
+    Action, Batch, DatasetIndex, Encoder, Error, GoalRole, GoalSampler, Metrics, NoiseProcess, Observation,
+    OfflineAgent, Pose2, Result, RgbImage, Robot, VelocityLimits,
+};
+use ndarray::Array2;
+use rand::{Rng, SeedableRng};
+
+/// A robot on a line: the frame's red channel is its position (0..=255), commands move it by
+/// `vx * 2` per step. Counts stops, and fails `observe` at step `fail_at` if set.
+struct LineRobot {
+    x: f64,
+    clock: ManualClock,
+    stops: u32,
+    observed: u32,
+    fail_at: Option<u32>,
+}
+
+impl LineRobot {
+    fn new(x: f64) -> Self {
+        Self { x, clock: ManualClock::new(0.0), stops: 0, observed: 0, fail_at: None }
+    }
+}
+
+impl Robot for LineRobot {
+    fn observe(&mut self) -> Result<Observation> {
+        if Some(self.observed) == self.fail_at {
+            return Err(Error::Robot("the fake robot went silent".into()));
+        }
+        self.observed += 1;
+        Ok(Observation {
+            timestamp_s: self.clock.now_s(),
+            frame: RgbImage::filled(4, 4, [self.x.round().clamp(0.0, 255.0) as u8, 0, 0])?,
+            pose: Some(Pose2::new(self.x, 0.0, 0.0)),
+            nearest_obstacle_m: Some(1.0),
+        })
+    }
+    fn command(&mut self, action: Action) -> Result<Action> {
+        self.x += f64::from(action.vx()) * 2.0;
+        Ok(action)
+    }
+    fn stop(&mut self) -> Result<()> {
+        self.stops += 1;
+        Ok(())
+    }
+    fn limits(&self) -> VelocityLimits {
+        VelocityLimits::default()
+    }
+    fn now_s(&self) -> f64 {
+        self.clock.now_s()
+    }
+    fn wait_until(&mut self, t_s: f64) -> Result<()> {
+        self.clock.sleep_until(t_s);
+        Ok(())
+    }
+}
+
+/// Embeds position x (the red channel) on a circle: cos similarity falls off with distance.
+struct AngleEncoder {
+    dim: usize,
+}
+
+impl Encoder for AngleEncoder {
+    fn dim(&self) -> usize {
+        self.dim
+    }
+    fn identity(&self) -> String {
+        "angle".into()
+    }
+    fn encode(&mut self, images: &[RgbImage]) -> Result<Array2<f32>> {
+        Ok(Array2::from_shape_fn((images.len(), self.dim), |(i, j)| {
+            let x = f32::from(images[i].pixel(0, 0)[0]) * 0.15;
+            if j == 0 { x.cos() } else { x.sin() }
+        }))
+    }
+}
+
+/// Always drives with a fixed forward command.
+struct Constant(f32);
+
+impl OfflineAgent for Constant {
+    fn update(&mut self, _batch: &Batch, _rng: &mut dyn Rng) -> Result<Metrics> {
+        Ok(Metrics::new())
+    }
+    fn act(&self, _state: &[f32], _goal: &[f32]) -> Result<Action> {
+        Action::new(self.0, 0.0, 0.0)
+    }
+    fn save(&self, _dir: &Path) -> Result<()> {
+        Ok(())
+    }
+    fn load(&mut self, _dir: &Path) -> Result<()> {
+        Ok(())
+    }
+    fn steps(&self) -> u64 {
+        0
+    }
+}
+
+/// A noise of a given dimension that always says 0.5 forward.
+struct Forward(usize);
+
+impl NoiseProcess for Forward {
+    fn dims(&self) -> usize {
+        self.0
+    }
+    fn sample(&mut self, _rng: &mut dyn Rng, out: &mut [f32]) -> Result<()> {
+        out.fill(0.0);
+        out[0] = 0.5;
+        Ok(())
+    }
+}
+
+/// Goals are always the transition itself.
+struct SelfGoal;
+
+impl GoalSampler for SelfGoal {
+    fn sample_goal(&self, index: usize, _role: GoalRole, _data: &DatasetIndex, _rng: &mut dyn Rng) -> Result<usize> {
+        Ok(index)
+    }
+}
+
+#[test]
+fn every_trait_is_object_safe_and_boxes() {
+    let _e: Box<dyn Encoder> = Box::new(AngleEncoder { dim: 2 });
+    let _n: Box<dyn NoiseProcess> = Box::new(Forward(3));
+    let _g: Box<dyn GoalSampler> = Box::new(SelfGoal);
+    let _a: Box<dyn OfflineAgent> = Box::new(Constant(1.0));
+    let _r: Box<dyn Robot> = Box::new(LineRobot::new(0.0));
+    // Blanket impls: a &mut of a boxed trait object is itself an implementation.
+    let mut boxed: Box<dyn Robot> = Box::new(LineRobot::new(0.0));
+    fn takes_robot(r: &mut dyn Robot) -> VelocityLimits {
+        r.limits()
+    }
+    let mut by_ref = &mut boxed;
+    assert_eq!(takes_robot(&mut by_ref), VelocityLimits::default());
+}
+
+#[test]
+fn navigate_declares_arrival_at_the_goal() {
+    let mut robot = LineRobot::new(0.0);
+    let mut encoder = AngleEncoder { dim: 2 };
+    let goal = encode_goal(&mut encoder, &RgbImage::filled(4, 4, [20, 0, 0]).unwrap()).unwrap();
+    let out = navigate(&mut robot, &mut encoder, &Constant(1.0), &goal, &NavigateConfig::default()).unwrap();
+    assert!(out.declared_arrival, "{out:?}");
+    // Moving 2 per step from 0, the agent arrives near x = 20 (cos falls off by 0.15 rad per unit).
+    let x = out.path.last().unwrap().x;
+    assert!((14.0..=24.0).contains(&x), "{out:?}");
+    assert!((7..=12).contains(&out.steps), "{out:?}");
+    assert!(out.final_similarity >= 0.8);
+    assert_eq!(out.path.len() as u32, out.steps + 1, "one pose per observation");
+    assert!((out.time_s - f64::from(out.steps) / 5.0).abs() < 1e-12);
+    assert_eq!(robot.stops, 1, "the robot is stopped when navigation ends");
+}
+
+#[test]
+fn navigate_gives_up_at_the_step_limit() {
+    // Half a period (about 21 units at 0.15 rad per unit) from the goal, standing still.
+    let mut robot = LineRobot::new(41.0);
+    let mut encoder = AngleEncoder { dim: 2 };
+    let goal = encode_goal(&mut encoder, &RgbImage::filled(4, 4, [20, 0, 0]).unwrap()).unwrap();
+    let cfg = NavigateConfig { max_steps: 25, ..NavigateConfig::default() };
+    let out = navigate(&mut robot, &mut encoder, &Constant(0.0), &goal, &cfg).unwrap();
+    assert!(!out.declared_arrival);
+    assert_eq!(out.steps, 25);
+    assert_eq!(robot.stops, 1);
+}
+
+#[test]
+fn navigate_errors_stop_the_robot() {
+    let mut robot = LineRobot::new(0.0);
+    robot.fail_at = Some(3);
+    let mut encoder = AngleEncoder { dim: 2 };
+    let goal = encode_goal(&mut encoder, &RgbImage::filled(4, 4, [20, 0, 0]).unwrap()).unwrap();
+    let err = navigate(&mut robot, &mut encoder, &Constant(-1.0), &goal, &NavigateConfig::default()).unwrap_err();
+    assert!(err.to_string().contains("silent"), "{err}");
+    assert_eq!(robot.stops, 1);
+    // A goal of the wrong size is rejected before the robot moves.
+    let mut robot = LineRobot::new(0.0);
+    let err =
+        navigate(&mut robot, &mut encoder, &Constant(1.0), &[1.0, 0.0, 0.0], &NavigateConfig::default()).unwrap_err();
+    assert!(matches!(err, Error::Shape { .. }), "{err}");
+    let err =
+        navigate(&mut robot, &mut encoder, &Constant(1.0), &[f32::NAN, 0.0], &NavigateConfig::default()).unwrap_err();
+    assert!(matches!(err, Error::NonFinite { .. }), "{err}");
+    assert_eq!(robot.x, 0.0);
+}
+
+fn new_writer(dir: &Path) -> RecordingWriter {
+    RecordingWriter::create(dir, &RecordingMeta::new("line", "forward", 5.0, VelocityLimits::default())).unwrap()
+}
+
+#[test]
+fn collect_records_every_step_with_episode_ends() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut w = new_writer(dir.path());
+    let mut robot = LineRobot::new(0.0);
+    let cfg = CollectConfig { total_steps: 23, steps_per_episode: 10, ..CollectConfig::default() };
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(0);
+    let s = collect(&mut robot, &mut Forward(3), &mut w, &cfg, &mut rng, &mut |_| ControlFlow::Continue(())).unwrap();
+    assert_eq!((s.steps, s.episodes, s.stopped_early), (23, 3, false));
+    assert_eq!(robot.stops, 1);
+    let (records, _) = RecordingReader::open(dir.path()).unwrap().read_all().unwrap();
+    assert_eq!(records.len(), 23);
+    let ends: Vec<usize> = records
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| r.end != minav_core::recording::EpisodeEnd::Continues)
+        .map(|(i, _)| i)
+        .collect();
+    assert_eq!(ends, vec![9, 19, 22]);
+    assert_eq!(records[12].episode, 1);
+    assert_eq!(records[12].step, 2);
+    assert_eq!(records[5].commanded.vx(), 0.5);
+    assert!((records[22].timestamp_s - 22.0 * 0.2).abs() < 1e-9);
+    // The frame seen at step t is the one before the t-th command moved the robot.
+    assert_eq!(records[3].pose.unwrap().x, 3.0);
+    assert!(
+        records[3].frame.decode().unwrap().pixel(0, 0)[0].abs_diff(3) <= 2,
+        "JPEG keeps a flat frame within 2 levels"
+    );
+}
+
+#[test]
+fn collect_stops_early_and_on_errors_keeping_what_was_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut w = new_writer(dir.path());
+    let mut robot = LineRobot::new(0.0);
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(0);
+    let cfg = CollectConfig { total_steps: 100, ..CollectConfig::default() };
+    let s = collect(&mut robot, &mut Forward(3), &mut w, &cfg, &mut rng, &mut |p| {
+        if p.done == 5 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+    })
+    .unwrap();
+    assert!(s.stopped_early);
+    assert_eq!(s.steps, 5);
+    assert_eq!(robot.stops, 1);
+    drop(w);
+
+    let dir = tempfile::tempdir().unwrap();
+    let mut w = new_writer(dir.path());
+    let mut robot = LineRobot::new(0.0);
+    robot.fail_at = Some(7);
+    let err =
+        collect(&mut robot, &mut Forward(3), &mut w, &cfg, &mut rng, &mut |_| ControlFlow::Continue(())).unwrap_err();
+    assert!(matches!(err, Error::Robot(_)));
+    assert_eq!(robot.stops, 1, "the robot is stopped when the loop fails");
+    drop(w);
+    assert_eq!(RecordingReader::open(dir.path()).unwrap().read_all().unwrap().0.len(), 7, "what was written is kept");
+
+    let dir = tempfile::tempdir().unwrap();
+    let mut w = new_writer(dir.path());
+    let err =
+        collect(&mut LineRobot::new(0.0), &mut Forward(2), &mut w, &cfg, &mut rng, &mut |_| ControlFlow::Continue(()))
+            .unwrap_err();
+    assert!(matches!(err, Error::Shape { .. }), "{err}");
+    let bad = CollectConfig { action_rate_hz: 0.0, ..cfg };
+    let err =
+        collect(&mut LineRobot::new(0.0), &mut Forward(3), &mut w, &bad, &mut rng, &mut |_| ControlFlow::Continue(()))
+            .unwrap_err();
+    assert!(err.to_string().contains("action_rate_hz"), "{err}");
+}
