@@ -157,7 +157,7 @@ pub struct ColoredNoise {
     spectrum: Vec<Complex<f64>>,
     time: Vec<f64>,
     scratch: Vec<Complex<f64>>,
-    /// `seq_len * dims` mapped values, step-major.
+    /// `dims * seq_len` mapped values, dimension-major.
     buffer: Vec<f32>,
     pos: usize,
 }
@@ -214,7 +214,7 @@ impl ColoredNoise {
         }
     }
 
-    /// Draws a fresh sequence for every dimension.
+    /// Draws a fresh sequence for every dimension from `rng`.
     fn refill(&mut self, rng: &mut dyn Rng) {
         let n = self.config.seq_len;
         let dims = self.config.ranges.len();
@@ -223,8 +223,9 @@ impl ColoredNoise {
         for d in 0..dims {
             self.gaussian_sequence(rng, &mut seq);
             let r = self.config.ranges[d];
-            for (t, &x) in seq.iter().enumerate() {
-                self.buffer[t * dims + d] = map_marginal(x, self.config.marginal, r);
+            let marginal = self.config.marginal;
+            for (o, &x) in self.buffer[d * n..(d + 1) * n].iter_mut().zip(&seq) {
+                *o = map_marginal(x, marginal, r);
             }
         }
         self.pos = 0;
@@ -232,6 +233,7 @@ impl ColoredNoise {
 }
 
 /// Maps one N(0, 1) value through the marginal into `range`.
+#[inline]
 pub fn map_marginal(x: f64, marginal: Marginal, range: DimRange) -> f32 {
     let v = match marginal {
         Marginal::Uniform => f64::from(range.low) + f64::from(range.high - range.low) * normal_cdf(x),
@@ -253,7 +255,10 @@ impl NoiseProcess for ColoredNoise {
         if self.buffer.is_empty() || self.pos == self.config.seq_len {
             self.refill(rng);
         }
-        out.copy_from_slice(&self.buffer[self.pos * dims..(self.pos + 1) * dims]);
+        let n = self.config.seq_len;
+        for (d, o) in out.iter_mut().enumerate() {
+            *o = self.buffer[d * n + self.pos];
+        }
         self.pos += 1;
         Ok(())
     }
