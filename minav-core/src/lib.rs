@@ -42,7 +42,7 @@
 //! impl Robot for Dummy {
 //!     fn observe(&mut self) -> Result<Observation> {
 //!         Ok(Observation { timestamp_s: self.clock.now_s(), frame: RgbImage::filled(16, 16, [90, 90, 90])?,
-//!                          pose: None, nearest_obstacle_m: None })
+//!                          pose: None, nearest_obstacle_m: None, scan: None })
 //!     }
 //!     fn command(&mut self, action: Action) -> Result<Action> { Ok(action) }
 //!     fn stop(&mut self) -> Result<()> { Ok(()) }
@@ -105,7 +105,7 @@ pub use goal::{DatasetIndex, GoalRole, GoalSampler};
 pub use noise::NoiseProcess;
 pub use reward::{RewardConfig, similarity, sparse_reward};
 pub use robot::Robot;
-pub use types::{Action, Observation, Pose2, RgbImage, VelocityLimits};
+pub use types::{Action, Observation, Pose2, RgbImage, Scan, VelocityLimits};
 
 /// The version of this crate, recorded in every `meta.json`.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

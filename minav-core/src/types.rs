@@ -352,6 +352,44 @@ impl RgbImage {
     }
 }
 
+/// A planar range scan in the robot's body frame (like ROS `sensor_msgs/LaserScan`): ray `i`
+/// points at `angle_min_rad + i * angle_increment_rad`, counter-clockwise from the robot's front,
+/// and `ranges_m[i]` is the distance from the sensor (at the robot's centre) to the first
+/// obstacle, or `f32::INFINITY` where nothing was seen within range.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scan {
+    /// The angle of the first ray, radians.
+    pub angle_min_rad: f32,
+    /// The angle between consecutive rays, radians.
+    pub angle_increment_rad: f32,
+    /// One distance per ray, metres.
+    pub ranges_m: Vec<f32>,
+}
+
+impl Scan {
+    /// The body-frame angle of ray `i`, radians.
+    pub fn angle(&self, i: usize) -> f32 {
+        self.angle_min_rad + i as f32 * self.angle_increment_rad
+    }
+
+    /// The nearest distance over all rays (`INFINITY` for an empty scan), ignoring NaN.
+    pub fn nearest(&self) -> f32 {
+        self.ranges_m.iter().copied().filter(|r| !r.is_nan()).fold(f32::INFINITY, f32::min)
+    }
+
+    /// The nearest distance among rays within `half_width_rad` of `bearing_rad` (body frame).
+    pub fn nearest_within(&self, bearing_rad: f32, half_width_rad: f32) -> f32 {
+        let mut best = f32::INFINITY;
+        for (i, &r) in self.ranges_m.iter().enumerate() {
+            let d = wrap_angle(f64::from(self.angle(i) - bearing_rad)).abs() as f32;
+            if d <= half_width_rad && !r.is_nan() {
+                best = best.min(r);
+            }
+        }
+        best
+    }
+}
+
 /// What a robot reports at one instant.
 #[derive(Debug, Clone)]
 pub struct Observation {
@@ -363,4 +401,7 @@ pub struct Observation {
     pub pose: Option<Pose2>,
     /// The nearest obstacle distance in metres (LiDAR or range sensor), if known.
     pub nearest_obstacle_m: Option<f32>,
+    /// The range scan, if the robot has one (the safety layer then stops only translation
+    /// towards obstacles, not away from them).
+    pub scan: Option<Scan>,
 }

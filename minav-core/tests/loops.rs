@@ -41,6 +41,7 @@ impl Robot for LineRobot {
             frame: RgbImage::filled(4, 4, [self.x.round().clamp(0.0, 255.0) as u8, 0, 0])?,
             pose: Some(Pose2::new(self.x, 0.0, 0.0)),
             nearest_obstacle_m: Some(1.0),
+            scan: None,
         })
     }
     fn command(&mut self, action: Action) -> Result<Action> {

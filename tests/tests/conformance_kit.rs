@@ -143,6 +143,7 @@ impl Robot for Backwards {
             frame: RgbImage::filled(2, 2, [0, 0, 0])?,
             pose: None,
             nearest_obstacle_m: None,
+            scan: None,
         })
     }
     fn command(&mut self, a: Action) -> Result<Action> {
