@@ -8,3 +8,50 @@ pub fn run(main: impl FnOnce() -> anyhow::Result<()>) {
         std::process::exit(1);
     }
 }
+
+/// Writes an RGB image as an 8-bit PNG.
+///
+/// # Errors
+///
+/// If the file cannot be created or written.
+pub fn write_png(path: &std::path::Path, image: &minav_core::RgbImage) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), image.width(), image.height());
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut w = enc.write_header().with_context(|| format!("writing {}", path.display()))?;
+    w.write_image_data(image.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
+    w.finish().with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// Reads a PNG or JPEG file (by its first bytes) into RGB.
+///
+/// # Errors
+///
+/// If the file cannot be read or is neither format.
+pub fn read_image(path: &std::path::Path) -> anyhow::Result<minav_core::RgbImage> {
+    use anyhow::{Context, bail};
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    if bytes.starts_with(&[0xFF, 0xD8]) {
+        return minav_core::RgbImage::from_jpeg(&bytes).with_context(|| format!("decoding {}", path.display()));
+    }
+    if !bytes.starts_with(b"\x89PNG") {
+        bail!("{} is neither a PNG nor a JPEG file", path.display());
+    }
+    let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+    decoder.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
+    let mut reader = decoder.read_info().with_context(|| format!("decoding {}", path.display()))?;
+    let mut buf = vec![0; reader.output_buffer_size().context("PNG too large")?];
+    let info = reader.next_frame(&mut buf).with_context(|| format!("decoding {}", path.display()))?;
+    let data = &buf[..info.buffer_size()];
+    let rgb: Vec<u8> = match info.color_type {
+        png::ColorType::Rgb => data.to_vec(),
+        png::ColorType::Rgba => data.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect(),
+        png::ColorType::Grayscale => data.iter().flat_map(|&g| [g, g, g]).collect(),
+        png::ColorType::GrayscaleAlpha => data.chunks_exact(2).flat_map(|p| [p[0], p[0], p[0]]).collect(),
+        png::ColorType::Indexed => bail!("{}: indexed PNG was not expanded", path.display()),
+    };
+    Ok(minav_core::RgbImage::new(info.width, info.height, rgb)?)
+}

@@ -1,5 +1,45 @@
 //! # minav-robots
 //!
-//! Robots for minav. Under construction: the maze simulator, the safety layer, the command
-//! streamer and the Go2 and Limo drivers land here (issues "minav-robots part 1" and "part 2").
-//! Nothing is exported yet.
+//! Robots for minav, and what every robot needs around it:
+//!
+//! - [`sim`]: the built-in maze simulator, a [`minav_core::Robot`] that needs no hardware,
+//!   GPU or weights, with ground truth for evaluation.
+//! - [`safety`]: the safety layer every command passes through (NaN rejection, clamping, the
+//!   obstacle stop that still allows rotation and retreat, the watchdog, stop on drop).
+//! - [`streamer`]: action-rate targets to a smoothed command-rate stream.
+//!
+//! The Go2 and Limo drivers (features `go2` and `limo`) are not written yet.
+//!
+//! ## Example: the simulator behind the safety layer
+//!
+//! ```
+//! use minav_core::{Action, Robot};
+//! use minav_robots::safety::{SafetyConfig, SafetyLayer};
+//! use minav_robots::sim::{SimConfig, SimRobot};
+//!
+//! let sim = SimRobot::new(SimConfig::default())?;
+//! let mut robot = SafetyLayer::new(sim, SafetyConfig::default())?;
+//! for _ in 0..100 {
+//!     robot.observe()?;                       // the layer keeps the latest scan
+//!     robot.command(Action::new(1.0, 0.0, 0.0)?)?; // full speed ahead, into a wall eventually
+//!     let t = robot.now_s() + 0.2;
+//!     robot.wait_until(t)?;
+//! }
+//! let sim = robot.inner();
+//! let pose = sim.true_pose();
+//! assert!(sim.grid().clearance(pose.x, pose.y) > 0.2, "stopped before touching the wall");
+//! # Ok::<(), minav_core::Error>(())
+//! ```
+//!
+//! ## Crate features
+//!
+//! None yet; the hardware drivers will come behind `go2` and `limo`, off by default.
+//!
+//! ## Errors
+//!
+//! Everything reports [`minav_core::Error`]; a layout that does not parse is a
+//! [`sim::LayoutError`] (converted to `Error::InvalidConfig` naming the line and column).
+
+pub mod safety;
+pub mod sim;
+pub mod streamer;

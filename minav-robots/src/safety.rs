@@ -1,0 +1,269 @@
+//! The safety layer every command passes through, for any [`Robot`].
+//!
+//! - Commands are checked: NaN and infinities are rejected (the robot is stopped and an error
+//!   returned), finite values are clamped to [-1, 1] ([`SafetyLayer::command_raw`]).
+//! - Translation towards an obstacle nearer than `stop_distance_m` is stopped at once (a hard
+//!   [`Robot::stop`], then the rotation-only command), while rotation and motion away stay
+//!   allowed ([`safe_action`]). With a range [`Scan`], "towards" means the
+//!   rays within `sector_half_width_deg` of the direction of travel; with only a nearest
+//!   distance, every translation except straight backwards is stopped.
+//! - A watchdog commands a stop when no command has arrived for `watchdog_timeout_s` of the
+//!   robot's clock.
+//! - Dropping the layer stops the robot.
+//!
+//! The obstacle check uses the latest observation, so it runs at the action rate: keep
+//! `stop_distance_m` above the robot's radius plus its top speed times one action period
+//! (0.2 m + 0.5 m/s x 0.2 s = 0.3 m for the simulator's defaults, below the 0.35 m default).
+
+use minav_core::{Action, Error, Observation, Result, Robot, Scan, VelocityLimits};
+use serde::{Deserialize, Serialize};
+
+/// The safety layer's parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// Translation towards an obstacle nearer than this (from the robot's centre) is stopped.
+    /// Default 0.35 m.
+    pub stop_distance_m: f32,
+    /// Half-width of the sector around the direction of travel that counts as "towards".
+    /// Default 60 degrees.
+    pub sector_half_width_deg: f32,
+    /// With no command for this long (robot clock), the robot is stopped. Default 0.5 s.
+    pub watchdog_timeout_s: f64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self { stop_distance_m: 0.35, sector_half_width_deg: 60.0, watchdog_timeout_s: 0.5 }
+    }
+}
+
+impl SafetyConfig {
+    /// Checks every field.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.stop_distance_m.is_finite() && self.stop_distance_m >= 0.0) {
+            return Err(Error::config("stop_distance_m", self.stop_distance_m, "must be finite and >= 0"));
+        }
+        if !(self.sector_half_width_deg > 0.0 && self.sector_half_width_deg <= 180.0) {
+            return Err(Error::config("sector_half_width_deg", self.sector_half_width_deg, "must be in (0, 180]"));
+        }
+        if !(self.watchdog_timeout_s.is_finite() && self.watchdog_timeout_s > 0.0) {
+            return Err(Error::config("watchdog_timeout_s", self.watchdog_timeout_s, "must be finite and > 0"));
+        }
+        Ok(())
+    }
+}
+
+/// The action the layer lets through, given what the robot last saw: translation towards an
+/// obstacle nearer than the stop distance is zeroed, rotation is kept.
+pub fn safe_action(
+    action: Action,
+    scan: Option<&Scan>,
+    nearest_m: Option<f32>,
+    limits: &VelocityLimits,
+    config: &SafetyConfig,
+) -> Action {
+    let [vx, vy, wz] = action.to_velocity(limits);
+    if vx == 0.0 && vy == 0.0 {
+        return action;
+    }
+    let blocked = match (scan, nearest_m) {
+        (Some(scan), _) => {
+            let bearing = vy.atan2(vx) as f32;
+            scan.nearest_within(bearing, config.sector_half_width_deg.to_radians()) < config.stop_distance_m
+        }
+        (None, Some(d)) => d < config.stop_distance_m && !(vx < 0.0 && vy == 0.0),
+        (None, None) => false,
+    };
+    let _ = wz;
+    if blocked { Action::new(0.0, 0.0, action.wz()).expect("zero translation keeps a valid yaw rate") } else { action }
+}
+
+/// Wraps a robot so that every command passes the checks of this module.
+#[derive(Debug)]
+pub struct SafetyLayer<R: Robot> {
+    inner: Option<R>,
+    config: SafetyConfig,
+    scan: Option<Scan>,
+    nearest_m: Option<f32>,
+    last_command_s: f64,
+    watchdog_stopped: bool,
+    last_executed: Action,
+    interventions: u64,
+}
+
+impl<R: Robot> SafetyLayer<R> {
+    /// Wraps `robot`; the watchdog starts counting now.
+    ///
+    /// # Errors
+    ///
+    /// As [`SafetyConfig::validate`].
+    pub fn new(robot: R, config: SafetyConfig) -> Result<Self> {
+        config.validate()?;
+        let now = robot.now_s();
+        Ok(Self {
+            inner: Some(robot),
+            config,
+            scan: None,
+            nearest_m: None,
+            last_command_s: now,
+            watchdog_stopped: false,
+            last_executed: Action::ZERO,
+            interventions: 0,
+        })
+    }
+
+    fn robot(&self) -> &R {
+        self.inner.as_ref().expect("present until drop")
+    }
+
+    fn robot_mut(&mut self) -> &mut R {
+        self.inner.as_mut().expect("present until drop")
+    }
+
+    /// The wrapped robot.
+    pub fn inner(&self) -> &R {
+        self.robot()
+    }
+
+    /// The wrapped robot, mutably (commands sent through it bypass the layer).
+    pub fn inner_mut(&mut self) -> &mut R {
+        self.robot_mut()
+    }
+
+    /// Unwraps the robot without stopping it.
+    pub fn into_inner(mut self) -> R {
+        self.inner.take().expect("present until drop")
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SafetyConfig {
+        &self.config
+    }
+
+    /// The last action actually executed.
+    pub fn last_executed(&self) -> Action {
+        self.last_executed
+    }
+
+    /// How many commands the obstacle stop has changed.
+    pub fn interventions(&self) -> u64 {
+        self.interventions
+    }
+
+    /// True once the watchdog has stopped the robot since the last command.
+    pub fn watchdog_fired(&self) -> bool {
+        self.watchdog_stopped
+    }
+
+    /// Sends raw components: NaN or infinite values stop the robot and are an error, finite
+    /// values are clamped to [-1, 1], then the command goes through [`Robot::command`].
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidAction`] for a non-finite component (after stopping the robot).
+    pub fn command_raw(&mut self, components: [f32; 3]) -> Result<Action> {
+        match Action::clamped(components[0], components[1], components[2]) {
+            Ok(a) => self.command(a),
+            Err(e) => {
+                let _ = self.robot_mut().stop();
+                self.last_executed = Action::ZERO;
+                Err(e)
+            }
+        }
+    }
+
+    fn check_watchdog(&mut self, now: f64) -> Result<()> {
+        if !self.watchdog_stopped && now - self.last_command_s >= self.config.watchdog_timeout_s {
+            self.robot_mut().stop()?;
+            self.watchdog_stopped = true;
+            self.last_executed = Action::ZERO;
+        }
+        Ok(())
+    }
+}
+
+impl<R: Robot> Robot for SafetyLayer<R> {
+    fn observe(&mut self) -> Result<Observation> {
+        let now = self.robot().now_s();
+        self.check_watchdog(now)?;
+        let obs = self.robot_mut().observe()?;
+        self.scan = obs.scan.clone();
+        self.nearest_m = obs.nearest_obstacle_m;
+        Ok(obs)
+    }
+
+    fn command(&mut self, action: Action) -> Result<Action> {
+        let limits = self.robot().limits();
+        let safe = safe_action(action, self.scan.as_ref(), self.nearest_m, &limits, &self.config);
+        if safe != action {
+            // A hard stop first, so no smoothing or ramp carries the robot on towards the obstacle.
+            self.interventions += 1;
+            self.robot_mut().stop()?;
+        }
+        self.last_command_s = self.robot().now_s();
+        self.watchdog_stopped = false;
+        match self.robot_mut().command(safe) {
+            Ok(executed) => {
+                self.last_executed = executed;
+                Ok(executed)
+            }
+            Err(e) => {
+                let _ = self.robot_mut().stop();
+                self.last_executed = Action::ZERO;
+                Err(e)
+            }
+        }
+    }
+
+    fn stop(&mut self) -> Result<()> {
+        self.last_executed = Action::ZERO;
+        self.robot_mut().stop()
+    }
+
+    fn limits(&self) -> VelocityLimits {
+        self.robot().limits()
+    }
+
+    fn start(&mut self) -> Result<()> {
+        self.robot_mut().start()?;
+        self.last_command_s = self.robot().now_s();
+        self.watchdog_stopped = false;
+        Ok(())
+    }
+
+    fn shutdown(&mut self) -> Result<()> {
+        let _ = self.robot_mut().stop();
+        self.robot_mut().shutdown()
+    }
+
+    fn now_s(&self) -> f64 {
+        self.robot().now_s()
+    }
+
+    /// Waits, stopping the robot at the watchdog deadline if no command comes first.
+    fn wait_until(&mut self, t_s: f64) -> Result<()> {
+        let deadline = self.last_command_s + self.config.watchdog_timeout_s;
+        if !self.watchdog_stopped && t_s >= deadline {
+            self.robot_mut().wait_until(deadline)?;
+            self.check_watchdog(deadline)?;
+        }
+        self.robot_mut().wait_until(t_s)
+    }
+
+    fn name(&self) -> String {
+        self.robot().name()
+    }
+}
+
+impl<R: Robot> Drop for SafetyLayer<R> {
+    fn drop(&mut self) {
+        if let Some(r) = self.inner.as_mut() {
+            let _ = r.stop();
+        }
+    }
+}

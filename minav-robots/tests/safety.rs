@@ -1,0 +1,189 @@
+//! The safety layer: the obstacle stop engages before contact from any approach angle, rotation
+//! and retreat stay allowed, the watchdog stops a stalled controller in time, NaN never reaches
+//! the robot, and dropping the layer stops the robot.
+
+use std::cell::RefCell;
+use std::rc::Rc;
+
+use minav_core::testing::check_robot;
+use minav_core::{Action, Observation, Pose2, Result, RgbImage, Robot, VelocityLimits};
+use minav_robots::safety::{SafetyConfig, SafetyLayer};
+use minav_robots::sim::{Layout, SimConfig, SimRobot};
+use proptest::prelude::*;
+
+/// A big room: the west wall's face is at x = 1.
+const HALL: &str =
+    "############\n#..........#\n#..........#\n#..........#\n#..........#\n#..........#\n#..........#\n############\n";
+
+fn hall(start: Pose2) -> SafetyLayer<SimRobot> {
+    let sim = SimRobot::with_layout(
+        Layout::parse("hall", HALL).unwrap(),
+        SimConfig { start: Some(start), ..SimConfig::default() },
+    )
+    .unwrap();
+    SafetyLayer::new(sim, SafetyConfig::default()).unwrap()
+}
+
+/// Runs the usual loop (observe, command, wait one action period in physics sub-steps) and
+/// returns the smallest clearance seen at any physics step.
+fn drive(robot: &mut SafetyLayer<SimRobot>, action: Action, steps: usize) -> f64 {
+    let mut min_clear = f64::INFINITY;
+    for _ in 0..steps {
+        robot.observe().unwrap();
+        robot.command(action).unwrap();
+        for _ in 0..10 {
+            let t = robot.now_s() + 0.02;
+            robot.wait_until(t).unwrap();
+            let p = robot.inner().true_pose();
+            min_clear = min_clear.min(robot.inner().grid().clearance(p.x, p.y));
+        }
+    }
+    min_clear
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+    /// Heading straight at the west wall at any angle within 85 degrees of its normal, at full
+    /// speed in the heading direction or any mix of forward and sideways, the robot stops with
+    /// its body short of the wall.
+    #[test]
+    fn the_stop_engages_before_contact_from_any_angle(
+        angle_deg in -85.0f64..85.0,
+        start_x in 1.8f64..4.0,
+        start_y in 3.0f64..5.0,
+        sideways in -1.0f32..1.0,
+    ) {
+        let yaw = std::f64::consts::PI + angle_deg.to_radians();
+        let mut robot = hall(Pose2::new(start_x, start_y, yaw));
+        let r = robot.inner().config().radius_m;
+        // Forward (plus some sideways) in the body frame; the travel bearing stays towards the wall.
+        let action = Action::new(1.0, sideways * 0.3, 0.0).unwrap();
+        let min_clear = drive(&mut robot, action, 60);
+        prop_assert!(min_clear > r + 0.02, "clearance fell to {min_clear:.3} (radius {r})");
+        prop_assert!(robot.interventions() > 0 || min_clear > 0.35);
+    }
+}
+
+#[test]
+fn rotation_and_retreat_stay_allowed_near_a_wall() {
+    let mut robot = hall(Pose2::new(1.3, 4.0, std::f64::consts::PI)); // 0.3 m from the wall, facing it
+    let before = robot.inner().true_pose();
+    robot.observe().unwrap();
+    let executed = robot.command(Action::new(1.0, 0.0, 1.0).unwrap()).unwrap();
+    assert_eq!(executed.to_array(), [0.0, 0.0, 1.0], "translation stopped, rotation kept");
+    let t = robot.now_s() + 0.2;
+    robot.wait_until(t).unwrap();
+    let after = robot.inner().true_pose();
+    assert!((after.x - before.x).abs() < 1e-9 && (after.yaw - before.yaw).abs() > 0.05);
+
+    let mut robot = hall(Pose2::new(1.3, 4.0, std::f64::consts::PI));
+    robot.observe().unwrap();
+    let executed = robot.command(Action::new(-1.0, 0.0, 0.0).unwrap()).unwrap();
+    assert_eq!(executed.to_array(), [-1.0, 0.0, 0.0], "retreat is allowed");
+    let t = robot.now_s() + 0.4;
+    robot.wait_until(t).unwrap();
+    assert!(robot.inner().true_pose().x > 1.35, "it moved away from the wall");
+}
+
+#[test]
+fn the_watchdog_stops_a_stalled_controller_within_the_timeout() {
+    let mut robot = hall(Pose2::new(6.0, 4.0, 0.0));
+    robot.observe().unwrap();
+    robot.command(Action::new(0.8, 0.0, 0.3).unwrap()).unwrap();
+    let t0 = robot.now_s();
+    // The controller stalls: no command for 5 s.
+    robot.wait_until(t0 + 0.5).unwrap();
+    assert!(robot.watchdog_fired(), "the watchdog fires at the timeout");
+    let at_timeout = robot.inner().true_pose();
+    robot.wait_until(t0 + 5.0).unwrap();
+    let later = robot.inner().true_pose();
+    assert!(
+        at_timeout.distance(&later) < 1e-9 && (at_timeout.yaw - later.yaw).abs() < 1e-9,
+        "still after the timeout: {at_timeout:?} -> {later:?}"
+    );
+    // A new command re-arms it.
+    robot.command(Action::new(0.5, 0.0, 0.0).unwrap()).unwrap();
+    assert!(!robot.watchdog_fired());
+}
+
+/// Records every command that reaches it and counts stops.
+#[derive(Clone, Default)]
+struct Recorder {
+    log: Rc<RefCell<(Vec<Action>, u32)>>,
+}
+
+impl Robot for Recorder {
+    fn observe(&mut self) -> Result<Observation> {
+        Ok(Observation {
+            timestamp_s: 0.0,
+            frame: RgbImage::filled(2, 2, [0, 0, 0])?,
+            pose: None,
+            nearest_obstacle_m: None,
+            scan: None,
+        })
+    }
+    fn command(&mut self, action: Action) -> Result<Action> {
+        self.log.borrow_mut().0.push(action);
+        Ok(action)
+    }
+    fn stop(&mut self) -> Result<()> {
+        self.log.borrow_mut().1 += 1;
+        Ok(())
+    }
+    fn limits(&self) -> VelocityLimits {
+        VelocityLimits::default()
+    }
+}
+
+proptest! {
+    /// Whatever raw components arrive, only valid actions reach the robot; a non-finite one is
+    /// an error and stops the robot.
+    #[test]
+    fn nan_never_reaches_the_robot(commands in proptest::collection::vec(minav_core::testing::strategies::raw_action_components(), 1..40)) {
+        let rec = Recorder::default();
+        let mut layer = SafetyLayer::new(rec.clone(), SafetyConfig::default()).unwrap();
+        for c in &commands {
+            let stops_before = rec.log.borrow().1;
+            let result = layer.command_raw(*c);
+            if c.iter().all(|v| v.is_finite()) {
+                let a = result.unwrap();
+                prop_assert!(a.to_array().iter().zip(c).all(|(x, y)| (*x - y.clamp(-1.0, 1.0)).abs() < 1e-7));
+            } else {
+                prop_assert!(result.is_err());
+                prop_assert!(rec.log.borrow().1 > stops_before, "a rejected command stops the robot");
+            }
+        }
+        for a in &rec.log.borrow().0 {
+            prop_assert!(a.to_array().iter().all(|v| v.is_finite() && v.abs() <= 1.0));
+        }
+    }
+}
+
+#[test]
+fn dropping_the_layer_stops_the_robot() {
+    let rec = Recorder::default();
+    let layer = SafetyLayer::new(rec.clone(), SafetyConfig::default()).unwrap();
+    assert_eq!(rec.log.borrow().1, 0);
+    drop(layer);
+    assert_eq!(rec.log.borrow().1, 1);
+}
+
+#[test]
+fn without_a_scan_only_straight_retreat_passes_near_an_obstacle() {
+    use minav_robots::safety::safe_action;
+    let cfg = SafetyConfig::default();
+    let lim = VelocityLimits::default();
+    let fwd = Action::new(0.5, 0.2, 0.3).unwrap();
+    assert_eq!(safe_action(fwd, None, Some(0.2), &lim, &cfg).to_array(), [0.0, 0.0, 0.3]);
+    let back = Action::new(-0.5, 0.0, 0.0).unwrap();
+    assert_eq!(safe_action(back, None, Some(0.2), &lim, &cfg), back);
+    assert_eq!(safe_action(fwd, None, Some(2.0), &lim, &cfg), fwd);
+    assert_eq!(safe_action(fwd, None, None, &lim, &cfg), fwd);
+    assert!(SafetyConfig { stop_distance_m: -1.0, ..cfg }.validate().is_err());
+}
+
+#[test]
+fn the_wrapped_simulator_passes_the_conformance_kit() {
+    let mut robot = SafetyLayer::new(SimRobot::new(SimConfig::default()).unwrap(), SafetyConfig::default()).unwrap();
+    check_robot(&mut robot, 40).unwrap();
+}
