@@ -55,3 +55,49 @@ pub fn read_image(path: &std::path::Path) -> anyhow::Result<minav_core::RgbImage
     };
     Ok(minav_core::RgbImage::new(info.width, info.height, rgb)?)
 }
+
+/// A progress line on standard error: percentage, rate and time left, redrawn at most ten times
+/// a second (and only when standard error is a terminal, apart from the final line).
+pub struct Progress {
+    what: String,
+    total: u64,
+    started: std::time::Instant,
+    last_draw: std::time::Instant,
+    tty: bool,
+}
+
+impl Progress {
+    /// A progress line for `total` units of `what`.
+    pub fn new(what: &str, total: u64) -> Self {
+        use std::io::IsTerminal;
+        let now = std::time::Instant::now();
+        Self { what: what.into(), total, started: now, last_draw: now, tty: std::io::stderr().is_terminal() }
+    }
+
+    /// Reports `done` units.
+    pub fn update(&mut self, done: u64) {
+        if self.tty && (self.last_draw.elapsed().as_millis() >= 100 || done == self.total) {
+            self.last_draw = std::time::Instant::now();
+            eprint!("\r{}", self.line(done));
+        }
+    }
+
+    fn line(&self, done: u64) -> String {
+        let secs = self.started.elapsed().as_secs_f64();
+        let rate = done as f64 / secs.max(1e-9);
+        let left = if rate > 0.0 { (self.total.saturating_sub(done)) as f64 / rate } else { f64::NAN };
+        format!(
+            "{}: {done}/{} ({:.0}%), {rate:.0}/s, {left:.0} s left   ",
+            self.what,
+            self.total,
+            100.0 * done as f64 / self.total.max(1) as f64
+        )
+    }
+
+    /// Ends the line.
+    pub fn finish(&mut self) {
+        if self.tty {
+            eprintln!();
+        }
+    }
+}

@@ -1,0 +1,124 @@
+//! Collects an exploration recording: the robot executes exploration noise behind the safety
+//! layer, and every step (frame, commanded and executed action, pose, obstacle distance) goes
+//! into a recording in minav-core's format.
+//!
+//! ```text
+//! cargo run --release -p minav-examples --example collect -- \
+//!     --robot sim --layout simple --minutes 60 --noise pink-uniform --seed 1 --out rec/
+//! ```
+
+use std::ops::ControlFlow;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use minav_core::Robot;
+use minav_core::loops::{CollectConfig, collect};
+use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
+use minav_noise::{DimRange, NoiseKind};
+use minav_robots::safety::{SafetyConfig, SafetyLayer};
+use minav_robots::sim::{SimConfig, SimRobot};
+use rand::SeedableRng;
+
+#[derive(Parser, Debug)]
+#[command(about = "Collect an exploration recording")]
+struct Args {
+    /// Which robot: sim (the built-in simulator). The go2 and limo drivers are not built yet.
+    #[arg(long, default_value = "sim")]
+    robot: String,
+    /// Simulator layout: simple, standard, complex or a layout file.
+    #[arg(long, default_value = "simple")]
+    layout: String,
+    /// Collection budget in minutes of robot time (simulated time for the simulator).
+    #[arg(long, default_value_t = 60.0)]
+    minutes: f64,
+    /// Exploration noise: pink-uniform, pink-gaussian, white-uniform, white-gaussian or ou.
+    #[arg(long, default_value = "pink-uniform")]
+    noise: NoiseKind,
+    /// Steps per episode (one fresh noise sequence each).
+    #[arg(long, default_value_t = 2048)]
+    steps_per_episode: u32,
+    /// Action steps per second.
+    #[arg(long, default_value_t = 5.0)]
+    action_rate_hz: f64,
+    /// Seed of the noise and the simulator.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output recording directory (must not hold a recording yet).
+    #[arg(long, default_value = "rec")]
+    out: PathBuf,
+}
+
+fn main() {
+    minav_examples::run(|| real_main(Args::parse()));
+}
+
+fn real_main(args: Args) -> Result<()> {
+    if !(args.minutes.is_finite() && args.minutes > 0.0) {
+        bail!("--minutes must be a positive number, got {}", args.minutes);
+    }
+    let robot: Box<dyn Robot> = match args.robot.as_str() {
+        "sim" => {
+            let mut cfg = SimConfig { layout: args.layout.clone(), seed: args.seed, ..SimConfig::default() };
+            cfg.streamer.action_rate_hz = args.action_rate_hz;
+            Box::new(SimRobot::new(cfg)?)
+        }
+        "go2" | "limo" => bail!(
+            "--robot {}: the driver is not built yet (see the minav-robots part 2 issue); use --robot sim",
+            args.robot
+        ),
+        other => bail!("--robot {other}: unknown robot (sim, go2 or limo)"),
+    };
+    let mut robot = SafetyLayer::new(robot, SafetyConfig::default())?;
+    let total_steps = (args.minutes * 60.0 * args.action_rate_hz).round() as u64;
+    let config = CollectConfig {
+        total_steps,
+        steps_per_episode: args.steps_per_episode,
+        action_rate_hz: args.action_rate_hz,
+        ..CollectConfig::default()
+    };
+    config.validate()?;
+    let mut noise = args.noise.build(DimRange::unit(3), args.steps_per_episode.max(2) as usize)?;
+    let mut meta = RecordingMeta::new(robot.name(), args.noise.as_str(), args.action_rate_hz, robot.limits());
+    meta.seed = Some(args.seed);
+    meta.config = serde_json::json!({
+        "robot": args.robot, "layout": args.layout, "minutes": args.minutes, "noise": args.noise.as_str(),
+        "steps_per_episode": args.steps_per_episode, "action_rate_hz": args.action_rate_hz, "seed": args.seed,
+        "safety": SafetyConfig::default(), "collect": config,
+    });
+    let mut writer = RecordingWriter::create(&args.out, &meta)
+        .with_context(|| format!("creating the recording in {}", args.out.display()))?;
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(args.seed);
+    let started = Instant::now();
+    let mut progress = minav_examples::Progress::new("collect", total_steps);
+    let summary = collect(&mut robot, &mut *noise, &mut writer, &config, &mut rng, &mut |p| {
+        progress.update(p.done);
+        ControlFlow::Continue(())
+    })?;
+    progress.finish();
+    writer.finish()?;
+    let wall = started.elapsed().as_secs_f64();
+    let s = RecordingReader::open(&args.out)?.summary()?;
+    println!("recording {}", args.out.display());
+    println!("  robot {}, noise {}, seed {}", meta.robot, meta.noise, args.seed);
+    println!(
+        "  {} steps in {} episodes, {:.1} min of robot time, collected in {wall:.1} s",
+        s.records,
+        s.episodes,
+        (s.last_timestamp_s - s.first_timestamp_s) / 60.0
+    );
+    println!(
+        "  safety layer changed {} commands ({:.1}%)",
+        summary.safety_modified,
+        100.0 * summary.safety_modified as f64 / s.records.max(1) as f64
+    );
+    if let Some((w, h)) = s.frame_size {
+        println!("  frames {w}x{h} JPEG, {:.1} MB on disk", dir_size(&args.out) as f64 / 1e6);
+    }
+    Ok(())
+}
+
+fn dir_size(dir: &std::path::Path) -> u64 {
+    std::fs::read_dir(dir).map(|rd| rd.filter_map(|e| e.ok()?.metadata().ok()).map(|m| m.len()).sum()).unwrap_or(0)
+}
