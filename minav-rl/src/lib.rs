@@ -1,4 +1,52 @@
 //! # minav-rl
 //!
-//! Offline learning for minav. Under construction: hindsight goal sampling, batch assembly,
-//! TD3+BC and fitted Q-evaluation land here (issue "minav-rl"). Nothing is exported yet.
+//! The learning half of minav: hindsight goal relabelling ([`HindsightGoalSampler`]), batch
+//! assembly from a processed dataset ([`BatchSampler`]), goal-conditioned TD3+BC ([`Td3Bc`]) and
+//! its checkpoints in PyTorch layout ([`checkpoint`]).
+//!
+//! The networks are small MLPs with hand-written gradients on faer matrix products ([`nn`]):
+//! the method's actor and critics are three- and four-layer ReLU MLPs, for which a direct
+//! implementation is faster on a laptop CPU than a general autodiff framework, and easy to check
+//! against PyTorch.
+//!
+//! ## Example: train on a dataset and act
+//!
+//! ```
+//! use minav_core::{OfflineAgent, RewardConfig};
+//! use minav_core::processed::ProcessedDataset;
+//! use minav_rl::{BatchSampler, HindsightConfig, HindsightGoalSampler, Normalizer, Td3Bc, Td3BcConfig};
+//! use rand::SeedableRng;
+//! # fn dataset() -> ProcessedDataset { minav_rl::testing_data::line_dataset(4, 30, 8) }
+//! let data: ProcessedDataset = dataset(); // e.g. ProcessedDataset::load(path)?
+//! let sampler = HindsightGoalSampler::new(HindsightConfig::default())?;
+//! let batches = BatchSampler::new(&data, &sampler, RewardConfig::default())?;
+//! let config = Td3BcConfig { hidden: 32, ..Td3BcConfig::default() };
+//! let mut agent = Td3Bc::new(config, Normalizer::fit(data.embeddings.view())?)?;
+//! let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(0);
+//! for _ in 0..10 {
+//!     let batch = batches.sample(64, &mut rng)?;
+//!     agent.update(&batch, &mut rng)?;
+//! }
+//! let action = agent.act(&batches.state(5), data.embeddings.row(20).as_slice().unwrap())?;
+//! assert!(action.vx().abs() <= 1.0);
+//! # Ok::<(), minav_core::Error>(())
+//! ```
+//!
+//! ## Errors
+//!
+//! Everything reports [`minav_core::Error`]; a checkpoint that does not fit names the tensor and
+//! both shapes.
+
+pub mod batch;
+pub mod checkpoint;
+pub mod nn;
+pub mod normalizer;
+pub mod sampler;
+pub mod td3bc;
+#[doc(hidden)]
+pub mod testing_data;
+
+pub use batch::BatchSampler;
+pub use normalizer::Normalizer;
+pub use sampler::{GoalMixture, HindsightConfig, HindsightGoalSampler};
+pub use td3bc::{Td3Bc, Td3BcConfig};

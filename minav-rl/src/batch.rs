@@ -1,0 +1,118 @@
+//! Batch assembly from a processed dataset: frame-stacked states, hindsight goals, sparse rewards.
+
+use minav_core::frame_stack::stack_indices;
+use minav_core::processed::ProcessedDataset;
+use minav_core::{Batch, DatasetIndex, Error, GoalRole, GoalSampler, Result, RewardConfig, STACK_LEN};
+use ndarray::{Array1, Array2};
+use rand::{Rng, RngExt};
+
+/// Draws batches of relabelled transitions from a dataset.
+///
+/// For a transition i (a frame with a successor in its episode): s = the stack at i, s' = the
+/// stack at i + 1 (both padded with the episode's first frame, never crossing an episode
+/// boundary), a = the executed action at i, g = a critic goal and an actor goal from the
+/// [`GoalSampler`], r = R(s', g) and terminated = (r = 1) with [`RewardConfig`]. Time-limit
+/// truncations are never terminations: the last frame of an episode is simply not a transition.
+pub struct BatchSampler<'a> {
+    data: &'a ProcessedDataset,
+    index: DatasetIndex,
+    transitions: Vec<usize>,
+    sampler: &'a dyn GoalSampler,
+    reward: RewardConfig,
+}
+
+impl<'a> BatchSampler<'a> {
+    /// A batch sampler over `data`.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Inconsistent`] if the dataset has no transition or no valid goal.
+    pub fn new(data: &'a ProcessedDataset, sampler: &'a dyn GoalSampler, reward: RewardConfig) -> Result<Self> {
+        reward.validate()?;
+        let index = data.index()?;
+        let transitions = index.transitions();
+        if transitions.is_empty() {
+            return Err(Error::Inconsistent {
+                path: "<dataset>".into(),
+                field: "episode_starts".into(),
+                reason: "no episode has two frames, so there is no transition".into(),
+            });
+        }
+        if index.valid_goals().is_empty() {
+            return Err(Error::Inconsistent {
+                path: "<dataset>".into(),
+                field: "valid_goal".into(),
+                reason: "no frame is a valid goal".into(),
+            });
+        }
+        Ok(Self { data, index, transitions, sampler, reward })
+    }
+
+    /// The dataset's index.
+    pub fn index(&self) -> &DatasetIndex {
+        &self.index
+    }
+
+    /// The transition indices.
+    pub fn transitions(&self) -> &[usize] {
+        &self.transitions
+    }
+
+    /// The flat stacked state at frame `t` (`STACK_LEN * d` values).
+    pub fn state(&self, t: usize) -> Vec<f32> {
+        let start = self.index.episode_bounds(t).start;
+        let mut out = Vec::with_capacity(STACK_LEN * self.data.dim());
+        for k in stack_indices(t, start, STACK_LEN) {
+            out.extend(self.data.embeddings.row(k).iter());
+        }
+        out
+    }
+
+    /// The batch for the given transitions, with goals drawn from `rng`.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] if an index is not a transition; the goal sampler's errors.
+    pub fn batch_for(&self, transitions: &[usize], rng: &mut dyn Rng) -> Result<Batch> {
+        let b = transitions.len();
+        let d = self.data.dim();
+        let sd = STACK_LEN * d;
+        let mut states = Array2::zeros((b, sd));
+        let mut next_states = Array2::zeros((b, sd));
+        let mut goals = Array2::zeros((b, d));
+        let mut actor_goals = Array2::zeros((b, d));
+        let mut actions = Array2::zeros((b, 3));
+        let mut rewards = Array1::zeros(b);
+        let mut terminated = Array1::zeros(b);
+        for (row, &i) in transitions.iter().enumerate() {
+            if !self.index.has_successor(i) {
+                return Err(Error::shape("batch transition", "a frame with a successor in its episode", i));
+            }
+            let s = self.state(i);
+            let s2 = self.state(i + 1);
+            let gc = self.sampler.sample_goal(i, GoalRole::Critic, &self.index, rng)?;
+            let ga = self.sampler.sample_goal(i, GoalRole::Actor, &self.index, rng)?;
+            let goal = self.data.embeddings.row(gc);
+            let (r, term) = self.reward.reward(&s2, goal.as_slice().expect("standard layout"))?;
+            states.row_mut(row).assign(&ndarray::ArrayView1::from(&s));
+            next_states.row_mut(row).assign(&ndarray::ArrayView1::from(&s2));
+            goals.row_mut(row).assign(&goal);
+            actor_goals.row_mut(row).assign(&self.data.embeddings.row(ga));
+            actions.row_mut(row).assign(&self.data.actions.row(i));
+            rewards[row] = r;
+            terminated[row] = if term { 1.0 } else { 0.0 };
+        }
+        Ok(Batch { states, actions, rewards, next_states, terminated, goals, actor_goals })
+    }
+
+    /// A batch of `size` uniformly drawn transitions.
+    ///
+    /// # Errors
+    ///
+    /// As [`batch_for`](Self::batch_for).
+    pub fn sample(&self, size: usize, rng: &mut dyn Rng) -> Result<Batch> {
+        let picks: Vec<usize> =
+            (0..size).map(|_| self.transitions[rng.random_range(0..self.transitions.len())]).collect();
+        self.batch_for(&picks, rng)
+    }
+}

@@ -1,0 +1,374 @@
+//! Small fully connected networks with hand-written gradients, on faer matrix products.
+//!
+//! Everything is f32 and row-major: a batch is `[B, in]`, a Linear weight is PyTorch's
+//! `[out, in]`, so checkpoints load in PyTorch as they are. Initialisation follows
+//! `torch.nn.Linear` (weights and biases uniform in +-1/sqrt(in)); Adam follows `torch.optim.Adam`
+//! step for step (bias corrections, eps added after the square root).
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+use rand::RngExt;
+
+/// y = x W^T + b for a batch.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Linear {
+    /// Input width.
+    pub inputs: usize,
+    /// Output width.
+    pub outputs: usize,
+    /// `[out, in]`, row-major.
+    pub weight: Vec<f32>,
+    /// `[out]`.
+    pub bias: Vec<f32>,
+}
+
+impl Linear {
+    /// A layer initialised like `torch.nn.Linear`: U(-1/sqrt(in), 1/sqrt(in)) for all parameters.
+    pub fn new(inputs: usize, outputs: usize, rng: &mut dyn rand::Rng) -> Self {
+        let k = 1.0 / (inputs as f32).sqrt();
+        let weight = (0..inputs * outputs).map(|_| rng.random_range(-k..k)).collect();
+        let bias = (0..outputs).map(|_| rng.random_range(-k..k)).collect();
+        Self { inputs, outputs, weight, bias }
+    }
+
+    /// `y[B, out] = x[B, in] W^T + b`.
+    pub fn forward(&self, x: &[f32], batch: usize, y: &mut [f32], par: Par) {
+        debug_assert_eq!(x.len(), batch * self.inputs);
+        debug_assert_eq!(y.len(), batch * self.outputs);
+        for row in y.chunks_exact_mut(self.outputs) {
+            row.copy_from_slice(&self.bias);
+        }
+        let xm = MatRef::from_row_major_slice(x, batch, self.inputs);
+        let wt = MatRef::from_row_major_slice(&self.weight, self.outputs, self.inputs).transpose();
+        let ym = MatMut::from_row_major_slice_mut(y, batch, self.outputs);
+        matmul(ym, Accum::Add, xm, wt, 1.0f32, par);
+    }
+
+    /// Accumulates `dW += dy^T x` and `db += sum_rows dy` into `grad`.
+    pub fn backward_params(&self, x: &[f32], dy: &[f32], batch: usize, grad: &mut LinearGrad, par: Par) {
+        let xm = MatRef::from_row_major_slice(x, batch, self.inputs);
+        let dym = MatRef::from_row_major_slice(dy, batch, self.outputs);
+        let dw = MatMut::from_row_major_slice_mut(&mut grad.weight, self.outputs, self.inputs);
+        matmul(dw, Accum::Add, dym.transpose(), xm, 1.0f32, par);
+        for row in dy.chunks_exact(self.outputs) {
+            for (g, &d) in grad.bias.iter_mut().zip(row) {
+                *g += d;
+            }
+        }
+    }
+
+    /// `dx[B, in] = dy[B, out] W`.
+    pub fn backward_input(&self, dy: &[f32], batch: usize, par: Par) -> Vec<f32> {
+        let mut dx = vec![0.0f32; batch * self.inputs];
+        let dym = MatRef::from_row_major_slice(dy, batch, self.outputs);
+        let w = MatRef::from_row_major_slice(&self.weight, self.outputs, self.inputs);
+        let dxm = MatMut::from_row_major_slice_mut(&mut dx, batch, self.inputs);
+        matmul(dxm, Accum::Replace, dym, w, 1.0f32, par);
+        dx
+    }
+}
+
+/// Gradients of a [`Linear`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearGrad {
+    /// `[out, in]`.
+    pub weight: Vec<f32>,
+    /// `[out]`.
+    pub bias: Vec<f32>,
+}
+
+/// The activation after the last layer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Output {
+    /// None (a Q value).
+    Identity,
+    /// tanh (an action in [-1, 1]).
+    Tanh,
+}
+
+/// Linear layers with ReLU between them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mlp {
+    /// The layers, first to last.
+    pub layers: Vec<Linear>,
+    /// The output activation.
+    pub output: Output,
+}
+
+/// What a forward pass keeps for the backward pass.
+#[derive(Debug, Clone, Default)]
+pub struct Cache {
+    /// The input of each layer (`acts[0]` is the network input), post-activation.
+    acts: Vec<Vec<f32>>,
+    /// The network output.
+    out: Vec<f32>,
+    batch: usize,
+}
+
+impl Cache {
+    /// The network output of the last forward pass, `[B, out]`.
+    pub fn output(&self) -> &[f32] {
+        &self.out
+    }
+}
+
+/// Gradients of an [`Mlp`], one per layer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MlpGrad {
+    /// Per layer.
+    pub layers: Vec<LinearGrad>,
+}
+
+impl MlpGrad {
+    /// Sets every gradient to zero.
+    pub fn zero(&mut self) {
+        for l in &mut self.layers {
+            l.weight.fill(0.0);
+            l.bias.fill(0.0);
+        }
+    }
+}
+
+impl Mlp {
+    /// A network with the given widths (`[in, hidden..., out]`), initialised like PyTorch.
+    pub fn new(widths: &[usize], output: Output, rng: &mut dyn rand::Rng) -> Self {
+        let layers = widths.windows(2).map(|w| Linear::new(w[0], w[1], rng)).collect();
+        Self { layers, output }
+    }
+
+    /// Input width.
+    pub fn inputs(&self) -> usize {
+        self.layers[0].inputs
+    }
+
+    /// Output width.
+    pub fn outputs(&self) -> usize {
+        self.layers.last().expect("at least one layer").outputs
+    }
+
+    /// Zero gradients shaped like this network.
+    pub fn zero_grad(&self) -> MlpGrad {
+        MlpGrad {
+            layers: self
+                .layers
+                .iter()
+                .map(|l| LinearGrad { weight: vec![0.0; l.weight.len()], bias: vec![0.0; l.bias.len()] })
+                .collect(),
+        }
+    }
+
+    /// The forward pass on `x` (`[B, in]`), keeping what backward needs in `cache`.
+    pub fn forward(&self, x: &[f32], batch: usize, cache: &mut Cache, par: Par) {
+        cache.batch = batch;
+        cache.acts.resize(self.layers.len(), Vec::new());
+        cache.acts[0].clear();
+        cache.acts[0].extend_from_slice(x);
+        for (i, layer) in self.layers.iter().enumerate() {
+            let last = i + 1 == self.layers.len();
+            let mut y = if last { std::mem::take(&mut cache.out) } else { std::mem::take(&mut cache.acts[i + 1]) };
+            y.resize(batch * layer.outputs, 0.0);
+            layer.forward(&cache.acts[i], batch, &mut y, par);
+            if last {
+                if self.output == Output::Tanh {
+                    y.iter_mut().for_each(|v| *v = v.tanh());
+                }
+                cache.out = y;
+            } else {
+                y.iter_mut().for_each(|v| *v = v.max(0.0));
+                cache.acts[i + 1] = y;
+            }
+        }
+    }
+
+    /// The forward pass without keeping a cache.
+    pub fn infer(&self, x: &[f32], batch: usize, par: Par) -> Vec<f32> {
+        let mut cache = Cache::default();
+        self.forward(x, batch, &mut cache, par);
+        cache.out
+    }
+
+    /// Back-propagates `d_out` (dL/d output, `[B, out]`) through the last forward pass:
+    /// accumulates parameter gradients into `grad` (if given) and returns dL/d input if asked.
+    pub fn backward(
+        &self,
+        cache: &Cache,
+        d_out: &[f32],
+        mut grad: Option<&mut MlpGrad>,
+        want_dx: bool,
+        par: Par,
+    ) -> Option<Vec<f32>> {
+        let batch = cache.batch;
+        let mut dy: Vec<f32> = d_out.to_vec();
+        if self.output == Output::Tanh {
+            for (d, &y) in dy.iter_mut().zip(&cache.out) {
+                *d *= 1.0 - y * y;
+            }
+        }
+        for i in (0..self.layers.len()).rev() {
+            let layer = &self.layers[i];
+            if let Some(g) = grad.as_deref_mut() {
+                layer.backward_params(&cache.acts[i], &dy, batch, &mut g.layers[i], par);
+            }
+            if i == 0 {
+                return want_dx.then(|| layer.backward_input(&dy, batch, par));
+            }
+            let mut dx = layer.backward_input(&dy, batch, par);
+            // Through the ReLU that produced acts[i].
+            for (d, &a) in dx.iter_mut().zip(&cache.acts[i]) {
+                if a <= 0.0 {
+                    *d = 0.0;
+                }
+            }
+            dy = dx;
+        }
+        None
+    }
+
+    /// All parameters as (name suffix, values) in PyTorch `nn.Sequential` naming: Linear `k`
+    /// sits at index `2k` (`0.weight`, `0.bias`, `2.weight`, ...).
+    pub fn named(&self) -> Vec<(String, &Vec<f32>, Vec<usize>)> {
+        let mut out = Vec::new();
+        for (k, l) in self.layers.iter().enumerate() {
+            out.push((format!("{}.weight", 2 * k), &l.weight, vec![l.outputs, l.inputs]));
+            out.push((format!("{}.bias", 2 * k), &l.bias, vec![l.outputs]));
+        }
+        out
+    }
+
+    /// Mutable parameters in the order of [`named`](Self::named).
+    pub fn params_mut(&mut self) -> Vec<&mut Vec<f32>> {
+        self.layers.iter_mut().flat_map(|l| [&mut l.weight, &mut l.bias]).collect()
+    }
+
+    /// Soft update towards `source`: `self <- tau source + (1 - tau) self`.
+    pub fn polyak(&mut self, source: &Mlp, tau: f32) {
+        for (t, s) in self.layers.iter_mut().zip(&source.layers) {
+            for (a, &b) in t.weight.iter_mut().zip(&s.weight).chain(t.bias.iter_mut().zip(&s.bias)) {
+                *a = tau * b + (1.0 - tau) * *a;
+            }
+        }
+    }
+}
+
+/// Adam's hyperparameters.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AdamConfig {
+    /// Learning rate.
+    pub lr: f32,
+    /// beta1.
+    pub beta1: f32,
+    /// beta2.
+    pub beta2: f32,
+    /// eps, added after the square root.
+    pub eps: f32,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        Self { lr: 3e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+    }
+}
+
+/// Adam state for one network: first and second moments per parameter and the step count.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Adam {
+    /// The hyperparameters.
+    pub config: AdamConfig,
+    /// Steps taken.
+    pub step: u64,
+    /// First moments, per parameter tensor (in [`Mlp::named`] order).
+    pub exp_avg: Vec<Vec<f32>>,
+    /// Second moments, per parameter tensor.
+    pub exp_avg_sq: Vec<Vec<f32>>,
+}
+
+impl Adam {
+    /// Zero moments for `net`.
+    pub fn new(net: &Mlp, config: AdamConfig) -> Self {
+        let zeros: Vec<Vec<f32>> = net.named().iter().map(|(_, v, _)| vec![0.0; v.len()]).collect();
+        Self { config, step: 0, exp_avg: zeros.clone(), exp_avg_sq: zeros }
+    }
+
+    /// One step of `torch.optim.Adam` (no weight decay, no amsgrad) on `net` with `grad`.
+    pub fn step(&mut self, net: &mut Mlp, grad: &MlpGrad) {
+        self.step += 1;
+        let c = self.config;
+        let bc1 = 1.0 - c.beta1.powi(self.step as i32);
+        let bc2 = 1.0 - c.beta2.powi(self.step as i32);
+        let step_size = c.lr / bc1;
+        let bc2_sqrt = bc2.sqrt();
+        let grads: Vec<&Vec<f32>> = grad.layers.iter().flat_map(|g| [&g.weight, &g.bias]).collect();
+        for (((p, g), m), v) in net.params_mut().into_iter().zip(grads).zip(&mut self.exp_avg).zip(&mut self.exp_avg_sq)
+        {
+            for i in 0..p.len() {
+                m[i] = m[i] * c.beta1 + (1.0 - c.beta1) * g[i];
+                v[i] = v[i] * c.beta2 + (1.0 - c.beta2) * g[i] * g[i];
+                let denom = v[i].sqrt() / bc2_sqrt + c.eps;
+                p[i] -= step_size * m[i] / denom;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// Central differences on a tiny network match the analytic gradients.
+    #[test]
+    fn gradients_match_finite_differences() {
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(0);
+        for output in [Output::Identity, Output::Tanh] {
+            let net = Mlp::new(&[4, 6, 5, 2], output, &mut rng);
+            let batch = 3;
+            let x: Vec<f32> = (0..batch * 4).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let w: Vec<f32> = (0..batch * 2).map(|_| rng.random_range(-1.0..1.0)).collect();
+            // L = sum(w * net(x)).
+            let loss = |n: &Mlp, x: &[f32]| -> f64 {
+                n.infer(x, batch, Par::Seq).iter().zip(&w).map(|(a, b)| f64::from(a * b)).sum()
+            };
+            let mut cache = Cache::default();
+            net.forward(&x, batch, &mut cache, Par::Seq);
+            let mut grad = net.zero_grad();
+            let dx = net.backward(&cache, &w, Some(&mut grad), true, Par::Seq).unwrap();
+            let h = 1e-3f32;
+            for l in 0..net.layers.len() {
+                for i in [0, net.layers[l].weight.len() / 2, net.layers[l].weight.len() - 1] {
+                    let (mut a, mut b) = (net.clone(), net.clone());
+                    a.layers[l].weight[i] += h;
+                    b.layers[l].weight[i] -= h;
+                    let num = (loss(&a, &x) - loss(&b, &x)) / (2.0 * f64::from(h));
+                    let ana = f64::from(grad.layers[l].weight[i]);
+                    assert!((num - ana).abs() < 2e-3 * (1.0 + ana.abs()), "layer {l} w[{i}]: {num} vs {ana}");
+                }
+                let (mut a, mut b) = (net.clone(), net.clone());
+                a.layers[l].bias[0] += h;
+                b.layers[l].bias[0] -= h;
+                let num = (loss(&a, &x) - loss(&b, &x)) / (2.0 * f64::from(h));
+                assert!((num - f64::from(grad.layers[l].bias[0])).abs() < 2e-3, "layer {l} bias");
+            }
+            for i in 0..x.len() {
+                let (mut xa, mut xb) = (x.clone(), x.clone());
+                xa[i] += h;
+                xb[i] -= h;
+                let num = (loss(&net, &xa) - loss(&net, &xb)) / (2.0 * f64::from(h));
+                assert!((num - f64::from(dx[i])).abs() < 2e-3, "dx[{i}]: {num} vs {}", dx[i]);
+            }
+        }
+    }
+
+    #[test]
+    fn adam_matches_a_hand_computed_first_step() {
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(1);
+        let mut net = Mlp::new(&[1, 1], Output::Identity, &mut rng);
+        let w0 = net.layers[0].weight[0];
+        let mut opt = Adam::new(&net, AdamConfig { lr: 0.1, ..AdamConfig::default() });
+        let mut g = net.zero_grad();
+        g.layers[0].weight[0] = 0.5;
+        opt.step(&mut net, &g);
+        // First Adam step moves each parameter by lr * sign(g) (up to eps).
+        assert!((net.layers[0].weight[0] - (w0 - 0.1)).abs() < 1e-6);
+    }
+}

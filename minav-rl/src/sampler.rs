@@ -1,0 +1,141 @@
+//! [`HindsightGoalSampler`]: hindsight goals from the agent's own trajectories.
+
+use minav_core::{DatasetIndex, Error, GoalRole, GoalSampler, Result};
+use rand::{Rng, RngExt};
+use serde::{Deserialize, Serialize};
+
+/// Probabilities of the three goal strategies for one role; they must sum to 1.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GoalMixture {
+    /// g = o'_{i+1}, the next frame.
+    pub current: f64,
+    /// g = o'_{min(i+k, final)}, k ~ Geometric(1 - gamma) on {1, 2, ...}.
+    pub future: f64,
+    /// A uniform valid goal from the whole dataset.
+    pub random: f64,
+}
+
+impl GoalMixture {
+    fn validate(&self, field: &'static str) -> Result<()> {
+        let parts = [self.current, self.future, self.random];
+        if parts.iter().any(|p| !p.is_finite() || *p < 0.0) || (parts.iter().sum::<f64>() - 1.0).abs() > 1e-9 {
+            return Err(Error::config(field, self, "current, future and random must be >= 0 and sum to 1"));
+        }
+        Ok(())
+    }
+}
+
+/// Configuration of [`HindsightGoalSampler`] (specs/method.md "Relabelling"; OGBench defaults).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HindsightConfig {
+    /// Critic goals. Default current 0.2, future 0.5, random 0.3.
+    pub critic: GoalMixture,
+    /// Actor goals. Default future 1.0.
+    pub actor: GoalMixture,
+    /// The discount; future offsets are Geometric(p = 1 - gamma), mean 1/(1 - gamma). Default 0.99.
+    pub gamma: f64,
+}
+
+impl Default for HindsightConfig {
+    fn default() -> Self {
+        Self {
+            critic: GoalMixture { current: 0.2, future: 0.5, random: 0.3 },
+            actor: GoalMixture { current: 0.0, future: 1.0, random: 0.0 },
+            gamma: 0.99,
+        }
+    }
+}
+
+impl HindsightConfig {
+    /// Checks every field.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        self.critic.validate("critic")?;
+        self.actor.validate("actor")?;
+        if !(self.gamma > 0.0 && self.gamma < 1.0) {
+            return Err(Error::config("gamma", self.gamma, "must be in (0, 1)"));
+        }
+        Ok(())
+    }
+}
+
+/// A Geometric(p) draw on {1, 2, ...} by inversion: ceil(ln(1 - u) / ln(1 - p)).
+pub fn geometric(rng: &mut dyn Rng, p: f64) -> u64 {
+    let u: f64 = rng.random();
+    let k = ((1.0 - u).ln() / (1.0 - p).ln()).ceil();
+    if k.is_finite() && k >= 1.0 { k.min(1e12) as u64 } else { 1 }
+}
+
+/// Hindsight goals: current, future (geometric offset, clipped at the trajectory's end) or
+/// random, per role, always a valid goal.
+///
+/// The invalid-goal rule (specs/method.md): a trajectory goal that falls on an invalid frame
+/// moves to the next valid frame of the trajectory, or else the last valid one after the
+/// transition; if the rest of the trajectory has none, the goal is redrawn as random.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HindsightGoalSampler {
+    config: HindsightConfig,
+}
+
+impl HindsightGoalSampler {
+    /// A sampler with a validated config.
+    ///
+    /// # Errors
+    ///
+    /// As [`HindsightConfig::validate`].
+    pub fn new(config: HindsightConfig) -> Result<Self> {
+        config.validate()?;
+        Ok(Self { config })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &HindsightConfig {
+        &self.config
+    }
+
+    /// The valid goal nearest to `j` within `(i, last]`: the first valid at or after `j`, else the
+    /// last valid before it.
+    fn valid_in_trajectory(data: &DatasetIndex, i: usize, j: usize, last: usize) -> Option<usize> {
+        (j..=last).find(|&k| data.is_valid_goal(k)).or_else(|| (i + 1..j).rev().find(|&k| data.is_valid_goal(k)))
+    }
+}
+
+impl GoalSampler for HindsightGoalSampler {
+    fn sample_goal(&self, index: usize, role: GoalRole, data: &DatasetIndex, rng: &mut dyn Rng) -> Result<usize> {
+        let valid = data.valid_goals();
+        if valid.is_empty() {
+            return Err(Error::Inconsistent {
+                path: "<dataset>".into(),
+                field: "valid_goal".into(),
+                reason: "no frame is a valid goal".into(),
+            });
+        }
+        if !data.has_successor(index) {
+            return Err(Error::shape("sample_goal index", "a frame with a successor in its episode", index));
+        }
+        let mix = match role {
+            GoalRole::Critic => self.config.critic,
+            GoalRole::Actor => self.config.actor,
+        };
+        let random = |rng: &mut dyn Rng| valid[rng.random_range(0..valid.len())];
+        let u: f64 = rng.random();
+        let last = data.episode_bounds(index).end - 1;
+        let candidate = if u < mix.current {
+            index + 1
+        } else if u < mix.current + mix.future {
+            let k = geometric(rng, 1.0 - self.config.gamma);
+            index.saturating_add(k as usize).min(last)
+        } else {
+            return Ok(random(rng));
+        };
+        Ok(match Self::valid_in_trajectory(data, index, candidate, last) {
+            Some(g) => g,
+            None => random(rng),
+        })
+    }
+}

@@ -1,0 +1,441 @@
+//! [`Td3Bc`]: goal-conditioned TD3+BC with hand-written gradients on faer matrix products.
+//!
+//! The update follows sfujim/TD3_BC (and CORL, d3rlpy) exactly, with goals concatenated to the
+//! inputs: actor `[s, g] -> 512 -> 512 -> 3` with tanh, two critics `[s, g, a] -> 512 -> 512 ->
+//! 512 -> 1`, targets as deep copies, target actions smoothed with clipped Gaussian noise and
+//! clipped to [-1, 1], the critic loss the sum of the two MSEs to
+//! y = r + gamma (1 - terminated) min(Q1', Q2'), the actor updated every `policy_freq` steps
+//! (the step counter incremented first) on -lambda mean Q1(s, pi(s)) + mean (pi(s) - a)^2 with
+//! lambda = alpha / mean |Q1| detached, and Polyak updates of all three targets inside that
+//! delayed branch.
+
+use std::path::Path;
+
+use faer::Par;
+use minav_core::{Action, Batch, Error, Metrics, OfflineAgent, Result};
+use ndarray::{Array2, ArrayView2};
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint;
+use crate::nn::{Adam, AdamConfig, Cache, Mlp, Output};
+use crate::normalizer::Normalizer;
+
+/// TD3+BC's hyperparameters; defaults from specs/method.md.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Td3BcConfig {
+    /// Hidden width of the actor and the critics. Default 512.
+    pub hidden: usize,
+    /// Discount. Default 0.99.
+    pub gamma: f32,
+    /// Polyak rate of the targets. Default 0.005.
+    pub tau: f32,
+    /// Std of the target-action smoothing noise. Default 0.2.
+    pub policy_noise: f32,
+    /// Clip of that noise. Default 0.5.
+    pub noise_clip: f32,
+    /// The actor and targets update every this many steps. Default 2.
+    pub policy_freq: u64,
+    /// The RL weight alpha in lambda = alpha / mean |Q|. Default 2.5 (sparse goal tasks may need more).
+    pub alpha: f32,
+    /// The actor's Adam. Default lr 3e-4, betas (0.9, 0.999).
+    pub actor_optim: AdamConfig,
+    /// The critics' Adam. Default lr 3e-4, betas (0.9, 0.999).
+    pub critic_optim: AdamConfig,
+    /// Threads for matrix products; 0 uses every core. Default 0.
+    pub threads: usize,
+    /// Seed of the initial weights. Default 0.
+    pub seed: u64,
+}
+
+impl Default for Td3BcConfig {
+    fn default() -> Self {
+        Self {
+            hidden: 512,
+            gamma: 0.99,
+            tau: 0.005,
+            policy_noise: 0.2,
+            noise_clip: 0.5,
+            policy_freq: 2,
+            alpha: 2.5,
+            actor_optim: AdamConfig::default(),
+            critic_optim: AdamConfig::default(),
+            threads: 0,
+            seed: 0,
+        }
+    }
+}
+
+impl Td3BcConfig {
+    /// Checks every field.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        if self.hidden == 0 {
+            return Err(Error::config("hidden", self.hidden, "must be >= 1"));
+        }
+        if !(self.gamma > 0.0 && self.gamma < 1.0) {
+            return Err(Error::config("gamma", self.gamma, "must be in (0, 1)"));
+        }
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            return Err(Error::config("tau", self.tau, "must be in (0, 1]"));
+        }
+        for (f, v) in [("policy_noise", self.policy_noise), ("noise_clip", self.noise_clip), ("alpha", self.alpha)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::config(f, v, "must be finite and >= 0"));
+            }
+        }
+        if self.policy_freq == 0 {
+            return Err(Error::config("policy_freq", self.policy_freq, "must be >= 1"));
+        }
+        for (f, o) in [("actor_optim", self.actor_optim), ("critic_optim", self.critic_optim)] {
+            if !(o.lr.is_finite()
+                && o.lr > 0.0
+                && (0.0..1.0).contains(&o.beta1)
+                && (0.0..1.0).contains(&o.beta2)
+                && o.eps > 0.0)
+            {
+                return Err(Error::config(f, o, "need lr > 0, betas in [0, 1), eps > 0"));
+            }
+        }
+        Ok(())
+    }
+
+    pub(crate) fn par(&self) -> Par {
+        let n =
+            if self.threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { self.threads };
+        if n <= 1 { Par::Seq } else { Par::rayon(n) }
+    }
+}
+
+/// The networks and optimiser state of a TD3+BC agent.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Td3BcState {
+    /// pi.
+    pub actor: Mlp,
+    /// pi'.
+    pub actor_target: Mlp,
+    /// Q1.
+    pub critic1: Mlp,
+    /// Q2.
+    pub critic2: Mlp,
+    /// Q1'.
+    pub critic1_target: Mlp,
+    /// Q2'.
+    pub critic2_target: Mlp,
+    /// The actor's Adam.
+    pub actor_opt: Adam,
+    /// Q1's Adam.
+    pub critic1_opt: Adam,
+    /// Q2's Adam.
+    pub critic2_opt: Adam,
+    /// Updates applied.
+    pub total_it: u64,
+}
+
+/// Goal-conditioned TD3+BC.
+#[derive(Debug, Clone)]
+pub struct Td3Bc {
+    config: Td3BcConfig,
+    normalizer: Normalizer,
+    state: Td3BcState,
+    par: Par,
+}
+
+/// Row-wise concatenation of `[B, a]` and `[B, b]` (and optionally `[B, c]`) matrices.
+fn concat_rows(parts: &[(&[f32], usize)], batch: usize) -> Vec<f32> {
+    let width: usize = parts.iter().map(|p| p.1).sum();
+    let mut out = Vec::with_capacity(batch * width);
+    for r in 0..batch {
+        for (data, w) in parts {
+            out.extend_from_slice(&data[r * w..(r + 1) * w]);
+        }
+    }
+    out
+}
+
+fn flat(a: &Array2<f32>) -> Vec<f32> {
+    a.as_standard_layout().iter().copied().collect()
+}
+
+impl Td3Bc {
+    /// A fresh agent for embeddings of dimension `normalizer.dim()`, weights seeded by
+    /// `config.seed`, initialised like PyTorch.
+    ///
+    /// # Errors
+    ///
+    /// As [`Td3BcConfig::validate`]; [`Error::Shape`] for an empty normaliser.
+    pub fn new(config: Td3BcConfig, normalizer: Normalizer) -> Result<Self> {
+        config.validate()?;
+        let d = normalizer.dim();
+        if d == 0 {
+            return Err(Error::shape("normaliser dimension", "> 0", 0));
+        }
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(config.seed);
+        let h = config.hidden;
+        let actor = Mlp::new(&[5 * d, h, h, 3], Output::Tanh, &mut rng);
+        let critic1 = Mlp::new(&[5 * d + 3, h, h, h, 1], Output::Identity, &mut rng);
+        let critic2 = Mlp::new(&[5 * d + 3, h, h, h, 1], Output::Identity, &mut rng);
+        let state = Td3BcState {
+            actor_opt: Adam::new(&actor, config.actor_optim),
+            critic1_opt: Adam::new(&critic1, config.critic_optim),
+            critic2_opt: Adam::new(&critic2, config.critic_optim),
+            actor_target: actor.clone(),
+            critic1_target: critic1.clone(),
+            critic2_target: critic2.clone(),
+            actor,
+            critic1,
+            critic2,
+            total_it: 0,
+        };
+        Ok(Self { par: config.par(), config, normalizer, state })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &Td3BcConfig {
+        &self.config
+    }
+
+    /// The input normaliser.
+    pub fn normalizer(&self) -> &Normalizer {
+        &self.normalizer
+    }
+
+    /// The networks and optimiser state.
+    pub fn state(&self) -> &Td3BcState {
+        &self.state
+    }
+
+    /// Replaces the networks and optimiser state (shapes must match).
+    pub fn state_mut(&mut self) -> &mut Td3BcState {
+        &mut self.state
+    }
+
+    /// The embedding dimension d.
+    pub fn dim(&self) -> usize {
+        self.normalizer.dim()
+    }
+
+    fn normalized(&self, a: &Array2<f32>) -> Vec<f32> {
+        let mut v = flat(a);
+        self.normalizer.apply(&mut v);
+        v
+    }
+
+    fn check_batch(&self, batch: &Batch) -> Result<()> {
+        batch.validate()?;
+        let d = self.dim();
+        if batch.goal_dim() != d || batch.state_dim() != minav_core::STACK_LEN * d {
+            return Err(Error::shape(
+                "Td3Bc batch",
+                format!("states of {} and goals of {d} values", minav_core::STACK_LEN * d),
+                format!("{} and {}", batch.state_dim(), batch.goal_dim()),
+            ));
+        }
+        Ok(())
+    }
+
+    /// One update with the given target-smoothing noise (`[B, 3]` standard normal draws, scaled
+    /// by `policy_noise` and clipped here), so that tests can fix the noise.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] for a batch or noise of the wrong dimensions.
+    pub fn update_with_noise(&mut self, batch: &Batch, noise: &[f32]) -> Result<Metrics> {
+        self.check_batch(batch)?;
+        let b = batch.len();
+        if noise.len() != b * 3 {
+            return Err(Error::shape("target noise", b * 3, noise.len()));
+        }
+        let (d, par, c) = (self.dim(), self.par, self.config);
+        let sd = minav_core::STACK_LEN * d;
+        let s = self.normalized(&batch.states);
+        let s2 = self.normalized(&batch.next_states);
+        let gc = self.normalized(&batch.goals);
+        let ga = self.normalized(&batch.actor_goals);
+        let a = flat(&batch.actions);
+        let st = &mut self.state;
+
+        // Target: y = r + gamma (1 - terminated) min(Q1', Q2') at the smoothed target action.
+        let pi2 = st.actor_target.infer(&concat_rows(&[(&s2, sd), (&gc, d)], b), b, par);
+        let a2: Vec<f32> = pi2
+            .iter()
+            .zip(noise)
+            .map(|(&p, &z)| (p + (z * c.policy_noise).clamp(-c.noise_clip, c.noise_clip)).clamp(-1.0, 1.0))
+            .collect();
+        let x2 = concat_rows(&[(&s2, sd), (&gc, d), (&a2, 3)], b);
+        let q1t = st.critic1_target.infer(&x2, b, par);
+        let q2t = st.critic2_target.infer(&x2, b, par);
+        let y: Vec<f32> =
+            (0..b).map(|i| batch.rewards[i] + c.gamma * (1.0 - batch.terminated[i]) * q1t[i].min(q2t[i])).collect();
+
+        // Critics: the sum of the two MSEs.
+        let x = concat_rows(&[(&s, sd), (&gc, d), (&a, 3)], b);
+        let mut metrics = Metrics::new();
+        let mut critic_loss = 0.0f64;
+        let mut mean_q = 0.0f64;
+        for (k, (net, opt)) in
+            [(&mut st.critic1, &mut st.critic1_opt), (&mut st.critic2, &mut st.critic2_opt)].into_iter().enumerate()
+        {
+            let mut cache = Cache::default();
+            net.forward(&x, b, &mut cache, par);
+            let q = cache.output();
+            let dq: Vec<f32> = q.iter().zip(&y).map(|(q, y)| 2.0 * (q - y) / b as f32).collect();
+            critic_loss += q.iter().zip(&y).map(|(q, y)| f64::from(q - y).powi(2)).sum::<f64>() / b as f64;
+            if k == 0 {
+                mean_q = q.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
+            }
+            let mut grad = net.zero_grad();
+            net.backward(&cache, &dq, Some(&mut grad), false, par);
+            opt.step(net, &grad);
+        }
+        metrics.insert("critic_loss".into(), critic_loss);
+        metrics.insert("mean_q".into(), mean_q);
+        metrics.insert("target_q".into(), y.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64);
+        metrics.insert("reward".into(), batch.rewards.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64);
+
+        st.total_it += 1;
+        if st.total_it.is_multiple_of(c.policy_freq) {
+            let xa = concat_rows(&[(&s, sd), (&ga, d)], b);
+            let mut cache_a = Cache::default();
+            st.actor.forward(&xa, b, &mut cache_a, par);
+            let pi = cache_a.output().to_vec();
+            let xq = concat_rows(&[(&s, sd), (&ga, d), (&pi, 3)], b);
+            let mut cache_q = Cache::default();
+            st.critic1.forward(&xq, b, &mut cache_q, par);
+            let q = cache_q.output();
+            let mean_abs = q.iter().map(|v| f64::from(v.abs())).sum::<f64>() / b as f64;
+            let lambda = (f64::from(c.alpha) / mean_abs) as f32;
+            let mean_qpi = q.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
+            let bc = pi.iter().zip(&a).map(|(p, a)| f64::from(p - a).powi(2)).sum::<f64>() / (b * 3) as f64;
+            // dL/dQ = -lambda / B per row; back through Q1 to its action input.
+            let dq = vec![-lambda / b as f32; b];
+            let dx = st.critic1.backward(&cache_q, &dq, None, true, par).expect("input gradient requested");
+            let w = sd + d + 3;
+            let dpi: Vec<f32> = (0..b * 3)
+                .map(|k| {
+                    let (r, j) = (k / 3, k % 3);
+                    dx[r * w + sd + d + j] + 2.0 * (pi[k] - a[k]) / (b * 3) as f32
+                })
+                .collect();
+            let mut grad = st.actor.zero_grad();
+            st.actor.backward(&cache_a, &dpi, Some(&mut grad), false, par);
+            st.actor_opt.step(&mut st.actor, &grad);
+            st.critic1_target.polyak(&st.critic1, c.tau);
+            st.critic2_target.polyak(&st.critic2, c.tau);
+            st.actor_target.polyak(&st.actor, c.tau);
+            metrics.insert("actor_loss".into(), -f64::from(lambda) * mean_qpi + bc);
+            metrics.insert("lambda".into(), f64::from(lambda));
+            metrics.insert("bc_mse".into(), bc);
+        }
+        Ok(metrics)
+    }
+
+    fn check_input(&self, state: &[f32], goal: &[f32]) -> Result<()> {
+        let d = self.dim();
+        if state.len() != minav_core::STACK_LEN * d {
+            return Err(Error::shape("Td3Bc::act state", minav_core::STACK_LEN * d, state.len()));
+        }
+        if goal.len() != d {
+            return Err(Error::shape("Td3Bc::act goal", d, goal.len()));
+        }
+        minav_core::error::ensure_finite("Td3Bc::act state", state)?;
+        minav_core::error::ensure_finite("Td3Bc::act goal", goal)
+    }
+
+    fn actor_input(&self, states: &[f32], goals: &[f32], b: usize) -> Vec<f32> {
+        let d = self.dim();
+        let (mut s, mut g) = (states.to_vec(), goals.to_vec());
+        self.normalizer.apply(&mut s);
+        self.normalizer.apply(&mut g);
+        concat_rows(&[(&s, minav_core::STACK_LEN * d), (&g, d)], b)
+    }
+
+    /// Q1(s, pi(s, g), g) for a batch: the critic's value of the policy's own action.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] for inputs of the wrong sizes.
+    pub fn q_of_policy(&self, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Result<Vec<f32>> {
+        let b = states.nrows();
+        let d = self.dim();
+        let sd = minav_core::STACK_LEN * d;
+        if states.ncols() != sd || goals.dim() != (b, d) {
+            return Err(Error::shape(
+                "q_of_policy inputs",
+                format!("[B, {sd}] and [B, {d}]"),
+                format!("{:?} and {:?}", states.dim(), goals.dim()),
+            ));
+        }
+        let (s, g) = (flat(&states.to_owned()), flat(&goals.to_owned()));
+        let pi = self.state.actor.infer(&self.actor_input(&s, &g, b), b, self.par);
+        let (mut sn, mut gn) = (s, g);
+        self.normalizer.apply(&mut sn);
+        self.normalizer.apply(&mut gn);
+        Ok(self.state.critic1.infer(&concat_rows(&[(&sn, sd), (&gn, d), (&pi, 3)], b), b, self.par))
+    }
+}
+
+impl OfflineAgent for Td3Bc {
+    fn update(&mut self, batch: &Batch, rng: &mut dyn Rng) -> Result<Metrics> {
+        let noise: Vec<f32> = (0..batch.len() * 3).map(|_| StandardNormal.sample(rng)).collect();
+        self.update_with_noise(batch, &noise)
+    }
+
+    fn act(&self, state: &[f32], goal: &[f32]) -> Result<Action> {
+        self.check_input(state, goal)?;
+        let out = self.state.actor.infer(&self.actor_input(state, goal, 1), 1, Par::Seq);
+        Action::clamped(out[0], out[1], out[2])
+    }
+
+    fn act_batch(&self, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Result<Array2<f32>> {
+        let b = states.nrows();
+        if goals.nrows() != b {
+            return Err(Error::shape("act_batch goals rows", b, goals.nrows()));
+        }
+        let (s, g) = (flat(&states.to_owned()), flat(&goals.to_owned()));
+        for r in 0..b {
+            self.check_input(
+                &s[r * states.ncols()..(r + 1) * states.ncols()],
+                &g[r * goals.ncols()..(r + 1) * goals.ncols()],
+            )?;
+        }
+        let out = self.state.actor.infer(&self.actor_input(&s, &g, b), b, self.par);
+        Ok(Array2::from_shape_vec((b, 3), out.into_iter().map(|v| v.clamp(-1.0, 1.0)).collect()).expect("3 per row"))
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        checkpoint::save(self, dir)
+    }
+
+    fn load(&mut self, dir: &Path) -> Result<()> {
+        let loaded = checkpoint::load(dir, Some(self.config.threads))?;
+        if loaded.dim() != self.dim() || loaded.config.hidden != self.config.hidden {
+            return Err(Error::shape(
+                format!("checkpoint {}", dir.display()),
+                format!("d = {}, hidden = {}", self.dim(), self.config.hidden),
+                format!("d = {}, hidden = {}", loaded.dim(), loaded.config.hidden),
+            ));
+        }
+        *self = loaded;
+        Ok(())
+    }
+
+    fn steps(&self) -> u64 {
+        self.state.total_it
+    }
+
+    fn name(&self) -> String {
+        "td3bc".into()
+    }
+}
+
+impl Td3Bc {
+    pub(crate) fn from_parts(config: Td3BcConfig, normalizer: Normalizer, state: Td3BcState) -> Self {
+        Self { par: config.par(), config, normalizer, state }
+    }
+}

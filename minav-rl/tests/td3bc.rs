@@ -1,0 +1,156 @@
+//! TD3+BC: the conformance kit, exact save/load and resume, checkpoint errors, and learning on a
+//! task with a known optimal policy.
+
+use minav_core::testing::check_agent;
+use minav_core::{OfflineAgent, RewardConfig, similarity};
+use minav_rl::testing_data::{line_dataset, line_embedding};
+use minav_rl::{BatchSampler, HindsightConfig, HindsightGoalSampler, Normalizer, Td3Bc, Td3BcConfig};
+use rand::{RngExt, SeedableRng};
+
+fn rng(seed: u64) -> rand::rngs::ChaCha8Rng {
+    rand::rngs::ChaCha8Rng::seed_from_u64(seed)
+}
+
+fn small(d: usize, seed: u64) -> Td3Bc {
+    let data = line_dataset(3, 20, d);
+    Td3Bc::new(
+        Td3BcConfig { hidden: 16, seed, threads: 1, ..Td3BcConfig::default() },
+        Normalizer::fit(data.embeddings.view()).unwrap(),
+    )
+    .unwrap()
+}
+
+#[test]
+fn passes_the_conformance_kit() {
+    let data = line_dataset(4, 20, 6);
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let bs = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
+    let batch = bs.sample(16, &mut rng(0)).unwrap();
+    check_agent(&mut || Box::new(small(6, 3)), &batch, 5).unwrap();
+}
+
+#[test]
+fn load_then_continue_equals_never_stopping() {
+    let data = line_dataset(4, 25, 6);
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let bs = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
+    let batches: Vec<_> = {
+        let mut r = rng(1);
+        (0..12).map(|_| bs.sample(32, &mut r).unwrap()).collect()
+    };
+    let mut straight = small(6, 4);
+    let mut r1 = rng(2);
+    for b in &batches {
+        straight.update(b, &mut r1).unwrap();
+    }
+    let mut first = small(6, 4);
+    let mut r2 = rng(2);
+    for b in &batches[..7] {
+        first.update(b, &mut r2).unwrap();
+    }
+    let dir = tempfile::tempdir().unwrap();
+    first.save(dir.path()).unwrap();
+    let mut resumed = small(6, 99); // different init: everything must come from the checkpoint
+    resumed.load(dir.path()).unwrap();
+    assert_eq!(resumed.state(), first.state(), "save -> load is the identity");
+    assert_eq!(resumed.normalizer(), first.normalizer());
+    for b in &batches[7..] {
+        resumed.update(b, &mut r2).unwrap();
+    }
+    assert_eq!(resumed.state(), straight.state(), "resumed training matches never stopping, bit for bit");
+    assert_eq!(resumed.steps(), 12);
+}
+
+#[test]
+fn bad_checkpoints_name_the_problem() {
+    let dir = tempfile::tempdir().unwrap();
+    let agent = small(6, 1);
+    agent.save(dir.path()).unwrap();
+    // Another dimension.
+    let mut other = small(5, 1);
+    let err = other.load(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("d = 5") && err.contains("d = 6"), "{err}");
+    // A damaged tensor file.
+    let model = dir.path().join("model.safetensors");
+    let mut bytes = std::fs::read(&model).unwrap();
+    bytes.truncate(bytes.len() / 2);
+    std::fs::write(&model, &bytes).unwrap();
+    let mut a = small(6, 1);
+    let err = a.load(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("model.safetensors"), "{err}");
+    // A missing directory.
+    assert!(a.load(&dir.path().join("absent")).unwrap_err().to_string().contains("absent"));
+    // An unknown schema version.
+    agent.save(dir.path()).unwrap();
+    let meta = dir.path().join("agent.json");
+    std::fs::write(&meta, std::fs::read_to_string(&meta).unwrap().replace("\"version\": 1", "\"version\": 3")).unwrap();
+    assert!(a.load(dir.path()).unwrap_err().to_string().contains("v3"));
+    // Bad configs.
+    assert!(
+        Td3Bc::new(Td3BcConfig { gamma: 1.0, ..Td3BcConfig::default() }, Normalizer::identity(4))
+            .unwrap_err()
+            .to_string()
+            .contains("gamma")
+    );
+    assert!(Td3Bc::new(Td3BcConfig { policy_freq: 0, ..Td3BcConfig::default() }, Normalizer::identity(4)).is_err());
+}
+
+/// Rolls a policy out on the line of 12 points: from `start`, move by the sign of vx (dead zone
+/// 0.33) until the stacked view matches the goal (S >= 0.8) or 30 steps pass. Success means the
+/// arrival was declared within one point of the goal.
+fn rollout(act: &mut dyn FnMut(&[f32], &[f32]) -> f32, start: i64, goal: i64, d: usize) -> bool {
+    let n = 12;
+    let g = line_embedding(goal as f32, n, d);
+    let mut stack = minav_core::FrameStack::new(4, d).unwrap();
+    let mut x = start;
+    for _ in 0..30 {
+        stack.push(&line_embedding(x as f32, n, d)).unwrap();
+        let s = stack.state();
+        if similarity(&s, &g).unwrap() >= 0.8 {
+            return (x - goal).abs() <= 1;
+        }
+        let v = act(&s, &g);
+        let step = if v > 0.33 {
+            1
+        } else if v < -0.33 {
+            -1
+        } else {
+            0
+        };
+        x = (x + step).clamp(0, n as i64 - 1);
+    }
+    false
+}
+
+/// On a line whose embeddings are fixed features of position, the policy trained from random
+/// walks reaches far-away goals far more often than a random policy (seeded, so deterministic).
+#[test]
+fn learns_to_reach_goals_on_a_line() {
+    let d = 8;
+    let data = line_dataset(60, 80, d);
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let bs = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
+    // Sparse goal reaching needs a larger RL weight than TD3+BC's 2.5 (specs/rl.md, CORL#25):
+    // measured on this task, alpha 2.5 reached 31/60 goals, 10 reached 43/60, 30 reached 45/60
+    // and, with other initial-weight seeds (11, 12, 13), 60/60.
+    let cfg = Td3BcConfig { hidden: 64, threads: 1, seed: 5, alpha: 30.0, ..Td3BcConfig::default() };
+    let mut agent = Td3Bc::new(cfg, Normalizer::fit(data.embeddings.view()).unwrap()).unwrap();
+    let mut r = rng(6);
+    for _ in 0..3000 {
+        let b = bs.sample(128, &mut r).unwrap();
+        agent.update(&b, &mut r).unwrap();
+    }
+    let mut pairs = vec![];
+    let mut pr = rng(7);
+    while pairs.len() < 60 {
+        let (s, g) = (pr.random_range(0..12i64), pr.random_range(0..12i64));
+        if (s - g).abs() >= 4 {
+            pairs.push((s, g));
+        }
+    }
+    let trained =
+        pairs.iter().filter(|&&(s, g)| rollout(&mut |st, gl| agent.act(st, gl).unwrap().vx(), s, g, d)).count();
+    let mut rr = rng(8);
+    let random = pairs.iter().filter(|&&(s, g)| rollout(&mut |_, _| rr.random_range(-1.0f32..1.0), s, g, d)).count();
+    assert!(trained >= 40 && trained >= 3 * random.max(1), "trained {trained}/60, random {random}/60");
+}
