@@ -57,14 +57,26 @@ impl Linear {
         }
     }
 
-    /// `dx[B, in] = dy[B, out] W`.
-    pub fn backward_input(&self, dy: &[f32], batch: usize, par: Par) -> Vec<f32> {
-        let mut dx = vec![0.0f32; batch * self.inputs];
+    /// `dx[B, in] = dy[B, out] W`, written into `dx` (resized; its allocation is reused).
+    pub fn backward_input(&self, dy: &[f32], batch: usize, dx: &mut Vec<f32>, par: Par) {
+        self.backward_input_cols(dy, batch, 0..self.inputs, dx, par);
+    }
+
+    /// Only the input columns `cols` of dx: `dx[B, cols] = dy W[:, cols]`.
+    pub fn backward_input_cols(
+        &self,
+        dy: &[f32],
+        batch: usize,
+        cols: std::ops::Range<usize>,
+        dx: &mut Vec<f32>,
+        par: Par,
+    ) {
+        let n = cols.len();
+        dx.resize(batch * n, 0.0);
         let dym = MatRef::from_row_major_slice(dy, batch, self.outputs);
-        let w = MatRef::from_row_major_slice(&self.weight, self.outputs, self.inputs);
-        let dxm = MatMut::from_row_major_slice_mut(&mut dx, batch, self.inputs);
+        let w = MatRef::from_row_major_slice(&self.weight, self.outputs, self.inputs).subcols(cols.start, n);
+        let dxm = MatMut::from_row_major_slice_mut(dx, batch, n);
         matmul(dxm, Accum::Replace, dym, w, 1.0f32, par);
-        dx
     }
 }
 
@@ -95,7 +107,9 @@ pub struct Mlp {
     pub output: Output,
 }
 
-/// What a forward pass keeps for the backward pass.
+/// What a forward pass keeps for the backward pass, plus scratch space for it. Reusing one
+/// cache across updates keeps every buffer allocated once: large per-update allocations cost
+/// more in page faults than the matrix products they feed.
 #[derive(Debug, Clone, Default)]
 pub struct Cache {
     /// The input of each layer (`acts[0]` is the network input), post-activation.
@@ -103,6 +117,9 @@ pub struct Cache {
     /// The network output.
     out: Vec<f32>,
     batch: usize,
+    /// Two gradient buffers that the backward pass alternates between.
+    grad_a: Vec<f32>,
+    grad_b: Vec<f32>,
 }
 
 impl Cache {
@@ -180,7 +197,8 @@ impl Mlp {
         }
     }
 
-    /// The forward pass without keeping a cache.
+    /// The forward pass without keeping a cache (allocates; use [`forward`](Self::forward) with a
+    /// reused cache on hot paths).
     pub fn infer(&self, x: &[f32], batch: usize, par: Par) -> Vec<f32> {
         let mut cache = Cache::default();
         self.forward(x, batch, &mut cache, par);
@@ -188,38 +206,58 @@ impl Mlp {
     }
 
     /// Back-propagates `d_out` (dL/d output, `[B, out]`) through the last forward pass:
-    /// accumulates parameter gradients into `grad` (if given) and returns dL/d input if asked.
-    pub fn backward(
+    /// accumulates parameter gradients into `grad` (if given) and, if asked, returns dL/d input
+    /// (borrowed from the cache's scratch space).
+    pub fn backward<'c>(
         &self,
-        cache: &Cache,
+        cache: &'c mut Cache,
         d_out: &[f32],
-        mut grad: Option<&mut MlpGrad>,
+        grad: Option<&mut MlpGrad>,
         want_dx: bool,
         par: Par,
-    ) -> Option<Vec<f32>> {
+    ) -> Option<&'c [f32]> {
+        let cols = want_dx.then(|| 0..self.inputs());
+        self.backward_cols(cache, d_out, grad, cols, par)
+    }
+
+    /// As [`backward`](Self::backward), returning dL/d input only for the input columns `cols`
+    /// (`[B, cols.len()]`), which skips most of the first layer's product when few are needed.
+    pub fn backward_cols<'c>(
+        &self,
+        cache: &'c mut Cache,
+        d_out: &[f32],
+        mut grad: Option<&mut MlpGrad>,
+        cols: Option<std::ops::Range<usize>>,
+        par: Par,
+    ) -> Option<&'c [f32]> {
         let batch = cache.batch;
-        let mut dy: Vec<f32> = d_out.to_vec();
+        let Cache { acts, out, grad_a, grad_b, .. } = cache;
+        let (mut dy, mut dx) = (grad_a, grad_b);
+        dy.clear();
+        dy.extend_from_slice(d_out);
         if self.output == Output::Tanh {
-            for (d, &y) in dy.iter_mut().zip(&cache.out) {
+            for (d, &y) in dy.iter_mut().zip(out.iter()) {
                 *d *= 1.0 - y * y;
             }
         }
         for i in (0..self.layers.len()).rev() {
             let layer = &self.layers[i];
             if let Some(g) = grad.as_deref_mut() {
-                layer.backward_params(&cache.acts[i], &dy, batch, &mut g.layers[i], par);
+                layer.backward_params(&acts[i], dy, batch, &mut g.layers[i], par);
             }
             if i == 0 {
-                return want_dx.then(|| layer.backward_input(&dy, batch, par));
+                let cols = cols?;
+                layer.backward_input_cols(dy, batch, cols, dx, par);
+                return Some(&dx[..]);
             }
-            let mut dx = layer.backward_input(&dy, batch, par);
+            layer.backward_input(dy, batch, dx, par);
             // Through the ReLU that produced acts[i].
-            for (d, &a) in dx.iter_mut().zip(&cache.acts[i]) {
+            for (d, &a) in dx.iter_mut().zip(&acts[i]) {
                 if a <= 0.0 {
                     *d = 0.0;
                 }
             }
-            dy = dx;
+            std::mem::swap(&mut dy, &mut dx);
         }
         None
     }
@@ -240,11 +278,18 @@ impl Mlp {
         self.layers.iter_mut().flat_map(|l| [&mut l.weight, &mut l.bias]).collect()
     }
 
-    /// Soft update towards `source`: `self <- tau source + (1 - tau) self`.
+    /// Soft update towards `source`: `self <- tau source + (1 - tau) self`, in parallel chunks.
     pub fn polyak(&mut self, source: &Mlp, tau: f32) {
+        use rayon::prelude::*;
         for (t, s) in self.layers.iter_mut().zip(&source.layers) {
-            for (a, &b) in t.weight.iter_mut().zip(&s.weight).chain(t.bias.iter_mut().zip(&s.bias)) {
-                *a = tau * b + (1.0 - tau) * *a;
+            for (dst, src) in [(&mut t.weight, &s.weight), (&mut t.bias, &s.bias)] {
+                dst.par_chunks_mut(1 << 14).zip(src.par_chunks(1 << 14)).for_each(|(d, s)| {
+                    pulp::Arch::new().dispatch(|| {
+                        for (a, &b) in d.iter_mut().zip(s) {
+                            *a = tau * b + (1.0 - tau) * *a;
+                        }
+                    });
+                });
             }
         }
     }
@@ -290,23 +335,36 @@ impl Adam {
         Self { config, step: 0, exp_avg: zeros.clone(), exp_avg_sq: zeros }
     }
 
-    /// One step of `torch.optim.Adam` (no weight decay, no amsgrad) on `net` with `grad`.
+    /// One step of `torch.optim.Adam` (no weight decay, no amsgrad) on `net` with `grad`,
+    /// elementwise in parallel chunks (the result does not depend on the chunking).
     pub fn step(&mut self, net: &mut Mlp, grad: &MlpGrad) {
+        use rayon::prelude::*;
         self.step += 1;
         let c = self.config;
         let bc1 = 1.0 - c.beta1.powi(self.step as i32);
         let bc2 = 1.0 - c.beta2.powi(self.step as i32);
         let step_size = c.lr / bc1;
-        let bc2_sqrt = bc2.sqrt();
+        let inv_bc2_sqrt = 1.0 / bc2.sqrt();
         let grads: Vec<&Vec<f32>> = grad.layers.iter().flat_map(|g| [&g.weight, &g.bias]).collect();
+        const CHUNK: usize = 1 << 14;
         for (((p, g), m), v) in net.params_mut().into_iter().zip(grads).zip(&mut self.exp_avg).zip(&mut self.exp_avg_sq)
         {
-            for i in 0..p.len() {
-                m[i] = m[i] * c.beta1 + (1.0 - c.beta1) * g[i];
-                v[i] = v[i] * c.beta2 + (1.0 - c.beta2) * g[i] * g[i];
-                let denom = v[i].sqrt() / bc2_sqrt + c.eps;
-                p[i] -= step_size * m[i] / denom;
-            }
+            p.par_chunks_mut(CHUNK)
+                .zip(g.par_chunks(CHUNK))
+                .zip(m.par_chunks_mut(CHUNK))
+                .zip(v.par_chunks_mut(CHUNK))
+                .for_each(|(((p, g), m), v)| {
+                    // Compiled for the widest SIMD the CPU has (pulp's runtime dispatch); no fused
+                    // multiply-adds are introduced, so the result is the same on every CPU.
+                    pulp::Arch::new().dispatch(|| {
+                        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                            *m = *m * c.beta1 + (1.0 - c.beta1) * g;
+                            *v = *v * c.beta2 + (1.0 - c.beta2) * g * g;
+                            let denom = v.sqrt() * inv_bc2_sqrt + c.eps;
+                            *p -= step_size * *m / denom;
+                        }
+                    });
+                });
         }
     }
 }
@@ -332,7 +390,7 @@ mod tests {
             let mut cache = Cache::default();
             net.forward(&x, batch, &mut cache, Par::Seq);
             let mut grad = net.zero_grad();
-            let dx = net.backward(&cache, &w, Some(&mut grad), true, Par::Seq).unwrap();
+            let dx = net.backward(&mut cache, &w, Some(&mut grad), true, Par::Seq).unwrap().to_vec();
             let h = 1e-3f32;
             for l in 0..net.layers.len() {
                 for i in [0, net.layers[l].weight.len() / 2, net.layers[l].weight.len() - 1] {

@@ -144,18 +144,92 @@ pub struct Td3Bc {
     normalizer: Normalizer,
     state: Td3BcState,
     par: Par,
+    ws: Workspace,
 }
 
-/// Row-wise concatenation of `[B, a]` and `[B, b]` (and optionally `[B, c]`) matrices.
-fn concat_rows(parts: &[(&[f32], usize)], batch: usize) -> Vec<f32> {
-    let width: usize = parts.iter().map(|p| p.1).sum();
-    let mut out = Vec::with_capacity(batch * width);
+/// Buffers reused across updates (allocated once: per-update allocations of this size cost more
+/// in page faults than the products themselves).
+#[derive(Debug, Clone, Default)]
+struct Workspace {
+    s: Vec<f32>,
+    s2: Vec<f32>,
+    gc: Vec<f32>,
+    ga: Vec<f32>,
+    a: Vec<f32>,
+    x_actor_target: Vec<f32>,
+    x_critic_target: Vec<f32>,
+    x_critic: Vec<f32>,
+    x_actor: Vec<f32>,
+    x_q: Vec<f32>,
+    a2: Vec<f32>,
+    y: Vec<f32>,
+    dq: Vec<f32>,
+    dq2: Vec<f32>,
+    dpi: Vec<f32>,
+    cache_actor_target: Cache,
+    cache_critic1_target: Cache,
+    cache_critic2_target: Cache,
+    cache_critic1: Cache,
+    cache_critic2: Cache,
+    cache_actor: Cache,
+    cache_q: Cache,
+    grad_actor: Option<crate::nn::MlpGrad>,
+    grad_critic1: Option<crate::nn::MlpGrad>,
+    grad_critic2: Option<crate::nn::MlpGrad>,
+}
+
+/// Row-wise concatenation of `[B, w_k]` matrices into `out` (its allocation is reused).
+fn concat_rows_into(out: &mut Vec<f32>, parts: &[(&[f32], usize)], batch: usize) {
+    out.clear();
     for r in 0..batch {
         for (data, w) in parts {
             out.extend_from_slice(&data[r * w..(r + 1) * w]);
         }
     }
+}
+
+/// Row-wise concatenation into a new vector.
+fn concat_rows(parts: &[(&[f32], usize)], batch: usize) -> Vec<f32> {
+    let mut out = Vec::new();
+    concat_rows_into(&mut out, parts, batch);
     out
+}
+
+/// Runs `a` and `b`, on two threads when `parallel`.
+fn both<A: Send, B: Send>(parallel: bool, a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + Send) -> (A, B) {
+    if parallel { rayon::join(a, b) } else { (a(), b()) }
+}
+
+/// One critic's MSE step towards `y`: forward, backward, Adam. Returns (loss, mean Q).
+#[allow(clippy::too_many_arguments)]
+fn critic_step(
+    net: &mut Mlp,
+    opt: &mut Adam,
+    cache: &mut Cache,
+    slot: &mut Option<crate::nn::MlpGrad>,
+    dq: &mut Vec<f32>,
+    x: &[f32],
+    y: &[f32],
+    b: usize,
+    par: Par,
+) -> (f64, f64) {
+    net.forward(x, b, cache, par);
+    let q = cache.output();
+    dq.clear();
+    dq.extend(q.iter().zip(y).map(|(q, y)| 2.0 * (q - y) / b as f32));
+    let loss = q.iter().zip(y).map(|(q, y)| f64::from(q - y).powi(2)).sum::<f64>() / b as f64;
+    let mean_q = q.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
+    let grad = zeroed(slot, net);
+    net.backward(cache, dq, Some(&mut *grad), false, par);
+    opt.step(net, grad);
+    (loss, mean_q)
+}
+
+/// A gradient buffer shaped like `net`, zeroed (allocated on first use only).
+fn zeroed<'g>(slot: &'g mut Option<crate::nn::MlpGrad>, net: &Mlp) -> &'g mut crate::nn::MlpGrad {
+    let g = slot.get_or_insert_with(|| net.zero_grad());
+    g.zero();
+    g
 }
 
 fn flat(a: &Array2<f32>) -> Vec<f32> {
@@ -192,7 +266,7 @@ impl Td3Bc {
             critic2,
             total_it: 0,
         };
-        Ok(Self { par: config.par(), config, normalizer, state })
+        Ok(Self { par: config.par(), config, normalizer, state, ws: Workspace::default() })
     }
 
     /// The configuration.
@@ -220,10 +294,10 @@ impl Td3Bc {
         self.normalizer.dim()
     }
 
-    fn normalized(&self, a: &Array2<f32>) -> Vec<f32> {
-        let mut v = flat(a);
-        self.normalizer.apply(&mut v);
-        v
+    fn normalize_into(normalizer: &Normalizer, a: &Array2<f32>, out: &mut Vec<f32>) {
+        out.clear();
+        out.extend(a.iter().copied());
+        normalizer.apply(out);
     }
 
     fn check_batch(&self, batch: &Batch) -> Result<()> {
@@ -253,78 +327,95 @@ impl Td3Bc {
         }
         let (d, par, c) = (self.dim(), self.par, self.config);
         let sd = minav_core::STACK_LEN * d;
-        let s = self.normalized(&batch.states);
-        let s2 = self.normalized(&batch.next_states);
-        let gc = self.normalized(&batch.goals);
-        let ga = self.normalized(&batch.actor_goals);
-        let a = flat(&batch.actions);
+        let ws = &mut self.ws;
         let st = &mut self.state;
+        Self::normalize_into(&self.normalizer, &batch.states, &mut ws.s);
+        Self::normalize_into(&self.normalizer, &batch.next_states, &mut ws.s2);
+        Self::normalize_into(&self.normalizer, &batch.goals, &mut ws.gc);
+        Self::normalize_into(&self.normalizer, &batch.actor_goals, &mut ws.ga);
+        ws.a.clear();
+        ws.a.extend(batch.actions.iter().copied());
+
+        // The twin critics, and the two actor forward passes, are independent: on two or more
+        // threads each runs on its own thread with single-threaded products, which keeps both
+        // cores busy without synchronisation.
+        let twin = !matches!(par, Par::Seq);
+        let inner = if twin { Par::Seq } else { par };
+        let actor_step = (st.total_it + 1).is_multiple_of(c.policy_freq);
 
         // Target: y = r + gamma (1 - terminated) min(Q1', Q2') at the smoothed target action.
-        let pi2 = st.actor_target.infer(&concat_rows(&[(&s2, sd), (&gc, d)], b), b, par);
-        let a2: Vec<f32> = pi2
-            .iter()
-            .zip(noise)
-            .map(|(&p, &z)| (p + (z * c.policy_noise).clamp(-c.noise_clip, c.noise_clip)).clamp(-1.0, 1.0))
-            .collect();
-        let x2 = concat_rows(&[(&s2, sd), (&gc, d), (&a2, 3)], b);
-        let q1t = st.critic1_target.infer(&x2, b, par);
-        let q2t = st.critic2_target.infer(&x2, b, par);
-        let y: Vec<f32> =
-            (0..b).map(|i| batch.rewards[i] + c.gamma * (1.0 - batch.terminated[i]) * q1t[i].min(q2t[i])).collect();
+        // On actor steps the actor's own forward pass (it does not depend on the critics) runs
+        // beside the target actor's.
+        concat_rows_into(&mut ws.x_actor_target, &[(&ws.s2, sd), (&ws.gc, d)], b);
+        if actor_step {
+            concat_rows_into(&mut ws.x_actor, &[(&ws.s, sd), (&ws.ga, d)], b);
+            let (xt, ct, xa, ca) = (&ws.x_actor_target, &mut ws.cache_actor_target, &ws.x_actor, &mut ws.cache_actor);
+            let (nt, na) = (&st.actor_target, &st.actor);
+            both(twin, || nt.forward(xt, b, ct, inner), || na.forward(xa, b, ca, inner));
+        } else {
+            st.actor_target.forward(&ws.x_actor_target, b, &mut ws.cache_actor_target, par);
+        }
+        ws.a2.clear();
+        ws.a2.extend(
+            ws.cache_actor_target
+                .output()
+                .iter()
+                .zip(noise)
+                .map(|(&p, &z)| (p + (z * c.policy_noise).clamp(-c.noise_clip, c.noise_clip)).clamp(-1.0, 1.0)),
+        );
+        concat_rows_into(&mut ws.x_critic_target, &[(&ws.s2, sd), (&ws.gc, d), (&ws.a2, 3)], b);
+        {
+            let (x2, c1t, c2t) = (&ws.x_critic_target, &mut ws.cache_critic1_target, &mut ws.cache_critic2_target);
+            let (n1, n2) = (&st.critic1_target, &st.critic2_target);
+            both(twin, || n1.forward(x2, b, c1t, inner), || n2.forward(x2, b, c2t, inner));
+        }
+        let (q1t, q2t) = (ws.cache_critic1_target.output(), ws.cache_critic2_target.output());
+        ws.y.clear();
+        ws.y.extend((0..b).map(|i| batch.rewards[i] + c.gamma * (1.0 - batch.terminated[i]) * q1t[i].min(q2t[i])));
 
         // Critics: the sum of the two MSEs.
-        let x = concat_rows(&[(&s, sd), (&gc, d), (&a, 3)], b);
+        concat_rows_into(&mut ws.x_critic, &[(&ws.s, sd), (&ws.gc, d), (&ws.a, 3)], b);
         let mut metrics = Metrics::new();
-        let mut critic_loss = 0.0f64;
-        let mut mean_q = 0.0f64;
-        for (k, (net, opt)) in
-            [(&mut st.critic1, &mut st.critic1_opt), (&mut st.critic2, &mut st.critic2_opt)].into_iter().enumerate()
-        {
-            let mut cache = Cache::default();
-            net.forward(&x, b, &mut cache, par);
-            let q = cache.output();
-            let dq: Vec<f32> = q.iter().zip(&y).map(|(q, y)| 2.0 * (q - y) / b as f32).collect();
-            critic_loss += q.iter().zip(&y).map(|(q, y)| f64::from(q - y).powi(2)).sum::<f64>() / b as f64;
-            if k == 0 {
-                mean_q = q.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
-            }
-            let mut grad = net.zero_grad();
-            net.backward(&cache, &dq, Some(&mut grad), false, par);
-            opt.step(net, &grad);
-        }
+        let (x, y) = (&ws.x_critic, &ws.y);
+        let (n1, o1, c1, g1, d1) =
+            (&mut st.critic1, &mut st.critic1_opt, &mut ws.cache_critic1, &mut ws.grad_critic1, &mut ws.dq);
+        let (n2, o2, c2, g2, d2) =
+            (&mut st.critic2, &mut st.critic2_opt, &mut ws.cache_critic2, &mut ws.grad_critic2, &mut ws.dq2);
+        let ((loss1, mean_q), (loss2, _)) = both(
+            twin,
+            || critic_step(n1, o1, c1, g1, d1, x, y, b, inner),
+            || critic_step(n2, o2, c2, g2, d2, x, y, b, inner),
+        );
+        let critic_loss = loss1 + loss2;
         metrics.insert("critic_loss".into(), critic_loss);
         metrics.insert("mean_q".into(), mean_q);
-        metrics.insert("target_q".into(), y.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64);
+        metrics.insert("target_q".into(), ws.y.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64);
         metrics.insert("reward".into(), batch.rewards.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64);
 
         st.total_it += 1;
-        if st.total_it.is_multiple_of(c.policy_freq) {
-            let xa = concat_rows(&[(&s, sd), (&ga, d)], b);
-            let mut cache_a = Cache::default();
-            st.actor.forward(&xa, b, &mut cache_a, par);
-            let pi = cache_a.output().to_vec();
-            let xq = concat_rows(&[(&s, sd), (&ga, d), (&pi, 3)], b);
-            let mut cache_q = Cache::default();
-            st.critic1.forward(&xq, b, &mut cache_q, par);
-            let q = cache_q.output();
+        if actor_step {
+            let pi = ws.cache_actor.output();
+            concat_rows_into(&mut ws.x_q, &[(&ws.s, sd), (&ws.ga, d), (pi, 3)], b);
+            st.critic1.forward(&ws.x_q, b, &mut ws.cache_q, par);
+            let q = ws.cache_q.output();
             let mean_abs = q.iter().map(|v| f64::from(v.abs())).sum::<f64>() / b as f64;
             let lambda = (f64::from(c.alpha) / mean_abs) as f32;
             let mean_qpi = q.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
-            let bc = pi.iter().zip(&a).map(|(p, a)| f64::from(p - a).powi(2)).sum::<f64>() / (b * 3) as f64;
+            let bc = pi.iter().zip(&ws.a).map(|(p, a)| f64::from(p - a).powi(2)).sum::<f64>() / (b * 3) as f64;
             // dL/dQ = -lambda / B per row; back through Q1 to its action input.
-            let dq = vec![-lambda / b as f32; b];
-            let dx = st.critic1.backward(&cache_q, &dq, None, true, par).expect("input gradient requested");
-            let w = sd + d + 3;
-            let dpi: Vec<f32> = (0..b * 3)
-                .map(|k| {
-                    let (r, j) = (k / 3, k % 3);
-                    dx[r * w + sd + d + j] + 2.0 * (pi[k] - a[k]) / (b * 3) as f32
-                })
-                .collect();
-            let mut grad = st.actor.zero_grad();
-            st.actor.backward(&cache_a, &dpi, Some(&mut grad), false, par);
-            st.actor_opt.step(&mut st.actor, &grad);
+            ws.dq.clear();
+            ws.dq.resize(b, -lambda / b as f32);
+            // Only the action columns of the critic's input gradient are needed.
+            let dq_dpi = st
+                .critic1
+                .backward_cols(&mut ws.cache_q, &ws.dq, None, Some(sd + d..sd + d + 3), par)
+                .expect("input gradient requested");
+            let pi = ws.cache_actor.output();
+            ws.dpi.clear();
+            ws.dpi.extend((0..b * 3).map(|k| dq_dpi[k] + 2.0 * (pi[k] - ws.a[k]) / (b * 3) as f32));
+            let grad = zeroed(&mut ws.grad_actor, &st.actor);
+            st.actor.backward(&mut ws.cache_actor, &ws.dpi, Some(&mut *grad), false, par);
+            st.actor_opt.step(&mut st.actor, grad);
             st.critic1_target.polyak(&st.critic1, c.tau);
             st.critic2_target.polyak(&st.critic2, c.tau);
             st.actor_target.polyak(&st.actor, c.tau);
@@ -436,6 +527,6 @@ impl OfflineAgent for Td3Bc {
 
 impl Td3Bc {
     pub(crate) fn from_parts(config: Td3BcConfig, normalizer: Normalizer, state: Td3BcState) -> Self {
-        Self { par: config.par(), config, normalizer, state }
+        Self { par: config.par(), config, normalizer, state, ws: Workspace::default() }
     }
 }

@@ -10,19 +10,30 @@ use minav_rl::{Normalizer, Td3Bc, Td3BcConfig};
 use ndarray::{Array1, Array2};
 use safetensors::SafeTensors;
 
-fn load() -> (HashMap<String, (Vec<usize>, Vec<f32>)>, HashMap<String, String>) {
+/// Tensors by name: (shape, values).
+type Tensors = HashMap<String, (Vec<usize>, Vec<f32>)>;
+
+fn load() -> (Tensors, HashMap<String, String>) {
     let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/testdata/td3bc_fixture.safetensors")).unwrap();
     let (_, meta) = SafeTensors::read_metadata(&bytes).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let t = st
         .tensors()
         .into_iter()
-        .map(|(k, v)| (k, (v.shape().to_vec(), v.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())))
+        .map(|(k, v)| {
+            (
+                k,
+                (
+                    v.shape().to_vec(),
+                    v.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+                ),
+            )
+        })
         .collect();
     (t, meta.metadata().clone().unwrap_or_default())
 }
 
-fn set(net: &mut Mlp, prefix: &str, t: &HashMap<String, (Vec<usize>, Vec<f32>)>) {
+fn set(net: &mut Mlp, prefix: &str, t: &Tensors) {
     let names: Vec<(String, Vec<usize>)> = net.named().into_iter().map(|(n, _, s)| (n, s)).collect();
     for (p, (name, shape)) in net.params_mut().into_iter().zip(names) {
         let (s, v) = &t[&format!("{prefix}.{name}")];
@@ -40,9 +51,18 @@ fn four_updates_match_pytorch() {
     let (t, meta) = load();
     let cfg: serde_json::Value = serde_json::from_str(&meta["config"]).unwrap();
     let dims: serde_json::Value = serde_json::from_str(&meta["dims"]).unwrap();
-    let (d, b, steps) = (dims["d"].as_u64().unwrap() as usize, dims["batch"].as_u64().unwrap() as usize, dims["steps"].as_u64().unwrap() as usize);
+    let (d, b, steps) = (
+        dims["d"].as_u64().unwrap() as usize,
+        dims["batch"].as_u64().unwrap() as usize,
+        dims["steps"].as_u64().unwrap() as usize,
+    );
     let normalizer = Normalizer { mean: t["init.normalizer.mean"].1.clone(), std: t["init.normalizer.std"].1.clone() };
-    let config = Td3BcConfig { hidden: cfg["hidden"].as_u64().unwrap() as usize, alpha: cfg["alpha"].as_f64().unwrap() as f32, threads: 1, ..Td3BcConfig::default() };
+    let config = Td3BcConfig {
+        hidden: cfg["hidden"].as_u64().unwrap() as usize,
+        alpha: cfg["alpha"].as_f64().unwrap() as f32,
+        threads: 1,
+        ..Td3BcConfig::default()
+    };
     let mut agent = Td3Bc::new(config, normalizer).unwrap();
     {
         let s = agent.state_mut();
@@ -71,11 +91,21 @@ fn four_updates_match_pytorch() {
     let (critic_want, actor_want) = (&t["expected.critic_loss"].1, &t["expected.actor_loss"].1);
     for k in 0..steps {
         let m: Metrics = agent.update_with_noise(&batch, &noise[k * b * 3..(k + 1) * b * 3]).unwrap();
-        assert!(close(m["critic_loss"], f64::from(critic_want[k])), "step {k} critic loss {} vs {}", m["critic_loss"], critic_want[k]);
+        assert!(
+            close(m["critic_loss"], f64::from(critic_want[k])),
+            "step {k} critic loss {} vs {}",
+            m["critic_loss"],
+            critic_want[k]
+        );
         if actor_want[k].is_nan() {
             assert!(!m.contains_key("actor_loss"), "no actor update at step {k}");
         } else {
-            assert!(close(m["actor_loss"], f64::from(actor_want[k])), "step {k} actor loss {} vs {}", m["actor_loss"], actor_want[k]);
+            assert!(
+                close(m["actor_loss"], f64::from(actor_want[k])),
+                "step {k} actor loss {} vs {}",
+                m["actor_loss"],
+                actor_want[k]
+            );
         }
     }
     let s = agent.state();
