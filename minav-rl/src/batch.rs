@@ -48,6 +48,11 @@ impl<'a> BatchSampler<'a> {
         Ok(Self { data, index, transitions, sampler, reward })
     }
 
+    /// The dataset.
+    pub fn data(&self) -> &ProcessedDataset {
+        self.data
+    }
+
     /// The dataset's index.
     pub fn index(&self) -> &DatasetIndex {
         &self.index

@@ -1,8 +1,9 @@
 //! # minav-rl
 //!
 //! The learning half of minav: hindsight goal relabelling ([`HindsightGoalSampler`]), batch
-//! assembly from a processed dataset ([`BatchSampler`]), goal-conditioned TD3+BC ([`Td3Bc`]) and
-//! its checkpoints in PyTorch layout ([`checkpoint`]).
+//! assembly from a processed dataset ([`BatchSampler`]), goal-conditioned TD3+BC ([`Td3Bc`]),
+//! its checkpoints in PyTorch layout ([`checkpoint`]), the training loop ([`train()`]), and
+//! fitted Q-evaluation with checkpoint selection ([`fqe`]).
 //!
 //! The networks are small MLPs with hand-written gradients on faer matrix products ([`nn`]):
 //! the method's actor and critics are three- and four-layer ReLU MLPs, for which a direct
@@ -39,14 +40,18 @@
 
 pub mod batch;
 pub mod checkpoint;
+pub mod fqe;
 pub mod nn;
 pub mod normalizer;
 pub mod sampler;
 pub mod td3bc;
 #[doc(hidden)]
 pub mod testing_data;
+pub mod train;
 
 pub use batch::BatchSampler;
+pub use fqe::{EvalPairs, Fqe, FqeConfig, Ranking, select};
 pub use normalizer::Normalizer;
 pub use sampler::{GoalMixture, HindsightConfig, HindsightGoalSampler};
 pub use td3bc::{Td3Bc, Td3BcConfig};
+pub use train::{TrainConfig, train};

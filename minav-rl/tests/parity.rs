@@ -128,3 +128,32 @@ fn four_updates_match_pytorch() {
     }
     assert!(worst < 1e-5, "largest weight difference {worst:e}");
 }
+
+#[test]
+fn one_fqe_update_matches_pytorch() {
+    use minav_rl::{Fqe, FqeConfig};
+    let (t, meta) = load();
+    let dims: serde_json::Value = serde_json::from_str(&meta["dims"]).unwrap();
+    let (d, b) = (dims["d"].as_u64().unwrap() as usize, dims["batch"].as_u64().unwrap() as usize);
+    let normalizer = Normalizer { mean: t["init.normalizer.mean"].1.clone(), std: t["init.normalizer.std"].1.clone() };
+    let mut fqe = Fqe::new(FqeConfig { hidden: 8, threads: 1, ..FqeConfig::default() }, normalizer).unwrap();
+    set(fqe.critic_mut(), "fqe.init", &t);
+    set(fqe.target_mut(), "fqe.init", &t);
+    let m2 = |k: &str, cols: usize| Array2::from_shape_vec((b, cols), t[&format!("batch.{k}")].1.clone()).unwrap();
+    let batch = Batch {
+        states: m2("states", 4 * d),
+        actions: m2("actions", 3),
+        rewards: Array1::from(t["batch.rewards"].1.clone()),
+        next_states: m2("next_states", 4 * d),
+        terminated: Array1::from(t["batch.terminated"].1.clone()),
+        goals: m2("goals", d),
+        actor_goals: m2("actor_goals", d),
+    };
+    let loss = fqe.update_with(&batch, &t["fqe.next_actions"].1).unwrap();
+    assert!(close(loss, f64::from(t["fqe.expected.loss"].1[0])), "loss {loss} vs {}", t["fqe.expected.loss"].1[0]);
+    for (name, v, _) in fqe.critic().named() {
+        for (i, (&x, &y)) in v.iter().zip(&t[&format!("fqe.expected.{name}")].1).enumerate() {
+            assert!(close(f64::from(x), f64::from(y)), "fqe {name}[{i}]: {x} vs PyTorch {y}");
+        }
+    }
+}

@@ -116,6 +116,24 @@ for it in range(1, STEPS + 1):
 for prefix, net in nets().items():
     for k, v in net.state_dict().items():
         out[f"expected.{prefix}.{k}"] = v.clone()
+# One FQE update (d3rlpy's FQE: MSE to r + gamma (1 - terminated) Q'(s', pi(s'), g), Adam lr 1e-4)
+# on the same batch, with the policy's next-state actions given.
+fqe = mlp([5 * D + 3, H, H, H, 1], False)
+fqe_t = copy.deepcopy(fqe)
+for k, v in fqe.state_dict().items():
+    out[f"fqe.init.{k}"] = v.clone()
+next_actions = torch.rand(B, 3) * 2 - 1
+out["fqe.next_actions"] = next_actions
+opt_f = torch.optim.Adam(fqe.parameters(), lr=1e-4)
+with torch.no_grad():
+    yf = r + CFG["gamma"] * (1 - term) * fqe_t(torch.cat([s2, gc, next_actions], 1))
+fqe_loss = torch.nn.functional.mse_loss(fqe(torch.cat([s, gc, a], 1)), yf)
+opt_f.zero_grad()
+fqe_loss.backward()
+opt_f.step()
+for k, v in fqe.state_dict().items():
+    out[f"fqe.expected.{k}"] = v.clone()
+out["fqe.expected.loss"] = torch.tensor([fqe_loss.item()])
 out["expected.critic_loss"] = torch.tensor(critic_losses)
 out["expected.actor_loss"] = torch.tensor(actor_losses)
 path = pathlib.Path(__file__).resolve().parent.parent / "testdata" / "td3bc_fixture.safetensors"

@@ -1,0 +1,336 @@
+//! Fitted Q-evaluation: fit Q for a fixed policy on relabelled transitions, score it at start
+//! states, and rank checkpoints by the score (d3rlpy's FQE; Le et al. 2019; Paine et al. 2020).
+//!
+//! Q(s, a, g) is a critic of TD3+BC's shape trained on (Q - (r + gamma (1 - terminated)
+//! Q'(s', pi(s', g), g)))^2 with a target network hard-copied every `target_update_interval`
+//! steps. Note `pi(s', g)`: the policy acts at the **next** state (d3rlpy once used the current
+//! one, d3rlpy#93; `tests/fqe.rs` pins this). The score is the mean of Q(s0, pi(s0, g), g) over a
+//! fixed, seeded set of (episode start, valid goal) pairs.
+
+use std::path::{Path, PathBuf};
+
+use faer::Par;
+use minav_core::{Batch, Error, OfflineAgent, Result};
+use ndarray::Array2;
+use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use crate::batch::BatchSampler;
+use crate::nn::{Adam, AdamConfig, Cache, Mlp, MlpGrad, Output};
+use crate::normalizer::Normalizer;
+
+/// FQE's hyperparameters; defaults from specs/method.md.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FqeConfig {
+    /// Hidden width of the critic (TD3+BC's shape: three hidden layers). Default 512.
+    pub hidden: usize,
+    /// Discount. Default 0.99.
+    pub gamma: f32,
+    /// Adam. Default lr 1e-4.
+    pub optim: AdamConfig,
+    /// Batch size. Default 256.
+    pub batch_size: usize,
+    /// Gradient steps per policy. Default 20,000.
+    pub steps: u64,
+    /// The target network is a copy of the critic refreshed every this many steps. Default 100.
+    pub target_update_interval: u64,
+    /// (start state, goal) pairs the score averages over. Default 256.
+    pub eval_pairs: usize,
+    /// Seed of the critic's weights, the batches and the evaluation pairs. Default 0.
+    pub seed: u64,
+    /// Threads for matrix products; 0 uses every core. Default 0.
+    pub threads: usize,
+}
+
+impl Default for FqeConfig {
+    fn default() -> Self {
+        Self {
+            hidden: 512,
+            gamma: 0.99,
+            optim: AdamConfig { lr: 1e-4, ..AdamConfig::default() },
+            batch_size: 256,
+            steps: 20_000,
+            target_update_interval: 100,
+            eval_pairs: 256,
+            seed: 0,
+            threads: 0,
+        }
+    }
+}
+
+impl FqeConfig {
+    /// Checks every field.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        if self.hidden == 0 || self.batch_size == 0 || self.eval_pairs == 0 {
+            return Err(Error::config(
+                "hidden/batch_size/eval_pairs",
+                (self.hidden, self.batch_size, self.eval_pairs),
+                "must be >= 1",
+            ));
+        }
+        if !(self.gamma > 0.0 && self.gamma < 1.0) {
+            return Err(Error::config("gamma", self.gamma, "must be in (0, 1)"));
+        }
+        if self.target_update_interval == 0 {
+            return Err(Error::config("target_update_interval", self.target_update_interval, "must be >= 1"));
+        }
+        if !(self.optim.lr.is_finite() && self.optim.lr > 0.0) {
+            return Err(Error::config("optim.lr", self.optim.lr, "must be > 0"));
+        }
+        Ok(())
+    }
+
+    fn par(&self) -> Par {
+        let n =
+            if self.threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { self.threads };
+        if n <= 1 { Par::Seq } else { Par::rayon(n) }
+    }
+}
+
+/// A fitted Q-function for one policy.
+#[derive(Debug, Clone)]
+pub struct Fqe {
+    config: FqeConfig,
+    normalizer: Normalizer,
+    critic: Mlp,
+    target: Mlp,
+    opt: Adam,
+    steps: u64,
+    par: Par,
+    cache: Cache,
+    grad: Option<MlpGrad>,
+}
+
+fn rows(a: &Array2<f32>) -> Vec<f32> {
+    a.iter().copied().collect()
+}
+
+impl Fqe {
+    /// A fresh critic for embeddings of `normalizer.dim()` (use the dataset's normaliser).
+    ///
+    /// # Errors
+    ///
+    /// As [`FqeConfig::validate`].
+    pub fn new(config: FqeConfig, normalizer: Normalizer) -> Result<Self> {
+        config.validate()?;
+        let d = normalizer.dim();
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(config.seed ^ 0xF0E1);
+        let h = config.hidden;
+        let critic = Mlp::new(&[5 * d + 3, h, h, h, 1], Output::Identity, &mut rng);
+        Ok(Self {
+            opt: Adam::new(&critic, config.optim),
+            target: critic.clone(),
+            critic,
+            par: config.par(),
+            config,
+            normalizer,
+            steps: 0,
+            cache: Cache::default(),
+            grad: None,
+        })
+    }
+
+    /// The critic (for tests and inspection).
+    pub fn critic(&self) -> &Mlp {
+        &self.critic
+    }
+
+    /// The critic, mutably (to load weights).
+    pub fn critic_mut(&mut self) -> &mut Mlp {
+        &mut self.critic
+    }
+
+    /// The target network, mutably.
+    pub fn target_mut(&mut self) -> &mut Mlp {
+        &mut self.target
+    }
+
+    /// Gradient steps taken.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    fn input(&self, states: &[f32], goals: &[f32], actions: &[f32], b: usize) -> Vec<f32> {
+        let d = self.normalizer.dim();
+        let sd = minav_core::STACK_LEN * d;
+        let (mut s, mut g) = (states.to_vec(), goals.to_vec());
+        self.normalizer.apply(&mut s);
+        self.normalizer.apply(&mut g);
+        let mut out = Vec::with_capacity(b * (sd + d + 3));
+        for r in 0..b {
+            out.extend_from_slice(&s[r * sd..(r + 1) * sd]);
+            out.extend_from_slice(&g[r * d..(r + 1) * d]);
+            out.extend_from_slice(&actions[r * 3..(r + 1) * 3]);
+        }
+        out
+    }
+
+    /// Q(s, a, g) for a batch.
+    pub fn q(&self, states: &[f32], goals: &[f32], actions: &[f32], b: usize) -> Vec<f32> {
+        self.critic.infer(&self.input(states, goals, actions, b), b, self.par)
+    }
+
+    /// One step on `batch`, given the policy's actions at the **next** states, `[B, 3]`.
+    /// Returns the loss.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] for inputs of the wrong sizes.
+    pub fn update_with(&mut self, batch: &Batch, next_actions: &[f32]) -> Result<f64> {
+        batch.validate()?;
+        let b = batch.len();
+        if next_actions.len() != b * 3 {
+            return Err(Error::shape("FQE next actions", b * 3, next_actions.len()));
+        }
+        let x2 = self.input(&rows(&batch.next_states), &rows(&batch.goals), next_actions, b);
+        let qt = self.target.infer(&x2, b, self.par);
+        let y: Vec<f32> =
+            (0..b).map(|i| batch.rewards[i] + self.config.gamma * (1.0 - batch.terminated[i]) * qt[i]).collect();
+        let x = self.input(&rows(&batch.states), &rows(&batch.goals), &rows(&batch.actions), b);
+        self.critic.forward(&x, b, &mut self.cache, self.par);
+        let q = self.cache.output();
+        let loss = q.iter().zip(&y).map(|(q, y)| f64::from(q - y).powi(2)).sum::<f64>() / b as f64;
+        let dq: Vec<f32> = q.iter().zip(&y).map(|(q, y)| 2.0 * (q - y) / b as f32).collect();
+        let grad = self.grad.get_or_insert_with(|| self.critic.zero_grad());
+        grad.zero();
+        self.critic.backward(&mut self.cache, &dq, Some(&mut *grad), false, self.par);
+        self.opt.step(&mut self.critic, grad);
+        self.steps += 1;
+        if self.steps.is_multiple_of(self.config.target_update_interval) {
+            self.target = self.critic.clone();
+        }
+        Ok(loss)
+    }
+
+    /// Fits Q for `policy`: `config.steps` steps on batches from `batches` (critic goal mixture),
+    /// with the policy's deterministic actions at the next states. `progress` gets the step and
+    /// the loss every 100 steps.
+    ///
+    /// # Errors
+    ///
+    /// The batch sampler's or the policy's errors.
+    pub fn fit(
+        &mut self,
+        policy: &dyn OfflineAgent,
+        batches: &BatchSampler<'_>,
+        progress: &mut dyn FnMut(u64, f64),
+    ) -> Result<f64> {
+        let mut last = f64::NAN;
+        for t in 0..self.config.steps {
+            let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(crate::train::step_seed(self.config.seed, t));
+            let batch = batches.sample(self.config.batch_size, &mut rng)?;
+            let next = policy.act_batch(batch.next_states.view(), batch.goals.view())?;
+            last = self.update_with(&batch, &rows(&next))?;
+            if t % 100 == 0 {
+                progress(t, last);
+            }
+        }
+        Ok(last)
+    }
+
+    /// The mean of Q(s0, pi(s0, g), g) over the pairs.
+    ///
+    /// # Errors
+    ///
+    /// The policy's errors.
+    pub fn score(&self, policy: &dyn OfflineAgent, pairs: &EvalPairs) -> Result<f64> {
+        let a = policy.act_batch(pairs.states.view(), pairs.goals.view())?;
+        let q = self.q(&rows(&pairs.states), &rows(&pairs.goals), &rows(&a), pairs.states.nrows());
+        Ok(q.iter().map(|&v| f64::from(v)).sum::<f64>() / q.len() as f64)
+    }
+}
+
+/// A fixed set of (start state, goal) pairs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalPairs {
+    /// `[P, 4d]` stacked start states (an episode's first frame, padded).
+    pub states: Array2<f32>,
+    /// `[P, d]` valid goals.
+    pub goals: Array2<f32>,
+}
+
+impl EvalPairs {
+    /// `count` pairs drawn with `seed`: a uniform episode's start state and a uniform valid goal
+    /// from another frame of the dataset.
+    pub fn draw(batches: &BatchSampler<'_>, embeddings: &Array2<f32>, count: usize, seed: u64) -> Self {
+        let idx = batches.index();
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(seed ^ 0xE7A1);
+        let d = embeddings.ncols();
+        let mut states = Array2::zeros((count, minav_core::STACK_LEN * d));
+        let mut goals = Array2::zeros((count, d));
+        for p in 0..count {
+            let start = idx.episode_starts()[rng.random_range(0..idx.episode_count())];
+            let g = idx.valid_goals()[rng.random_range(0..idx.valid_goals().len())];
+            states.row_mut(p).assign(&ndarray::ArrayView1::from(&batches.state(start)));
+            goals.row_mut(p).assign(&embeddings.row(g));
+        }
+        Self { states, goals }
+    }
+}
+
+/// One checkpoint's FQE result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Ranked {
+    /// The checkpoint directory.
+    pub checkpoint: PathBuf,
+    /// The policy's training steps.
+    pub policy_steps: u64,
+    /// Mean Q(s0, pi(s0, g), g).
+    pub score: f64,
+    /// The last FQE training loss.
+    pub final_loss: f64,
+}
+
+/// `ranking.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Ranking {
+    /// `minav.ranking`.
+    pub schema: String,
+    /// The FQE configuration.
+    pub config: FqeConfig,
+    /// Best first.
+    pub ranking: Vec<Ranked>,
+}
+
+/// Fits FQE for each checkpoint (loaded by `load`), scores it on one shared set of evaluation
+/// pairs, ranks best first, and writes `ranking.json` to `out` if given. The critic's inputs are
+/// normalised with the dataset's statistics (the same ones the policies were trained with).
+///
+/// # Errors
+///
+/// The first error loading, fitting or scoring a checkpoint, or writing the ranking.
+pub fn select(
+    checkpoints: &[PathBuf],
+    load: &mut dyn FnMut(&Path) -> Result<Box<dyn OfflineAgent>>,
+    batches: &BatchSampler<'_>,
+    config: &FqeConfig,
+    out: Option<&Path>,
+    progress: &mut dyn FnMut(usize, u64, f64),
+) -> Result<Ranking> {
+    config.validate()?;
+    let embeddings = &batches.data().embeddings;
+    let normalizer = &Normalizer::fit(embeddings.view())?;
+    let pairs = EvalPairs::draw(batches, embeddings, config.eval_pairs, config.seed);
+    let mut ranked = Vec::new();
+    for (k, dir) in checkpoints.iter().enumerate() {
+        let policy = load(dir)?;
+        let mut fqe = Fqe::new(*config, normalizer.clone())?;
+        let final_loss = fqe.fit(&*policy, batches, &mut |t, l| progress(k, t, l))?;
+        let score = fqe.score(&*policy, &pairs)?;
+        ranked.push(Ranked { checkpoint: dir.clone(), policy_steps: policy.steps(), score, final_loss });
+    }
+    ranked.sort_by(|a, b| b.score.total_cmp(&a.score));
+    let ranking = Ranking { schema: "minav.ranking".into(), config: *config, ranking: ranked };
+    if let Some(path) = out {
+        let mut text =
+            serde_json::to_vec_pretty(&ranking).map_err(|source| Error::Json { path: path.to_owned(), source })?;
+        text.push(b'\n');
+        std::fs::write(path, text).map_err(|e| Error::io(path, e))?;
+    }
+    Ok(ranking)
+}

@@ -1,0 +1,232 @@
+//! The training loop: batches, updates, a JSON Lines metrics log, periodic checkpoints, a clean
+//! stop when asked, and exact resume.
+//!
+//! Every step's randomness (its batch, goals and target noise) comes from an RNG seeded by
+//! `(seed, step)` alone ([`step_seed`]), so a run resumed from a checkpoint at step N gives the
+//! same bytes as one that never stopped.
+
+use std::io::Write;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use minav_core::processed::ProcessedDataset;
+use minav_core::{Error, OfflineAgent, Result, RewardConfig};
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use crate::batch::BatchSampler;
+use crate::normalizer::Normalizer;
+use crate::sampler::{HindsightConfig, HindsightGoalSampler};
+use crate::td3bc::{Td3Bc, Td3BcConfig};
+
+/// The seed of step `step` of a run seeded with `seed` (splitmix64 of the pair).
+pub fn step_seed(seed: u64, step: u64) -> u64 {
+    let mut z = seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// What a training run does.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Updates in total. Default 100,000.
+    pub steps: u64,
+    /// Transitions per batch. Default 256.
+    pub batch_size: usize,
+    /// A checkpoint every this many steps (and at the end). Default 10,000.
+    pub checkpoint_every: u64,
+    /// A metrics line every this many steps. Default 100.
+    pub log_every: u64,
+    /// Seed of every step's randomness (the agent's initial weights use `agent.seed`). Default 1.
+    pub seed: u64,
+    /// The agent.
+    pub agent: Td3BcConfig,
+    /// The goal relabelling.
+    pub hindsight: HindsightConfig,
+    /// The sparse reward.
+    pub reward: RewardConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            steps: 100_000,
+            batch_size: 256,
+            checkpoint_every: 10_000,
+            log_every: 100,
+            seed: 1,
+            agent: Td3BcConfig::default(),
+            hindsight: HindsightConfig::default(),
+            reward: RewardConfig::default(),
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Checks every field (and the agent's, relabelling's and reward's).
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        for (f, v) in
+            [("steps", self.steps), ("checkpoint_every", self.checkpoint_every), ("log_every", self.log_every)]
+        {
+            if v == 0 {
+                return Err(Error::config(f, v, "must be >= 1"));
+            }
+        }
+        if self.batch_size == 0 {
+            return Err(Error::config("batch_size", self.batch_size, "must be >= 1"));
+        }
+        self.agent.validate()?;
+        self.hindsight.validate()?;
+        self.reward.validate()
+    }
+}
+
+/// Where training is, for the progress callback.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainProgress {
+    /// Steps done (including those before a resume).
+    pub step: u64,
+    /// Steps in total.
+    pub total: u64,
+    /// Updates per second since this run started.
+    pub steps_per_s: f64,
+    /// The latest metrics.
+    pub metrics: minav_core::Metrics,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainSummary {
+    /// Steps done in total.
+    pub steps: u64,
+    /// The step this run resumed from (0 for a fresh run).
+    pub resumed_from: u64,
+    /// Checkpoint directories written, in order.
+    pub checkpoints: Vec<PathBuf>,
+    /// True if the callback asked to stop before `steps`.
+    pub stopped_early: bool,
+}
+
+/// The checkpoint directory of step `step` under a run directory.
+pub fn checkpoint_dir(run: &Path, step: u64) -> PathBuf {
+    run.join("checkpoints").join(format!("step-{step:07}"))
+}
+
+/// Every checkpoint of a run, ascending by step.
+///
+/// # Errors
+///
+/// [`Error::Io`] if the directory cannot be read.
+pub fn list_checkpoints(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
+    let dir = run.join("checkpoints");
+    if !dir.exists() {
+        return Ok(Vec::new());
+    }
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))? {
+        let e = e.map_err(|e| Error::io(&dir, e))?;
+        if let Some(step) =
+            e.file_name().to_str().and_then(|n| n.strip_prefix("step-")).and_then(|n| n.parse::<u64>().ok())
+            && e.path().join("agent.json").exists()
+        {
+            out.push((step, e.path()));
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// Trains TD3+BC on `data` into the run directory `run`: `metrics.jsonl`, `checkpoints/step-N/`,
+/// `train.json` (the config). If `run` holds checkpoints, training resumes from the last one
+/// (the config must match). `progress` is called every `log_every` steps; returning
+/// [`ControlFlow::Break`] stops with a final checkpoint.
+///
+/// # Errors
+///
+/// [`Error::InvalidConfig`] for a bad config or one that differs from the run's, the dataset's
+/// and the agent's errors, and [`Error::Io`] naming the file that could not be written.
+pub fn train(
+    data: &ProcessedDataset,
+    run: &Path,
+    config: &TrainConfig,
+    progress: &mut dyn FnMut(&TrainProgress) -> ControlFlow<()>,
+) -> Result<TrainSummary> {
+    config.validate()?;
+    std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
+    let cfg_path = run.join("train.json");
+    if cfg_path.exists() {
+        let text = std::fs::read(&cfg_path).map_err(|e| Error::io(&cfg_path, e))?;
+        let old: TrainConfig =
+            serde_json::from_slice(&text).map_err(|source| Error::Json { path: cfg_path.clone(), source })?;
+        let comparable = |c: &TrainConfig| TrainConfig { steps: 0, agent: Td3BcConfig { threads: 0, ..c.agent }, ..*c };
+        if comparable(&old) != comparable(config) {
+            return Err(Error::config(
+                "config",
+                cfg_path.display().to_string(),
+                "the run directory was trained with another config (apart from `steps`); use a new directory",
+            ));
+        }
+    }
+    let mut text =
+        serde_json::to_vec_pretty(config).map_err(|source| Error::Json { path: cfg_path.clone(), source })?;
+    text.push(b'\n');
+    std::fs::write(&cfg_path, text).map_err(|e| Error::io(&cfg_path, e))?;
+
+    let sampler = HindsightGoalSampler::new(config.hindsight)?;
+    let batches = BatchSampler::new(data, &sampler, config.reward)?;
+    let mut agent = match list_checkpoints(run)?.last() {
+        Some((_, dir)) => crate::checkpoint::load(dir, Some(config.agent.threads))?,
+        None => Td3Bc::new(config.agent, Normalizer::fit(data.embeddings.view())?)?,
+    };
+    if agent.dim() != data.dim() {
+        return Err(Error::shape("dataset embeddings vs the run's checkpoint", agent.dim(), data.dim()));
+    }
+    let resumed_from = agent.steps();
+    let log_path = run.join("metrics.jsonl");
+    let mut log =
+        std::fs::OpenOptions::new().create(true).append(true).open(&log_path).map_err(|e| Error::io(&log_path, e))?;
+    let started = Instant::now();
+    let mut summary = TrainSummary { steps: resumed_from, resumed_from, checkpoints: Vec::new(), stopped_early: false };
+    let save = |agent: &Td3Bc, summary: &mut TrainSummary| -> Result<()> {
+        let dir = checkpoint_dir(run, agent.steps());
+        agent.save(&dir)?;
+        summary.checkpoints.push(dir);
+        Ok(())
+    };
+    while agent.steps() < config.steps {
+        let step = agent.steps();
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(step_seed(config.seed, step));
+        let batch = batches.sample(config.batch_size, &mut rng)?;
+        let metrics = agent.update(&batch, &mut rng)?;
+        let done = agent.steps();
+        if done.is_multiple_of(config.log_every) || done == config.steps {
+            let rate = (done - resumed_from) as f64 / started.elapsed().as_secs_f64().max(1e-9);
+            let mut line = serde_json::Map::new();
+            line.insert("step".into(), done.into());
+            for (k, v) in &metrics {
+                line.insert(k.clone(), serde_json::Value::from(*v));
+            }
+            line.insert("steps_per_s".into(), serde_json::Value::from(rate));
+            writeln!(log, "{}", serde_json::Value::Object(line)).map_err(|e| Error::io(&log_path, e))?;
+            let p = TrainProgress { step: done, total: config.steps, steps_per_s: rate, metrics };
+            if progress(&p).is_break() {
+                summary.stopped_early = done < config.steps;
+                save(&agent, &mut summary)?;
+                break;
+            }
+        }
+        if done.is_multiple_of(config.checkpoint_every) || done == config.steps {
+            save(&agent, &mut summary)?;
+        }
+    }
+    log.sync_data().map_err(|e| Error::io(&log_path, e))?;
+    summary.steps = agent.steps();
+    Ok(summary)
+}

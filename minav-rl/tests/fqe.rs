@@ -1,0 +1,177 @@
+//! Fitted Q-evaluation: the analytic value on a chain, the next-state rule (d3rlpy#93), and a
+//! good policy ranked above a bad one.
+
+use std::cell::RefCell;
+use std::path::Path;
+
+use minav_core::{Action, Batch, Metrics, OfflineAgent, Result, RewardConfig};
+use minav_rl::testing_data::line_dataset;
+use minav_rl::{
+    BatchSampler, EvalPairs, Fqe, FqeConfig, HindsightConfig, HindsightGoalSampler, Normalizer, Td3Bc, Td3BcConfig,
+};
+use ndarray::{Array1, Array2, ArrayView2};
+use rand::{Rng, SeedableRng};
+
+/// A policy that always drives forward, and remembers the states it was asked about.
+#[derive(Default)]
+struct Forward {
+    seen: RefCell<Vec<Vec<f32>>>,
+}
+
+impl OfflineAgent for Forward {
+    fn update(&mut self, _b: &Batch, _r: &mut dyn Rng) -> Result<Metrics> {
+        Ok(Metrics::new())
+    }
+    fn act(&self, _s: &[f32], _g: &[f32]) -> Result<Action> {
+        Action::new(1.0, 0.0, 0.0)
+    }
+    fn act_batch(&self, states: ArrayView2<'_, f32>, _goals: ArrayView2<'_, f32>) -> Result<Array2<f32>> {
+        self.seen.borrow_mut().extend(states.rows().into_iter().map(|r| r.to_vec()));
+        Ok(Array2::from_shape_fn((states.nrows(), 3), |(_, j)| if j == 0 { 1.0 } else { 0.0 }))
+    }
+    fn save(&self, _d: &Path) -> Result<()> {
+        Ok(())
+    }
+    fn load(&mut self, _d: &Path) -> Result<()> {
+        Ok(())
+    }
+    fn steps(&self) -> u64 {
+        0
+    }
+}
+
+/// A chain of 6 one-hot states; moving forward from state i reaches i + 1, and reaching state 5
+/// (the goal) pays 1 and terminates. Under "always forward", Q(s_i, forward) = gamma^(4 - i).
+fn chain_batch() -> (Batch, usize) {
+    let d = 6;
+    let onehot = |i: usize| (0..d).map(|j| if j == i { 1.0f32 } else { 0.0 }).collect::<Vec<_>>();
+    let stack = |i: usize| (0..4).flat_map(|k| onehot((i + 1 + k).saturating_sub(4))).collect::<Vec<_>>();
+    let n = 5;
+    let mut b = Batch {
+        states: Array2::zeros((n, 4 * d)),
+        actions: Array2::zeros((n, 3)),
+        rewards: Array1::zeros(n),
+        next_states: Array2::zeros((n, 4 * d)),
+        terminated: Array1::zeros(n),
+        goals: Array2::zeros((n, d)),
+        actor_goals: Array2::zeros((n, d)),
+    };
+    for i in 0..n {
+        b.states.row_mut(i).assign(&Array1::from(stack(i)));
+        b.next_states.row_mut(i).assign(&Array1::from(stack(i + 1)));
+        b.actions[[i, 0]] = 1.0;
+        b.goals.row_mut(i).assign(&Array1::from(onehot(5)));
+        b.actor_goals.row_mut(i).assign(&Array1::from(onehot(5)));
+        if i == 4 {
+            b.rewards[i] = 1.0;
+            b.terminated[i] = 1.0;
+        }
+    }
+    (b, d)
+}
+
+#[test]
+fn fqe_recovers_the_analytic_value_of_a_chain() {
+    let (batch, d) = chain_batch();
+    let gamma = 0.9f32;
+    let cfg = FqeConfig {
+        hidden: 32,
+        gamma,
+        optim: minav_rl::nn::AdamConfig { lr: 1e-3, ..Default::default() },
+        target_update_interval: 50,
+        threads: 1,
+        ..FqeConfig::default()
+    };
+    let mut fqe = Fqe::new(cfg, Normalizer::identity(d)).unwrap();
+    let policy = Forward::default();
+    for _ in 0..4000 {
+        let next = policy.act_batch(batch.next_states.view(), batch.goals.view()).unwrap();
+        fqe.update_with(&batch, next.as_slice().unwrap()).unwrap();
+    }
+    let states: Vec<f32> = batch.states.iter().copied().collect();
+    let goals: Vec<f32> = batch.goals.iter().copied().collect();
+    let q = fqe.q(&states, &goals, &[1.0, 0.0, 0.0].repeat(5), 5);
+    for (i, &qi) in q.iter().enumerate() {
+        let want = gamma.powi(4 - i as i32);
+        assert!((qi - want).abs() < 0.03, "Q(s_{i}) = {qi}, analytic {want}");
+    }
+}
+
+/// Regression test for the bug d3rlpy fixed in #93: the target's action must be the policy's
+/// action at the *next* state.
+#[test]
+fn fqe_asks_the_policy_about_next_states() {
+    let data = line_dataset(3, 20, 6);
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let batches = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
+    let cfg = FqeConfig { hidden: 8, steps: 1, batch_size: 16, threads: 1, seed: 4, ..FqeConfig::default() };
+    let mut fqe = Fqe::new(cfg, Normalizer::identity(6)).unwrap();
+    let policy = Forward::default();
+    fqe.fit(&policy, &batches, &mut |_, _| {}).unwrap();
+    // Rebuild the same batch (fit seeds step 0 with step_seed(seed, 0)).
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(minav_rl::train::step_seed(4, 0));
+    let batch = batches.sample(16, &mut rng).unwrap();
+    let seen = policy.seen.borrow();
+    assert_eq!(seen.len(), 16);
+    for (row, s) in seen.iter().enumerate() {
+        assert_eq!(s, &batch.next_states.row(row).to_vec(), "row {row}: FQE must evaluate pi at s'");
+    }
+}
+
+/// A policy that moves away from every goal.
+struct Away(Td3Bc);
+
+impl OfflineAgent for Away {
+    fn update(&mut self, _b: &Batch, _r: &mut dyn Rng) -> Result<Metrics> {
+        Ok(Metrics::new())
+    }
+    fn act(&self, s: &[f32], g: &[f32]) -> Result<Action> {
+        let a = self.0.act(s, g)?;
+        Action::new(-a.vx(), 0.0, 0.0)
+    }
+    fn save(&self, _d: &Path) -> Result<()> {
+        Ok(())
+    }
+    fn load(&mut self, _d: &Path) -> Result<()> {
+        Ok(())
+    }
+    fn steps(&self) -> u64 {
+        0
+    }
+}
+
+#[test]
+fn fqe_ranks_a_good_policy_above_a_bad_one() {
+    let d = 8;
+    let data = line_dataset(60, 80, d);
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let batches = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
+    let normalizer = Normalizer::fit(data.embeddings.view()).unwrap();
+    let mut good = Td3Bc::new(
+        Td3BcConfig { hidden: 64, threads: 1, seed: 5, alpha: 30.0, ..Td3BcConfig::default() },
+        normalizer.clone(),
+    )
+    .unwrap();
+    let mut r = rand::rngs::ChaCha8Rng::seed_from_u64(6);
+    for _ in 0..3000 {
+        let b = batches.sample(128, &mut r).unwrap();
+        good.update(&b, &mut r).unwrap();
+    }
+    let bad = Away(good.clone());
+    let cfg = FqeConfig {
+        hidden: 64,
+        steps: 3000,
+        batch_size: 128,
+        threads: 1,
+        optim: minav_rl::nn::AdamConfig { lr: 3e-4, ..Default::default() },
+        ..FqeConfig::default()
+    };
+    let pairs = EvalPairs::draw(&batches, &data.embeddings, 128, 1);
+    let score = |p: &dyn OfflineAgent| {
+        let mut fqe = Fqe::new(cfg, normalizer.clone()).unwrap();
+        fqe.fit(p, &batches, &mut |_, _| {}).unwrap();
+        fqe.score(p, &pairs).unwrap()
+    };
+    let (sg, sb) = (score(&good), score(&bad));
+    assert!(sg > sb, "good {sg} should score above bad {sb}");
+}
