@@ -101,3 +101,39 @@ impl Progress {
         }
     }
 }
+
+impl Progress {
+    /// Sets the total (for stages that learn it late).
+    pub fn set_total(&mut self, total: u64) {
+        self.total = total;
+    }
+}
+
+/// Runs `f` once when the process receives SIGINT (Ctrl-C), instead of dying, so long stages can
+/// stop cleanly; a second Ctrl-C exits at once.
+pub fn on_ctrl_c(f: impl Fn() + Send + 'static) {
+    let mut first = Some(f);
+    let _ = ctrlc::set_handler(move || match first.take() {
+        Some(f) => {
+            eprintln!("\nstopping after the current step (Ctrl-C again to quit at once)");
+            f();
+        }
+        None => std::process::exit(130),
+    });
+}
+
+/// Reads a TOML config file into `T` (unknown keys are errors), or `T::default()` without one.
+///
+/// # Errors
+///
+/// If the file cannot be read or does not match `T`.
+pub fn load_config<T: serde::de::DeserializeOwned + Default>(path: Option<&std::path::Path>) -> anyhow::Result<T> {
+    use anyhow::Context;
+    match path {
+        None => Ok(T::default()),
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str(&text).with_context(|| format!("{}", p.display()))
+        }
+    }
+}

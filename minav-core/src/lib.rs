@@ -89,6 +89,7 @@ pub mod goal;
 pub mod loops;
 pub mod metrics;
 pub mod noise;
+pub mod process;
 pub mod processed;
 pub mod recording;
 pub mod reward;

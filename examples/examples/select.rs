@@ -1,0 +1,71 @@
+//! Ranks a run's checkpoints by fitted Q-evaluation and writes `ranking.json` into the run.
+//!
+//! ```text
+//! cargo run --release -p minav-examples --example select -- --data processed/ --run run/ [--steps 20000]
+//! ```
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use minav_core::processed::ProcessedDataset;
+use minav_core::{OfflineAgent, RewardConfig};
+use minav_rl::train::{TrainConfig, list_checkpoints};
+use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, select};
+
+#[derive(Parser, Debug)]
+#[command(about = "Rank checkpoints by fitted Q-evaluation")]
+struct Args {
+    /// The processed dataset the run was trained on.
+    #[arg(long)]
+    data: PathBuf,
+    /// The run directory.
+    #[arg(long)]
+    run: PathBuf,
+    /// FQE gradient steps per checkpoint (overrides the config file).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// A TOML file with FqeConfig fields.
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+fn main() {
+    minav_examples::run(|| real_main(Args::parse()));
+}
+
+fn real_main(args: Args) -> Result<()> {
+    let mut config: FqeConfig = minav_examples::load_config(args.config.as_deref())?;
+    if let Some(s) = args.steps {
+        config.steps = s;
+    }
+    let data =
+        ProcessedDataset::load(&args.data).with_context(|| format!("loading the dataset {}", args.data.display()))?;
+    let checkpoints: Vec<PathBuf> = list_checkpoints(&args.run)?.into_iter().map(|c| c.1).collect();
+    if checkpoints.is_empty() {
+        bail!("{}: no checkpoints (checkpoints/step-N/agent.json) to rank", args.run.display());
+    }
+    let train_cfg: TrainConfig = serde_json::from_slice(
+        &std::fs::read(args.run.join("train.json"))
+            .with_context(|| format!("reading {}/train.json", args.run.display()))?,
+    )?;
+    let sampler = HindsightGoalSampler::new(train_cfg.hindsight)?;
+    let reward: RewardConfig = train_cfg.reward;
+    let batches = BatchSampler::new(&data, &sampler, reward)?;
+    let out = args.run.join("ranking.json");
+    let mut bar = minav_examples::Progress::new("fqe", config.steps * checkpoints.len() as u64);
+    let ranking = select(
+        &checkpoints,
+        &mut |dir| Ok(Box::new(minav_rl::checkpoint::load(dir, Some(config.threads))?) as Box<dyn OfflineAgent>),
+        &batches,
+        &config,
+        Some(&out),
+        &mut |k, t, _| bar.update(k as u64 * config.steps + t),
+    )?;
+    bar.finish();
+    println!("wrote {}", out.display());
+    for (i, r) in ranking.ranking.iter().enumerate() {
+        println!("  {}. {} (step {}): FQE score {:.4}", i + 1, r.checkpoint.display(), r.policy_steps, r.score);
+    }
+    Ok(())
+}
