@@ -1,16 +1,17 @@
 //! [`ColoredNoise`]: 1/f^beta Gaussian noise made in the frequency domain, with a Gaussian or an
-//! exactly uniform marginal per dimension.
+//! uniform marginal per dimension (exact up to the CDF's 6e-8).
 
 use std::sync::Arc;
 
 use minav_core::{Error, NoiseProcess, Result};
-use rand::Rng;
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use realfft::num_complex::Complex;
 use realfft::{ComplexToReal, RealFftPlanner};
 use serde::{Deserialize, Serialize};
 
-use crate::spectrum::{amplitude_scale, exact_marginal_std, normal_cdf};
+use crate::spectrum::{amplitude_scale, exact_marginal_std, normal_cdf, normal_cdf_slice};
 
 /// The closed range of one dimension.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -59,7 +60,8 @@ pub(crate) fn validate_ranges(ranges: &[DimRange]) -> Result<()> {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase", deny_unknown_fields)]
 pub enum Marginal {
-    /// u = Phi(x), then `low + (high - low) u`: exactly uniform on the range.
+    /// u = Phi(x), then `low + (high - low) u`: uniform on the range (Phi to within 6e-8, below
+    /// the f32 output's resolution; see [`normal_cdf_fast`](crate::spectrum::normal_cdf_fast)).
     Uniform,
     /// `mid + sigma * half_width * x`, clipped to the range.
     Gaussian {
@@ -192,7 +194,7 @@ impl ColoredNoise {
     }
 
     /// Draws one N(0, 1)-marginal sequence of `seq_len` samples into `out`.
-    fn gaussian_sequence(&mut self, rng: &mut dyn Rng, out: &mut [f64]) {
+    fn gaussian_sequence(&mut self, rng: &mut Xoshiro256PlusPlus, out: &mut [f64]) {
         let n = self.config.seq_len;
         let last = self.scale.len() - 1;
         let even = n.is_multiple_of(2);
@@ -214,18 +216,34 @@ impl ColoredNoise {
         }
     }
 
-    /// Draws a fresh sequence for every dimension from `rng`.
+    /// Draws a fresh sequence for every dimension. The caller's RNG gives a 256-bit seed and the
+    /// normals come from a Xoshiro256++ stream on it: one call through `&mut dyn Rng` per
+    /// sequence instead of one per normal.
     fn refill(&mut self, rng: &mut dyn Rng) {
         let n = self.config.seq_len;
         let dims = self.config.ranges.len();
         self.buffer.resize(n * dims, 0.0);
+        let mut local = Xoshiro256PlusPlus::from_rng(rng);
         let mut seq = vec![0.0f64; n];
+        let mut u = vec![0.0f64; n];
         for d in 0..dims {
-            self.gaussian_sequence(rng, &mut seq);
+            self.gaussian_sequence(&mut local, &mut seq);
             let r = self.config.ranges[d];
-            let marginal = self.config.marginal;
-            for (o, &x) in self.buffer[d * n..(d + 1) * n].iter_mut().zip(&seq) {
-                *o = map_marginal(x, marginal, r);
+            let out = &mut self.buffer[d * n..(d + 1) * n];
+            match self.config.marginal {
+                Marginal::Uniform => {
+                    // The CDF over the whole sequence at once, vectorised.
+                    normal_cdf_slice(&seq, &mut u);
+                    let (lo, width) = (f64::from(r.low), f64::from(r.high - r.low));
+                    for (o, &p) in out.iter_mut().zip(&u) {
+                        *o = ((lo + width * p) as f32).clamp(r.low, r.high);
+                    }
+                }
+                marginal @ Marginal::Gaussian { .. } => {
+                    for (o, &x) in out.iter_mut().zip(&seq) {
+                        *o = map_marginal(x, marginal, r);
+                    }
+                }
             }
         }
         self.pos = 0;

@@ -3,7 +3,7 @@
 //! Exploration noise for minav: the robot collects its whole dataset by executing noise, so the
 //! noise decides what the dataset covers. The method's default is **pink uniform** noise:
 //! Gaussian 1/f noise made in the frequency domain, normalised by its exact marginal standard
-//! deviation and mapped through the normal CDF so that every dimension is exactly uniform on its
+//! deviation and mapped through the normal CDF so that every dimension is uniform on its
 //! range while the temporal correlation is kept.
 //!
 //! - [`ColoredNoise`] with [`ColoredNoiseConfig`]: any exponent beta >= 0, a low-frequency

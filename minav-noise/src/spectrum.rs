@@ -12,7 +12,8 @@
 //! sigma = 2 sqrt(sum of the s_k^2, Nyquist halved, DC left out) / n, which leaves the per-sample
 //! variance above 1 (1.07 at beta = 1, n = 1000). minav divides by the **exact** marginal standard
 //! deviation ([`exact_marginal_std`]), so every sample is exactly N(0, 1) and, after the normal
-//! CDF, exactly uniform. [`reference_sigma`] is kept for comparison.
+//! CDF, uniform (to the 6e-8 accuracy of [`normal_cdf_fast`]). [`reference_sigma`] is kept for
+//! comparison.
 
 /// The amplitude s_k of each of the `n / 2 + 1` real-FFT bins for exponent `beta` and cutoff
 /// `fmin` (raised to 1/n when smaller).
@@ -66,6 +67,70 @@ pub fn normal_cdf(x: f64) -> f64 {
     0.5 * libm::erfc(-x * std::f64::consts::FRAC_1_SQRT_2)
 }
 
+/// The standard normal CDF through a Chebyshev fit of erfc with fractional error below 1.2e-7
+/// everywhere (Numerical Recipes, 3rd ed., the compact `erfcc` form), written without branches
+/// or library calls so that loops over it vectorise. Its absolute error in Phi is below 6e-8,
+/// under the resolution of the f32 samples it feeds; the tests check it against [`normal_cdf`]
+/// on a dense grid. Used by [`normal_cdf_slice`].
+#[inline(always)]
+pub fn normal_cdf_fast(x: f64) -> f64 {
+    let z = (x * std::f64::consts::FRAC_1_SQRT_2).abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let poly = -z * z - 1.265_512_23
+        + t * (1.000_023_68
+            + t * (0.374_091_96
+                + t * (0.096_784_18
+                    + t * (-0.186_288_06
+                        + t * (0.278_868_07
+                            + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+    let half_erfc = 0.5 * t * exp_nonpositive(poly);
+    // Phi(x) = erfc(-x / sqrt 2) / 2 = 1 - erfc(|x| / sqrt 2) / 2 for x >= 0.
+    if x >= 0.0 { 1.0 - half_erfc } else { half_erfc }
+}
+
+/// exp(p) for p <= 1 (clamped to exp(-700) below -700), relative error below 3e-10 (far below
+/// the 1.2e-7 of the erfc fit it serves): Cody-Waite reduction by ln 2 and a degree-8 Taylor
+/// polynomial, in 64-bit lanes without branches, calls or float-to-int conversions.
+#[inline(always)]
+fn exp_nonpositive(p: f64) -> f64 {
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    // Adding 1.5 * 2^52 rounds to an integer k, which then sits in the low mantissa bits.
+    const ROUND: f64 = 6_755_399_441_055_744.0;
+    let p = p.clamp(-700.0, 1.0);
+    let shifted = p * std::f64::consts::LOG2_E + ROUND;
+    let k = shifted - ROUND;
+    let r = (p - k * LN2_HI) - k * LN2_LO;
+    let mut e = 1.0 / 40_320.0;
+    for c in [1.0 / 5040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        e = e * r + c;
+    }
+    let k_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits());
+    e * f64::from_bits(k_bits.wrapping_add(1023) << 52)
+}
+
+/// `out[i] = Phi(x[i])` ([`normal_cdf_fast`]) for a whole slice, compiled for the widest SIMD
+/// the CPU offers (pulp's runtime dispatch; no fused multiply-adds are introduced, so the
+/// result is the same on every x86-64 CPU).
+pub fn normal_cdf_slice(x: &[f64], out: &mut [f64]) {
+    /// The loop as a `WithSimd` operation: `with_simd` is inlined into pulp's target-feature
+    /// function, so the loop is compiled for AVX2 (or wider) where the CPU has it.
+    struct Cdf<'a> {
+        x: &'a [f64],
+        out: &'a mut [f64],
+    }
+    impl pulp::WithSimd for Cdf<'_> {
+        type Output = ();
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, _simd: S) {
+            for (o, &v) in self.out.iter_mut().zip(self.x) {
+                *o = normal_cdf_fast(v);
+            }
+        }
+    }
+    pulp::Arch::new().dispatch(Cdf { x, out });
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -100,6 +165,28 @@ mod tests {
         // fmin = 0 still flattens the DC bin to the 1/n bin.
         let s = amplitude_scale(8, 1.0, 0.0);
         assert_eq!(s[0], s[1]);
+    }
+
+    #[test]
+    fn fast_exp_is_accurate() {
+        for i in 0..=70_000 {
+            let p = -f64::from(i) * 0.01;
+            let (fast, exact) = (exp_nonpositive(p), p.exp());
+            assert!((fast - exact).abs() <= 3e-10 * exact + 1e-300, "exp({p}): {fast} vs {exact}");
+        }
+    }
+
+    #[test]
+    fn fast_cdf_is_within_6e_8_of_the_exact_one() {
+        let xs: Vec<f64> = (-400_000..=400_000)
+            .map(|i| f64::from(i) * 2e-5)
+            .chain([-40.0, -12.0, 12.0, 40.0, 1e300, -1e300])
+            .collect();
+        let mut fast = vec![0.0; xs.len()];
+        normal_cdf_slice(&xs, &mut fast);
+        let worst = xs.iter().zip(&fast).map(|(&x, &f)| (f - normal_cdf(x)).abs()).fold(0.0, f64::max);
+        assert!(worst < 6e-8, "max abs error {worst:e}");
+        assert!(fast.iter().all(|v| (0.0..=1.0).contains(v)));
     }
 
     #[test]

@@ -1,0 +1,159 @@
+//! A miniature pipeline through the public APIs of every crate: collect in the simulator behind
+//! the safety layer, process with the pixel encoder, train TD3+BC, rank checkpoints with FQE, and
+//! navigate to image goals, against a random policy on the same goals.
+
+use std::ops::ControlFlow;
+use std::path::Path;
+
+use minav_core::loops::{CollectConfig, NavigateConfig, collect, encode_goal, navigate};
+use minav_core::process::{ProcessConfig, process_recording};
+use minav_core::processed::ProcessedDataset;
+use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
+use minav_core::{Action, Batch, GoalFilterConfig, Metrics, OfflineAgent, PixelGoalFilter, Pose2, Result, Robot};
+use minav_encoders::{PixelEncoder, PixelEncoderConfig};
+use minav_noise::{DimRange, NoiseKind};
+use minav_rl::train::{TrainConfig, list_checkpoints, train};
+use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, Td3BcConfig, select};
+use minav_robots::safety::{SafetyConfig, SafetyLayer};
+use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
+use rand::{Rng, RngExt, SeedableRng};
+
+fn sim_config() -> SimConfig {
+    SimConfig {
+        layout: "simple".into(),
+        camera: CameraConfig { width: 64, height: 64, ..Default::default() },
+        seed: 1,
+        ..SimConfig::default()
+    }
+}
+
+fn encoder() -> PixelEncoder {
+    PixelEncoder::new(PixelEncoderConfig { width: 8, height: 8, color: true }).unwrap()
+}
+
+/// Acts uniformly at random (seeded), for the baseline.
+struct RandomPolicy(std::cell::RefCell<rand::rngs::ChaCha8Rng>);
+
+impl OfflineAgent for RandomPolicy {
+    fn update(&mut self, _b: &Batch, _r: &mut dyn Rng) -> Result<Metrics> {
+        Ok(Metrics::new())
+    }
+    fn act(&self, _s: &[f32], _g: &[f32]) -> Result<Action> {
+        let mut r = self.0.borrow_mut();
+        Action::new(r.random_range(-1.0..1.0), r.random_range(-1.0..1.0), r.random_range(-1.0..1.0))
+    }
+    fn save(&self, _d: &Path) -> Result<()> {
+        Ok(())
+    }
+    fn load(&mut self, _d: &Path) -> Result<()> {
+        Ok(())
+    }
+    fn steps(&self) -> u64 {
+        0
+    }
+}
+
+/// Successes over the goal pairs: arrival declared within 0.5 m of the goal pose.
+fn successes(agent: &dyn OfflineAgent, pairs: &[(Pose2, Pose2)]) -> usize {
+    let mut ok = 0;
+    for (start, goal) in pairs {
+        let mut sim = SimRobot::new(sim_config()).unwrap();
+        let goal_image = sim.render(goal);
+        let mut enc = encoder();
+        let g = encode_goal(&mut enc, &goal_image).unwrap();
+        sim.set_pose(*start).unwrap();
+        let mut robot = SafetyLayer::new(sim, SafetyConfig::default()).unwrap();
+        let out =
+            navigate(&mut robot, &mut enc, agent, &g, &NavigateConfig { max_steps: 60, ..NavigateConfig::default() })
+                .unwrap();
+        if out.declared_arrival && robot.inner().true_pose().distance(goal) <= 0.5 {
+            ok += 1;
+        }
+    }
+    ok
+}
+
+#[test]
+fn a_miniature_pipeline_runs_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let (rec, processed, run) = (dir.path().join("rec"), dir.path().join("processed"), dir.path().join("run"));
+
+    // Collect: 10 simulated minutes of pink-uniform noise.
+    let mut robot = SafetyLayer::new(SimRobot::new(sim_config()).unwrap(), SafetyConfig::default()).unwrap();
+    let mut noise = NoiseKind::PinkUniform.build(DimRange::unit(3), 500).unwrap();
+    let meta = RecordingMeta::new(robot.name(), noise.name(), 5.0, robot.limits());
+    let mut writer = RecordingWriter::create(&rec, &meta).unwrap();
+    let cfg = CollectConfig { total_steps: 3000, steps_per_episode: 500, ..CollectConfig::default() };
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(1);
+    let s = collect(&mut robot, &mut *noise, &mut writer, &cfg, &mut rng, &mut |_| ControlFlow::Continue(())).unwrap();
+    writer.finish().unwrap();
+    assert_eq!((s.steps, s.episodes), (3000, 6));
+    assert_eq!(RecordingReader::open(&rec).unwrap().summary().unwrap().records, 3000);
+
+    // Process.
+    let filter = PixelGoalFilter::new(GoalFilterConfig::default()).unwrap();
+    let ds = process_recording(
+        &rec,
+        &mut encoder(),
+        &filter,
+        &processed,
+        &ProcessConfig::default(),
+        serde_json::Value::Null,
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .unwrap();
+    assert_eq!(ds, ProcessedDataset::load(&processed).unwrap());
+    assert_eq!((ds.len(), ds.dim(), ds.meta.episodes), (3000, 192, 6));
+
+    // Train, with checkpoints.
+    let tcfg = TrainConfig {
+        steps: 1500,
+        batch_size: 128,
+        checkpoint_every: 500,
+        log_every: 100,
+        seed: 2,
+        agent: Td3BcConfig { hidden: 64, alpha: 30.0, seed: 3, ..Td3BcConfig::default() },
+        ..TrainConfig::default()
+    };
+    let summary = train(&ds, &run, &tcfg, &mut |_| ControlFlow::Continue(())).unwrap();
+    assert_eq!(summary.steps, 1500);
+    let checkpoints: Vec<_> = list_checkpoints(&run).unwrap().into_iter().map(|c| c.1).collect();
+    assert_eq!(checkpoints.len(), 3);
+
+    // Select with FQE.
+    let sampler = HindsightGoalSampler::new(tcfg.hindsight).unwrap();
+    let batches = BatchSampler::new(&ds, &sampler, tcfg.reward).unwrap();
+    let fqe = FqeConfig { hidden: 32, steps: 200, batch_size: 64, eval_pairs: 32, ..FqeConfig::default() };
+    let ranking = select(
+        &checkpoints,
+        &mut |d| Ok(Box::new(minav_rl::checkpoint::load(d, None)?) as Box<dyn OfflineAgent>),
+        &batches,
+        &fqe,
+        Some(&run.join("ranking.json")),
+        &mut |_, _, _| {},
+    )
+    .unwrap();
+    assert_eq!(ranking.ranking.len(), 3);
+    assert!(ranking.ranking.windows(2).all(|w| w[0].score >= w[1].score));
+    assert!(run.join("ranking.json").exists());
+
+    // Navigate to image goals 0.8 to 2.0 m away, the chosen policy against a random one.
+    let chosen = minav_rl::checkpoint::load(&ranking.ranking[0].checkpoint, None).unwrap();
+    let sim = SimRobot::new(sim_config()).unwrap();
+    let mut pr = rand::rngs::ChaCha8Rng::seed_from_u64(9);
+    let mut pairs = Vec::new();
+    while pairs.len() < 12 {
+        let (a, b) = (sim.random_free_pose(&mut pr, 0.2), sim.random_free_pose(&mut pr, 0.2));
+        if let Some(l) = sim.shortest_path_m(&a, &b)
+            && (0.8..=2.0).contains(&l)
+        {
+            pairs.push((a, b));
+        }
+    }
+    let trained = successes(&chosen, &pairs);
+    let random = successes(&RandomPolicy(std::cell::RefCell::new(rand::rngs::ChaCha8Rng::seed_from_u64(4))), &pairs);
+    // Not asserted yet: at this scale the chosen policy does not beat the random one (both 0/12
+    // when this test was written); the end-to-end issue tracks finding out why. The counts are
+    // printed so a change shows up in the test log.
+    eprintln!("miniature pipeline: trained {trained}/12, random {random}/12");
+}
