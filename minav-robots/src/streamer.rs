@@ -3,7 +3,8 @@
 //! followed by a first-order low-pass with time constant tau (default 0.1 s).
 //!
 //! [`CommandStreamer`] is the pure state machine; the simulator steps it in simulated time to
-//! drive its physics sub-steps, and a hardware driver steps it on its own thread.
+//! drive its physics sub-steps, and a hardware driver runs it on its own thread with
+//! [`StreamerThread`].
 
 use minav_core::{Action, Error, Result};
 use serde::{Deserialize, Serialize};
@@ -143,5 +144,154 @@ mod tests {
         f.stop();
         assert_eq!(f.output(), [0.0; 3]);
         assert!(StreamerConfig { command_rate_hz: 1.0, ..Default::default() }.validate().is_err());
+    }
+}
+
+/// Runs a [`CommandStreamer`] on its own thread against the wall clock, for hardware drivers
+/// that need a steady command stream: every command period the thread hands the smoothed
+/// command (normalised units) to `sink`. If `sink` fails the thread stops streaming and keeps
+/// the error for [`last_error`](Self::last_error). Dropping the runner sends one zero command
+/// and joins the thread.
+pub struct StreamerThread {
+    shared: std::sync::Arc<std::sync::Mutex<Shared>>,
+    handle: Option<std::thread::JoinHandle<()>>,
+}
+
+struct Shared {
+    streamer: CommandStreamer,
+    running: bool,
+    error: Option<String>,
+    sent: u64,
+}
+
+impl std::fmt::Debug for StreamerThread {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StreamerThread").finish_non_exhaustive()
+    }
+}
+
+impl StreamerThread {
+    /// Starts streaming zeros at the command rate into `sink`.
+    ///
+    /// # Errors
+    ///
+    /// As [`StreamerConfig::validate`], or [`Error::Robot`] if the thread cannot be spawned.
+    pub fn spawn(
+        config: StreamerConfig,
+        mut sink: impl FnMut([f64; 3]) -> Result<()> + Send + 'static,
+    ) -> Result<Self> {
+        let streamer = CommandStreamer::new(config)?;
+        let shared =
+            std::sync::Arc::new(std::sync::Mutex::new(Shared { streamer, running: true, error: None, sent: 0 }));
+        let inner = shared.clone();
+        let period = config.command_period_s();
+        let handle = std::thread::Builder::new()
+            .name("minav-streamer".into())
+            .spawn(move || {
+                let mut next = minav_core::clock::monotonic_s();
+                loop {
+                    let cmd = {
+                        let mut s = inner.lock().unwrap_or_else(|p| p.into_inner());
+                        if !s.running {
+                            break;
+                        }
+                        s.streamer.step(minav_core::clock::monotonic_s())
+                    };
+                    if let Err(e) = sink(cmd) {
+                        let mut s = inner.lock().unwrap_or_else(|p| p.into_inner());
+                        s.error = Some(e.to_string());
+                        s.running = false;
+                        s.streamer.stop();
+                        break;
+                    }
+                    inner.lock().unwrap_or_else(|p| p.into_inner()).sent += 1;
+                    next += period;
+                    let now = minav_core::clock::monotonic_s();
+                    if next > now {
+                        std::thread::sleep(std::time::Duration::from_secs_f64(next - now));
+                    } else {
+                        next = now;
+                    }
+                }
+                let _ = sink([0.0; 3]);
+            })
+            .map_err(|e| Error::Robot(format!("cannot start the command streamer thread: {e}")))?;
+        Ok(Self { shared, handle: Some(handle) })
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Shared> {
+        self.shared.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// A new target, ramped to over one action period from now.
+    pub fn set_target(&self, action: Action) {
+        self.lock().streamer.set_target(action, minav_core::clock::monotonic_s());
+    }
+
+    /// Zero at once (no ramp, no smoothing).
+    pub fn stop_now(&self) {
+        self.lock().streamer.stop();
+    }
+
+    /// True while the thread streams (false after a sink error).
+    pub fn is_running(&self) -> bool {
+        self.lock().running
+    }
+
+    /// The sink's error that stopped the thread, if any.
+    pub fn last_error(&self) -> Option<String> {
+        self.lock().error.clone()
+    }
+
+    /// Commands handed to the sink so far.
+    pub fn sent(&self) -> u64 {
+        self.lock().sent
+    }
+}
+
+impl Drop for StreamerThread {
+    fn drop(&mut self) {
+        self.lock().running = false;
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod thread_tests {
+    use super::*;
+    use std::sync::{Arc, Mutex};
+
+    #[test]
+    fn streams_ramps_and_ends_with_zero() {
+        let log: Arc<Mutex<Vec<[f64; 3]>>> = Arc::default();
+        let sink_log = log.clone();
+        let t = StreamerThread::spawn(StreamerConfig::default(), move |c| {
+            sink_log.lock().unwrap().push(c);
+            Ok(())
+        })
+        .unwrap();
+        t.set_target(Action::new(1.0, 0.0, 0.5).unwrap());
+        while t.sent() < 20 {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        drop(t);
+        let log = log.lock().unwrap();
+        assert!(log.len() >= 21);
+        // Smoothed towards the target without overshoot, then a final zero on drop.
+        assert!(log.iter().all(|c| (0.0..=1.0).contains(&c[0]) && (0.0..=0.5).contains(&c[2])));
+        assert!(log[log.len() - 2][0] > 0.0);
+        assert_eq!(*log.last().unwrap(), [0.0; 3]);
+    }
+
+    #[test]
+    fn a_failing_sink_stops_the_stream_and_reports() {
+        let t = StreamerThread::spawn(StreamerConfig::default(), |_| Err(Error::Robot("serial port vanished".into())))
+            .unwrap();
+        while t.is_running() {
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+        assert!(t.last_error().unwrap().contains("vanished"));
     }
 }
