@@ -42,6 +42,20 @@ fn set(net: &mut Mlp, prefix: &str, t: &Tensors) {
     }
 }
 
+/// The fixture's fixed batch.
+fn fixture_batch(t: &Tensors, d: usize, b: usize) -> Batch {
+    let m2 = |k: &str, cols: usize| Array2::from_shape_vec((b, cols), t[&format!("batch.{k}")].1.clone()).unwrap();
+    Batch {
+        states: m2("states", 4 * d),
+        actions: m2("actions", 3),
+        rewards: Array1::from(t["batch.rewards"].1.clone()),
+        next_states: m2("next_states", 4 * d),
+        terminated: Array1::from(t["batch.terminated"].1.clone()),
+        goals: m2("goals", d),
+        actor_goals: m2("actor_goals", d),
+    }
+}
+
 fn close(a: f64, b: f64) -> bool {
     (a - b).abs() <= 1e-6 + 1e-5 * b.abs()
 }
@@ -77,16 +91,7 @@ fn four_updates_match_pytorch() {
             set(net, &format!("init.{prefix}"), &t);
         }
     }
-    let m2 = |k: &str, cols: usize| Array2::from_shape_vec((b, cols), t[&format!("batch.{k}")].1.clone()).unwrap();
-    let batch = Batch {
-        states: m2("states", 4 * d),
-        actions: m2("actions", 3),
-        rewards: Array1::from(t["batch.rewards"].1.clone()),
-        next_states: m2("next_states", 4 * d),
-        terminated: Array1::from(t["batch.terminated"].1.clone()),
-        goals: m2("goals", d),
-        actor_goals: m2("actor_goals", d),
-    };
+    let batch = fixture_batch(&t, d, b);
     let noise = &t["noise"].1;
     let (critic_want, actor_want) = (&t["expected.critic_loss"].1, &t["expected.actor_loss"].1);
     for k in 0..steps {
@@ -139,16 +144,7 @@ fn one_fqe_update_matches_pytorch() {
     let mut fqe = Fqe::new(FqeConfig { hidden: 8, threads: 1, ..FqeConfig::default() }, normalizer).unwrap();
     set(fqe.critic_mut(), "fqe.init", &t);
     set(fqe.target_mut(), "fqe.init", &t);
-    let m2 = |k: &str, cols: usize| Array2::from_shape_vec((b, cols), t[&format!("batch.{k}")].1.clone()).unwrap();
-    let batch = Batch {
-        states: m2("states", 4 * d),
-        actions: m2("actions", 3),
-        rewards: Array1::from(t["batch.rewards"].1.clone()),
-        next_states: m2("next_states", 4 * d),
-        terminated: Array1::from(t["batch.terminated"].1.clone()),
-        goals: m2("goals", d),
-        actor_goals: m2("actor_goals", d),
-    };
+    let batch = fixture_batch(&t, d, b);
     let loss = fqe.update_with(&batch, &t["fqe.next_actions"].1).unwrap();
     assert!(close(loss, f64::from(t["fqe.expected.loss"].1[0])), "loss {loss} vs {}", t["fqe.expected.loss"].1[0]);
     for (name, v, _) in fqe.critic().named() {
