@@ -44,18 +44,6 @@ pub struct AgentMeta {
     pub adam_steps: [u64; 3],
 }
 
-fn nets(agent: &Td3Bc) -> [(&'static str, &Mlp); 6] {
-    let s = agent.state();
-    [
-        ("actor", &s.actor),
-        ("actor_target", &s.actor_target),
-        ("critic1", &s.critic1),
-        ("critic2", &s.critic2),
-        ("critic1_target", &s.critic1_target),
-        ("critic2_target", &s.critic2_target),
-    ]
-}
-
 fn opts(agent: &Td3Bc) -> [(&'static str, &Adam, &Mlp); 3] {
     let s = agent.state();
     [
@@ -68,7 +56,7 @@ fn opts(agent: &Td3Bc) -> [(&'static str, &Adam, &Mlp); 3] {
 /// Every tensor of the checkpoint: name, values, shape.
 fn tensors(agent: &Td3Bc) -> Vec<(String, Vec<f32>, Vec<usize>)> {
     let mut out = Vec::new();
-    for (prefix, net) in nets(agent) {
+    for (prefix, net) in agent.state().nets() {
         for (name, v, shape) in net.named() {
             out.push((format!("{prefix}.{name}"), v.clone(), shape));
         }
@@ -193,20 +181,10 @@ pub fn load(dir: &Path, threads: Option<usize>) -> Result<Td3Bc> {
     }
     let normalizer = Normalizer { mean: values["normalizer.mean"].clone(), std: values["normalizer.std"].clone() };
     let mut state = agent.state().clone();
-    {
-        let targets: [(&str, &mut Mlp); 6] = [
-            ("actor", &mut state.actor),
-            ("actor_target", &mut state.actor_target),
-            ("critic1", &mut state.critic1),
-            ("critic2", &mut state.critic2),
-            ("critic1_target", &mut state.critic1_target),
-            ("critic2_target", &mut state.critic2_target),
-        ];
-        for (prefix, net) in targets {
-            let names: Vec<String> = net.named().into_iter().map(|(n, _, _)| n).collect();
-            for (p, name) in net.params_mut().into_iter().zip(names) {
-                *p = values[&format!("{prefix}.{name}")].clone();
-            }
+    for (prefix, net) in state.nets_mut() {
+        let names: Vec<String> = net.named().into_iter().map(|(n, _, _)| n).collect();
+        for (p, name) in net.params_mut().into_iter().zip(names) {
+            *p = values[&format!("{prefix}.{name}")].clone();
         }
     }
     for (prefix, opt, net, step) in [

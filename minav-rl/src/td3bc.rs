@@ -137,6 +137,33 @@ pub struct Td3BcState {
     pub total_it: u64,
 }
 
+impl Td3BcState {
+    /// The six networks by their checkpoint prefixes (`actor`, `actor_target`, `critic1`,
+    /// `critic2`, `critic1_target`, `critic2_target`).
+    pub fn nets(&self) -> [(&'static str, &Mlp); 6] {
+        [
+            ("actor", &self.actor),
+            ("actor_target", &self.actor_target),
+            ("critic1", &self.critic1),
+            ("critic2", &self.critic2),
+            ("critic1_target", &self.critic1_target),
+            ("critic2_target", &self.critic2_target),
+        ]
+    }
+
+    /// [`nets`](Self::nets), mutably.
+    pub fn nets_mut(&mut self) -> [(&'static str, &mut Mlp); 6] {
+        [
+            ("actor", &mut self.actor),
+            ("actor_target", &mut self.actor_target),
+            ("critic1", &mut self.critic1),
+            ("critic2", &mut self.critic2),
+            ("critic1_target", &mut self.critic1_target),
+            ("critic2_target", &mut self.critic2_target),
+        ]
+    }
+}
+
 /// Goal-conditioned TD3+BC.
 #[derive(Debug, Clone)]
 pub struct Td3Bc {

@@ -78,18 +78,8 @@ fn four_updates_match_pytorch() {
         ..Td3BcConfig::default()
     };
     let mut agent = Td3Bc::new(config, normalizer).unwrap();
-    {
-        let s = agent.state_mut();
-        for (prefix, net) in [
-            ("actor", &mut s.actor),
-            ("actor_target", &mut s.actor_target),
-            ("critic1", &mut s.critic1),
-            ("critic2", &mut s.critic2),
-            ("critic1_target", &mut s.critic1_target),
-            ("critic2_target", &mut s.critic2_target),
-        ] {
-            set(net, &format!("init.{prefix}"), &t);
-        }
+    for (prefix, net) in agent.state_mut().nets_mut() {
+        set(net, &format!("init.{prefix}"), &t);
     }
     let batch = fixture_batch(&t, d, b);
     let noise = &t["noise"].1;
@@ -113,16 +103,8 @@ fn four_updates_match_pytorch() {
             );
         }
     }
-    let s = agent.state();
     let mut worst = 0.0f64;
-    for (prefix, net) in [
-        ("actor", &s.actor),
-        ("actor_target", &s.actor_target),
-        ("critic1", &s.critic1),
-        ("critic2", &s.critic2),
-        ("critic1_target", &s.critic1_target),
-        ("critic2_target", &s.critic2_target),
-    ] {
+    for (prefix, net) in agent.state().nets() {
         for (name, v, _) in net.named() {
             let want = &t[&format!("expected.{prefix}.{name}")].1;
             for (i, (&x, &y)) in v.iter().zip(want).enumerate() {
