@@ -74,6 +74,11 @@ impl Progress {
         Self { what: what.into(), total, started: now, last_draw: now, tty: std::io::stderr().is_terminal() }
     }
 
+    /// Sets the total (for stages that learn it late).
+    pub fn set_total(&mut self, total: u64) {
+        self.total = total;
+    }
+
     /// Reports `done` units.
     pub fn update(&mut self, done: u64) {
         if self.tty && (self.last_draw.elapsed().as_millis() >= 100 || done == self.total) {
@@ -99,13 +104,6 @@ impl Progress {
         if self.tty {
             eprintln!();
         }
-    }
-}
-
-impl Progress {
-    /// Sets the total (for stages that learn it late).
-    pub fn set_total(&mut self, total: u64) {
-        self.total = total;
     }
 }
 

@@ -234,16 +234,13 @@ pub struct NavigateOutcome {
     pub path: Vec<Pose2>,
 }
 
-/// Encodes one goal image into its embedding.
+/// Encodes one image (a goal photo, or the current frame) into its embedding.
 ///
 /// # Errors
 ///
-/// The encoder's error, or [`Error::Shape`] if it does not return one row of `dim()` values.
-pub fn encode_goal(encoder: &mut dyn Encoder, goal: &RgbImage) -> Result<Vec<f32>> {
-    encode_one(encoder, goal)
-}
-
-fn encode_one(encoder: &mut dyn Encoder, image: &RgbImage) -> Result<Vec<f32>> {
+/// The encoder's error, or [`Error::Shape`] if it does not return one row of `dim()` values, or
+/// [`Error::NonFinite`].
+pub fn encode_goal(encoder: &mut dyn Encoder, image: &RgbImage) -> Result<Vec<f32>> {
     let emb = encoder.encode(std::slice::from_ref(image))?;
     if emb.dim() != (1, encoder.dim()) {
         return Err(Error::shape("encoder output", format!("[1, {}]", encoder.dim()), format!("{:?}", emb.dim())));
@@ -285,7 +282,7 @@ pub fn navigate(
             if let Some(p) = obs.pose {
                 path.push(p);
             }
-            stack.push(&encode_one(encoder, &obs.frame)?)?;
+            stack.push(&encode_goal(encoder, &obs.frame)?)?;
             let state = stack.state();
             let s = similarity(&state, goal)?;
             let arrived = s >= config.reward.delta_done;

@@ -11,7 +11,7 @@ use realfft::num_complex::Complex;
 use realfft::{ComplexToReal, RealFftPlanner};
 use serde::{Deserialize, Serialize};
 
-use crate::spectrum::{amplitude_scale, exact_marginal_std, normal_cdf, normal_cdf_slice};
+use crate::spectrum::{amplitude_scale, exact_marginal_std, normal_cdf_fast, normal_cdf_slice};
 
 /// The closed range of one dimension.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -234,9 +234,8 @@ impl ColoredNoise {
                 Marginal::Uniform => {
                     // The CDF over the whole sequence at once, vectorised.
                     normal_cdf_slice(&seq, &mut u);
-                    let (lo, width) = (f64::from(r.low), f64::from(r.high - r.low));
                     for (o, &p) in out.iter_mut().zip(&u) {
-                        *o = ((lo + width * p) as f32).clamp(r.low, r.high);
+                        *o = uniform_at(p, r);
                     }
                 }
                 marginal @ Marginal::Gaussian { .. } => {
@@ -250,14 +249,22 @@ impl ColoredNoise {
     }
 }
 
-/// Maps one N(0, 1) value through the marginal into `range`.
+/// The point at probability `p` of the uniform distribution on `range`.
+#[inline]
+fn uniform_at(p: f64, range: DimRange) -> f32 {
+    ((f64::from(range.low) + f64::from(range.high - range.low) * p) as f32).clamp(range.low, range.high)
+}
+
+/// Maps one N(0, 1) value through the marginal into `range`, exactly as the process's own
+/// samples are mapped.
 #[inline]
 pub fn map_marginal(x: f64, marginal: Marginal, range: DimRange) -> f32 {
-    let v = match marginal {
-        Marginal::Uniform => f64::from(range.low) + f64::from(range.high - range.low) * normal_cdf(x),
-        Marginal::Gaussian { sigma } => f64::from(range.mid()) + f64::from(sigma * range.half_width()) * x,
-    };
-    (v as f32).clamp(range.low, range.high)
+    match marginal {
+        Marginal::Uniform => uniform_at(normal_cdf_fast(x), range),
+        Marginal::Gaussian { sigma } => {
+            ((f64::from(range.mid()) + f64::from(sigma * range.half_width()) * x) as f32).clamp(range.low, range.high)
+        }
+    }
 }
 
 impl NoiseProcess for ColoredNoise {

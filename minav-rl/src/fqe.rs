@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::batch::BatchSampler;
 use crate::nn::{Adam, AdamConfig, Cache, Mlp, MlpGrad, Output};
 use crate::normalizer::Normalizer;
+use crate::td3bc::{concat_rows, flat};
 
 /// FQE's hyperparameters; defaults from specs/method.md.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -106,10 +107,6 @@ pub struct Fqe {
     grad: Option<MlpGrad>,
 }
 
-fn rows(a: &Array2<f32>) -> Vec<f32> {
-    a.iter().copied().collect()
-}
-
 impl Fqe {
     /// A fresh critic for embeddings of `normalizer.dim()` (use the dataset's normaliser).
     ///
@@ -157,17 +154,10 @@ impl Fqe {
 
     fn input(&self, states: &[f32], goals: &[f32], actions: &[f32], b: usize) -> Vec<f32> {
         let d = self.normalizer.dim();
-        let sd = minav_core::STACK_LEN * d;
         let (mut s, mut g) = (states.to_vec(), goals.to_vec());
         self.normalizer.apply(&mut s);
         self.normalizer.apply(&mut g);
-        let mut out = Vec::with_capacity(b * (sd + d + 3));
-        for r in 0..b {
-            out.extend_from_slice(&s[r * sd..(r + 1) * sd]);
-            out.extend_from_slice(&g[r * d..(r + 1) * d]);
-            out.extend_from_slice(&actions[r * 3..(r + 1) * 3]);
-        }
-        out
+        concat_rows(&[(&s, minav_core::STACK_LEN * d), (&g, d), (actions, 3)], b)
     }
 
     /// Q(s, a, g) for a batch.
@@ -187,11 +177,11 @@ impl Fqe {
         if next_actions.len() != b * 3 {
             return Err(Error::shape("FQE next actions", b * 3, next_actions.len()));
         }
-        let x2 = self.input(&rows(&batch.next_states), &rows(&batch.goals), next_actions, b);
+        let x2 = self.input(&flat(&batch.next_states), &flat(&batch.goals), next_actions, b);
         let qt = self.target.infer(&x2, b, self.par);
         let y: Vec<f32> =
             (0..b).map(|i| batch.rewards[i] + self.config.gamma * (1.0 - batch.terminated[i]) * qt[i]).collect();
-        let x = self.input(&rows(&batch.states), &rows(&batch.goals), &rows(&batch.actions), b);
+        let x = self.input(&flat(&batch.states), &flat(&batch.goals), &flat(&batch.actions), b);
         self.critic.forward(&x, b, &mut self.cache, self.par);
         let q = self.cache.output();
         let loss = q.iter().zip(&y).map(|(q, y)| f64::from(q - y).powi(2)).sum::<f64>() / b as f64;
@@ -225,7 +215,7 @@ impl Fqe {
             let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(crate::train::step_seed(self.config.seed, t));
             let batch = batches.sample(self.config.batch_size, &mut rng)?;
             let next = policy.act_batch(batch.next_states.view(), batch.goals.view())?;
-            last = self.update_with(&batch, &rows(&next))?;
+            last = self.update_with(&batch, &flat(&next))?;
             if t % 100 == 0 {
                 progress(t, last);
             }
@@ -240,7 +230,7 @@ impl Fqe {
     /// The policy's errors.
     pub fn score(&self, policy: &dyn OfflineAgent, pairs: &EvalPairs) -> Result<f64> {
         let a = policy.act_batch(pairs.states.view(), pairs.goals.view())?;
-        let q = self.q(&rows(&pairs.states), &rows(&pairs.goals), &rows(&a), pairs.states.nrows());
+        let q = self.q(&flat(&pairs.states), &flat(&pairs.goals), &flat(&a), pairs.states.nrows());
         Ok(q.iter().map(|&v| f64::from(v)).sum::<f64>() / q.len() as f64)
     }
 }

@@ -216,7 +216,7 @@ fn concat_rows_into(out: &mut Vec<f32>, parts: &[(&[f32], usize)], batch: usize)
 }
 
 /// Row-wise concatenation into a new vector.
-fn concat_rows(parts: &[(&[f32], usize)], batch: usize) -> Vec<f32> {
+pub(crate) fn concat_rows(parts: &[(&[f32], usize)], batch: usize) -> Vec<f32> {
     let mut out = Vec::new();
     concat_rows_into(&mut out, parts, batch);
     out
@@ -259,7 +259,8 @@ fn zeroed<'g>(slot: &'g mut Option<crate::nn::MlpGrad>, net: &Mlp) -> &'g mut cr
     g
 }
 
-fn flat(a: &Array2<f32>) -> Vec<f32> {
+/// The values of a matrix, row-major.
+pub(crate) fn flat(a: &Array2<f32>) -> Vec<f32> {
     a.as_standard_layout().iter().copied().collect()
 }
 
