@@ -1,9 +1,17 @@
 //! # minav-encoders
 //!
-//! Image encoders for minav. Today: [`PixelEncoder`], a weight-free encoder (downsampled,
-//! mean-removed, L2-normalised pixels) that is the simulator's default and a baseline, and the
-//! goal filters (re-exported from `minav-core`). The DINOv3 ViT port and the ONNX encoder are
-//! still to come (issue "minav-encoders").
+//! Image encoders for minav:
+//!
+//! - [`Dinov3Encoder`]: a native DINOv3 ViT in burn that loads the official Hugging Face
+//!   checkpoints (`facebook/dinov3-vits16-pretrain-lvd1689m`, `…-vitl16-…`: a `config.json` and a
+//!   `model.safetensors` you download yourself) and matches the transformers reference; CPU by
+//!   default, GPUs with the `wgpu` or `cuda` feature ([`ComputeDevice`]).
+//! - [`Preprocessor`]: the transformers DINOv3 image processor (rescale, antialiased bilinear
+//!   resize in f32, ImageNet normalisation).
+//! - `OnnxEncoder` (feature `onnx`): any image model exported to ONNX, through onnxruntime.
+//! - [`PixelEncoder`]: a weight-free encoder (downsampled, mean-removed, L2-normalised pixels),
+//!   the simulator's default and a baseline.
+//! - The goal filters (re-exported from `minav-core`).
 //!
 //! ```
 //! use minav_core::{Encoder, RgbImage};
@@ -13,10 +21,28 @@
 //! assert_eq!(e.dim(), (1, 768));
 //! # Ok::<(), minav_core::Error>(())
 //! ```
+//!
+//! Loading DINOv3 (the weights are not shipped; any Hub snapshot directory works):
+//!
+//! ```no_run
+//! use minav_core::{Encoder, RgbImage};
+//! use minav_encoders::{Dinov3Encoder, Dinov3Options};
+//! let dir = std::path::Path::new("dinov3-vits16-pretrain-lvd1689m");
+//! let mut enc = Dinov3Encoder::from_dir(dir, Dinov3Options::default())?;
+//! let e = enc.encode(&[RgbImage::filled(640, 480, [10, 20, 30])?])?;
+//! assert_eq!(e.dim(), (1, 384));
+//! # Ok::<(), minav_core::Error>(())
+//! ```
 
+mod device;
+pub mod dinov3;
 mod pixel;
+pub mod preprocess;
 
+pub use device::ComputeDevice;
+pub use dinov3::{Dinov3Config, Dinov3Encoder, Dinov3Options};
 pub use minav_core::encoder::{
     GoalFilterConfig, PatchGoalFilter, PixelGoalFilter, patch_spatial_std, pixel_spatial_std,
 };
 pub use pixel::{PixelEncoder, PixelEncoderConfig};
+pub use preprocess::{PreprocessConfig, Preprocessor};

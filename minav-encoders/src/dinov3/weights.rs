@@ -1,0 +1,195 @@
+//! The DINOv3 checkpoint layout (`model.safetensors` in the Hub key names), checked tensor by
+//! tensor before anything is built from it.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use minav_core::{Error, Result};
+use safetensors::{Dtype, SafeTensors};
+
+use super::config::Dinov3Config;
+
+/// A float32 tensor read from the checkpoint, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HostTensor {
+    /// The shape as stored (PyTorch layout: Linear weights are `[out, in]`).
+    pub shape: Vec<usize>,
+    /// The values.
+    pub data: Vec<f32>,
+}
+
+/// Whether a checkpoint tensor must be present.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Presence {
+    /// The forward pass reads it.
+    Required,
+    /// Accepted (and shape-checked) when present, never read: `embeddings.mask_token`.
+    Optional,
+}
+
+/// Every tensor a checkpoint of `config` holds, in Hub key names (`layer.N.…`), with its shape.
+pub fn expected_tensors(config: &Dinov3Config) -> Vec<(String, Vec<usize>, Presence)> {
+    use Presence::*;
+    let (d, i, p, c, r) = (
+        config.hidden_size,
+        config.intermediate_size,
+        config.patch_size,
+        config.num_channels,
+        config.num_register_tokens,
+    );
+    let mut out = vec![
+        ("embeddings.cls_token".to_string(), vec![1, 1, d], Required),
+        ("embeddings.mask_token".to_string(), vec![1, 1, d], Optional),
+        ("embeddings.patch_embeddings.weight".to_string(), vec![d, c, p, p], Required),
+        ("embeddings.patch_embeddings.bias".to_string(), vec![d], Required),
+    ];
+    if r > 0 {
+        out.push(("embeddings.register_tokens".to_string(), vec![1, r, d], Required));
+    }
+    for l in 0..config.num_hidden_layers {
+        let mut push = |name: &str, shape: Vec<usize>, on: bool| {
+            if on {
+                out.push((format!("layer.{l}.{name}"), shape, Required));
+            }
+        };
+        push("norm1.weight", vec![d], true);
+        push("norm1.bias", vec![d], true);
+        for (proj, bias) in [("q_proj", config.query_bias), ("k_proj", config.key_bias), ("v_proj", config.value_bias)]
+        {
+            push(&format!("attention.{proj}.weight"), vec![d, d], true);
+            push(&format!("attention.{proj}.bias"), vec![d], bias);
+        }
+        push("attention.o_proj.weight", vec![d, d], true);
+        push("attention.o_proj.bias", vec![d], config.proj_bias);
+        push("layer_scale1.lambda1", vec![d], true);
+        push("norm2.weight", vec![d], true);
+        push("norm2.bias", vec![d], true);
+        if config.use_gated_mlp {
+            push("mlp.gate_proj.weight", vec![i, d], true);
+            push("mlp.gate_proj.bias", vec![i], config.mlp_bias);
+        }
+        push("mlp.up_proj.weight", vec![i, d], true);
+        push("mlp.up_proj.bias", vec![i], config.mlp_bias);
+        push("mlp.down_proj.weight", vec![d, i], true);
+        push("mlp.down_proj.bias", vec![d], config.mlp_bias);
+        push("layer_scale2.lambda1", vec![d], true);
+    }
+    out.push(("norm.weight".to_string(), vec![d], Required));
+    out.push(("norm.bias".to_string(), vec![d], Required));
+    out
+}
+
+/// The file key `name` in Hub naming: transformers 5 keeps its blocks under `model.layer.N.`
+/// in memory, and such a file is accepted too.
+fn hub_name(name: &str) -> &str {
+    match name.strip_prefix("model.") {
+        Some(rest) if rest.starts_with("layer.") => rest,
+        _ => name,
+    }
+}
+
+fn shape_str(shape: &[usize]) -> String {
+    format!("{shape:?}")
+}
+
+fn to_f32(path: &Path, key: &str, dtype: Dtype, bytes: &[u8]) -> Result<Vec<f32>> {
+    let bad = |reason: String| Error::Inconsistent { path: path.to_path_buf(), field: key.to_string(), reason };
+    Ok(match dtype {
+        Dtype::F32 => bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
+        Dtype::F16 => bytes.chunks_exact(2).map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
+        Dtype::BF16 => bytes.chunks_exact(2).map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
+        other => return Err(bad(format!("dtype {other:?}; this loader reads F32, F16 and BF16"))),
+    })
+}
+
+/// All tensors of a checkpoint file, checked against `config`'s inventory and keyed by Hub name.
+///
+/// Errors name the file and the key: a missing tensor, one the architecture has no place for, a
+/// shape that differs from the config's (both shapes given), a key present under both
+/// `layer.N.` and `model.layer.N.`, an unsupported dtype, or non-finite values.
+pub fn load_tensors(path: &Path, config: &Dinov3Config) -> Result<BTreeMap<String, HostTensor>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    parse_tensors(&bytes, path, config)
+}
+
+/// [`load_tensors`] on bytes already in memory; `path` names them in errors.
+pub fn parse_tensors(bytes: &[u8], path: &Path, config: &Dinov3Config) -> Result<BTreeMap<String, HostTensor>> {
+    let file = SafeTensors::deserialize(bytes).map_err(|e| Error::Corrupt {
+        path: path.to_path_buf(),
+        offset: 0,
+        reason: format!("not a readable safetensors file: {e}"),
+    })?;
+    let expected: BTreeMap<String, (Vec<usize>, Presence)> =
+        expected_tensors(config).into_iter().map(|(k, s, p)| (k, (s, p))).collect();
+    let mut found: BTreeMap<String, HostTensor> = BTreeMap::new();
+    let mut names: Vec<&str> = file.names();
+    names.sort_unstable();
+    for name in names {
+        let key = hub_name(name);
+        let inconsistent =
+            |reason: String| Error::Inconsistent { path: path.to_path_buf(), field: name.to_string(), reason };
+        let Some((shape, _)) = expected.get(key) else {
+            return Err(inconsistent(format!(
+                "unexpected tensor: the config ({} layers, {} registers, gated MLP {}, biases q/k/v/o/mlp {}/{}/{}/{}/{}) has no place for it",
+                config.num_hidden_layers,
+                config.num_register_tokens,
+                config.use_gated_mlp,
+                config.query_bias,
+                config.key_bias,
+                config.value_bias,
+                config.proj_bias,
+                config.mlp_bias
+            )));
+        };
+        let view = file.tensor(name).map_err(|e| inconsistent(e.to_string()))?;
+        if view.shape() != shape.as_slice() {
+            return Err(Error::shape(
+                format!("{}: tensor {name}", path.display()),
+                shape_str(shape),
+                shape_str(view.shape()),
+            ));
+        }
+        let data = to_f32(path, name, view.dtype(), view.data())?;
+        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite { what: format!("{}: tensor {name}", path.display()), index: i });
+        }
+        if found.insert(key.to_string(), HostTensor { shape: shape.clone(), data }).is_some() {
+            return Err(inconsistent(format!("{key} is stored twice (as layer.N. and model.layer.N.)")));
+        }
+    }
+    for (key, (shape, presence)) in &expected {
+        if *presence == Presence::Required && !found.contains_key(key) {
+            return Err(Error::Inconsistent {
+                path: path.to_path_buf(),
+                field: key.clone(),
+                reason: format!("missing tensor (expected shape {})", shape_str(shape)),
+            });
+        }
+    }
+    Ok(found)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn inventories_match_the_released_models() {
+        // specs/dinov3.md section 2: ViT-S 211 tensors, ViT-L 415.
+        assert_eq!(expected_tensors(&Dinov3Config::vit_small()).len(), 211);
+        assert_eq!(expected_tensors(&Dinov3Config::vit_large()).len(), 415);
+        let params: usize =
+            expected_tensors(&Dinov3Config::vit_small()).iter().map(|(_, s, _)| s.iter().product::<usize>()).sum();
+        assert_eq!(params, 21_596_544);
+        let params: usize =
+            expected_tensors(&Dinov3Config::vit_large()).iter().map(|(_, s, _)| s.iter().product::<usize>()).sum();
+        assert_eq!(params, 303_129_600);
+    }
+
+    #[test]
+    fn hub_names_strip_only_the_block_prefix() {
+        assert_eq!(hub_name("model.layer.3.norm1.weight"), "layer.3.norm1.weight");
+        assert_eq!(hub_name("layer.3.norm1.weight"), "layer.3.norm1.weight");
+        assert_eq!(hub_name("model.norm.weight"), "model.norm.weight");
+    }
+}
