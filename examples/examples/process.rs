@@ -3,6 +3,8 @@
 //!
 //! ```text
 //! cargo run --release -p minav-examples --example process -- --recording rec/ --encoder pixel --out processed/
+//! cargo run --release -p minav-examples --example process -- --recording rec/ --encoder dinov3 \\
+//!     --dinov3-dir dinov3-vits16-pretrain-lvd1689m/ --out processed/
 //! ```
 
 use std::ops::ControlFlow;
@@ -13,8 +15,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Result, bail};
 use clap::Parser;
 use minav_core::process::{ProcessConfig, process_recording};
-use minav_core::{Encoder, GoalFilterConfig, PixelGoalFilter};
-use minav_encoders::{PixelEncoder, PixelEncoderConfig};
+use minav_core::{GoalFilter, GoalFilterConfig, PatchGoalFilter, PixelGoalFilter};
 
 #[derive(Parser, Debug)]
 #[command(about = "Encode a recording into a processed dataset")]
@@ -22,9 +23,11 @@ struct Args {
     /// The recording directory.
     #[arg(long)]
     recording: PathBuf,
-    /// The encoder: pixel (weight-free). dinov3 and onnx are not built yet.
-    #[arg(long, default_value = "pixel")]
-    encoder: String,
+    #[command(flatten)]
+    encoder: minav_examples::EncoderArgs,
+    /// The goal filter: auto (patch tokens when the encoder gives them, else pixels), pixel or patch.
+    #[arg(long, default_value = "auto")]
+    goal_filter: String,
     /// Goal filter threshold delta_ssd.
     #[arg(long, default_value_t = 0.02)]
     ssd_threshold: f32,
@@ -41,14 +44,14 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let mut encoder: Box<dyn Encoder> = match args.encoder.as_str() {
-        "pixel" => Box::new(PixelEncoder::new(PixelEncoderConfig::default())?),
-        "dinov3" | "onnx" => {
-            bail!("--encoder {}: not built yet (see the minav-encoders issue); use --encoder pixel", args.encoder)
-        }
-        other => bail!("--encoder {other}: unknown encoder (pixel, dinov3 or onnx)"),
+    let (mut encoder, has_patches) = args.encoder.build()?;
+    let threshold = GoalFilterConfig { threshold: args.ssd_threshold };
+    let filter: Box<dyn GoalFilter> = match (args.goal_filter.as_str(), has_patches) {
+        ("auto", true) | ("patch", true) => Box::new(PatchGoalFilter::new(threshold)?),
+        ("patch", false) => bail!("--goal-filter patch: encoder {} gives no patch tokens", args.encoder.encoder),
+        ("auto", false) | ("pixel", _) => Box::new(PixelGoalFilter::new(threshold)?),
+        (other, _) => bail!("--goal-filter {other}: expected auto, pixel or patch"),
     };
-    let filter = PixelGoalFilter::new(GoalFilterConfig { threshold: args.ssd_threshold })?;
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     minav_examples::on_ctrl_c(move || flag.store(true, Ordering::SeqCst));
@@ -57,10 +60,10 @@ fn real_main(args: Args) -> Result<()> {
     let ds = process_recording(
         &args.recording,
         &mut *encoder,
-        &filter,
+        &*filter,
         &args.out,
         &config,
-        serde_json::json!({"encoder": args.encoder, "ssd_threshold": args.ssd_threshold, "chunk_frames": args.chunk_frames}),
+        serde_json::json!({"encoder": args.encoder.to_json(), "goal_filter": filter.name(), "ssd_threshold": args.ssd_threshold, "chunk_frames": args.chunk_frames}),
         &mut |p| {
             progress.set_total(p.total);
             progress.update(p.done);

@@ -135,3 +135,104 @@ pub fn load_config<T: serde::de::DeserializeOwned + Default>(path: Option<&std::
         }
     }
 }
+
+/// The encoder options shared by the stages that turn images into embeddings.
+#[derive(clap::Args, Debug, Clone)]
+pub struct EncoderArgs {
+    /// The encoder: pixel (weight-free), dinov3 (needs --dinov3-config and --dinov3-weights, or
+    /// --dinov3-dir) or onnx (needs --onnx-model).
+    #[arg(long, default_value = "pixel")]
+    pub encoder: String,
+    /// DINOv3: a Hugging Face snapshot directory holding config.json and model.safetensors.
+    #[arg(long)]
+    pub dinov3_dir: Option<std::path::PathBuf>,
+    /// DINOv3: the checkpoint's config.json.
+    #[arg(long)]
+    pub dinov3_config: Option<std::path::PathBuf>,
+    /// DINOv3: the checkpoint's model.safetensors.
+    #[arg(long)]
+    pub dinov3_weights: Option<std::path::PathBuf>,
+    /// ONNX: the model file (see minav-encoders/tools/export_dinov3_onnx.py).
+    #[arg(long)]
+    pub onnx_model: Option<std::path::PathBuf>,
+    /// ONNX: the `[batch, tokens, D]` output holding patch tokens (e.g. last_hidden_state).
+    #[arg(long)]
+    pub onnx_patches_output: Option<String>,
+    /// Model input size HxW (dinov3, onnx).
+    #[arg(long, default_value = "224x224")]
+    pub size: String,
+    /// Where dinov3 runs: cpu, wgpu or cuda or cuda:N (GPUs need the minav-encoders feature).
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Images per forward pass (dinov3, onnx).
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+}
+
+/// Parses `HxW` (e.g. `224x224`) into `(height, width)`.
+///
+/// # Errors
+///
+/// If the text is not two positive integers joined by `x`.
+pub fn parse_size(text: &str) -> anyhow::Result<(u32, u32)> {
+    let lower = text.to_ascii_lowercase();
+    let parse = || {
+        let (h, w) = lower.split_once('x')?;
+        Some((h.trim().parse().ok()?, w.trim().parse().ok()?))
+    };
+    match parse() {
+        Some((h, w)) if h > 0 && w > 0 => Ok((h, w)),
+        _ => anyhow::bail!("--size {text}: expected HEIGHTxWIDTH, e.g. 224x224"),
+    }
+}
+
+impl EncoderArgs {
+    /// Builds the chosen encoder; the second value says whether it gives patch tokens.
+    ///
+    /// # Errors
+    ///
+    /// If an option is missing or invalid, or the model cannot be loaded.
+    pub fn build(&self) -> anyhow::Result<(Box<dyn minav_core::Encoder>, bool)> {
+        use anyhow::{Context, bail};
+        use minav_encoders::{Dinov3Encoder, Dinov3Options, PixelEncoder, PixelEncoderConfig, PreprocessConfig};
+        let (height, width) = parse_size(&self.size)?;
+        let preprocess = PreprocessConfig { height, width, ..Default::default() };
+        Ok(match self.encoder.as_str() {
+            "pixel" => (Box::new(PixelEncoder::new(PixelEncoderConfig::default())?), false),
+            "dinov3" => {
+                let (config, weights) = match (&self.dinov3_dir, &self.dinov3_config, &self.dinov3_weights) {
+                    (Some(dir), None, None) => (dir.join("config.json"), dir.join("model.safetensors")),
+                    (None, Some(c), Some(w)) => (c.clone(), w.clone()),
+                    _ => bail!("--encoder dinov3 needs --dinov3-config and --dinov3-weights, or --dinov3-dir"),
+                };
+                let options = Dinov3Options { preprocess, batch_size: self.batch, device: self.device.parse()? };
+                let enc = Dinov3Encoder::from_files(&config, &weights, options)
+                    .with_context(|| format!("loading DINOv3 from {} and {}", config.display(), weights.display()))?;
+                (Box::new(enc), true)
+            }
+            "onnx" => {
+                let Some(model) = &self.onnx_model else { bail!("--encoder onnx needs --onnx-model FILE") };
+                let config = minav_encoders::OnnxConfig {
+                    model: model.clone(),
+                    patches_output: self.onnx_patches_output.clone(),
+                    preprocess,
+                    batch_size: self.batch,
+                    ..Default::default()
+                };
+                let patches = config.patches_output.is_some();
+                (Box::new(minav_encoders::OnnxEncoder::new(config)?), patches)
+            }
+            other => bail!("--encoder {other}: unknown encoder (pixel, dinov3 or onnx)"),
+        })
+    }
+
+    /// The settings as JSON, for a stage's `meta.json`.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "encoder": self.encoder, "dinov3_dir": self.dinov3_dir, "dinov3_config": self.dinov3_config,
+            "dinov3_weights": self.dinov3_weights, "onnx_model": self.onnx_model,
+            "onnx_patches_output": self.onnx_patches_output, "size": self.size, "device": self.device,
+            "batch": self.batch,
+        })
+    }
+}

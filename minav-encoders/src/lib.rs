@@ -36,6 +36,8 @@
 
 mod device;
 pub mod dinov3;
+#[cfg(feature = "onnx")]
+pub mod onnx;
 mod pixel;
 pub mod preprocess;
 
@@ -44,5 +46,7 @@ pub use dinov3::{Dinov3Config, Dinov3Encoder, Dinov3Options};
 pub use minav_core::encoder::{
     GoalFilterConfig, PatchGoalFilter, PixelGoalFilter, patch_spatial_std, pixel_spatial_std,
 };
+#[cfg(feature = "onnx")]
+pub use onnx::{OnnxConfig, OnnxEncoder, find_onnxruntime};
 pub use pixel::{PixelEncoder, PixelEncoderConfig};
 pub use preprocess::{PreprocessConfig, Preprocessor};

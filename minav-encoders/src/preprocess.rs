@@ -100,6 +100,8 @@ pub fn bilinear_aa_taps(input: usize, output: usize) -> Vec<Taps> {
         .collect()
 }
 
+type TapCache = ((u32, u32), Vec<Taps>, Vec<Taps>);
+
 /// Turns RGB images into the model's normalised NCHW input.
 ///
 /// Resize taps are cached per input size, so a stream of same-sized camera frames computes
@@ -107,7 +109,8 @@ pub fn bilinear_aa_taps(input: usize, output: usize) -> Vec<Taps> {
 #[derive(Debug, Clone)]
 pub struct Preprocessor {
     config: PreprocessConfig,
-    cache: Option<((u32, u32), Vec<Taps>, Vec<Taps>)>,
+    /// Input (width, height) and its horizontal and vertical taps.
+    cache: Option<TapCache>,
 }
 
 impl Preprocessor {

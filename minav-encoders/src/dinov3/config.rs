@@ -134,14 +134,10 @@ impl Dinov3Config {
     pub fn from_json_str(text: &str, origin: &Path) -> Result<Self> {
         let raw: RawConfig =
             serde_json::from_str(text).map_err(|source| Error::Json { path: origin.to_path_buf(), source })?;
-        if let Some(t) = raw.model_type.as_deref() {
-            if t != "dinov3_vit" {
-                return Err(Error::config(
-                    "model_type",
-                    t,
-                    "this encoder reads DINOv3 ViT checkpoints (\"dinov3_vit\")",
-                ));
-            }
+        if let Some(t) = raw.model_type.as_deref()
+            && t != "dinov3_vit"
+        {
+            return Err(Error::config("model_type", t, "this encoder reads DINOv3 ViT checkpoints (\"dinov3_vit\")"));
         }
         let patch_size = match raw.patch_size {
             PatchSize::One(p) => p,
@@ -191,14 +187,14 @@ impl Dinov3Config {
                 return Err(Error::config(field, v, "must be > 0"));
             }
         }
-        if self.hidden_size % self.num_attention_heads != 0 {
+        if !self.hidden_size.is_multiple_of(self.num_attention_heads) {
             return Err(Error::config(
                 "num_attention_heads",
                 self.num_attention_heads,
                 format!("must divide hidden_size {}", self.hidden_size),
             ));
         }
-        if self.head_dim() % 4 != 0 {
+        if !self.head_dim().is_multiple_of(4) {
             return Err(Error::config(
                 "num_attention_heads",
                 self.num_attention_heads,

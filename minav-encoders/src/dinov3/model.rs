@@ -218,10 +218,10 @@ impl Dinov3Model {
     }
 
     fn rope(&mut self, grid: (usize, usize)) -> (Tensor<4>, Tensor<4>) {
-        if let Some((g, cos, sin)) = &self.rope {
-            if *g == grid {
-                return (cos.clone(), sin.clone());
-            }
+        if let Some((g, cos, sin)) = &self.rope
+            && *g == grid
+        {
+            return (cos.clone(), sin.clone());
         }
         let hd = self.config.head_dim();
         let (cos, sin) = rope_tables(grid.0, grid.1, hd, self.config.rope_theta);

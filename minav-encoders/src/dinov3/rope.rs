@@ -10,7 +10,7 @@
 /// # Panics
 /// If `head_dim` is not a positive multiple of 4.
 pub fn rope_tables(grid_h: usize, grid_w: usize, head_dim: usize, theta: f64) -> (Vec<f32>, Vec<f32>) {
-    assert!(head_dim > 0 && head_dim % 4 == 0, "head_dim {head_dim} must be a positive multiple of 4");
+    assert!(head_dim > 0 && head_dim.is_multiple_of(4), "head_dim {head_dim} must be a positive multiple of 4");
     let quarter = head_dim / 4;
     let theta = theta as f32;
     let step = 4.0 / head_dim as f32;

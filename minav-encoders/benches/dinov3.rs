@@ -1,0 +1,81 @@
+//! Bench binary: DINOv3 images per second at 224 x 224 (ViT-S/16 by default, `--large` for
+//! ViT-L/16) on random weights, through the whole `Encoder::encode` path (preprocessing of
+//! 640 x 480 frames included) and through the model alone. One JSON line per batch size,
+//! median of the timed runs, with this process's CPU time over wall time so a shared machine
+//! shows. `cargo bench -p minav-encoders --bench dinov3 -- [--large] [--batches 1,8] [--runs 5]`
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use minav_core::{Encoder, RgbImage};
+use minav_encoders::dinov3::{Dinov3Config, HostTensor, expected_tensors};
+use minav_encoders::{Dinov3Encoder, Dinov3Options};
+use rand::{RngExt, SeedableRng};
+
+fn arg<'a>(args: &'a [String], name: &str) -> Option<&'a str> {
+    args.iter().position(|x| x == name).and_then(|i| args.get(i + 1)).map(String::as_str)
+}
+
+fn cpu_seconds() -> f64 {
+    // utime + stime of this process, in clock ticks (100 Hz on Linux).
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let fields: Vec<&str> = stat.rsplit(')').next().unwrap_or("").split_whitespace().collect();
+    let ticks = |i: usize| fields.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(f64::NAN);
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+fn random_tensors(config: &Dinov3Config, seed: u64) -> BTreeMap<String, HostTensor> {
+    let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(seed);
+    expected_tensors(config)
+        .into_iter()
+        .map(|(key, shape, _)| {
+            let n: usize = shape.iter().product();
+            let fan_in = shape.get(1..).map_or(1, |s| s.iter().product::<usize>().max(1)) as f32;
+            let scale = if key.ends_with("weight") && shape.len() > 1 { fan_in.sqrt().recip() } else { 0.1 };
+            let data = (0..n).map(|_| (rng.random::<f32>() * 2.0 - 1.0) * scale * 1.7).collect();
+            (key, HostTensor { shape, data })
+        })
+        .collect()
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let large = args.iter().any(|a| a == "--large");
+    let runs: usize = arg(&args, "--runs").and_then(|v| v.parse().ok()).unwrap_or(5);
+    let default_batches = if large { "1,4" } else { "1,8" };
+    let batches: Vec<usize> =
+        arg(&args, "--batches").unwrap_or(default_batches).split(',').filter_map(|b| b.parse().ok()).collect();
+    let (name, config) =
+        if large { ("vitl16", Dinov3Config::vit_large()) } else { ("vits16", Dinov3Config::vit_small()) };
+    let tensors = random_tensors(&config, 0);
+    let max_batch = batches.iter().copied().max().unwrap_or(1);
+    let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(1);
+    let frames: Vec<RgbImage> = (0..max_batch)
+        .map(|_| RgbImage::new(640, 480, (0..640 * 480 * 3).map(|_| rng.random::<u8>()).collect()).expect("frame"))
+        .collect();
+    for &batch in &batches {
+        let options = Dinov3Options { batch_size: batch, ..Dinov3Options::default() };
+        let mut enc = Dinov3Encoder::from_tensors(config.clone(), &tensors, "random".into(), options).expect("model");
+        let images = &frames[..batch];
+        enc.encode(images).expect("warm-up");
+        let (mut times, mut cpu) = (Vec::new(), Vec::new());
+        for _ in 0..runs {
+            let (t0, c0) = (Instant::now(), cpu_seconds());
+            std::hint::black_box(enc.encode(images).expect("encode"));
+            let dt = t0.elapsed().as_secs_f64();
+            times.push(dt);
+            cpu.push((cpu_seconds() - c0) / dt);
+        }
+        let t = median(times);
+        println!(
+            "{{\"impl\":\"minav-burn-flex\",\"model\":\"{name}\",\"batch\":{batch},\"runs\":{runs},\"s_per_batch\":{t:.4},\"img_per_s\":{:.2},\"cpu_per_wall\":{:.2}}}",
+            batch as f64 / t,
+            median(cpu)
+        );
+    }
+}
