@@ -3,6 +3,10 @@
 //! 640 x 480 frames included) and through the model alone. One JSON line per batch size,
 //! median of the timed runs, with this process's CPU time over wall time so a shared machine
 //! shows. `cargo bench -p minav-encoders --bench dinov3 -- [--large] [--batches 1,8] [--runs 5]`
+//!
+//! `-- --memory N` instead writes an N-frame recording (160 x 120 JPEG frames), turns it into a
+//! processed dataset with `process_recording` and the `tiny` fixture model at 224 x 224, and
+//! prints the process's peak memory; run it for 3,600 and 36,000 frames to see it stay flat.
 
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -43,8 +47,77 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// Peak resident memory of this process, MiB (Linux `VmHWM`).
+fn peak_rss_mib() -> f64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    status
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|kb| kb.parse::<f64>().ok())
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+fn memory(frames: u32) {
+    use minav_core::recording::{EpisodeEnd, Frame, Record, RecordingMeta, RecordingWriter};
+    use minav_core::{Action, GoalFilterConfig, PixelGoalFilter, VelocityLimits};
+    let dir = std::env::temp_dir().join(format!("minav-encode-memory-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let (rec, out) = (dir.join("rec"), dir.join("processed"));
+    let meta = RecordingMeta::new("bench", "none", 10.0, VelocityLimits::default());
+    let mut w = RecordingWriter::create(&rec, &meta).expect("recording");
+    let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(2);
+    let episode_len = 1800;
+    for i in 0..frames {
+        let image = RgbImage::new(160, 120, (0..160 * 120 * 3).map(|_| rng.random::<u8>()).collect()).expect("frame");
+        let end =
+            if (i + 1) % episode_len == 0 || i + 1 == frames { EpisodeEnd::Truncated } else { EpisodeEnd::Continues };
+        let a = Action::new(0.1, 0.0, 0.0).expect("action");
+        w.append(&Record {
+            timestamp_s: f64::from(i) * 0.1,
+            episode: i / episode_len,
+            step: i % episode_len,
+            commanded: a,
+            executed: a,
+            pose: None,
+            nearest_obstacle_m: None,
+            end,
+            frame: Frame::jpeg(&image, 90).expect("jpeg"),
+        })
+        .expect("append");
+    }
+    w.finish().expect("finish");
+    let after_write = peak_rss_mib();
+    let tiny = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/dinov3/tiny");
+    let mut enc = Dinov3Encoder::from_dir(&tiny, Dinov3Options::default()).expect("tiny model");
+    let filter = PixelGoalFilter::new(GoalFilterConfig::default()).expect("filter");
+    let t0 = Instant::now();
+    let ds = minav_core::process::process_recording(
+        &rec,
+        &mut enc,
+        &filter,
+        &out,
+        &minav_core::process::ProcessConfig::default(),
+        serde_json::Value::Null,
+        &mut |_| std::ops::ControlFlow::Continue(()),
+    )
+    .expect("process");
+    println!(
+        "{{\"what\":\"encode_memory\",\"frames\":{},\"dim\":{},\"encode_s\":{:.1},\"peak_rss_mib_after_write\":{after_write:.0},\"peak_rss_mib\":{:.0}}}",
+        ds.len(),
+        ds.dim(),
+        t0.elapsed().as_secs_f64(),
+        peak_rss_mib()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
+    if let Some(n) = arg(&args, "--memory") {
+        memory(n.parse().expect("--memory FRAMES"));
+        return;
+    }
     let large = args.iter().any(|a| a == "--large");
     let runs: usize = arg(&args, "--runs").and_then(|v| v.parse().ok()).unwrap_or(5);
     let default_batches = if large { "1,4" } else { "1,8" };

@@ -184,3 +184,22 @@ fn the_encoder_matches_processor_then_model_end_to_end() {
         assert_eq!(patches.dim(), (3, (height / 16 * (width / 16)) as usize, 32));
     }
 }
+
+#[test]
+fn dinov3_passes_the_encoder_conformance_kit() {
+    let options = Dinov3Options {
+        preprocess: PreprocessConfig { height: 48, width: 64, ..Default::default() },
+        batch_size: 2,
+        ..Default::default()
+    };
+    for name in ["tiny", "tiny_gated", "prefixed"] {
+        let mut enc = Dinov3Encoder::from_dir(&testdata().join("dinov3").join(name), options).unwrap();
+        let images: Vec<RgbImage> = (0..5u32)
+            .map(|i| {
+                let data = (0..50 * 40 * 3).map(|k| ((k as u32 * (3 + i)) % 256) as u8).collect();
+                RgbImage::new(50, 40, data).unwrap()
+            })
+            .collect();
+        minav_core::testing::check_encoder(&mut enc, &images).unwrap_or_else(|v| panic!("{name}: {v}"));
+    }
+}

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::batch::BatchSampler;
 use crate::nn::{Adam, AdamConfig, Cache, Mlp, MlpGrad, Output};
 use crate::normalizer::Normalizer;
-use crate::td3bc::{concat_rows, flat};
+use crate::td3bc::flat;
 
 /// FQE's hyperparameters; defaults from specs/method.md.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -105,6 +105,18 @@ pub struct Fqe {
     par: Par,
     cache: Cache,
     grad: Option<MlpGrad>,
+    /// Buffers reused by every update, so a long fit does not allocate per step.
+    scratch: Scratch,
+}
+
+/// Per-step buffers of [`Fqe::update_with`].
+#[derive(Debug, Clone, Default)]
+struct Scratch {
+    x: Vec<f32>,
+    x_next: Vec<f32>,
+    y: Vec<f32>,
+    dq: Vec<f32>,
+    target_cache: Cache,
 }
 
 impl Fqe {
@@ -129,6 +141,7 @@ impl Fqe {
             steps: 0,
             cache: Cache::default(),
             grad: None,
+            scratch: Scratch::default(),
         })
     }
 
@@ -153,11 +166,9 @@ impl Fqe {
     }
 
     fn input(&self, states: &[f32], goals: &[f32], actions: &[f32], b: usize) -> Vec<f32> {
-        let d = self.normalizer.dim();
-        let (mut s, mut g) = (states.to_vec(), goals.to_vec());
-        self.normalizer.apply(&mut s);
-        self.normalizer.apply(&mut g);
-        concat_rows(&[(&s, minav_core::STACK_LEN * d), (&g, d), (actions, 3)], b)
+        let mut out = Vec::new();
+        input_into(&self.normalizer, states, goals, actions, b, &mut out);
+        out
     }
 
     /// Q(s, a, g) for a batch.
@@ -177,18 +188,27 @@ impl Fqe {
         if next_actions.len() != b * 3 {
             return Err(Error::shape("FQE next actions", b * 3, next_actions.len()));
         }
-        let x2 = self.input(&flat(&batch.next_states), &flat(&batch.goals), next_actions, b);
-        let qt = self.target.infer(&x2, b, self.par);
-        let y: Vec<f32> =
-            (0..b).map(|i| batch.rewards[i] + self.config.gamma * (1.0 - batch.terminated[i]) * qt[i]).collect();
-        let x = self.input(&flat(&batch.states), &flat(&batch.goals), &flat(&batch.actions), b);
-        self.critic.forward(&x, b, &mut self.cache, self.par);
+        let sc = &mut self.scratch;
+        let (states, next_states, goals, actions) = (
+            contiguous(&batch.states),
+            contiguous(&batch.next_states),
+            contiguous(&batch.goals),
+            contiguous(&batch.actions),
+        );
+        input_into(&self.normalizer, &next_states, &goals, next_actions, b, &mut sc.x_next);
+        self.target.forward(&sc.x_next, b, &mut sc.target_cache, self.par);
+        let qt = sc.target_cache.output();
+        sc.y.clear();
+        sc.y.extend((0..b).map(|i| batch.rewards[i] + self.config.gamma * (1.0 - batch.terminated[i]) * qt[i]));
+        input_into(&self.normalizer, &states, &goals, &actions, b, &mut sc.x);
+        self.critic.forward(&sc.x, b, &mut self.cache, self.par);
         let q = self.cache.output();
-        let loss = q.iter().zip(&y).map(|(q, y)| f64::from(q - y).powi(2)).sum::<f64>() / b as f64;
-        let dq: Vec<f32> = q.iter().zip(&y).map(|(q, y)| 2.0 * (q - y) / b as f32).collect();
+        let loss = q.iter().zip(&sc.y).map(|(q, y)| f64::from(q - y).powi(2)).sum::<f64>() / b as f64;
+        sc.dq.clear();
+        sc.dq.extend(q.iter().zip(&sc.y).map(|(q, y)| 2.0 * (q - y) / b as f32));
         let grad = self.grad.get_or_insert_with(|| self.critic.zero_grad());
         grad.zero();
-        self.critic.backward(&mut self.cache, &dq, Some(&mut *grad), false, self.par);
+        self.critic.backward(&mut self.cache, &sc.dq, Some(&mut *grad), false, self.par);
         self.opt.step(&mut self.critic, grad);
         self.steps += 1;
         if self.steps.is_multiple_of(self.config.target_update_interval) {
@@ -232,6 +252,29 @@ impl Fqe {
         let a = policy.act_batch(pairs.states.view(), pairs.goals.view())?;
         let q = self.q(&flat(&pairs.states), &flat(&pairs.goals), &flat(&a), pairs.states.nrows());
         Ok(q.iter().map(|&v| f64::from(v)).sum::<f64>() / q.len() as f64)
+    }
+}
+
+/// A standard-layout array's values, borrowed when already contiguous.
+fn contiguous(a: &Array2<f32>) -> std::borrow::Cow<'_, [f32]> {
+    match a.as_slice() {
+        Some(s) => std::borrow::Cow::Borrowed(s),
+        None => std::borrow::Cow::Owned(flat(a)),
+    }
+}
+
+/// The critic's input rows `[normalised state | normalised goal | action]` into `out`.
+fn input_into(norm: &Normalizer, states: &[f32], goals: &[f32], actions: &[f32], b: usize, out: &mut Vec<f32>) {
+    let d = norm.dim();
+    let sw = minav_core::STACK_LEN * d;
+    out.clear();
+    out.reserve(b * (sw + d + 3));
+    for r in 0..b {
+        let start = out.len();
+        out.extend_from_slice(&states[r * sw..(r + 1) * sw]);
+        out.extend_from_slice(&goals[r * d..(r + 1) * d]);
+        norm.apply(&mut out[start..]);
+        out.extend_from_slice(&actions[r * 3..(r + 1) * 3]);
     }
 }
 

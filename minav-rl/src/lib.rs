@@ -43,6 +43,7 @@ pub mod checkpoint;
 pub mod fqe;
 pub mod nn;
 pub mod normalizer;
+pub mod plot;
 pub mod sampler;
 pub mod td3bc;
 #[doc(hidden)]

@@ -112,6 +112,8 @@ pub struct TrainSummary {
     pub checkpoints: Vec<PathBuf>,
     /// True if the callback asked to stop before `steps`.
     pub stopped_early: bool,
+    /// The training-curve plots written (`run/plots/<metric>.png`, see [`crate::plot`]).
+    pub plots: Vec<PathBuf>,
 }
 
 /// The checkpoint directory of step `step` under a run directory.
@@ -144,8 +146,8 @@ pub fn list_checkpoints(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
 }
 
 /// Trains TD3+BC on `data` into the run directory `run`: `metrics.jsonl`, `checkpoints/step-N/`,
-/// `train.json` (the config). If `run` holds checkpoints, training resumes from the last one
-/// (the config must match). `progress` is called every `log_every` steps; returning
+/// `train.json` (the config) and, at the end, `plots/<metric>.png` of every curve in the log.
+/// If `run` holds checkpoints, training resumes from the last one (the config must match). `progress` is called every `log_every` steps; returning
 /// [`ControlFlow::Break`] stops with a final checkpoint.
 ///
 /// # Errors
@@ -193,7 +195,13 @@ pub fn train(
     let mut log =
         std::fs::OpenOptions::new().create(true).append(true).open(&log_path).map_err(|e| Error::io(&log_path, e))?;
     let started = Instant::now();
-    let mut summary = TrainSummary { steps: resumed_from, resumed_from, checkpoints: Vec::new(), stopped_early: false };
+    let mut summary = TrainSummary {
+        steps: resumed_from,
+        resumed_from,
+        checkpoints: Vec::new(),
+        stopped_early: false,
+        plots: Vec::new(),
+    };
     let save = |agent: &Td3Bc, summary: &mut TrainSummary| -> Result<()> {
         let dir = checkpoint_dir(run, agent.steps());
         agent.save(&dir)?;
@@ -227,6 +235,8 @@ pub fn train(
         }
     }
     log.sync_data().map_err(|e| Error::io(&log_path, e))?;
+    drop(log);
+    summary.plots = crate::plot::write_curves(run)?;
     summary.steps = agent.steps();
     Ok(summary)
 }
