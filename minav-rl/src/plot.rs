@@ -30,10 +30,10 @@ pub fn read_metrics(path: &Path) -> Result<BTreeMap<String, Vec<(f64, f64)>>> {
         let step =
             obj.get("step").and_then(serde_json::Value::as_f64).ok_or_else(|| corrupt("no numeric `step`".into()))?;
         for (k, v) in obj {
-            if let (false, Some(v)) = (k == "step", v.as_f64()) {
-                if v.is_finite() {
-                    series.entry(k.clone()).or_default().push((step, v));
-                }
+            if let (false, Some(v)) = (k == "step", v.as_f64())
+                && v.is_finite()
+            {
+                series.entry(k.clone()).or_default().push((step, v));
             }
         }
     }
