@@ -2,7 +2,9 @@
 //! ViT-L/16) on random weights, through the whole `Encoder::encode` path (preprocessing of
 //! 640 x 480 frames included) and through the model alone. One JSON line per batch size,
 //! median of the timed runs, with this process's CPU time over wall time so a shared machine
-//! shows. `cargo bench -p minav-encoders --bench dinov3 -- [--large] [--batches 1,8] [--runs 5]`
+//! shows. `cargo bench -p minav-encoders --bench dinov3 -- [--large] [--batches 1,16] [--runs 5]
+//! [--device cpu|burn-cpu|wgpu|cuda] [--dir MODEL_DIR]`; `--dir` loads a checkpoint directory
+//! (bench/compare.sh passes PyTorch's random model) instead of drawing random weights here.
 //!
 //! `-- --memory N` instead writes an N-frame recording (160 x 120 JPEG frames), turns it into a
 //! processed dataset with `process_recording` and the `tiny` fixture model at 224 x 224, and
@@ -120,19 +122,32 @@ fn main() {
     }
     let large = args.iter().any(|a| a == "--large");
     let runs: usize = arg(&args, "--runs").and_then(|v| v.parse().ok()).unwrap_or(5);
-    let default_batches = if large { "1,4" } else { "1,8" };
+    let default_batches = if large { "1,8" } else { "1,16" };
+    let device: minav_encoders::ComputeDevice = arg(&args, "--device").unwrap_or("cpu").parse().expect("--device");
+    let dir = arg(&args, "--dir").map(std::path::PathBuf::from);
     let batches: Vec<usize> =
         arg(&args, "--batches").unwrap_or(default_batches).split(',').filter_map(|b| b.parse().ok()).collect();
     let (name, config) =
         if large { ("vitl16", Dinov3Config::vit_large()) } else { ("vits16", Dinov3Config::vit_small()) };
-    let tensors = random_tensors(&config, 0);
+    let (config, tensors) = match &dir {
+        Some(dir) => {
+            let config = Dinov3Config::from_file(&dir.join("config.json")).expect("config.json");
+            let tensors =
+                minav_encoders::dinov3::load_tensors(&dir.join("model.safetensors"), &config).expect("weights");
+            (config, tensors)
+        }
+        None => {
+            let tensors = random_tensors(&config, 0);
+            (config, tensors)
+        }
+    };
     let max_batch = batches.iter().copied().max().unwrap_or(1);
     let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(1);
     let frames: Vec<RgbImage> = (0..max_batch)
         .map(|_| RgbImage::new(640, 480, (0..640 * 480 * 3).map(|_| rng.random::<u8>()).collect()).expect("frame"))
         .collect();
     for &batch in &batches {
-        let options = Dinov3Options { batch_size: batch, ..Dinov3Options::default() };
+        let options = Dinov3Options { batch_size: batch, device, ..Dinov3Options::default() };
         let mut enc = Dinov3Encoder::from_tensors(config.clone(), &tensors, "random".into(), options).expect("model");
         let images = &frames[..batch];
         enc.encode(images).expect("warm-up");
@@ -146,9 +161,10 @@ fn main() {
         }
         let t = median(times);
         println!(
-            "{{\"impl\":\"minav-burn-flex\",\"model\":\"{name}\",\"batch\":{batch},\"runs\":{runs},\"s_per_batch\":{t:.4},\"img_per_s\":{:.2},\"cpu_per_wall\":{:.2}}}",
+            "{{\"impl\":\"minav-{device}\",\"model\":\"{name}\",\"batch\":{batch},\"runs\":{runs},\"s_per_batch\":{t:.4},\"img_per_s\":{:.2},\"cpu_per_wall\":{:.2},\"peak_rss_mib\":{:.0}}}",
             batch as f64 / t,
-            median(cpu)
+            median(cpu),
+            peak_rss_mib()
         );
     }
 }

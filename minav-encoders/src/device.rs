@@ -7,15 +7,18 @@ use burn::tensor::Device;
 use minav_core::{Error, Result};
 use serde::{Deserialize, Serialize};
 
-/// A compute device for the burn encoders. The CPU backend (burn `flex`) is always built; the
-/// GPU ones need this crate's `wgpu` or `cuda` feature, and asking for one without it is an
-/// error that names the feature.
+/// Where the DINOv3 encoder runs. `Cpu` is minav's own CPU forward pass (faer products and
+/// SIMD kernels, the fastest on a CPU); the others run the burn implementation: `BurnCpu` on
+/// burn's pure-Rust `flex` backend (always built), the GPUs with this crate's `wgpu` or `cuda`
+/// feature. Asking for a GPU without its feature is an error that names the feature.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ComputeDevice {
-    /// burn's pure-Rust CPU backend (`flex`), multi-threaded with rayon.
+    /// minav's native CPU forward pass, multi-threaded with rayon.
     #[default]
     Cpu,
+    /// burn's pure-Rust CPU backend (`flex`).
+    BurnCpu,
     /// The best GPU wgpu finds (Vulkan, Metal or DX12); feature `wgpu`.
     Wgpu,
     /// The CUDA GPU with this index; feature `cuda`.
@@ -23,14 +26,16 @@ pub enum ComputeDevice {
 }
 
 impl ComputeDevice {
-    /// The burn device, or an error naming the feature this build lacks.
-    pub fn to_burn(self) -> Result<Device> {
+    /// The burn device (`None` for the native CPU path), or an error naming the feature this
+    /// build lacks.
+    pub fn to_burn(self) -> Result<Option<Device>> {
         match self {
-            Self::Cpu => Ok(Device::flex()),
+            Self::Cpu => Ok(None),
+            Self::BurnCpu => Ok(Some(Device::flex())),
             #[cfg(feature = "wgpu")]
-            Self::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+            Self::Wgpu => Ok(Some(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice))),
             #[cfg(feature = "cuda")]
-            Self::Cuda(i) => Ok(Device::cuda(i)),
+            Self::Cuda(i) => Ok(Some(Device::cuda(i))),
             #[allow(unreachable_patterns)]
             other => Err(Error::config(
                 "device",
@@ -42,7 +47,7 @@ impl ComputeDevice {
 
     fn feature(self) -> &'static str {
         match self {
-            Self::Cpu => "default",
+            Self::Cpu | Self::BurnCpu => "default",
             Self::Wgpu => "wgpu",
             Self::Cuda(_) => "cuda",
         }
@@ -53,6 +58,7 @@ impl fmt::Display for ComputeDevice {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Self::Cpu => f.write_str("cpu"),
+            Self::BurnCpu => f.write_str("burn-cpu"),
             Self::Wgpu => f.write_str("wgpu"),
             Self::Cuda(i) => write!(f, "cuda:{i}"),
         }
@@ -62,17 +68,18 @@ impl fmt::Display for ComputeDevice {
 impl FromStr for ComputeDevice {
     type Err = Error;
 
-    /// `cpu`, `wgpu`, `cuda` (index 0) or `cuda:N`.
+    /// `cpu`, `burn-cpu`, `wgpu`, `cuda` (index 0) or `cuda:N`.
     fn from_str(s: &str) -> Result<Self> {
         match s {
             "cpu" => Ok(Self::Cpu),
+            "burn-cpu" => Ok(Self::BurnCpu),
             "wgpu" => Ok(Self::Wgpu),
             "cuda" => Ok(Self::Cuda(0)),
             _ => s
                 .strip_prefix("cuda:")
                 .and_then(|i| i.parse().ok())
                 .map(Self::Cuda)
-                .ok_or_else(|| Error::config("device", s, "expected cpu, wgpu, cuda or cuda:N")),
+                .ok_or_else(|| Error::config("device", s, "expected cpu, burn-cpu, wgpu, cuda or cuda:N")),
         }
     }
 }
@@ -83,12 +90,13 @@ mod tests {
 
     #[test]
     fn devices_parse_and_print() {
-        for s in ["cpu", "wgpu", "cuda:1"] {
+        for s in ["cpu", "burn-cpu", "wgpu", "cuda:1"] {
             assert_eq!(s.parse::<ComputeDevice>().unwrap().to_string(), s);
         }
         assert_eq!("cuda".parse::<ComputeDevice>().unwrap(), ComputeDevice::Cuda(0));
         assert!("tpu".parse::<ComputeDevice>().is_err());
-        assert!(ComputeDevice::Cpu.to_burn().is_ok());
+        assert!(ComputeDevice::Cpu.to_burn().unwrap().is_none());
+        assert!(ComputeDevice::BurnCpu.to_burn().unwrap().is_some());
         #[cfg(not(feature = "cuda"))]
         assert!(ComputeDevice::Cuda(0).to_burn().unwrap_err().to_string().contains("`cuda` feature"));
     }

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use minav_core::{Encoder, RgbImage};
 use minav_encoders::dinov3::{Dinov3Config, load_tensors, rope_tables};
-use minav_encoders::{Dinov3Encoder, Dinov3Options, PreprocessConfig, Preprocessor};
+use minav_encoders::{ComputeDevice, Dinov3Encoder, Dinov3Options, PreprocessConfig, Preprocessor};
 use safetensors::SafeTensors;
 
 /// specs/dinov3.md section 6: atol = rtol = 1e-4 for an f32 port.
@@ -68,9 +68,18 @@ fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
+/// Both CPU implementations: minav's native forward pass and burn's (the one GPUs run).
+const CPU_DEVICES: [ComputeDevice; 2] = [ComputeDevice::Cpu, ComputeDevice::BurnCpu];
+
 fn check_model(name: &str) {
+    for device in CPU_DEVICES {
+        check_model_on(name, device);
+    }
+}
+
+fn check_model_on(name: &str, device: ComputeDevice) {
     let dir = testdata().join("dinov3").join(name);
-    let mut enc = Dinov3Encoder::from_dir(&dir, Dinov3Options::default()).unwrap();
+    let mut enc = Dinov3Encoder::from_dir(&dir, Dinov3Options { device, ..Default::default() }).unwrap();
     let cases = Cases::read(&dir.join("cases.safetensors"));
     let names = cases.case_names();
     assert!(!names.is_empty());
@@ -82,10 +91,10 @@ fn check_model(name: &str) {
         let (cos, sin) = rope_tables(h / p, w / p, hd, theta);
         assert_close(&format!("{name}/{case} rope cos"), &cos, &cases.get(&format!("{case}.rope_cos")).1, 1e-6);
         assert_close(&format!("{name}/{case} rope sin"), &sin, &cases.get(&format!("{case}.rope_sin")).1, 1e-6);
-        let out = enc.model_mut().forward(px, b, h, w).unwrap();
+        let out = enc.forward(px, b, h, w).unwrap();
         let (want_shape, want) = cases.get(&format!("{case}.last_hidden_state"));
         assert_eq!(vec![out.batch, out.tokens, out.dim], *want_shape, "{name}/{case} shape");
-        assert_close(&format!("{name}/{case} last_hidden_state"), &out.last_hidden_state, want, TOL);
+        assert_close(&format!("{name}/{case} on {device}: last_hidden_state"), &out.last_hidden_state, want, TOL);
         let pooler: Vec<f32> =
             out.last_hidden_state.chunks_exact(out.tokens * out.dim).flat_map(|t| t[..out.dim].to_vec()).collect();
         assert_close(
@@ -94,7 +103,7 @@ fn check_model(name: &str) {
             &cases.get(&format!("{case}.pooler_output")).1,
             TOL,
         );
-        eprintln!("{name}/{case}: max |diff| {:.2e}", max_abs_diff(&out.last_hidden_state, want));
+        eprintln!("{name}/{case} on {device}: max |diff| {:.2e}", max_abs_diff(&out.last_hidden_state, want));
     }
 }
 
@@ -168,9 +177,10 @@ fn preprocessing_matches_the_transformers_image_processor() {
 #[test]
 fn the_encoder_matches_processor_then_model_end_to_end() {
     let cases = Cases::read(&testdata().join("preprocess/expected.safetensors"));
-    for (key, image, height, width) in preprocess_cases() {
+    for ((key, image, height, width), device) in preprocess_cases().into_iter().zip(CPU_DEVICES.iter().cycle()) {
         let options = Dinov3Options {
             preprocess: PreprocessConfig { height, width, ..Default::default() },
+            device: *device,
             ..Default::default()
         };
         let mut enc = Dinov3Encoder::from_dir(&testdata().join("dinov3/tiny"), options).unwrap();
@@ -192,7 +202,10 @@ fn dinov3_passes_the_encoder_conformance_kit() {
         batch_size: 2,
         ..Default::default()
     };
-    for name in ["tiny", "tiny_gated", "prefixed"] {
+    for (name, device) in
+        [("tiny", ComputeDevice::Cpu), ("tiny_gated", ComputeDevice::Cpu), ("prefixed", ComputeDevice::BurnCpu)]
+    {
+        let options = Dinov3Options { device, ..options };
         let mut enc = Dinov3Encoder::from_dir(&testdata().join("dinov3").join(name), options).unwrap();
         let images: Vec<RgbImage> = (0..5u32)
             .map(|i| {

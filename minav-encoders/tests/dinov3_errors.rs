@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use minav_encoders::dinov3::{Dinov3Config, load_tensors};
-use minav_encoders::{Dinov3Encoder, Dinov3Options, PreprocessConfig};
+use minav_encoders::{ComputeDevice, Dinov3Encoder, Dinov3Options, PreprocessConfig};
 use proptest::prelude::*;
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 
@@ -93,12 +93,14 @@ fn missing_files_and_bad_options_are_clear() {
 
 #[test]
 fn wrong_input_lengths_and_nan_pixels_are_errors() {
-    let mut enc = Dinov3Encoder::from_dir(&tiny(), Dinov3Options::default()).unwrap();
-    assert!(enc.model_mut().forward(&[0.0; 10], 1, 16, 16).unwrap_err().to_string().contains("pixel_values"));
-    assert!(enc.model_mut().forward(&[0.0; 3 * 8 * 8], 1, 8, 8).is_err());
-    let mut px = vec![0.0; 3 * 16 * 16];
-    px[7] = f32::NAN;
-    assert!(enc.model_mut().forward(&px, 1, 16, 16).unwrap_err().to_string().contains("index 7"));
+    for device in [ComputeDevice::Cpu, ComputeDevice::BurnCpu] {
+        let mut enc = Dinov3Encoder::from_dir(&tiny(), Dinov3Options { device, ..Default::default() }).unwrap();
+        assert!(enc.forward(&[0.0; 10], 1, 16, 16).unwrap_err().to_string().contains("pixel_values"));
+        assert!(enc.forward(&[0.0; 3 * 8 * 8], 1, 8, 8).is_err());
+        let mut px = vec![0.0; 3 * 16 * 16];
+        px[7] = f32::NAN;
+        assert!(enc.forward(&px, 1, 16, 16).unwrap_err().to_string().contains("index 7"));
+    }
 }
 
 proptest! {

@@ -7,6 +7,7 @@
 
 mod config;
 mod model;
+mod native;
 mod rope;
 mod weights;
 
@@ -20,6 +21,7 @@ use sha2::{Digest, Sha256};
 
 pub use config::{Activation, Dinov3Config};
 pub use model::{Dinov3Model, Dinov3Output};
+pub use native::{NativeModel, erf_f32, exp_f32};
 pub use rope::rope_tables;
 pub use weights::{HostTensor, Presence, expected_tensors, load_tensors, parse_tensors};
 
@@ -44,10 +46,18 @@ impl Default for Dinov3Options {
     }
 }
 
+/// The forward pass an encoder runs.
+#[derive(Debug)]
+enum Backend {
+    Native(NativeModel),
+    Burn(Dinov3Model),
+}
+
 /// A DINOv3 ViT image encoder.
 #[derive(Debug)]
 pub struct Dinov3Encoder {
-    model: Dinov3Model,
+    model: Backend,
+    config: Dinov3Config,
     preprocessor: Preprocessor,
     batch_size: usize,
     identity: String,
@@ -100,13 +110,16 @@ impl Dinov3Encoder {
             pre.width,
             &weights_id[..weights_id.len().min(16)]
         );
-        let model = Dinov3Model::new(config, tensors, device);
-        Ok(Self { model, preprocessor, batch_size: options.batch_size, identity, weights_sha256: weights_id })
+        let model = match device {
+            None => Backend::Native(NativeModel::new(config.clone(), tensors)),
+            Some(device) => Backend::Burn(Dinov3Model::new(config.clone(), tensors, device)),
+        };
+        Ok(Self { model, config, preprocessor, batch_size: options.batch_size, identity, weights_sha256: weights_id })
     }
 
     /// The architecture.
     pub fn config(&self) -> &Dinov3Config {
-        self.model.config()
+        &self.config
     }
 
     /// SHA-256 of the weight file, hex (or the id given to [`Dinov3Encoder::from_tensors`]).
@@ -119,23 +132,27 @@ impl Dinov3Encoder {
         self.preprocessor.config()
     }
 
-    /// The model, to run it on already-normalised pixels.
-    pub fn model_mut(&mut self) -> &mut Dinov3Model {
-        &mut self.model
+    /// `last_hidden_state` for already-normalised `pixel_values` `[batch, C, height, width]`
+    /// (see [`Dinov3Model::forward`]), on this encoder's device.
+    pub fn forward(&mut self, pixel_values: &[f32], batch: usize, height: usize, width: usize) -> Result<Dinov3Output> {
+        match &mut self.model {
+            Backend::Native(m) => m.forward(pixel_values, batch, height, width),
+            Backend::Burn(m) => m.forward(pixel_values, batch, height, width),
+        }
     }
 
     fn run(&mut self, images: &[RgbImage], patches: bool) -> Result<Encoded> {
         let d = self.dim();
         let pre = *self.preprocessor.config();
         let (h, w) = (pre.height as usize, pre.width as usize);
-        let p = self.model.config().patch_size;
-        let (np, prefix) = ((h / p) * (w / p), self.model.config().num_prefix_tokens());
+        let p = self.config.patch_size;
+        let (np, prefix) = ((h / p) * (w / p), self.config.num_prefix_tokens());
         let mut embeddings = Array2::zeros((images.len(), d));
         let mut patch_out = patches.then(|| Array3::zeros((images.len(), np, d)));
         let mut done = 0;
         for chunk in images.chunks(self.batch_size) {
             let pixels = self.preprocessor.process_batch(chunk)?;
-            let out = self.model.forward(&pixels, chunk.len(), h, w)?;
+            let out = self.forward(&pixels, chunk.len(), h, w)?;
             for (i, tokens) in out.last_hidden_state.chunks_exact(out.tokens * d).enumerate() {
                 embeddings.row_mut(done + i).assign(&ndarray::ArrayView1::from(&tokens[..d]));
                 if let Some(pa) = patch_out.as_mut() {
@@ -155,7 +172,7 @@ fn hex(bytes: &[u8]) -> String {
 
 impl Encoder for Dinov3Encoder {
     fn dim(&self) -> usize {
-        self.model.config().hidden_size
+        self.config.hidden_size
     }
 
     fn identity(&self) -> String {

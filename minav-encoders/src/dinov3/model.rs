@@ -10,7 +10,7 @@ use minav_core::{Error, Result};
 
 use super::config::{Activation, Dinov3Config};
 use super::rope::rope_tables;
-use super::weights::HostTensor;
+use super::weights::{HostDense, HostTensor, block_dense, fused_dense, prefix_tokens};
 
 /// A Linear layer with its weight stored `[in, out]` (burn's layout) and an optional bias.
 #[derive(Debug, Clone)]
@@ -79,35 +79,9 @@ impl Builder<'_> {
         self.tensor(t.data.clone(), [1, 1, t.data.len()])
     }
 
-    /// PyTorch `[out, in]` weights, concatenated along `out`, as one `[in, sum(out)]` Dense.
-    fn dense(&self, weights: &[&str], biases: &[Option<&str>]) -> Dense {
-        let inputs = self.host(weights[0]).shape[1];
-        let outs: Vec<usize> = weights.iter().map(|k| self.host(k).shape[0]).collect();
-        let total: usize = outs.iter().sum();
-        let mut w = vec![0.0f32; inputs * total];
-        let mut col = 0;
-        for (key, &out) in weights.iter().zip(&outs) {
-            let t = self.host(key);
-            for o in 0..out {
-                for i in 0..inputs {
-                    w[i * total + col + o] = t.data[o * inputs + i];
-                }
-            }
-            col += out;
-        }
-        let bias = if biases.iter().all(Option::is_none) {
-            None
-        } else {
-            let mut b = Vec::with_capacity(total);
-            for (key, &out) in biases.iter().zip(&outs) {
-                match key {
-                    Some(k) => b.extend_from_slice(&self.host(k).data),
-                    None => b.extend(std::iter::repeat_n(0.0, out)),
-                }
-            }
-            Some(self.tensor(b, [total]))
-        };
-        Dense { weight: self.tensor(w, [inputs, total]), bias }
+    fn dense(&self, host: HostDense) -> Dense {
+        let bias = host.bias.map(|b| self.tensor(b, [host.outputs]));
+        Dense { weight: self.tensor(host.weight, [host.inputs, host.outputs]), bias }
     }
 
     fn norm(&self, prefix: &str, eps: f64) -> Norm {
@@ -133,6 +107,32 @@ pub struct Dinov3Output {
     pub last_hidden_state: Vec<f32>,
 }
 
+/// Checks a forward pass's input: its length, at least one whole patch, finite values.
+pub(crate) fn check_input(
+    config: &Dinov3Config,
+    pixel_values: &[f32],
+    batch: usize,
+    height: usize,
+    width: usize,
+) -> Result<()> {
+    let (c, p) = (config.num_channels, config.patch_size);
+    if pixel_values.len() != batch * c * height * width {
+        return Err(Error::shape(
+            "DINOv3 pixel_values",
+            format!("[{batch}, {c}, {height}, {width}] = {} values", batch * c * height * width),
+            pixel_values.len(),
+        ));
+    }
+    if batch == 0 || height < p || width < p {
+        return Err(Error::shape(
+            "DINOv3 input",
+            format!("at least one image of at least {p}x{p} pixels"),
+            format!("{batch} images of {height}x{width}"),
+        ));
+    }
+    minav_core::error::ensure_finite("DINOv3 pixel_values", pixel_values)
+}
+
 /// DINOv3 ViT weights on a burn device, ready to run.
 #[derive(Debug)]
 pub struct Dinov3Model {
@@ -152,53 +152,25 @@ impl Dinov3Model {
     pub fn new(config: Dinov3Config, tensors: &BTreeMap<String, HostTensor>, device: Device) -> Self {
         let b = Builder { tensors, device: &device };
         let eps = config.layer_norm_eps;
-        let (d, c, p) = (config.hidden_size, config.num_channels, config.patch_size);
-        // Conv2d OIHW [D, C, p, p] is already [D, C p p] row-major: unfold order (c, ky, kx).
-        let conv = b.host("embeddings.patch_embeddings.weight");
-        let mut w = vec![0.0f32; c * p * p * d];
-        for o in 0..d {
-            for i in 0..c * p * p {
-                w[i * d + o] = conv.data[o * c * p * p + i];
-            }
-        }
-        let patch =
-            Dense { weight: b.tensor(w, [c * p * p, d]), bias: Some(b.vector("embeddings.patch_embeddings.bias")) };
-        let mut prefix = b.host("embeddings.cls_token").data.clone();
-        if config.num_register_tokens > 0 {
-            prefix.extend_from_slice(&b.host("embeddings.register_tokens").data);
-        }
-        let prefix = b.tensor(prefix, [1, config.num_prefix_tokens(), d]);
+        // Conv2d OIHW [D, C, p, p] is [D, C p p] row-major: the unfold order (c, ky, kx).
+        let patch = b.dense(fused_dense(
+            tensors,
+            &["embeddings.patch_embeddings.weight"],
+            &[Some("embeddings.patch_embeddings.bias")],
+        ));
+        let prefix = b.tensor(prefix_tokens(tensors, &config), [1, config.num_prefix_tokens(), config.hidden_size]);
         let blocks = (0..config.num_hidden_layers)
             .map(|l| {
                 let k = |name: &str| format!("layer.{l}.{name}");
-                let opt = |name: &str, on: bool| on.then(|| k(name));
-                let (qb, kb, vb) = (
-                    opt("attention.q_proj.bias", config.query_bias),
-                    opt("attention.k_proj.bias", config.key_bias),
-                    opt("attention.v_proj.bias", config.value_bias),
-                );
-                let qkv = b.dense(
-                    &[&k("attention.q_proj.weight"), &k("attention.k_proj.weight"), &k("attention.v_proj.weight")],
-                    &[qb.as_deref(), kb.as_deref(), vb.as_deref()],
-                );
-                let ob = opt("attention.o_proj.bias", config.proj_bias);
-                let o_proj = b.dense(&[&k("attention.o_proj.weight")], &[ob.as_deref()]);
-                let (gw, gb) = (k("mlp.gate_proj.weight"), opt("mlp.gate_proj.bias", config.mlp_bias));
-                let (uw, ub) = (k("mlp.up_proj.weight"), opt("mlp.up_proj.bias", config.mlp_bias));
-                let up = if config.use_gated_mlp {
-                    b.dense(&[&gw, &uw], &[gb.as_deref(), ub.as_deref()])
-                } else {
-                    b.dense(&[&uw], &[ub.as_deref()])
-                };
-                let db = opt("mlp.down_proj.bias", config.mlp_bias);
+                let dense = block_dense(tensors, &config, l);
                 Block {
                     norm1: b.norm(&k("norm1"), eps),
-                    qkv,
-                    o_proj,
+                    qkv: b.dense(dense.qkv),
+                    o_proj: b.dense(dense.o_proj),
                     scale1: b.scale(&k("layer_scale1.lambda1")),
                     norm2: b.norm(&k("norm2"), eps),
-                    up,
-                    down: b.dense(&[&k("mlp.down_proj.weight")], &[db.as_deref()]),
+                    up: b.dense(dense.up),
+                    down: b.dense(dense.down),
                     scale2: b.scale(&k("layer_scale2.lambda1")),
                 }
             })
@@ -235,24 +207,9 @@ impl Dinov3Model {
     /// `last_hidden_state` for `pixel_values`, `[batch, C, height, width]` row-major and already
     /// normalised. Rows and columns past the last whole patch are ignored, as in the Conv2d.
     pub fn forward(&mut self, pixel_values: &[f32], batch: usize, height: usize, width: usize) -> Result<Dinov3Output> {
-        let c = self.config.num_channels;
+        check_input(&self.config, pixel_values, batch, height, width)?;
         let p = self.config.patch_size;
-        if pixel_values.len() != batch * c * height * width {
-            return Err(Error::shape(
-                "DINOv3 pixel_values",
-                format!("[{batch}, {c}, {height}, {width}] = {} values", batch * c * height * width),
-                pixel_values.len(),
-            ));
-        }
         let (gh, gw) = (height / p, width / p);
-        if batch == 0 || gh == 0 || gw == 0 {
-            return Err(Error::shape(
-                "DINOv3 input",
-                format!("at least one image of at least {p}x{p} pixels"),
-                format!("{batch} images of {height}x{width}"),
-            ));
-        }
-        minav_core::error::ensure_finite("DINOv3 pixel_values", pixel_values)?;
         let x = self.tokens(pixel_values, batch, height, width);
         let (cos, sin) = self.rope((gh, gw));
         let mut x = x;

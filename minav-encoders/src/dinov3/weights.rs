@@ -169,6 +169,96 @@ pub fn parse_tensors(bytes: &[u8], path: &Path, config: &Dinov3Config) -> Result
     Ok(found)
 }
 
+/// A Linear layer on the host, weight `[inputs, outputs]` row-major (transposed from PyTorch).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct HostDense {
+    pub weight: Vec<f32>,
+    pub bias: Option<Vec<f32>>,
+    pub inputs: usize,
+    pub outputs: usize,
+}
+
+/// The PyTorch `[out, in]` weights `weights` concatenated along `out` as one `[in, sum(out)]`
+/// layer (q, k, v fused; gate and up fused), absent biases as zeros (no bias if all absent).
+/// The keys were checked by [`load_tensors`].
+pub(crate) fn fused_dense(
+    tensors: &BTreeMap<String, HostTensor>,
+    weights: &[&str],
+    biases: &[Option<&str>],
+) -> HostDense {
+    let host = |k: &str| tensors.get(k).unwrap_or_else(|| panic!("checked tensor {k} missing"));
+    let inputs = host(weights[0]).shape[1..].iter().product::<usize>();
+    let outs: Vec<usize> = weights.iter().map(|k| host(k).shape[0]).collect();
+    let total: usize = outs.iter().sum();
+    let mut w = vec![0.0f32; inputs * total];
+    let mut col = 0;
+    for (key, &out) in weights.iter().zip(&outs) {
+        let t = host(key);
+        for o in 0..out {
+            for i in 0..inputs {
+                w[i * total + col + o] = t.data[o * inputs + i];
+            }
+        }
+        col += out;
+    }
+    let bias = (!biases.iter().all(Option::is_none)).then(|| {
+        let mut b = Vec::with_capacity(total);
+        for (key, &out) in biases.iter().zip(&outs) {
+            match key {
+                Some(k) => b.extend_from_slice(&host(k).data),
+                None => b.extend(std::iter::repeat_n(0.0, out)),
+            }
+        }
+        b
+    });
+    HostDense { weight: w, bias, inputs, outputs: total }
+}
+
+/// The dense layers of one block, fused as both forward passes use them.
+pub(crate) struct BlockDense {
+    pub qkv: HostDense,
+    pub o_proj: HostDense,
+    pub up: HostDense,
+    pub down: HostDense,
+}
+
+/// Block `l`'s layers: q/k/v fused into `[D, 3D]`, and `[gate | up]` fused for SwiGLU.
+pub(crate) fn block_dense(tensors: &BTreeMap<String, HostTensor>, config: &Dinov3Config, l: usize) -> BlockDense {
+    let k = |name: &str| format!("layer.{l}.{name}");
+    let opt = |name: &str, on: bool| on.then(|| k(name));
+    let (qb, kb, vb) = (
+        opt("attention.q_proj.bias", config.query_bias),
+        opt("attention.k_proj.bias", config.key_bias),
+        opt("attention.v_proj.bias", config.value_bias),
+    );
+    let qkv = fused_dense(
+        tensors,
+        &[&k("attention.q_proj.weight"), &k("attention.k_proj.weight"), &k("attention.v_proj.weight")],
+        &[qb.as_deref(), kb.as_deref(), vb.as_deref()],
+    );
+    let ob = opt("attention.o_proj.bias", config.proj_bias);
+    let o_proj = fused_dense(tensors, &[&k("attention.o_proj.weight")], &[ob.as_deref()]);
+    let (gw, gb) = (k("mlp.gate_proj.weight"), opt("mlp.gate_proj.bias", config.mlp_bias));
+    let (uw, ub) = (k("mlp.up_proj.weight"), opt("mlp.up_proj.bias", config.mlp_bias));
+    let up = if config.use_gated_mlp {
+        fused_dense(tensors, &[&gw, &uw], &[gb.as_deref(), ub.as_deref()])
+    } else {
+        fused_dense(tensors, &[&uw], &[ub.as_deref()])
+    };
+    let db = opt("mlp.down_proj.bias", config.mlp_bias);
+    let down = fused_dense(tensors, &[&k("mlp.down_proj.weight")], &[db.as_deref()]);
+    BlockDense { qkv, o_proj, up, down }
+}
+
+/// CLS then the registers, `[(1 + R) * D]`.
+pub(crate) fn prefix_tokens(tensors: &BTreeMap<String, HostTensor>, config: &Dinov3Config) -> Vec<f32> {
+    let mut prefix = tensors["embeddings.cls_token"].data.clone();
+    if config.num_register_tokens > 0 {
+        prefix.extend_from_slice(&tensors["embeddings.register_tokens"].data);
+    }
+    prefix
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
