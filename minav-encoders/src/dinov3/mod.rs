@@ -50,7 +50,7 @@ impl Default for Dinov3Options {
 #[derive(Debug)]
 enum Backend {
     Native(NativeModel),
-    Burn(Dinov3Model),
+    Burn(Box<Dinov3Model>),
 }
 
 /// A DINOv3 ViT image encoder.
@@ -112,7 +112,7 @@ impl Dinov3Encoder {
         );
         let model = match device {
             None => Backend::Native(NativeModel::new(config.clone(), tensors)),
-            Some(device) => Backend::Burn(Dinov3Model::new(config.clone(), tensors, device)),
+            Some(device) => Backend::Burn(Box::new(Dinov3Model::new(config.clone(), tensors, device))),
         };
         Ok(Self { model, config, preprocessor, batch_size: options.batch_size, identity, weights_sha256: weights_id })
     }

@@ -25,6 +25,8 @@ struct Block {
     scale2: Vec<f32>,
 }
 
+type RopeCache = ((usize, usize), Vec<f32>, Vec<f32>);
+
 /// DINOv3 weights laid out for the native CPU forward pass.
 pub struct NativeModel {
     config: Dinov3Config,
@@ -32,7 +34,8 @@ pub struct NativeModel {
     prefix: Vec<f32>,
     blocks: Vec<Block>,
     norm: (Vec<f32>, Vec<f32>),
-    rope: Option<((usize, usize), Vec<f32>, Vec<f32>)>,
+    /// The patch grid and its RoPE (cos, sin) tables.
+    rope: Option<RopeCache>,
 }
 
 impl std::fmt::Debug for NativeModel {
@@ -93,7 +96,7 @@ pub fn exp_f32(x: f32) -> f32 {
     p = p * r + 8.333_452e-3;
     p = p * r + 4.166_579_6e-2;
     p = p * r + 1.666_666_5e-1;
-    p = p * r + 5.000_000_1e-1;
+    p = p * r + 0.5;
     let y = p * r * r + r + 1.0;
     // The low bits of t hold n + 0x400000; shifting (n + 127) into the exponent drops the rest.
     y * f32::from_bits(t.to_bits().wrapping_add(127) << 23)
