@@ -49,7 +49,7 @@ impl Default for Dinov3Options {
 /// The forward pass an encoder runs.
 #[derive(Debug)]
 enum Backend {
-    Native(NativeModel),
+    Native(Box<NativeModel>),
     Burn(Box<Dinov3Model>),
 }
 
@@ -111,7 +111,7 @@ impl Dinov3Encoder {
             &weights_id[..weights_id.len().min(16)]
         );
         let model = match device {
-            None => Backend::Native(NativeModel::new(config.clone(), tensors)),
+            None => Backend::Native(Box::new(NativeModel::new(config.clone(), tensors))),
             Some(device) => Backend::Burn(Box::new(Dinov3Model::new(config.clone(), tensors, device))),
         };
         Ok(Self { model, config, preprocessor, batch_size: options.batch_size, identity, weights_sha256: weights_id })
