@@ -34,7 +34,7 @@ struct Args {
     /// Model input size HxW.
     #[arg(long, default_value = "224x224")]
     size: String,
-    /// Where DINOv3 runs: cpu, wgpu or cuda[:N].
+    /// Where DINOv3 runs: cpu (native), burn-cpu, wgpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
     device: String,
     /// Images per forward pass.

@@ -161,7 +161,8 @@ pub struct EncoderArgs {
     /// Model input size HxW (dinov3, onnx).
     #[arg(long, default_value = "224x224")]
     pub size: String,
-    /// Where dinov3 runs: cpu, wgpu or cuda or cuda:N (GPUs need the minav-encoders feature).
+    /// Where dinov3 runs: cpu (native), burn-cpu, wgpu, cuda or cuda:N (GPUs need the
+    /// minav-encoders feature of that name).
     #[arg(long, default_value = "cpu")]
     pub device: String,
     /// Images per forward pass (dinov3, onnx).

@@ -2,10 +2,11 @@
 //!
 //! Image encoders for minav:
 //!
-//! - [`Dinov3Encoder`]: a native DINOv3 ViT in burn that loads the official Hugging Face
-//!   checkpoints (`facebook/dinov3-vits16-pretrain-lvd1689m`, `…-vitl16-…`: a `config.json` and a
-//!   `model.safetensors` you download yourself) and matches the transformers reference; CPU by
-//!   default, GPUs with the `wgpu` or `cuda` feature ([`ComputeDevice`]).
+//! - [`Dinov3Encoder`]: DINOv3 ViT that loads the official Hugging Face checkpoints
+//!   (`facebook/dinov3-vits16-pretrain-lvd1689m`, `…-vitl16-…`: a `config.json` and a
+//!   `model.safetensors` you download yourself) and matches the transformers reference. It runs
+//!   a native CPU forward pass by default (faster than PyTorch on a laptop CPU, see the README)
+//!   or burn's, on the CPU or on GPUs with the `wgpu` or `cuda` feature ([`ComputeDevice`]).
 //! - [`Preprocessor`]: the transformers DINOv3 image processor (rescale, antialiased bilinear
 //!   resize in f32, ImageNet normalisation).
 //! - `OnnxEncoder` (feature `onnx`): any image model exported to ONNX, through onnxruntime.
