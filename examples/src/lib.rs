@@ -9,21 +9,13 @@ pub fn run(main: impl FnOnce() -> anyhow::Result<()>) {
     }
 }
 
-/// Writes an RGB image as an 8-bit PNG.
+/// Writes an RGB image as an 8-bit PNG (`minav_rl::plot::write_png`).
 ///
 /// # Errors
 ///
 /// If the file cannot be created or written.
 pub fn write_png(path: &std::path::Path, image: &minav_core::RgbImage) -> anyhow::Result<()> {
-    use anyhow::Context;
-    let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), image.width(), image.height());
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut w = enc.write_header().with_context(|| format!("writing {}", path.display()))?;
-    w.write_image_data(image.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
-    w.finish().with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    Ok(minav_rl::plot::write_png(path, image)?)
 }
 
 /// Reads a PNG or JPEG file (by its first bytes) into RGB.

@@ -12,6 +12,8 @@
 //! - `OnnxEncoder` (feature `onnx`): any image model exported to ONNX, through onnxruntime.
 //! - [`PixelEncoder`]: a weight-free encoder (downsampled, mean-removed, L2-normalised pixels),
 //!   the simulator's default and a baseline.
+//! - [`CenteredEncoder`]: any encoder minus a fitted mean embedding, so cosine similarity is
+//!   not dominated by what every view shares (the pixel encoder needs it for the sparse reward).
 //! - The goal filters (re-exported from `minav-core`).
 //!
 //! ```
@@ -35,6 +37,7 @@
 //! # Ok::<(), minav_core::Error>(())
 //! ```
 
+mod centered;
 mod device;
 pub mod dinov3;
 #[cfg(feature = "onnx")]
@@ -42,6 +45,7 @@ pub mod onnx;
 mod pixel;
 pub mod preprocess;
 
+pub use centered::CenteredEncoder;
 pub use device::ComputeDevice;
 pub use dinov3::{Dinov3Config, Dinov3Encoder, Dinov3Options};
 pub use minav_core::encoder::{
