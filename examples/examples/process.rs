@@ -101,8 +101,11 @@ fn real_main(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// A fitted mean embedding.
+type Mean = Vec<f32>;
+
 /// Fits the mean embedding on up to `--center-frames` evenly spaced frames of the recording.
-fn centered(encoder: Box<dyn Encoder>, args: &Args) -> Result<(Box<dyn Encoder>, Option<Vec<f32>>)> {
+fn centered(encoder: Box<dyn Encoder>, args: &Args) -> Result<(Box<dyn Encoder>, Option<Mean>)> {
     let reader = RecordingReader::open(&args.recording)?;
     let total = reader.summary()?.records as usize;
     if total == 0 {
