@@ -9,8 +9,10 @@ use minav_core::loops::{CollectConfig, NavigateConfig, collect, encode_goal, nav
 use minav_core::process::{ProcessConfig, process_recording};
 use minav_core::processed::ProcessedDataset;
 use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
-use minav_core::{Action, Batch, GoalFilterConfig, Metrics, OfflineAgent, PixelGoalFilter, Pose2, Result, Robot};
-use minav_encoders::{PixelEncoder, PixelEncoderConfig};
+use minav_core::{
+    Action, Batch, GoalFilterConfig, Metrics, OfflineAgent, PixelGoalFilter, Pose2, Result, RgbImage, Robot,
+};
+use minav_encoders::{CenteredEncoder, PixelEncoder, PixelEncoderConfig};
 use minav_noise::{DimRange, NoiseKind};
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
 use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, Td3BcConfig, select};
@@ -27,8 +29,16 @@ fn sim_config() -> SimConfig {
     }
 }
 
-fn encoder() -> PixelEncoder {
+fn pixels() -> PixelEncoder {
     PixelEncoder::new(PixelEncoderConfig { width: 8, height: 8, color: true }).unwrap()
+}
+
+/// The pixel encoder centred on the mean embedding of every 10th recorded frame (raw pixel
+/// embeddings of far-apart views are too alike for the sparse reward; see `CenteredEncoder`).
+fn fitted_encoder(rec: &Path) -> CenteredEncoder<PixelEncoder> {
+    let frames: Vec<RgbImage> =
+        RecordingReader::open(rec).unwrap().records().step_by(10).map(|r| r.unwrap().frame.decode().unwrap()).collect();
+    CenteredEncoder::fit(pixels(), &frames).unwrap()
 }
 
 /// Acts uniformly at random (seeded), for the baseline.
@@ -54,12 +64,12 @@ impl OfflineAgent for RandomPolicy {
 }
 
 /// Successes over the goal pairs: arrival declared within 0.5 m of the goal pose.
-fn successes(agent: &dyn OfflineAgent, pairs: &[(Pose2, Pose2)]) -> usize {
+fn successes(agent: &dyn OfflineAgent, pairs: &[(Pose2, Pose2)], encoder: &CenteredEncoder<PixelEncoder>) -> usize {
     let mut ok = 0;
     for (start, goal) in pairs {
         let mut sim = SimRobot::new(sim_config()).unwrap();
         let goal_image = sim.render(goal);
-        let mut enc = encoder();
+        let mut enc = encoder.clone();
         let g = encode_goal(&mut enc, &goal_image).unwrap();
         sim.set_pose(*start).unwrap();
         let mut robot = SafetyLayer::new(sim, SafetyConfig::default()).unwrap();
@@ -91,10 +101,11 @@ fn a_miniature_pipeline_runs_end_to_end() {
     assert_eq!(RecordingReader::open(&rec).unwrap().summary().unwrap().records, 3000);
 
     // Process.
+    let encoder = fitted_encoder(&rec);
     let filter = PixelGoalFilter::new(GoalFilterConfig::default()).unwrap();
     let ds = process_recording(
         &rec,
-        &mut encoder(),
+        &mut encoder.clone(),
         &filter,
         &processed,
         &ProcessConfig::default(),
@@ -150,10 +161,12 @@ fn a_miniature_pipeline_runs_end_to_end() {
             pairs.push((a, b));
         }
     }
-    let trained = successes(&chosen, &pairs);
-    let random = successes(&RandomPolicy(std::cell::RefCell::new(rand::rngs::ChaCha8Rng::seed_from_u64(4))), &pairs);
-    // Not asserted yet: at this scale the chosen policy does not beat the random one (both 0/12
-    // when this test was written); the end-to-end issue tracks finding out why. The counts are
-    // printed so a change shows up in the test log.
+    let trained = successes(&chosen, &pairs, &encoder);
+    let random =
+        successes(&RandomPolicy(std::cell::RefCell::new(rand::rngs::ChaCha8Rng::seed_from_u64(4))), &pairs, &encoder);
+    // Not asserted yet: at this scale the chosen policy does not beat the random one (both 0/12,
+    // with raw and with centred pixel embeddings); the end-to-end issue tracks why (arrival
+    // threshold for centred embeddings, training length). The counts are printed so a change
+    // shows up in the test log.
     eprintln!("miniature pipeline: trained {trained}/12, random {random}/12");
 }
