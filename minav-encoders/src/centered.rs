@@ -11,7 +11,6 @@
 use minav_core::encoder::Encoded;
 use minav_core::{Encoder, Error, Result, RgbImage};
 use ndarray::{Array2, Axis};
-use sha2::{Digest, Sha256};
 
 /// An encoder whose embeddings are `(e - mean) / |e - mean|`.
 #[derive(Debug, Clone)]
@@ -29,8 +28,7 @@ impl<E: Encoder> CenteredEncoder<E> {
         }
         minav_core::error::ensure_finite("CenteredEncoder mean", &mean)?;
         let bytes: Vec<u8> = mean.iter().flat_map(|v| v.to_le_bytes()).collect();
-        let hash: String = Sha256::digest(&bytes).iter().take(6).map(|b| format!("{b:02x}")).collect();
-        let identity = format!("centered-{hash}-{}", inner.identity());
+        let identity = format!("centered-{}-{}", &crate::sha256_hex(&bytes)[..12], inner.identity());
         Ok(Self { inner, mean, identity })
     }
 

@@ -55,3 +55,9 @@ pub use minav_core::encoder::{
 pub use onnx::{OnnxConfig, OnnxEncoder, find_onnxruntime};
 pub use pixel::{PixelEncoder, PixelEncoderConfig};
 pub use preprocess::{PreprocessConfig, Preprocessor};
+
+/// SHA-256 of `bytes`, lowercase hex: how the encoders name their weights in `identity()`.
+pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}

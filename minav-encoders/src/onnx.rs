@@ -16,7 +16,6 @@ use ndarray::{Array2, Array3};
 use ort::session::Session;
 use ort::value::Tensor;
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 
 use crate::preprocess::{PreprocessConfig, Preprocessor};
 
@@ -151,7 +150,7 @@ impl OnnxEncoder {
         }
         let preprocessor = Preprocessor::new(config.preprocess)?;
         let bytes = std::fs::read(&config.model).map_err(|e| Error::io(&config.model, e))?;
-        let sha: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+        let sha = crate::sha256_hex(&bytes);
         let library = find_onnxruntime(config.library.as_deref())?;
         let env = environment(&library)?;
         let model = config.model.clone();

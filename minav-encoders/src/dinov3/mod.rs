@@ -17,7 +17,6 @@ use minav_core::encoder::Encoded;
 use minav_core::{Encoder, Error, Result, RgbImage};
 use ndarray::{Array2, Array3};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 
 pub use config::{Activation, Dinov3Config};
 pub use model::{Dinov3Model, Dinov3Output};
@@ -74,7 +73,7 @@ impl Dinov3Encoder {
     pub fn from_files(config: &Path, weights: &Path, options: Dinov3Options) -> Result<Self> {
         let config = Dinov3Config::from_file(config)?;
         let bytes = std::fs::read(weights).map_err(|e| Error::io(weights, e))?;
-        let weights_sha256 = hex(&Sha256::digest(&bytes));
+        let weights_sha256 = crate::sha256_hex(&bytes);
         let tensors = parse_tensors(&bytes, weights, &config)?;
         drop(bytes);
         Self::from_tensors(config, &tensors, weights_sha256, options)
@@ -164,10 +163,6 @@ impl Dinov3Encoder {
         }
         Ok(Encoded { embeddings, patches: patch_out })
     }
-}
-
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 impl Encoder for Dinov3Encoder {
