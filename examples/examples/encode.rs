@@ -11,8 +11,6 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use minav_core::Encoder;
-use minav_encoders::{Dinov3Encoder, Dinov3Options, OnnxConfig, OnnxEncoder, PreprocessConfig};
 use ndarray::{Array2, Array3, Axis, s};
 use ndarray_npy::WriteNpyExt;
 
@@ -56,8 +54,6 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let (height, width) = minav_examples::parse_size(&args.size)?;
-    let preprocess = PreprocessConfig { height, width, ..Default::default() };
     for p in [Some(&args.out), args.patches.as_ref()].into_iter().flatten() {
         if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty())
             && !dir.is_dir()
@@ -65,20 +61,19 @@ fn real_main(args: Args) -> Result<()> {
             bail!("output directory {} does not exist", dir.display());
         }
     }
-    let mut encoder: Box<dyn Encoder> = match (&args.onnx, &args.config, &args.weights) {
-        (Some(model), _, _) => Box::new(OnnxEncoder::new(OnnxConfig {
-            model: model.clone(),
-            patches_output: args.onnx_patches_output.clone(),
-            preprocess,
-            batch_size: args.batch,
-            ..Default::default()
-        })?),
-        (None, Some(config), Some(weights)) => {
-            let options = Dinov3Options { preprocess, batch_size: args.batch, device: args.device.parse()? };
-            Box::new(Dinov3Encoder::from_files(config, weights, options)?)
-        }
-        _ => bail!("give --config and --weights (DINOv3), or --onnx"),
+    // The same construction as the pipeline stages (`process`), from this example's flags.
+    let encoder_args = minav_examples::EncoderArgs {
+        encoder: if args.onnx.is_some() { "onnx" } else { "dinov3" }.into(),
+        dinov3_dir: None,
+        dinov3_config: args.config.clone(),
+        dinov3_weights: args.weights.clone(),
+        onnx_model: args.onnx.clone(),
+        onnx_patches_output: args.onnx_patches_output.clone(),
+        size: args.size.clone(),
+        device: args.device.clone(),
+        batch: args.batch,
     };
+    let (mut encoder, _) = encoder_args.build()?;
     let n = args.images.len();
     let d = encoder.dim();
     let mut embeddings = Array2::<f32>::zeros((n, d));
