@@ -113,17 +113,45 @@ pub fn on_ctrl_c(f: impl Fn() + Send + 'static) {
 }
 
 /// Reads a TOML config file into `T` (unknown keys are errors), or `T::default()` without one.
+/// The file's values are merged over the defaults table by table, so a file that sets one field
+/// of a nested table keeps the defaults of its other fields (see [`load_config_over`]).
 ///
 /// # Errors
 ///
 /// If the file cannot be read or does not match `T`.
-pub fn load_config<T: serde::de::DeserializeOwned + Default>(path: Option<&std::path::Path>) -> anyhow::Result<T> {
+pub fn load_config<T>(path: Option<&std::path::Path>) -> anyhow::Result<T>
+where
+    T: serde::de::DeserializeOwned + serde::Serialize + Default,
+{
+    load_config_over(T::default(), path)
+}
+
+/// Reads a TOML config file merged over `defaults`: every key the file sets replaces the
+/// default's, nested tables are merged key by key, and keys `T` does not have are errors.
+///
+/// # Errors
+///
+/// If the file cannot be read, is not TOML, or does not match `T`.
+pub fn load_config_over<T>(defaults: T, path: Option<&std::path::Path>) -> anyhow::Result<T>
+where
+    T: serde::de::DeserializeOwned + serde::Serialize,
+{
     use anyhow::Context;
-    match path {
-        None => Ok(T::default()),
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str(&text).with_context(|| format!("{}", p.display()))
+    let Some(p) = path else { return Ok(defaults) };
+    let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+    let file: toml::Table = toml::from_str(&text).with_context(|| format!("{}", p.display()))?;
+    let mut merged = toml::Table::try_from(&defaults).context("the default config as TOML")?;
+    merge_tables(&mut merged, file);
+    merged.try_into().with_context(|| format!("{}", p.display()))
+}
+
+fn merge_tables(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_tables(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
         }
     }
 }
@@ -160,6 +188,9 @@ pub struct EncoderArgs {
     /// Images per forward pass (dinov3, onnx).
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
+    /// Pixel encoder: the grid HEIGHTxWIDTH each image is averaged down to.
+    #[arg(long, default_value = "16x16")]
+    pub pixel_grid: String,
 }
 
 /// Parses `HxW` (e.g. `224x224`) into `(height, width)`.
@@ -175,7 +206,7 @@ pub fn parse_size(text: &str) -> anyhow::Result<(u32, u32)> {
     };
     match parse() {
         Some((h, w)) if h > 0 && w > 0 => Ok((h, w)),
-        _ => anyhow::bail!("--size {text}: expected HEIGHTxWIDTH, e.g. 224x224"),
+        _ => anyhow::bail!("{text}: expected HEIGHTxWIDTH, e.g. 224x224"),
     }
 }
 
@@ -188,10 +219,13 @@ impl EncoderArgs {
     pub fn build(&self) -> anyhow::Result<(Box<dyn minav_core::Encoder>, bool)> {
         use anyhow::{Context, bail};
         use minav_encoders::{Dinov3Encoder, Dinov3Options, PixelEncoder, PixelEncoderConfig, PreprocessConfig};
-        let (height, width) = parse_size(&self.size)?;
+        let (height, width) = parse_size(&self.size).context("--size")?;
         let preprocess = PreprocessConfig { height, width, ..Default::default() };
         Ok(match self.encoder.as_str() {
-            "pixel" => (Box::new(PixelEncoder::new(PixelEncoderConfig::default())?), false),
+            "pixel" => {
+                let (height, width) = parse_size(&self.pixel_grid).context("--pixel-grid")?;
+                (Box::new(PixelEncoder::new(PixelEncoderConfig { width, height, color: true })?), false)
+            }
             "dinov3" => {
                 let (config, weights) = match (&self.dinov3_dir, &self.dinov3_config, &self.dinov3_weights) {
                     (Some(dir), None, None) => (dir.join("config.json"), dir.join("model.safetensors")),
@@ -225,7 +259,296 @@ impl EncoderArgs {
             "encoder": self.encoder, "dinov3_dir": self.dinov3_dir, "dinov3_config": self.dinov3_config,
             "dinov3_weights": self.dinov3_weights, "onnx_model": self.onnx_model,
             "onnx_patches_output": self.onnx_patches_output, "size": self.size, "device": self.device,
-            "batch": self.batch,
+            "batch": self.batch, "pixel_grid": self.pixel_grid,
         })
+    }
+}
+
+/// Pieces the stage examples share: `meta.json` files, JSON output, the fitted encoder mean.
+pub mod stages {
+    use std::path::Path;
+
+    use anyhow::{Context, Result, bail};
+    use minav_core::Encoder;
+    use minav_core::recording::RecordingReader;
+    use minav_encoders::CenteredEncoder;
+    use ndarray_npy::{ReadNpyExt, WriteNpyExt};
+
+    /// The file a fitted encoder mean is kept in, inside the processed dataset.
+    pub const ENCODER_MEAN: &str = "encoder_mean.npy";
+
+    /// Writes `value` as pretty JSON.
+    ///
+    /// # Errors
+    ///
+    /// If the file cannot be written.
+    pub fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
+        let text = serde_json::to_string_pretty(value)?;
+        std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
+    }
+
+    /// The SHA-256 of a file, hex.
+    ///
+    /// # Errors
+    ///
+    /// If the file cannot be read.
+    pub fn file_sha256(path: &Path) -> Result<String> {
+        use sha2::Digest;
+        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        Ok(sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
+    }
+
+    /// Writes `dir/meta.json` for a stage: its name, config, minav's version, and the SHA-256 of
+    /// each input file.
+    ///
+    /// # Errors
+    ///
+    /// If an input cannot be read or the file cannot be written.
+    pub fn write_meta(dir: &Path, stage: &str, config: &serde_json::Value, inputs: &[&Path]) -> Result<()> {
+        let mut hashes = serde_json::Map::new();
+        for p in inputs {
+            hashes.insert(p.display().to_string(), file_sha256(p)?.into());
+        }
+        write_json(
+            &dir.join("meta.json"),
+            &serde_json::json!({
+                "schema": "minav.stage",
+                "stage": stage,
+                "minav_version": env!("CARGO_PKG_VERSION"),
+                "config": config,
+                "inputs_sha256": hashes,
+            }),
+        )
+    }
+
+    /// `inner` centred on a mean embedding: read from `processed/encoder_mean.npy` when it
+    /// exists, else fitted on up to `frames` evenly spaced frames of the recording and saved
+    /// there.
+    ///
+    /// # Errors
+    ///
+    /// If the saved mean does not match the encoder's dimension, the recording has no frames, or
+    /// a file cannot be read or written.
+    pub fn centered_encoder(
+        inner: Box<dyn Encoder>,
+        recording: &Path,
+        processed: &Path,
+        frames: usize,
+    ) -> Result<Box<dyn Encoder>> {
+        let path = processed.join(ENCODER_MEAN);
+        if path.exists() {
+            return load_centered(inner, &path);
+        }
+        let reader = RecordingReader::open(recording)?;
+        let total = reader.summary()?.records as usize;
+        if total == 0 {
+            bail!("{}: the recording has no frames to fit a mean on", recording.display());
+        }
+        let stride = total.div_ceil(frames.max(1)).max(1);
+        let mut images = Vec::new();
+        for (i, record) in reader.records().enumerate() {
+            if i % stride == 0 {
+                images.push(record?.frame.decode()?);
+            }
+        }
+        let centered = CenteredEncoder::fit(inner, &images)?;
+        std::fs::create_dir_all(processed).with_context(|| format!("creating {}", processed.display()))?;
+        let file = std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        ndarray::Array1::from(centered.mean().to_vec())
+            .write_npy(std::io::BufWriter::new(file))
+            .with_context(|| format!("writing {}", path.display()))?;
+        Ok(Box::new(centered))
+    }
+
+    /// The processed dataset's `meta.json`, without loading its arrays.
+    ///
+    /// # Errors
+    ///
+    /// If the file is missing or not a processed dataset's meta.
+    pub fn processed_meta(processed: &Path) -> Result<minav_core::processed::ProcessedMeta> {
+        let path = processed.join("meta.json");
+        let bytes = std::fs::read(&path)
+            .with_context(|| format!("reading {} (is {} a processed dataset?)", path.display(), processed.display()))?;
+        serde_json::from_slice(&bytes)
+            .with_context(|| format!("{}: not a processed dataset's meta.json", path.display()))
+    }
+
+    /// The encoder a processed dataset was made with: built from `args`, centred on the
+    /// dataset's `encoder_mean.npy` when it has one, and checked against the identity and
+    /// dimension the dataset records, so a policy never sees embeddings of another encoder.
+    ///
+    /// # Errors
+    ///
+    /// If the encoder cannot be built, or its identity or dimension differs from the dataset's.
+    pub fn dataset_encoder(
+        args: &crate::EncoderArgs,
+        processed: &Path,
+    ) -> Result<(Box<dyn Encoder>, minav_core::processed::ProcessedMeta)> {
+        let meta = processed_meta(processed)?;
+        let (mut encoder, _) = args.build()?;
+        let mean = processed.join(ENCODER_MEAN);
+        if mean.exists() {
+            encoder = load_centered(encoder, &mean)?;
+        }
+        if encoder.identity() != meta.encoder || encoder.dim() != meta.dim {
+            bail!(
+                "{} was encoded by {} (d = {}), but the encoder options give {} (d = {}); pass the \
+                 options the dataset was processed with",
+                processed.display(),
+                meta.encoder,
+                meta.dim,
+                encoder.identity(),
+                encoder.dim()
+            );
+        }
+        Ok((encoder, meta))
+    }
+
+    /// The best checkpoint of `run/ranking.json` (written by `select`).
+    ///
+    /// # Errors
+    ///
+    /// If the file is missing, malformed or empty.
+    pub fn best_checkpoint(run: &Path) -> Result<std::path::PathBuf> {
+        let path = run.join("ranking.json");
+        let bytes = std::fs::read(&path)
+            .with_context(|| format!("reading {} (run `select` first, or pass --checkpoint)", path.display()))?;
+        let ranking: minav_rl::Ranking =
+            serde_json::from_slice(&bytes).with_context(|| format!("{}: not a ranking", path.display()))?;
+        ranking
+            .ranking
+            .first()
+            .map(|r| r.checkpoint.clone())
+            .with_context(|| format!("{}: ranks nothing", path.display()))
+    }
+
+    /// `inner` centred on the mean saved at `path` (an `encoder_mean.npy`).
+    ///
+    /// # Errors
+    ///
+    /// If the file cannot be read or its length is not the encoder's dimension.
+    pub fn load_centered(inner: Box<dyn Encoder>, path: &Path) -> Result<Box<dyn Encoder>> {
+        let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+        let mean = ndarray::Array1::<f32>::read_npy(std::io::BufReader::new(file))
+            .with_context(|| format!("reading {} (a 1-D float32 .npy)", path.display()))?;
+        if mean.len() != inner.dim() {
+            bail!("{}: a mean of {} values, but the encoder gives d = {}", path.display(), mean.len(), inner.dim());
+        }
+        Ok(Box::new(CenteredEncoder::new(inner, mean.to_vec()).with_context(|| path.display().to_string())?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+    #[serde(deny_unknown_fields, default)]
+    struct Inner {
+        a: u32,
+        b: f64,
+    }
+
+    #[derive(Debug, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+    #[serde(deny_unknown_fields, default)]
+    struct Outer {
+        name: String,
+        inner: Inner,
+    }
+
+    fn file(text: &str) -> tempfile::NamedTempFile {
+        let f = tempfile::NamedTempFile::new().unwrap();
+        std::fs::write(f.path(), text).unwrap();
+        f
+    }
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        encoder: EncoderArgs,
+    }
+
+    fn encoder_args(args: &[&str]) -> EncoderArgs {
+        use clap::Parser;
+        Cli::parse_from(std::iter::once("t").chain(args.iter().copied())).encoder
+    }
+
+    /// A processed dataset's meta.json (no arrays: the helpers read only the meta).
+    fn fake_dataset(dir: &std::path::Path, encoder: &str, dim: usize) {
+        let meta = minav_core::processed::ProcessedMeta {
+            schema: "minav.processed".into(),
+            version: 1,
+            library_version: "0".into(),
+            encoder: encoder.into(),
+            dim,
+            frames: 0,
+            episodes: 0,
+            goal_filter: "pixel-std".into(),
+            ssd_threshold: 0.02,
+            action_rate_hz: 5.0,
+            source: serde_json::Value::Null,
+            config: serde_json::Value::Null,
+        };
+        std::fs::write(dir.join("meta.json"), serde_json::to_vec(&meta).unwrap()).unwrap();
+    }
+
+    #[test]
+    fn the_dataset_encoder_must_be_the_one_the_dataset_was_made_with() {
+        let dir = tempfile::tempdir().unwrap();
+        let (enc, _) = encoder_args(&["--pixel-grid", "8x8"]).build().unwrap();
+        fake_dataset(dir.path(), &enc.identity(), enc.dim());
+        let (got, meta) = stages::dataset_encoder(&encoder_args(&["--pixel-grid", "8x8"]), dir.path()).unwrap();
+        assert_eq!((got.identity(), got.dim()), (meta.encoder.clone(), 192));
+        // Another grid: a clear error naming both encoders.
+        let e = format!("{:#}", stages::dataset_encoder(&encoder_args(&[]), dir.path()).err().unwrap());
+        assert!(e.contains("pixel-8x8-rgb") && e.contains("pixel-16x16-rgb") && e.contains("d = 768"), "{e}");
+        // A saved mean centres the encoder; one of the wrong length is refused.
+        let mean = ndarray::Array1::<f32>::from_elem(192, 0.01);
+        {
+            use ndarray_npy::WriteNpyExt;
+            mean.write_npy(std::fs::File::create(dir.path().join(stages::ENCODER_MEAN)).unwrap()).unwrap();
+        }
+        let e = format!(
+            "{:#}",
+            stages::dataset_encoder(&encoder_args(&["--pixel-grid", "8x8"]), dir.path()).err().unwrap()
+        );
+        assert!(e.contains("centered-"), "the identity now names the centring, so the plain one mismatches: {e}");
+        let e = format!(
+            "{:#}",
+            stages::load_centered(encoder_args(&[]).build().unwrap().0, &dir.path().join(stages::ENCODER_MEAN))
+                .err()
+                .unwrap()
+        );
+        assert!(e.contains("192 values") && e.contains("d = 768"), "{e}");
+    }
+
+    #[test]
+    fn missing_datasets_rankings_and_bad_options_are_one_line_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = format!("{:#}", stages::processed_meta(&dir.path().join("nope")).unwrap_err());
+        assert!(e.contains("is ") && e.contains("nope") && e.contains("processed dataset"), "{e}");
+        let e = format!("{:#}", stages::best_checkpoint(dir.path()).unwrap_err());
+        assert!(e.contains("ranking.json") && e.contains("select"), "{e}");
+        std::fs::write(dir.path().join("ranking.json"), b"{ not json").unwrap();
+        let e = format!("{:#}", stages::best_checkpoint(dir.path()).unwrap_err());
+        assert!(e.contains("not a ranking"), "{e}");
+        let e = format!("{:#}", encoder_args(&["--pixel-grid", "8"]).build().err().unwrap());
+        assert!(e.contains("--pixel-grid") && e.contains("HEIGHTxWIDTH"), "{e}");
+        let e = format!("{:#}", encoder_args(&["--encoder", "dinov3"]).build().err().unwrap());
+        assert!(e.contains("--dinov3-config"), "{e}");
+        assert!(!e.contains('\n'), "one line: {e}");
+    }
+
+    #[test]
+    fn a_config_file_merges_over_the_defaults_table_by_table() {
+        let defaults = || Outer { name: "d".into(), inner: Inner { a: 7, b: 0.5 } };
+        let f = file("[inner]\nb = 2.0\n");
+        let got = load_config_over(defaults(), Some(f.path())).unwrap();
+        assert_eq!(got, Outer { name: "d".into(), inner: Inner { a: 7, b: 2.0 } }, "inner.a keeps its default");
+        assert_eq!(load_config_over(defaults(), None).unwrap(), defaults());
+        let e = format!("{:#}", load_config_over(defaults(), Some(file("[inner]\nc = 1\n").path())).unwrap_err());
+        assert!(e.contains("unknown field") && e.contains('c'), "{e}");
+        let e = format!("{:#}", load_config::<Outer>(Some(file("name = 3\n").path())).unwrap_err());
+        assert!(e.contains("name") || e.contains("string"), "{e}");
     }
 }

@@ -3,7 +3,8 @@
 //! Robots for minav, and what every robot needs around it:
 //!
 //! - [`sim`]: the built-in maze simulator, a [`minav_core::Robot`] that needs no hardware,
-//!   GPU or weights, with ground truth for evaluation.
+//!   GPU or weights, with ground truth for evaluation; [`sim::eval`] runs a policy on seeded
+//!   (start, goal photo) pairs and scores it (success, false arrivals, time, STL, a map).
 //! - [`safety`]: the safety layer every command passes through (NaN rejection, clamping, the
 //!   obstacle stop that still allows rotation and retreat, the watchdog, stop on drop).
 //! - [`streamer`]: action-rate targets to a smoothed command-rate stream.

@@ -5,18 +5,17 @@
 use std::ops::ControlFlow;
 use std::path::Path;
 
-use minav_core::loops::{CollectConfig, NavigateConfig, collect, encode_goal, navigate};
+use minav_core::loops::{CollectConfig, NavigateConfig, collect};
 use minav_core::process::{ProcessConfig, process_recording};
 use minav_core::processed::ProcessedDataset;
 use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
-use minav_core::{
-    Action, Batch, GoalFilterConfig, Metrics, OfflineAgent, PixelGoalFilter, Pose2, Result, RgbImage, Robot,
-};
+use minav_core::{Action, Batch, GoalFilterConfig, Metrics, OfflineAgent, PixelGoalFilter, Result, RgbImage, Robot};
 use minav_encoders::{CenteredEncoder, PixelEncoder, PixelEncoderConfig};
 use minav_noise::{DimRange, NoiseKind};
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
 use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, Td3BcConfig, select};
 use minav_robots::safety::{SafetyConfig, SafetyLayer};
+use minav_robots::sim::eval::{EvalConfig, EvalPair, EvalSummary, evaluate, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 use rand::{Rng, RngExt, SeedableRng};
 
@@ -63,24 +62,27 @@ impl OfflineAgent for RandomPolicy {
     }
 }
 
-/// Successes over the goal pairs: arrival declared within 0.5 m of the goal pose.
-fn successes(agent: &dyn OfflineAgent, pairs: &[(Pose2, Pose2)], encoder: &CenteredEncoder<PixelEncoder>) -> usize {
-    let mut ok = 0;
-    for (start, goal) in pairs {
-        let mut sim = SimRobot::new(sim_config()).unwrap();
-        let goal_image = sim.render(goal);
-        let mut enc = encoder.clone();
-        let g = encode_goal(&mut enc, &goal_image).unwrap();
-        sim.set_pose(*start).unwrap();
-        let mut robot = SafetyLayer::new(sim, SafetyConfig::default()).unwrap();
-        let out =
-            navigate(&mut robot, &mut enc, agent, &g, &NavigateConfig { max_steps: 60, ..NavigateConfig::default() })
-                .unwrap();
-        if out.declared_arrival && robot.inner().true_pose().distance(goal) <= 0.5 {
-            ok += 1;
-        }
-    }
+/// Successes over the pairs (arrival declared within 0.5 m of the goal pose), through the
+/// simulator's evaluation harness.
+fn successes(agent: &dyn OfflineAgent, pairs: &[EvalPair], encoder: &CenteredEncoder<PixelEncoder>) -> usize {
+    let cfg = eval_config();
+    let eps = evaluate(&sim_config(), pairs, &mut encoder.clone(), agent, &cfg, &mut |_, _| {}).unwrap();
+    assert_eq!(eps.len(), pairs.len());
+    let summary = EvalSummary::of(&eps);
+    let ok = eps.iter().filter(|e| e.outcome.success).count();
+    assert!((summary.success_rate - ok as f64 / pairs.len() as f64).abs() < 1e-12);
     ok
+}
+
+fn eval_config() -> EvalConfig {
+    EvalConfig {
+        episodes: 12,
+        seed: 9,
+        min_path_m: 0.8,
+        max_path_m: 2.0,
+        navigate: NavigateConfig { max_steps: 60, ..NavigateConfig::default() },
+        ..EvalConfig::default()
+    }
 }
 
 #[test]
@@ -150,17 +152,7 @@ fn a_miniature_pipeline_runs_end_to_end() {
 
     // Navigate to image goals 0.8 to 2.0 m away, the chosen policy against a random one.
     let chosen = minav_rl::checkpoint::load(&ranking.ranking[0].checkpoint, None).unwrap();
-    let sim = SimRobot::new(sim_config()).unwrap();
-    let mut pr = rand::rngs::ChaCha8Rng::seed_from_u64(9);
-    let mut pairs = Vec::new();
-    while pairs.len() < 12 {
-        let (a, b) = (sim.random_free_pose(&mut pr, 0.2), sim.random_free_pose(&mut pr, 0.2));
-        if let Some(l) = sim.shortest_path_m(&a, &b)
-            && (0.8..=2.0).contains(&l)
-        {
-            pairs.push((a, b));
-        }
-    }
+    let pairs = sample_pairs(&SimRobot::new(sim_config()).unwrap(), &eval_config()).unwrap();
     let trained = successes(&chosen, &pairs, &encoder);
     let random =
         successes(&RandomPolicy(std::cell::RefCell::new(rand::rngs::ChaCha8Rng::seed_from_u64(4))), &pairs, &encoder);

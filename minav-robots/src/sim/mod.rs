@@ -25,6 +25,7 @@
 //! # Ok::<(), minav_core::Error>(())
 //! ```
 
+pub mod eval;
 pub mod geometry;
 pub mod layout;
 pub mod path;

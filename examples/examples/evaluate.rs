@@ -1,0 +1,128 @@
+//! Evaluates a policy in the simulator: N seeded (start, goal photo) pairs, the navigate loop
+//! behind the safety layer, and `report.json`, `report.md`, `map.png` and `meta.json` in `--out`.
+//!
+//! ```text
+//! cargo run --release -p minav-examples --example evaluate -- --data processed/ --run run/ \
+//!     --layout simple --episodes 50 --seed 1 --out eval/
+//! ```
+//!
+//! `--run` takes the best checkpoint of the run's `ranking.json` (from `select`); `--checkpoint`
+//! names one instead. The encoder options must be those the dataset was processed with (checked
+//! against the dataset). `--config FILE` reads any fields of `EvalConfig` from TOML.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use minav_examples::{EncoderArgs, stages};
+use minav_robots::sim::eval::{EvalConfig, EvalSummary, evaluate, render_map, report_markdown, sample_pairs};
+use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
+
+#[derive(Parser, Debug)]
+#[command(about = "Evaluate a policy on image goals in the simulator")]
+struct Args {
+    /// The processed dataset the policy was trained on (for its encoder).
+    #[arg(long)]
+    data: PathBuf,
+    /// A run directory: its ranking.json's best checkpoint is evaluated.
+    #[arg(long, conflicts_with = "checkpoint")]
+    run: Option<PathBuf>,
+    /// One checkpoint directory (run/checkpoints/step-N).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    #[command(flatten)]
+    encoder: EncoderArgs,
+    /// Simulator layout: simple, standard, complex or a layout file.
+    #[arg(long, default_value = "simple")]
+    layout: String,
+    /// Camera size HEIGHTxWIDTH; by default the size of the dataset's recorded frames.
+    #[arg(long)]
+    camera: Option<String>,
+    /// Episodes (overrides the config file).
+    #[arg(long)]
+    episodes: Option<u32>,
+    /// Seed of the start/goal pairs (overrides the config file).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// A TOML file with EvalConfig fields.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Output directory.
+    #[arg(long, default_value = "eval")]
+    out: PathBuf,
+}
+
+fn main() {
+    minav_examples::run(|| real_main(Args::parse()));
+}
+
+fn real_main(args: Args) -> Result<()> {
+    let mut config: EvalConfig = minav_examples::load_config(args.config.as_deref())?;
+    if let Some(e) = args.episodes {
+        config.episodes = e;
+    }
+    if let Some(s) = args.seed {
+        config.seed = s;
+    }
+    config.validate()?;
+    let checkpoint = match (&args.run, &args.checkpoint) {
+        (_, Some(c)) => c.clone(),
+        (Some(run), None) => stages::best_checkpoint(run)?,
+        (None, None) => bail!("give --run RUN (its ranking.json's best checkpoint) or --checkpoint DIR"),
+    };
+    let (mut encoder, meta) = stages::dataset_encoder(&args.encoder, &args.data)?;
+    let agent = minav_rl::checkpoint::load(&checkpoint, None)
+        .with_context(|| format!("loading the checkpoint {}", checkpoint.display()))?;
+    let (height, width) = match &args.camera {
+        Some(text) => minav_examples::parse_size(text).context("--camera")?,
+        None => recorded_frame_size(&meta)?,
+    };
+    let camera = CameraConfig { width, height, ..CameraConfig::default() };
+    let sim_config = SimConfig { layout: args.layout.clone(), camera, ..SimConfig::default() };
+    let sim = SimRobot::new(sim_config.clone())?;
+    let pairs = sample_pairs(&sim, &config)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let mut bar = minav_examples::Progress::new("evaluate", pairs.len() as u64);
+    let episodes = evaluate(&sim_config, &pairs, &mut *encoder, &agent, &config, &mut |i, _| bar.update(i as u64))?;
+    bar.finish();
+    let summary = EvalSummary::of(&episodes);
+    let report = serde_json::json!({
+        "schema": "minav.report", "layout": sim.config().layout, "checkpoint": checkpoint,
+        "encoder": meta.encoder, "success_rate": summary.success_rate,
+        "false_arrival_rate": summary.false_arrival_rate, "mean_time_s": summary.mean_time_s,
+        "stl": summary.stl, "eval": config, "episodes": episodes,
+    });
+    stages::write_json(&args.out.join("report.json"), &report)?;
+    let title = format!("minav evaluation: {} on layout {}", checkpoint.display(), sim.config().layout);
+    let md = report_markdown(&title, &summary, &episodes, &config);
+    std::fs::write(args.out.join("report.md"), md)
+        .with_context(|| format!("writing {}/report.md", args.out.display()))?;
+    minav_examples::write_png(&args.out.join("map.png"), &render_map(&sim, &episodes, 40.0)?)?;
+    let inputs = [args.data.join("meta.json"), checkpoint.join("agent.json")];
+    let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).filter(|p| p.exists()).collect();
+    let stage_config = serde_json::json!({
+        "eval": config, "layout": args.layout, "camera": [height, width], "encoder": args.encoder.to_json(),
+        "checkpoint": checkpoint,
+    });
+    stages::write_meta(&args.out, "evaluate", &stage_config, &inputs)?;
+    println!("{}: {} episodes on {}", args.out.display(), summary.episodes, sim.config().layout);
+    println!(
+        "  success {:.1}%, false arrivals {:.1}%, mean time {:.1} s, STL {:.3}",
+        100.0 * summary.success_rate,
+        100.0 * summary.false_arrival_rate,
+        summary.mean_time_s,
+        summary.stl
+    );
+    Ok(())
+}
+
+/// The frame size of the recording the dataset came from, as (height, width).
+fn recorded_frame_size(meta: &minav_core::processed::ProcessedMeta) -> Result<(u32, u32)> {
+    let rec = meta.source.get("recording").and_then(|v| v.as_str()).map(PathBuf::from);
+    let size =
+        rec.as_deref().and_then(|r| minav_core::recording::RecordingReader::open(r).ok()?.summary().ok()?.frame_size);
+    match size {
+        Some((w, h)) => Ok((h, w)),
+        None => bail!("cannot find the dataset's recording to read its frame size; pass --camera HEIGHTxWIDTH"),
+    }
+}

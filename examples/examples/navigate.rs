@@ -1,0 +1,183 @@
+//! Drives the robot to the place a goal photo was taken, with a trained policy, until the view
+//! matches the goal (the policy declares arrival) or the step limit; prints the outcome and
+//! writes it as JSON.
+//!
+//! ```text
+//! cargo run --release -p minav-examples --example navigate -- --robot sim --layout simple \
+//!     --data processed/ --run run/ --goal goal.png [--start 2.5,3.5,0] --out outcome.json
+//! ```
+//!
+//! `--run` takes the best checkpoint of the run's `ranking.json`; `--checkpoint` names one. The
+//! encoder options must be those the dataset was processed with (checked against the dataset).
+//! The goal image must have the camera's size. Ctrl-C stops the robot at once.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use minav_core::loops::{NavigateConfig, encode_goal, navigate};
+use minav_core::{Pose2, Robot};
+use minav_examples::{EncoderArgs, stages};
+use minav_robots::safety::{SafetyConfig, SafetyLayer};
+use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
+
+#[derive(Parser, Debug)]
+#[command(about = "Drive to an image goal with a trained policy")]
+struct Args {
+    /// Which robot: sim (the built-in simulator). The go2 and limo drivers are not built yet.
+    #[arg(long, default_value = "sim")]
+    robot: String,
+    /// The goal photo (PNG or JPEG), taken by the robot's camera.
+    #[arg(long)]
+    goal: PathBuf,
+    /// The processed dataset the policy was trained on (for its encoder).
+    #[arg(long)]
+    data: PathBuf,
+    /// A run directory: its ranking.json's best checkpoint drives.
+    #[arg(long, conflicts_with = "checkpoint")]
+    run: Option<PathBuf>,
+    /// One checkpoint directory (run/checkpoints/step-N).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    #[command(flatten)]
+    encoder: EncoderArgs,
+    /// Simulator: layout (simple, standard, complex or a file).
+    #[arg(long, default_value = "simple")]
+    layout: String,
+    /// Simulator: camera size HEIGHTxWIDTH (the goal photo's size by default).
+    #[arg(long)]
+    camera: Option<String>,
+    /// Simulator: start pose x,y,yaw (metres, radians); the layout's start by default.
+    #[arg(long)]
+    start: Option<String>,
+    /// A TOML file with NavigateConfig fields (max_steps, action_rate_hz, [reward] delta_done).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Where the outcome goes (JSON).
+    #[arg(long, default_value = "outcome.json")]
+    out: PathBuf,
+}
+
+fn main() {
+    minav_examples::run(|| real_main(Args::parse()));
+}
+
+fn real_main(args: Args) -> Result<()> {
+    let config: NavigateConfig = minav_examples::load_config(args.config.as_deref())?;
+    config.validate()?;
+    let goal_image = minav_examples::read_image(&args.goal)?;
+    let checkpoint = match (&args.run, &args.checkpoint) {
+        (_, Some(c)) => c.clone(),
+        (Some(run), None) => stages::best_checkpoint(run)?,
+        (None, None) => bail!("give --run RUN (its ranking.json's best checkpoint) or --checkpoint DIR"),
+    };
+    let (mut encoder, _) = stages::dataset_encoder(&args.encoder, &args.data)?;
+    let agent = minav_rl::checkpoint::load(&checkpoint, None)
+        .with_context(|| format!("loading the checkpoint {}", checkpoint.display()))?;
+    let robot: Box<dyn Robot> = match args.robot.as_str() {
+        "sim" => {
+            let (height, width) = match &args.camera {
+                Some(t) => minav_examples::parse_size(t).context("--camera")?,
+                None => (goal_image.height(), goal_image.width()),
+            };
+            let start = args.start.as_deref().map(parse_pose).transpose()?;
+            let camera = CameraConfig { width, height, ..CameraConfig::default() };
+            Box::new(SimRobot::new(SimConfig { layout: args.layout.clone(), camera, start, ..SimConfig::default() })?)
+        }
+        "go2" | "limo" => bail!(
+            "--robot {}: the driver is not built yet (see the minav-robots part 2 issue); use --robot sim",
+            args.robot
+        ),
+        other => bail!("--robot {other}: unknown robot (sim, go2 or limo)"),
+    };
+    let mut robot = SafetyLayer::new(robot, SafetyConfig::default())?;
+    let first = robot.observe()?;
+    if (first.frame.width(), first.frame.height()) != (goal_image.width(), goal_image.height()) {
+        bail!(
+            "{} is {}x{}, but the robot's camera gives {}x{} frames; take the goal photo with the robot's camera",
+            args.goal.display(),
+            goal_image.width(),
+            goal_image.height(),
+            first.frame.width(),
+            first.frame.height()
+        );
+    }
+    let goal = encode_goal(&mut *encoder, &goal_image).with_context(|| format!("encoding {}", args.goal.display()))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    minav_examples::on_ctrl_c(move || flag.store(true, Ordering::SeqCst));
+    let mut robot = StopOnFlag { inner: robot, stop };
+    let outcome = navigate(&mut robot, &mut *encoder, &agent, &goal, &config)?;
+    let text = serde_json::to_string_pretty(&serde_json::json!({
+        "schema": "minav.navigate", "goal": args.goal, "checkpoint": checkpoint, "outcome": outcome,
+    }))?;
+    std::fs::write(&args.out, text + "\n").with_context(|| format!("writing {}", args.out.display()))?;
+    println!(
+        "{} after {} steps ({:.1} s), final similarity {:.3} (threshold {}); wrote {}",
+        if outcome.declared_arrival { "arrival declared" } else { "step limit reached" },
+        outcome.steps,
+        outcome.time_s,
+        outcome.final_similarity,
+        config.reward.delta_done,
+        args.out.display()
+    );
+    if let Some(p) = outcome.path.last() {
+        println!("  final pose ({:.2}, {:.2}, {:.2} rad)", p.x, p.y, p.yaw);
+    }
+    Ok(())
+}
+
+/// Parses `x,y,yaw`.
+fn parse_pose(text: &str) -> Result<Pose2> {
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|s| s.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("--start {text}: expected x,y,yaw"))?;
+    match v.as_slice() {
+        [x, y, yaw] => Ok(Pose2::new(*x, *y, *yaw)),
+        _ => bail!("--start {text}: expected three numbers x,y,yaw"),
+    }
+}
+
+/// Passes everything to the robot, but fails the next command once Ctrl-C was pressed, so the
+/// navigate loop ends (and stops the robot) at once.
+struct StopOnFlag<R> {
+    inner: R,
+    stop: Arc<AtomicBool>,
+}
+
+impl<R: Robot> Robot for StopOnFlag<R> {
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+    fn limits(&self) -> minav_core::VelocityLimits {
+        self.inner.limits()
+    }
+    fn start(&mut self) -> minav_core::Result<()> {
+        self.inner.start()
+    }
+    fn observe(&mut self) -> minav_core::Result<minav_core::Observation> {
+        self.inner.observe()
+    }
+    fn command(&mut self, action: minav_core::Action) -> minav_core::Result<minav_core::Action> {
+        if self.stop.load(Ordering::SeqCst) {
+            return Err(minav_core::Error::Robot(format!("{}: stopped by Ctrl-C", self.inner.name())));
+        }
+        self.inner.command(action)
+    }
+    fn stop(&mut self) -> minav_core::Result<()> {
+        self.inner.stop()
+    }
+    fn shutdown(&mut self) -> minav_core::Result<()> {
+        self.inner.shutdown()
+    }
+    fn now_s(&self) -> f64 {
+        self.inner.now_s()
+    }
+    fn wait_until(&mut self, t_s: f64) -> minav_core::Result<()> {
+        self.inner.wait_until(t_s)
+    }
+}

@@ -1,0 +1,343 @@
+//! The whole method on the simulator in one command: collect exploration data with pink noise,
+//! encode it, train TD3+BC, pick a checkpoint with FQE, and drive to image goals, with a report.
+//!
+//! ```text
+//! cargo run --release -p minav-examples --example quickstart
+//! cargo run --release -p minav-examples --example quickstart -- --layout standard --minutes 120 --seed 2 --out qs-standard/
+//! ```
+//!
+//! Everything goes under `--out` (default `quickstart/`): `recording/`, `processed/`, `run/`
+//! (checkpoints, metrics, plots, `ranking.json`), `report.json`, `report.md`, `map.png` and
+//! `meta.json`. Running the same command again reuses every finished stage (and resumes an
+//! unfinished one). `--config FILE` reads any fields of [`QuickstartConfig`] from TOML.
+
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use minav_core::loops::{CollectConfig, collect};
+use minav_core::process::{ProcessConfig, process_recording};
+use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
+use minav_core::{Encoder, GoalFilterConfig, OfflineAgent, PixelGoalFilter, Robot};
+use minav_encoders::PixelEncoderConfig;
+use minav_examples::stages;
+use minav_noise::{DimRange, NoiseKind};
+use minav_rl::train::{TrainConfig, list_checkpoints, train};
+use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, Td3BcConfig, select};
+use minav_robots::safety::{SafetyConfig, SafetyLayer};
+use minav_robots::sim::eval::{EvalConfig, EvalSummary, evaluate, render_map, report_markdown, sample_pairs};
+use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+#[derive(Parser, Debug)]
+#[command(about = "The whole minav pipeline on the simulator, with a report")]
+struct Args {
+    /// Simulator layout: simple, standard, complex or a layout file.
+    #[arg(long)]
+    layout: Option<String>,
+    /// Simulated collection time, minutes.
+    #[arg(long)]
+    minutes: Option<f64>,
+    /// Seed of everything (collection, training, evaluation pairs).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Output directory.
+    #[arg(long, default_value = "quickstart")]
+    out: PathBuf,
+    /// A TOML file with any fields of the quickstart config (command-line options win).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Use DINOv3 instead of the pixel encoder: its config.json ...
+    #[arg(long, requires = "dinov3_weights")]
+    dinov3_config: Option<PathBuf>,
+    /// ... and its model.safetensors.
+    #[arg(long, requires = "dinov3_config")]
+    dinov3_weights: Option<PathBuf>,
+}
+
+/// Every setting of the quickstart, with its defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct QuickstartConfig {
+    layout: String,
+    minutes: f64,
+    seed: u64,
+    noise: NoiseKind,
+    steps_per_episode: u32,
+    camera: CameraConfig,
+    /// The pixel encoder (when DINOv3 is not given).
+    pixel: PixelEncoderConfig,
+    /// Frames the encoder's mean is fitted on (0: no centring).
+    center_frames: usize,
+    train: TrainConfig,
+    fqe: FqeConfig,
+    eval: EvalConfig,
+}
+
+impl Default for QuickstartConfig {
+    fn default() -> Self {
+        Self {
+            layout: "simple".into(),
+            minutes: 60.0,
+            seed: 1,
+            noise: NoiseKind::PinkUniform,
+            steps_per_episode: 2048,
+            camera: CameraConfig { width: 64, height: 64, ..CameraConfig::default() },
+            pixel: PixelEncoderConfig { width: 8, height: 8, color: true },
+            center_frames: 2000,
+            train: TrainConfig {
+                steps: 20_000,
+                checkpoint_every: 2_000,
+                agent: Td3BcConfig { hidden: 256, ..Td3BcConfig::default() },
+                ..TrainConfig::default()
+            },
+            fqe: FqeConfig { hidden: 256, steps: 2_000, ..FqeConfig::default() },
+            eval: EvalConfig::default(),
+        }
+    }
+}
+
+fn main() {
+    minav_examples::run(|| real_main(Args::parse()));
+}
+
+fn real_main(args: Args) -> Result<()> {
+    let started = Instant::now();
+    let mut cfg: QuickstartConfig = minav_examples::load_config(args.config.as_deref())?;
+    if let Some(l) = &args.layout {
+        cfg.layout = l.clone();
+    }
+    if let Some(m) = args.minutes {
+        cfg.minutes = m;
+    }
+    if let Some(s) = args.seed {
+        cfg.seed = s;
+    }
+    if !(cfg.minutes.is_finite() && cfg.minutes > 0.0) {
+        bail!("--minutes must be a positive number, got {}", cfg.minutes);
+    }
+    cfg.train.seed = cfg.seed;
+    cfg.train.reward = cfg.eval.navigate.reward;
+    cfg.eval.seed = cfg.seed;
+    let out = &args.out;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let sim_config =
+        SimConfig { layout: cfg.layout.clone(), camera: cfg.camera, seed: cfg.seed, ..SimConfig::default() };
+    SimRobot::new(sim_config.clone())?; // the layout and camera are checked before any work
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    minav_examples::on_ctrl_c(move || flag.store(true, Ordering::SeqCst));
+    let mut timings = serde_json::Map::new();
+
+    // 1. Collect.
+    let t = Instant::now();
+    let rec = out.join("recording");
+    let total_steps = (cfg.minutes * 60.0 * sim_config.streamer.action_rate_hz).round() as u64;
+    collect_stage(&rec, &sim_config, &cfg, total_steps)?;
+    timings.insert("collect_s".into(), t.elapsed().as_secs_f64().into());
+
+    // 2. Process.
+    let t = Instant::now();
+    let processed = out.join("processed");
+    let mut encoder = build_encoder(&args, &cfg, &rec, &processed)?;
+    let filter = PixelGoalFilter::new(GoalFilterConfig::default())?;
+    let mut bar = minav_examples::Progress::new("process", 0);
+    let ds = process_recording(
+        &rec,
+        &mut *encoder,
+        &filter,
+        &processed,
+        &ProcessConfig::default(),
+        serde_json::json!({"quickstart": cfg}),
+        &mut |p| {
+            bar.set_total(p.total);
+            bar.update(p.done);
+            stop_requested(&stop)
+        },
+    )?;
+    bar.finish();
+    println!("processed: {} frames, d = {}, encoder {}", ds.len(), ds.dim(), ds.meta.encoder);
+    timings.insert("process_s".into(), t.elapsed().as_secs_f64().into());
+
+    // 3. Train.
+    let t = Instant::now();
+    let run = out.join("run");
+    let mut bar = minav_examples::Progress::new("train", cfg.train.steps);
+    let summary = train(&ds, &run, &cfg.train, &mut |p| {
+        bar.update(p.step);
+        stop_requested(&stop)
+    })?;
+    bar.finish();
+    if summary.stopped_early {
+        println!("stopped during training at step {}; run the same command again to resume", summary.steps);
+        return Ok(());
+    }
+    println!("trained {} steps, {} checkpoints", summary.steps, summary.checkpoints.len());
+    timings.insert("train_s".into(), t.elapsed().as_secs_f64().into());
+
+    // 4. Select with FQE.
+    let t = Instant::now();
+    let checkpoints: Vec<PathBuf> = list_checkpoints(&run)?.into_iter().map(|c| c.1).collect();
+    let sampler = HindsightGoalSampler::new(cfg.train.hindsight)?;
+    let batches = BatchSampler::new(&ds, &sampler, cfg.train.reward)?;
+    let mut bar = minav_examples::Progress::new("fqe", cfg.fqe.steps * checkpoints.len() as u64);
+    let ranking = select(
+        &checkpoints,
+        &mut |d| Ok(Box::new(minav_rl::checkpoint::load(d, None)?) as Box<dyn OfflineAgent>),
+        &batches,
+        &cfg.fqe,
+        Some(&run.join("ranking.json")),
+        &mut |k, s, _| bar.update(k as u64 * cfg.fqe.steps + s),
+    )?;
+    bar.finish();
+    timings.insert("select_s".into(), t.elapsed().as_secs_f64().into());
+
+    // 5. Evaluate every checkpoint on the same pairs (the chosen one for the report, all of them
+    //    for FQE's rank correlation with true success).
+    let t = Instant::now();
+    let sim = SimRobot::new(sim_config.clone())?;
+    let pairs = sample_pairs(&sim, &cfg.eval)?;
+    let mut bar = minav_examples::Progress::new("evaluate", (pairs.len() * ranking.ranking.len()) as u64);
+    let mut rows = Vec::new();
+    let mut chosen = None;
+    for (k, r) in ranking.ranking.iter().enumerate() {
+        let agent = minav_rl::checkpoint::load(&r.checkpoint, None)?;
+        let eps = evaluate(&sim_config, &pairs, &mut *encoder, &agent, &cfg.eval, &mut |i, _| {
+            bar.update((k * pairs.len() + i) as u64);
+        })?;
+        let s = EvalSummary::of(&eps);
+        rows.push((r.clone(), s));
+        if k == 0 {
+            chosen = Some(eps);
+        }
+    }
+    bar.finish();
+    let episodes = chosen.context("FQE ranked no checkpoints")?;
+    timings.insert("evaluate_s".into(), t.elapsed().as_secs_f64().into());
+
+    // 6. Report.
+    let scores: Vec<f64> = rows.iter().map(|(r, _)| r.score).collect();
+    let success: Vec<f64> = rows.iter().map(|(_, s)| s.success_rate).collect();
+    let spearman = minav_core::metrics::spearman(&scores, &success)?;
+    let summary = EvalSummary::of(&episodes);
+    timings.insert("total_s".into(), started.elapsed().as_secs_f64().into());
+    let report = serde_json::json!({
+        "schema": "minav.report",
+        "layout": cfg.layout,
+        "encoder": ds.meta.encoder,
+        "checkpoint": ranking.ranking[0].checkpoint,
+        "success_rate": summary.success_rate,
+        "false_arrival_rate": summary.false_arrival_rate,
+        "mean_time_s": summary.mean_time_s,
+        "stl": summary.stl,
+        "fqe_spearman": spearman,
+        "checkpoints": rows.iter().map(|(r, s)| serde_json::json!({
+            "checkpoint": r.checkpoint, "policy_steps": r.policy_steps, "fqe_score": r.score,
+            "success_rate": s.success_rate, "false_arrival_rate": s.false_arrival_rate, "stl": s.stl,
+        })).collect::<Vec<_>>(),
+        "timings": timings,
+        "eval": cfg.eval,
+        "episodes": episodes,
+    });
+    stages::write_json(&out.join("report.json"), &report)?;
+    let mut md = report_markdown(
+        &format!("minav quickstart: layout {}, {} min of pink-noise data", cfg.layout, cfg.minutes),
+        &summary,
+        &episodes,
+        &cfg.eval,
+    );
+    md.push_str("\n## Checkpoints (FQE's ranking, best first)\n\n| checkpoint | steps | FQE score | success rate |\n|---|---:|---:|---:|\n");
+    for (r, s) in &rows {
+        md.push_str(&format!(
+            "| {} | {} | {:.4} | {:.1}% |\n",
+            r.checkpoint.display(),
+            r.policy_steps,
+            r.score,
+            100.0 * s.success_rate
+        ));
+    }
+    md.push_str(&format!(
+        "\nFQE's Spearman rank correlation with true success: {}\n",
+        spearman.map_or("undefined (constant scores or success)".into(), |v| format!("{v:.3}"))
+    ));
+    std::fs::write(out.join("report.md"), md).with_context(|| format!("writing {}/report.md", out.display()))?;
+    minav_examples::write_png(&out.join("map.png"), &render_map(&sim, &episodes, 40.0)?)?;
+    stages::write_meta(out, "quickstart", &serde_json::to_value(&cfg)?, &[&rec.join("meta.json")])?;
+
+    println!("\n{}", out.join("report.md").display());
+    println!("| layout | episodes | success | false arrivals | mean time (s) | STL | FQE Spearman |");
+    println!("|---|---:|---:|---:|---:|---:|---:|");
+    println!(
+        "| {} | {} | {:.1}% | {:.1}% | {:.1} | {:.3} | {} |",
+        cfg.layout,
+        summary.episodes,
+        100.0 * summary.success_rate,
+        100.0 * summary.false_arrival_rate,
+        summary.mean_time_s,
+        summary.stl,
+        spearman.map_or("n/a".into(), |v| format!("{v:.2}"))
+    );
+    println!("total {:.0} s", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+fn stop_requested(stop: &AtomicBool) -> ControlFlow<()> {
+    if stop.load(Ordering::SeqCst) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+}
+
+/// Collects `total_steps` into `rec`, or reuses a complete recording there.
+fn collect_stage(rec: &Path, sim_config: &SimConfig, cfg: &QuickstartConfig, total_steps: u64) -> Result<()> {
+    if rec.join("meta.json").exists() {
+        let s = RecordingReader::open(rec)?.summary()?;
+        if s.records == total_steps {
+            println!("collect: reusing {} ({} steps)", rec.display(), s.records);
+            return Ok(());
+        }
+        bail!(
+            "{} holds {} steps, not the {total_steps} asked for; remove it or choose another --out",
+            rec.display(),
+            s.records
+        );
+    }
+    let mut robot = SafetyLayer::new(SimRobot::new(sim_config.clone())?, SafetyConfig::default())?;
+    let config = CollectConfig { total_steps, steps_per_episode: cfg.steps_per_episode, ..CollectConfig::default() };
+    let mut noise = cfg.noise.build(DimRange::unit(3), cfg.steps_per_episode.max(2) as usize)?;
+    let mut meta = RecordingMeta::new(robot.name(), cfg.noise.as_str(), config.action_rate_hz, robot.limits());
+    meta.seed = Some(cfg.seed);
+    meta.config = serde_json::json!({"sim": sim_config, "collect": config});
+    let mut writer = RecordingWriter::create(rec, &meta)?;
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut bar = minav_examples::Progress::new("collect", total_steps);
+    let s = collect(&mut robot, &mut *noise, &mut writer, &config, &mut rng, &mut |p| {
+        bar.update(p.done);
+        ControlFlow::Continue(())
+    })?;
+    bar.finish();
+    writer.finish()?;
+    println!("collected {} steps in {} episodes ({} min simulated)", s.steps, s.episodes, cfg.minutes);
+    Ok(())
+}
+
+/// The encoder: DINOv3 when given, else the pixel encoder; centred on the recording's mean
+/// (fitted once, saved as `processed/encoder_mean.npy`, reused after).
+fn build_encoder(args: &Args, cfg: &QuickstartConfig, rec: &Path, processed: &Path) -> Result<Box<dyn Encoder>> {
+    let inner: Box<dyn Encoder> = match (&args.dinov3_config, &args.dinov3_weights) {
+        (Some(c), Some(w)) => {
+            let options = minav_encoders::Dinov3Options::default();
+            Box::new(
+                minav_encoders::Dinov3Encoder::from_files(c, w, options)
+                    .with_context(|| format!("loading DINOv3 from {} and {}", c.display(), w.display()))?,
+            )
+        }
+        _ => Box::new(minav_encoders::PixelEncoder::new(cfg.pixel)?),
+    };
+    if cfg.center_frames == 0 {
+        return Ok(inner);
+    }
+    stages::centered_encoder(inner, rec, processed, cfg.center_frames)
+}

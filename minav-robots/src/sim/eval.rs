@@ -1,0 +1,492 @@
+//! Evaluation in the simulator (specs/method.md "Evaluation"): seeded (start, goal) pairs, the
+//! navigate loop from each start to the goal's photo, and the method's metrics over the episodes,
+//! with ground truth the real robot lacks: whether an arrival was declared near the goal, and the
+//! shortest-path time for STL.
+
+use minav_core::loops::{NavigateConfig, encode_goal, navigate};
+use minav_core::metrics::{self, EpisodeOutcome};
+use minav_core::{Encoder, Error, OfflineAgent, Pose2, Result, RgbImage};
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use super::{SimConfig, SimRobot};
+use crate::safety::{SafetyConfig, SafetyLayer};
+
+/// What an evaluation runs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// Episodes (start, goal pairs). Default 50.
+    pub episodes: u32,
+    /// Seed of the pairs. Default 0.
+    pub seed: u64,
+    /// Shortest collision-free path from start to goal, at least this long, metres. Default 1.
+    pub min_path_m: f64,
+    /// ... and at most this long, metres. Default 6.
+    pub max_path_m: f64,
+    /// Start and goal keep this clearance beyond the robot's radius from walls, metres.
+    /// Default 0.1.
+    pub clearance_m: f64,
+    /// An arrival declared within this distance of the goal position is a success, metres.
+    /// Default 0.5 (given).
+    pub success_radius_m: f64,
+    /// The navigate loop: step limit (default 300), action rate, arrival threshold.
+    pub navigate: NavigateConfig,
+    /// The safety layer around the simulated robot.
+    pub safety: SafetyConfig,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            episodes: 50,
+            seed: 0,
+            min_path_m: 1.0,
+            max_path_m: 6.0,
+            clearance_m: 0.1,
+            success_radius_m: 0.5,
+            navigate: NavigateConfig::default(),
+            safety: SafetyConfig::default(),
+        }
+    }
+}
+
+impl EvalConfig {
+    /// Checks every field.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        if self.episodes == 0 {
+            return Err(Error::config("episodes", self.episodes, "must be >= 1"));
+        }
+        if !(self.min_path_m.is_finite() && self.min_path_m >= 0.0) {
+            return Err(Error::config("min_path_m", self.min_path_m, "must be finite and >= 0"));
+        }
+        if !(self.max_path_m.is_finite() && self.max_path_m > self.min_path_m) {
+            return Err(Error::config("max_path_m", self.max_path_m, "must be finite and > min_path_m"));
+        }
+        if !(self.clearance_m.is_finite() && self.clearance_m >= 0.0) {
+            return Err(Error::config("clearance_m", self.clearance_m, "must be finite and >= 0"));
+        }
+        if !(self.success_radius_m.is_finite() && self.success_radius_m > 0.0) {
+            return Err(Error::config("success_radius_m", self.success_radius_m, "must be finite and > 0"));
+        }
+        self.navigate.validate()?;
+        self.safety.validate()
+    }
+}
+
+/// One evaluation task: drive from `start` to the place the photo at `goal` was taken.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EvalPair {
+    /// The start pose.
+    pub start: Pose2,
+    /// The pose the goal photo is taken at.
+    pub goal: Pose2,
+    /// The shortest collision-free path length between them, metres.
+    pub shortest_path_m: f64,
+}
+
+/// Draws `config.episodes` seeded pairs in `sim`'s layout whose shortest path lies in
+/// `[min_path_m, max_path_m]`. The same seed and layout give the same pairs.
+///
+/// # Errors
+///
+/// [`Error::InvalidConfig`] for a bad config, or if no pair in the path range turns up after a
+/// large number of draws (the layout is too small for the range, or disconnected).
+pub fn sample_pairs(sim: &SimRobot, config: &EvalConfig) -> Result<Vec<EvalPair>> {
+    config.validate()?;
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(config.seed);
+    let mut pairs = Vec::with_capacity(config.episodes as usize);
+    let max_draws = 1000 * u64::from(config.episodes);
+    let mut draws = 0u64;
+    while pairs.len() < config.episodes as usize {
+        draws += 1;
+        if draws > max_draws {
+            return Err(Error::config(
+                "min_path_m/max_path_m",
+                format!("{}..{}", config.min_path_m, config.max_path_m),
+                format!(
+                    "found only {} of {} start/goal pairs with a shortest path in this range in layout {} \
+                     after {max_draws} draws",
+                    pairs.len(),
+                    config.episodes,
+                    sim.config().layout
+                ),
+            ));
+        }
+        let start = sim.random_free_pose(&mut rng, config.clearance_m);
+        let goal = sim.random_free_pose(&mut rng, config.clearance_m);
+        if let Some(l) = sim.shortest_path_m(&start, &goal)
+            && (config.min_path_m..=config.max_path_m).contains(&l)
+        {
+            pairs.push(EvalPair { start, goal, shortest_path_m: l });
+        }
+    }
+    Ok(pairs)
+}
+
+/// One evaluation episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeReport {
+    /// The task.
+    pub pair: EvalPair,
+    /// The metrics' view of the episode (success, declared arrival, T_i, T*_i).
+    pub outcome: EpisodeOutcome,
+    /// Actions taken.
+    pub steps: u32,
+    /// Distance from the final position to the goal position, metres.
+    pub final_distance_m: f64,
+    /// S(s_t, g) at the last observation.
+    pub final_similarity: f32,
+    /// The ground-truth pose at every observation.
+    pub path: Vec<Pose2>,
+}
+
+/// The metrics over an evaluation's episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EvalSummary {
+    /// Episodes run.
+    pub episodes: usize,
+    /// Fraction of episodes with an arrival declared within the success radius.
+    pub success_rate: f64,
+    /// Fraction of episodes with an arrival declared outside it.
+    pub false_arrival_rate: f64,
+    /// Mean completion time T_i, seconds (the step limit's time on failure).
+    pub mean_time_s: f64,
+    /// Success weighted by time (minav's definition, see [`metrics::stl`]).
+    pub stl: f64,
+}
+
+impl EvalSummary {
+    /// The metrics over `episodes`.
+    pub fn of(episodes: &[EpisodeReport]) -> Self {
+        let outcomes: Vec<EpisodeOutcome> = episodes.iter().map(|e| e.outcome).collect();
+        Self {
+            episodes: outcomes.len(),
+            success_rate: metrics::success_rate(&outcomes),
+            false_arrival_rate: metrics::false_arrival_rate(&outcomes),
+            mean_time_s: metrics::mean_time_s(&outcomes),
+            stl: metrics::stl(&outcomes),
+        }
+    }
+}
+
+/// Runs `agent` from each pair's start to its goal photo, in a fresh simulator built from
+/// `sim_config` behind a [`SafetyLayer`], encoding frames and goal with `encoder`.
+/// `progress(done, total)` is called after each episode.
+///
+/// # Errors
+///
+/// [`Error::InvalidConfig`] for a bad config or a pair whose poses are inside walls, and any error
+/// of the simulator, encoder or agent.
+pub fn evaluate(
+    sim_config: &SimConfig,
+    pairs: &[EvalPair],
+    encoder: &mut dyn Encoder,
+    agent: &dyn OfflineAgent,
+    config: &EvalConfig,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Vec<EpisodeReport>> {
+    config.validate()?;
+    let mut episodes = Vec::with_capacity(pairs.len());
+    for (i, pair) in pairs.iter().enumerate() {
+        let mut sim = SimRobot::new(sim_config.clone())?;
+        let goal_image = sim.render(&pair.goal);
+        let goal = encode_goal(encoder, &goal_image)?;
+        sim.set_pose(pair.start)?;
+        let top_speed = sim.config().limits.top_speed_mps();
+        let mut robot = SafetyLayer::new(sim, config.safety)?;
+        let out = navigate(&mut robot, encoder, agent, &goal, &config.navigate)?;
+        let end = robot.inner().true_pose();
+        let final_distance_m = end.distance(&pair.goal);
+        let success = out.declared_arrival && final_distance_m <= config.success_radius_m;
+        let outcome = EpisodeOutcome {
+            success,
+            declared_arrival: out.declared_arrival,
+            time_s: metrics::completion_time_s(
+                u64::from(out.steps),
+                success,
+                u64::from(config.navigate.max_steps),
+                config.navigate.action_rate_hz,
+            ),
+            shortest_time_s: pair.shortest_path_m / top_speed,
+        };
+        episodes.push(EpisodeReport {
+            pair: *pair,
+            outcome,
+            steps: out.steps,
+            final_distance_m,
+            final_similarity: out.final_similarity,
+            path: out.path,
+        });
+        progress(i + 1, pairs.len());
+    }
+    Ok(episodes)
+}
+
+/// The evaluation as a Markdown report: the summary table, then one row per episode.
+pub fn report_markdown(title: &str, summary: &EvalSummary, episodes: &[EpisodeReport], config: &EvalConfig) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(s, "# {title}\n");
+    let _ = writeln!(s, "| episodes | success rate | false-arrival rate | mean time (s) | STL |");
+    let _ = writeln!(s, "|---:|---:|---:|---:|---:|");
+    let _ = writeln!(
+        s,
+        "| {} | {:.1}% | {:.1}% | {:.1} | {:.3} |\n",
+        summary.episodes,
+        100.0 * summary.success_rate,
+        100.0 * summary.false_arrival_rate,
+        summary.mean_time_s,
+        summary.stl
+    );
+    let _ = writeln!(
+        s,
+        "Success: arrival declared (S >= {}) within {} m of the goal. Time: steps / {} Hz, {} steps ({} s) \
+         on failure. STL: (1/N) sum S_i T*_i / max(T_i, T*_i), T*_i = shortest path / top speed \
+         (minav's definition).\n",
+        config.navigate.reward.delta_done,
+        config.success_radius_m,
+        config.navigate.action_rate_hz,
+        config.navigate.max_steps,
+        f64::from(config.navigate.max_steps) / config.navigate.action_rate_hz,
+    );
+    let _ = writeln!(
+        s,
+        "| # | start (x, y, yaw) | goal (x, y, yaw) | shortest path (m) | result | steps | final distance (m) | final S |"
+    );
+    let _ = writeln!(s, "|---:|---|---|---:|---|---:|---:|---:|");
+    for (i, e) in episodes.iter().enumerate() {
+        let result = match (e.outcome.success, e.outcome.declared_arrival) {
+            (true, _) => "success",
+            (false, true) => "false arrival",
+            (false, false) => "timeout",
+        };
+        let p = |q: &Pose2| format!("{:.2}, {:.2}, {:.2}", q.x, q.y, q.yaw);
+        let _ = writeln!(
+            s,
+            "| {i} | {} | {} | {:.2} | {result} | {} | {:.2} | {:.3} |",
+            p(&e.pair.start),
+            p(&e.pair.goal),
+            e.pair.shortest_path_m,
+            e.steps,
+            e.final_distance_m,
+            e.final_similarity
+        );
+    }
+    s
+}
+
+/// A top-down map of `sim`'s layout, `px_per_m` pixels per metre (north up), with each episode's
+/// driven path (green: success, orange: false arrival, red: timeout), its start (a blue square)
+/// and its goal (a ring in the path's colour).
+pub fn render_map(sim: &SimRobot, episodes: &[EpisodeReport], px_per_m: f64) -> Result<RgbImage> {
+    let grid = sim.grid();
+    let (ex, ey) = grid.extent();
+    if !(px_per_m.is_finite() && px_per_m > 0.0) {
+        return Err(Error::config("px_per_m", px_per_m, "must be finite and > 0"));
+    }
+    let (w, h) = ((ex * px_per_m).ceil().max(1.0) as u32, (ey * px_per_m).ceil().max(1.0) as u32);
+    let mut canvas = Canvas { w, h, data: vec![0; (w * h * 3) as usize], px_per_m, height_m: ey };
+    let (rows, cols) = (grid.layout().rows() as i64, grid.layout().cols() as i64);
+    for py in 0..h {
+        for px in 0..w {
+            let (x, y) = ((f64::from(px) + 0.5) / px_per_m, ey - (f64::from(py) + 0.5) / px_per_m);
+            let (r, c) = grid.cell_of(x, y);
+            let wall = r >= rows || c >= cols || grid.layout().is_wall_i(r, c);
+            canvas.set(px as i64, py as i64, if wall { [60, 60, 60] } else { [245, 245, 240] });
+        }
+    }
+    for e in episodes {
+        let colour = match (e.outcome.success, e.outcome.declared_arrival) {
+            (true, _) => [30, 150, 60],
+            (false, true) => [230, 140, 20],
+            (false, false) => [200, 40, 40],
+        };
+        for seg in e.path.windows(2) {
+            canvas.line((seg[0].x, seg[0].y), (seg[1].x, seg[1].y), colour);
+        }
+        canvas.square((e.pair.start.x, e.pair.start.y), 3, [40, 80, 220]);
+        canvas.ring((e.pair.goal.x, e.pair.goal.y), 5.0, colour);
+    }
+    RgbImage::new(w, h, canvas.data)
+}
+
+struct Canvas {
+    w: u32,
+    h: u32,
+    data: Vec<u8>,
+    px_per_m: f64,
+    height_m: f64,
+}
+
+impl Canvas {
+    fn set(&mut self, x: i64, y: i64, rgb: [u8; 3]) {
+        if x >= 0 && y >= 0 && x < i64::from(self.w) && y < i64::from(self.h) {
+            let i = 3 * (y as usize * self.w as usize + x as usize);
+            self.data[i..i + 3].copy_from_slice(&rgb);
+        }
+    }
+
+    fn to_px(&self, (x, y): (f64, f64)) -> (f64, f64) {
+        (x * self.px_per_m, (self.height_m - y) * self.px_per_m)
+    }
+
+    fn line(&mut self, a: (f64, f64), b: (f64, f64), rgb: [u8; 3]) {
+        let (a, b) = (self.to_px(a), self.to_px(b));
+        let n = (b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil().max(1.0) as usize;
+        for k in 0..=n {
+            let t = k as f64 / n as f64;
+            self.set((a.0 + t * (b.0 - a.0)).floor() as i64, (a.1 + t * (b.1 - a.1)).floor() as i64, rgb);
+        }
+    }
+
+    fn square(&mut self, c: (f64, f64), half: i64, rgb: [u8; 3]) {
+        let (cx, cy) = self.to_px(c);
+        let (cx, cy) = (cx.floor() as i64, cy.floor() as i64);
+        for dy in -half..=half {
+            for dx in -half..=half {
+                self.set(cx + dx, cy + dy, rgb);
+            }
+        }
+    }
+
+    fn ring(&mut self, c: (f64, f64), radius_px: f64, rgb: [u8; 3]) {
+        let (cx, cy) = self.to_px(c);
+        let steps = (radius_px * 8.0).ceil() as usize;
+        for k in 0..steps {
+            let a = std::f64::consts::TAU * k as f64 / steps as f64;
+            self.set((cx + radius_px * a.cos()).floor() as i64, (cy + radius_px * a.sin()).floor() as i64, rgb);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use minav_core::{Action, Batch, Metrics};
+
+    /// Drives straight at full speed, whatever it sees.
+    struct Forward;
+
+    impl OfflineAgent for Forward {
+        fn update(&mut self, _: &Batch, _: &mut dyn rand::Rng) -> Result<Metrics> {
+            Ok(Metrics::new())
+        }
+        fn act(&self, _: &[f32], _: &[f32]) -> Result<Action> {
+            Action::new(1.0, 0.0, 0.0)
+        }
+        fn save(&self, _: &std::path::Path) -> Result<()> {
+            Ok(())
+        }
+        fn load(&mut self, _: &std::path::Path) -> Result<()> {
+            Ok(())
+        }
+        fn steps(&self) -> u64 {
+            0
+        }
+    }
+
+    /// Grey levels at 4x4: enough to tell views apart, a stand-in for a real encoder.
+    struct Tiny;
+
+    impl Encoder for Tiny {
+        fn dim(&self) -> usize {
+            16
+        }
+        fn encode(&mut self, images: &[RgbImage]) -> Result<ndarray::Array2<f32>> {
+            let mut out = ndarray::Array2::zeros((images.len(), 16));
+            for (i, img) in images.iter().enumerate() {
+                for k in 0..16u32 {
+                    let (x, y) = ((k % 4) * img.width() / 4, (k / 4) * img.height() / 4);
+                    let p = img.pixel(x, y);
+                    out[[i, k as usize]] = f32::from(p[0]) + f32::from(p[1]) + f32::from(p[2]) + 1.0;
+                }
+            }
+            Ok(out)
+        }
+        fn identity(&self) -> String {
+            "tiny".into()
+        }
+    }
+
+    fn sim() -> SimConfig {
+        SimConfig {
+            camera: crate::sim::CameraConfig { width: 32, height: 32, ..Default::default() },
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn pairs_are_seeded_and_within_the_path_range() {
+        let s = SimRobot::new(sim()).unwrap();
+        let cfg = EvalConfig { episodes: 20, seed: 3, min_path_m: 1.5, max_path_m: 3.0, ..EvalConfig::default() };
+        let a = sample_pairs(&s, &cfg).unwrap();
+        assert_eq!(a, sample_pairs(&s, &cfg).unwrap());
+        assert_ne!(a, sample_pairs(&s, &EvalConfig { seed: 4, ..cfg }).unwrap());
+        for p in &a {
+            assert!((1.5..=3.0).contains(&p.shortest_path_m));
+            assert_eq!(s.shortest_path_m(&p.start, &p.goal), Some(p.shortest_path_m));
+        }
+    }
+
+    #[test]
+    fn an_impossible_path_range_is_an_error_not_a_hang() {
+        let s = SimRobot::new(sim()).unwrap();
+        let cfg = EvalConfig { episodes: 2, min_path_m: 500.0, max_path_m: 600.0, ..EvalConfig::default() };
+        let e = sample_pairs(&s, &cfg).unwrap_err().to_string();
+        assert!(e.contains("found only 0 of 2"), "{e}");
+        assert!(EvalConfig { max_path_m: 0.5, ..EvalConfig::default() }.validate().is_err());
+        assert!(EvalConfig { episodes: 0, ..EvalConfig::default() }.validate().is_err());
+    }
+
+    #[test]
+    fn starting_on_the_goal_is_an_immediate_success_and_far_goals_time_out() {
+        let s = SimRobot::new(sim()).unwrap();
+        let p = sample_pairs(&s, &EvalConfig { episodes: 1, ..EvalConfig::default() }).unwrap()[0];
+        let at_goal = EvalPair { start: p.goal, goal: p.goal, shortest_path_m: 0.0 };
+        let cfg = EvalConfig {
+            navigate: NavigateConfig { max_steps: 20, ..NavigateConfig::default() },
+            ..EvalConfig::default()
+        };
+        let eps = evaluate(&sim(), &[at_goal, p], &mut Tiny, &Forward, &cfg, &mut |_, _| {}).unwrap();
+        assert!(eps[0].outcome.success && eps[0].steps == 0 && eps[0].final_distance_m < 1e-9);
+        assert!((eps[0].final_similarity - 1.0).abs() < 1e-6);
+        // The second: the path starts at the start and the robot moved (or was stopped by a wall).
+        assert_eq!(eps[1].path[0], p.start);
+        let summary = EvalSummary::of(&eps);
+        assert_eq!(summary.episodes, 2);
+        let expect_success = if eps[1].outcome.success { 1.0 } else { 0.5 };
+        assert!((summary.success_rate - expect_success).abs() < 1e-12);
+        if !eps[1].outcome.declared_arrival {
+            assert_eq!(eps[1].steps, 20);
+            assert!((eps[1].outcome.time_s - 4.0).abs() < 1e-12, "capped at 20 steps / 5 Hz");
+        }
+        let md = report_markdown("t", &summary, &eps, &cfg);
+        assert_eq!(md.lines().filter(|l| l.starts_with("| 0 |") || l.starts_with("| 1 |")).count(), 2);
+    }
+
+    #[test]
+    fn the_map_draws_walls_paths_and_goals() {
+        let s = SimRobot::new(sim()).unwrap();
+        let p = sample_pairs(&s, &EvalConfig { episodes: 1, ..EvalConfig::default() }).unwrap()[0];
+        let ep = EpisodeReport {
+            pair: p,
+            outcome: EpisodeOutcome { success: true, declared_arrival: true, time_s: 1.0, shortest_time_s: 1.0 },
+            steps: 1,
+            final_distance_m: 0.0,
+            final_similarity: 1.0,
+            path: vec![p.start, p.goal],
+        };
+        let img = render_map(&s, &[ep], 20.0).unwrap();
+        let (ex, ey) = s.grid().extent();
+        assert_eq!((img.width(), img.height()), ((ex * 20.0).ceil() as u32, (ey * 20.0).ceil() as u32));
+        assert_eq!(img.pixel(0, 0), [60, 60, 60], "the border is wall");
+        let green = img.as_bytes().chunks_exact(3).filter(|p| *p == [30, 150, 60]).count();
+        assert!(green as f64 > 0.8 * 20.0 * p.start.distance(&p.goal), "the path is drawn: {green} px");
+        assert!(render_map(&s, &[], 0.0).is_err());
+    }
+}
