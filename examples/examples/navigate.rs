@@ -4,7 +4,7 @@
 //!
 //! ```text
 //! cargo run --release -p minav-examples --example navigate -- --robot sim --layout simple \
-//!     --data processed/ --run run/ --goal goal.png [--start 2.5,3.5,0] --out outcome.json
+//!     --data processed/ --run run/ --goal goal.png [--start 1.5,1.5,0] --out outcome.json
 //! ```
 //!
 //! `--run` takes the best checkpoint of the run's `ranking.json`; `--checkpoint` names one. The
@@ -17,8 +17,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use minav_core::Robot;
 use minav_core::loops::{NavigateConfig, encode_goal, navigate};
-use minav_core::{Pose2, Robot};
 use minav_examples::{EncoderArgs, stages};
 use minav_robots::safety::{SafetyConfig, SafetyLayer};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
@@ -82,7 +82,7 @@ fn real_main(args: Args) -> Result<()> {
                 Some(t) => minav_examples::parse_size(t).context("--camera")?,
                 None => (goal_image.height(), goal_image.width()),
             };
-            let start = args.start.as_deref().map(parse_pose).transpose()?;
+            let start = args.start.as_deref().map(minav_examples::parse_pose).transpose().context("--start")?;
             let camera = CameraConfig { width, height, ..CameraConfig::default() };
             Box::new(SimRobot::new(SimConfig { layout: args.layout.clone(), camera, start, ..SimConfig::default() })?)
         }
@@ -127,19 +127,6 @@ fn real_main(args: Args) -> Result<()> {
         println!("  final pose ({:.2}, {:.2}, {:.2} rad)", p.x, p.y, p.yaw);
     }
     Ok(())
-}
-
-/// Parses `x,y,yaw`.
-fn parse_pose(text: &str) -> Result<Pose2> {
-    let v: Vec<f64> = text
-        .split(',')
-        .map(|s| s.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .with_context(|| format!("--start {text}: expected x,y,yaw"))?;
-    match v.as_slice() {
-        [x, y, yaw] => Ok(Pose2::new(*x, *y, *yaw)),
-        _ => bail!("--start {text}: expected three numbers x,y,yaw"),
-    }
 }
 
 /// Passes everything to the robot, but fails the next command once Ctrl-C was pressed, so the

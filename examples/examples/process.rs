@@ -12,14 +12,12 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::Parser;
 use minav_core::process::{ProcessConfig, process_recording};
-use minav_core::recording::RecordingReader;
-use minav_core::{Encoder, RgbImage};
 use minav_core::{GoalFilter, GoalFilterConfig, PatchGoalFilter, PixelGoalFilter};
-use minav_encoders::CenteredEncoder;
-use ndarray_npy::WriteNpyExt;
+use minav_encoders::WhiteningConfig;
+use minav_examples::stages;
 
 #[derive(Parser, Debug)]
 #[command(about = "Encode a recording into a processed dataset")]
@@ -32,12 +30,16 @@ struct Args {
     /// The goal filter: auto (patch tokens when the encoder gives them, else pixels), pixel or patch.
     #[arg(long, default_value = "auto")]
     goal_filter: String,
-    /// Subtract the mean embedding of up to this many evenly spaced frames of the recording (and
-    /// L2-normalise again), saved as `encoder_mean.npy` beside the dataset; 0 turns it off.
-    /// Recommended for the pixel encoder, whose raw embeddings are all alike (see
-    /// `minav_encoders::CenteredEncoder`).
-    #[arg(long, default_value_t = 0)]
-    center_frames: usize,
+    /// Fit the encoder to up to this many evenly spaced frames of the recording: subtract their
+    /// mean embedding and L2-normalise again (`minav_encoders::CenteredEncoder`), saved as
+    /// `encoder_mean.npy` beside the dataset; 0 turns it off. Recommended for the pixel encoder,
+    /// whose raw embeddings are all alike.
+    #[arg(long, alias = "center-frames", default_value_t = 0)]
+    fit_frames: usize,
+    /// With --fit-frames: also PCA-whiten onto this many components (the embedding dimension
+    /// becomes K; `minav_encoders::WhitenedEncoder`), saved as `encoder_projection.npy`.
+    #[arg(long, requires = "fit_frames")]
+    whiten: Option<usize>,
     /// Goal filter threshold delta_ssd.
     #[arg(long, default_value_t = 0.02)]
     ssd_threshold: f32,
@@ -55,7 +57,12 @@ fn main() {
 
 fn real_main(args: Args) -> Result<()> {
     let (encoder, has_patches) = args.encoder.build()?;
-    let (mut encoder, mean) = if args.center_frames > 0 { centered(encoder, &args)? } else { (encoder, None) };
+    let whiten = args.whiten.map(|components| WhiteningConfig { components, ..WhiteningConfig::default() });
+    let mut encoder = if args.fit_frames > 0 {
+        stages::fitted_encoder(encoder, &args.recording, &args.out, args.fit_frames, whiten)?
+    } else {
+        encoder
+    };
     let threshold = GoalFilterConfig { threshold: args.ssd_threshold };
     let filter: Box<dyn GoalFilter> = match (args.goal_filter.as_str(), has_patches) {
         ("auto", true) | ("patch", true) => Box::new(PatchGoalFilter::new(threshold)?),
@@ -74,7 +81,7 @@ fn real_main(args: Args) -> Result<()> {
         &*filter,
         &args.out,
         &config,
-        serde_json::json!({"encoder": args.encoder.to_json(), "center_frames": args.center_frames, "goal_filter": filter.name(), "ssd_threshold": args.ssd_threshold, "chunk_frames": args.chunk_frames}),
+        serde_json::json!({"encoder": args.encoder.to_json(), "fit_frames": args.fit_frames, "whiten": whiten, "goal_filter": filter.name(), "ssd_threshold": args.ssd_threshold, "chunk_frames": args.chunk_frames}),
         &mut |p| {
             progress.set_total(p.total);
             progress.update(p.done);
@@ -82,13 +89,13 @@ fn real_main(args: Args) -> Result<()> {
         },
     )?;
     progress.finish();
-    if let Some(mean) = mean {
-        let path = args.out.join("encoder_mean.npy");
-        let file = std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?;
-        ndarray::Array1::from(mean)
-            .write_npy(std::io::BufWriter::new(file))
-            .with_context(|| format!("writing {}", path.display()))?;
-        println!("  embeddings centred on the mean of up to {} frames ({})", args.center_frames, path.display());
+    if args.fit_frames > 0 {
+        println!(
+            "  encoder fitted on up to {} frames ({}{})",
+            args.fit_frames,
+            stages::ENCODER_MEAN,
+            if whiten.is_some() { format!(", {}", stages::ENCODER_PROJECTION) } else { String::new() }
+        );
     }
     let valid = ds.valid_goal.iter().filter(|&&v| v).count();
     println!("processed {} -> {}", args.recording.display(), args.out.display());
@@ -99,26 +106,4 @@ fn real_main(args: Args) -> Result<()> {
         args.ssd_threshold
     );
     Ok(())
-}
-
-/// A fitted mean embedding.
-type Mean = Vec<f32>;
-
-/// Fits the mean embedding on up to `--center-frames` evenly spaced frames of the recording.
-fn centered(encoder: Box<dyn Encoder>, args: &Args) -> Result<(Box<dyn Encoder>, Option<Mean>)> {
-    let reader = RecordingReader::open(&args.recording)?;
-    let total = reader.summary()?.records as usize;
-    if total == 0 {
-        bail!("{}: the recording has no frames to fit a mean on", args.recording.display());
-    }
-    let stride = total.div_ceil(args.center_frames).max(1);
-    let mut frames: Vec<RgbImage> = Vec::new();
-    for (i, record) in reader.records().enumerate() {
-        if i % stride == 0 {
-            frames.push(record?.frame.decode()?);
-        }
-    }
-    let centered = CenteredEncoder::fit(encoder, &frames)?;
-    let mean = centered.mean().to_vec();
-    Ok((Box::new(centered), Some(mean)))
 }

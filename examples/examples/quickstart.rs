@@ -23,7 +23,7 @@ use minav_core::loops::{CollectConfig, collect};
 use minav_core::process::{ProcessConfig, process_recording};
 use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
 use minav_core::{Encoder, GoalFilterConfig, OfflineAgent, PixelGoalFilter, Robot};
-use minav_encoders::PixelEncoderConfig;
+use minav_encoders::{PixelEncoderConfig, WhiteningConfig};
 use minav_examples::stages;
 use minav_noise::{DimRange, NoiseKind};
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
@@ -72,8 +72,11 @@ struct QuickstartConfig {
     camera: CameraConfig,
     /// The pixel encoder (when DINOv3 is not given).
     pixel: PixelEncoderConfig,
-    /// Frames the encoder's mean is fitted on (0: no centring).
-    center_frames: usize,
+    /// Frames the encoder's mean (and whitening) is fitted on (0: no fit, raw embeddings).
+    fit_frames: usize,
+    /// PCA whitening of the embeddings (`minav_encoders::WhitenedEncoder`); without it the
+    /// embeddings are only centred.
+    whitening: Option<WhiteningConfig>,
     train: TrainConfig,
     fqe: FqeConfig,
     eval: EvalConfig,
@@ -89,7 +92,8 @@ impl Default for QuickstartConfig {
             steps_per_episode: 2048,
             camera: CameraConfig { width: 64, height: 64, ..CameraConfig::default() },
             pixel: PixelEncoderConfig { width: 8, height: 8, color: true },
-            center_frames: 2000,
+            fit_frames: 2000,
+            whitening: Some(WhiteningConfig::default()),
             train: TrainConfig {
                 steps: 20_000,
                 checkpoint_every: 2_000,
@@ -140,6 +144,11 @@ fn real_main(args: Args) -> Result<()> {
     let total_steps = (cfg.minutes * 60.0 * sim_config.streamer.action_rate_hz).round() as u64;
     collect_stage(&rec, &sim_config, &cfg, total_steps)?;
     timings.insert("collect_s".into(), t.elapsed().as_secs_f64().into());
+    let coverage = stages::coverage(&rec, SimRobot::new(sim_config.clone())?.grid().extent(), 2.0)?;
+    println!(
+        "coverage (normalised entropy): state {:.3}, action {:.3}, joint {:.3}",
+        coverage.state.normalized, coverage.action.normalized, coverage.joint.normalized
+    );
 
     // 2. Process.
     let t = Instant::now();
@@ -236,6 +245,9 @@ fn real_main(args: Args) -> Result<()> {
         "mean_time_s": summary.mean_time_s,
         "stl": summary.stl,
         "fqe_spearman": spearman,
+        "noise": cfg.noise.as_str(),
+        "minutes": cfg.minutes,
+        "coverage": coverage,
         "checkpoints": rows.iter().map(|(r, s)| serde_json::json!({
             "checkpoint": r.checkpoint, "policy_steps": r.policy_steps, "fqe_score": r.score,
             "success_rate": s.success_rate, "false_arrival_rate": s.false_arrival_rate, "stl": s.stl,
@@ -261,6 +273,11 @@ fn real_main(args: Args) -> Result<()> {
             100.0 * s.success_rate
         ));
     }
+    md.push_str(&format!(
+        "\nCollection coverage, normalised entropy H / ln B (state: x, y at 2 bins/m and yaw in 12 bins; \
+         action: 10 bins per component): state {:.3}, action {:.3}, joint {:.3}.\n",
+        coverage.state.normalized, coverage.action.normalized, coverage.joint.normalized
+    ));
     md.push_str(&format!(
         "\nFQE's Spearman rank correlation with true success: {}\n",
         spearman.map_or("undefined (constant scores or success)".into(), |v| format!("{v:.3}"))
@@ -323,8 +340,8 @@ fn collect_stage(rec: &Path, sim_config: &SimConfig, cfg: &QuickstartConfig, tot
     Ok(())
 }
 
-/// The encoder: DINOv3 when given, else the pixel encoder; centred on the recording's mean
-/// (fitted once, saved as `processed/encoder_mean.npy`, reused after).
+/// The encoder: DINOv3 when given, else the pixel encoder; centred on the recording's mean and
+/// whitened (fitted once, saved beside the processed dataset, reused after).
 fn build_encoder(args: &Args, cfg: &QuickstartConfig, rec: &Path, processed: &Path) -> Result<Box<dyn Encoder>> {
     let inner: Box<dyn Encoder> = match (&args.dinov3_config, &args.dinov3_weights) {
         (Some(c), Some(w)) => {
@@ -336,8 +353,8 @@ fn build_encoder(args: &Args, cfg: &QuickstartConfig, rec: &Path, processed: &Pa
         }
         _ => Box::new(minav_encoders::PixelEncoder::new(cfg.pixel)?),
     };
-    if cfg.center_frames == 0 {
+    if cfg.fit_frames == 0 {
         return Ok(inner);
     }
-    stages::centered_encoder(inner, rec, processed, cfg.center_frames)
+    stages::fitted_encoder(inner, rec, processed, cfg.fit_frames, cfg.whitening)
 }

@@ -3,14 +3,18 @@
 //!
 //! ```text
 //! cargo run --release -p minav-examples --example sim_view -- --layout standard --out views/
+//! cargo run --release -p minav-examples --example sim_view -- --size 64x64 --pose 6.5,2.5,1.57 --out goal/
 //! ```
+//!
+//! `--pose` renders one chosen pose (a goal photo for `navigate`); `--size` must match the
+//! camera the policy's data was recorded with (64x64 for `quickstart`).
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Parser;
 use minav_core::Robot;
-use minav_robots::sim::{SimConfig, SimRobot};
+use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 use rand::SeedableRng;
 
 #[derive(Parser, Debug)]
@@ -25,6 +29,12 @@ struct Args {
     /// Seed for the poses.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Camera size HEIGHTxWIDTH.
+    #[arg(long, default_value = "224x224")]
+    size: String,
+    /// Render this pose x,y,yaw (metres, radians) instead of random ones.
+    #[arg(long)]
+    pose: Option<String>,
     /// Output directory.
     #[arg(long, default_value = "views")]
     out: PathBuf,
@@ -35,11 +45,14 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let mut sim = SimRobot::new(SimConfig { layout: args.layout.clone(), ..SimConfig::default() })?;
+    let (height, width) = minav_examples::parse_size(&args.size).context("--size")?;
+    let camera = CameraConfig { width, height, ..CameraConfig::default() };
+    let mut sim = SimRobot::new(SimConfig { layout: args.layout.clone(), camera, ..SimConfig::default() })?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(args.seed);
-    for i in 0..args.count {
-        let pose = sim.random_free_pose(&mut rng, 0.05);
+    let chosen = args.pose.as_deref().map(minav_examples::parse_pose).transpose()?;
+    for i in 0..if chosen.is_some() { 1 } else { args.count } {
+        let pose = chosen.unwrap_or_else(|| sim.random_free_pose(&mut rng, 0.05));
         sim.set_pose(pose)?;
         let obs = sim.observe()?;
         let path = args.out.join(format!("view-{i}.png"));

@@ -188,8 +188,9 @@ pub struct EncoderArgs {
     /// Images per forward pass (dinov3, onnx).
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
-    /// Pixel encoder: the grid HEIGHTxWIDTH each image is averaged down to.
-    #[arg(long, default_value = "16x16")]
+    /// Pixel encoder: the grid HEIGHTxWIDTH each image is averaged down to (8x8, the
+    /// quickstart's, by default).
+    #[arg(long, default_value = "8x8")]
     pub pixel_grid: String,
 }
 
@@ -207,6 +208,21 @@ pub fn parse_size(text: &str) -> anyhow::Result<(u32, u32)> {
     match parse() {
         Some((h, w)) if h > 0 && w > 0 => Ok((h, w)),
         _ => anyhow::bail!("{text}: expected HEIGHTxWIDTH, e.g. 224x224"),
+    }
+}
+
+/// Parses a pose `x,y,yaw` (metres, radians).
+///
+/// # Errors
+///
+/// If the text is not three comma-separated finite numbers.
+pub fn parse_pose(text: &str) -> anyhow::Result<minav_core::Pose2> {
+    let v: Vec<f64> = text.split(',').filter_map(|s| s.trim().parse::<f64>().ok()).collect();
+    match v.as_slice() {
+        [x, y, yaw] if text.split(',').count() == 3 && v.iter().all(|a| a.is_finite()) => {
+            Ok(minav_core::Pose2::new(*x, *y, *yaw))
+        }
+        _ => anyhow::bail!("{text}: expected a pose x,y,yaw (three numbers, metres and radians)"),
     }
 }
 
@@ -321,28 +337,92 @@ pub mod stages {
         )
     }
 
-    /// `inner` centred on a mean embedding: read from `processed/encoder_mean.npy` when it
-    /// exists, else fitted on up to `frames` evenly spaced frames of the recording and saved
-    /// there.
+    /// Normalised coverage entropies of a recording (specs/method.md "Coverage"): of the visited
+    /// states (x, y, yaw), the executed actions, and the joint state-action histogram.
+    #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+    pub struct Coverage {
+        /// Over (x, y, yaw): `cell_bins` bins per metre in x and y over the world's extent, 12 in yaw.
+        pub state: minav_core::metrics::EntropyReport,
+        /// Over (v_x, v_y, omega_z): 10 bins each over [-1, 1].
+        pub action: minav_core::metrics::EntropyReport,
+        /// Over the six together.
+        pub joint: minav_core::metrics::EntropyReport,
+    }
+
+    /// The [`Coverage`] of the recording at `recording`, in a world `extent_m` (width, height)
+    /// metres, `bins_per_m` state bins per metre.
     ///
     /// # Errors
     ///
-    /// If the saved mean does not match the encoder's dimension, the recording has no frames, or
-    /// a file cannot be read or written.
-    pub fn centered_encoder(
+    /// If the recording cannot be read, has no poses, or a value is not finite.
+    pub fn coverage(recording: &Path, extent_m: (f64, f64), bins_per_m: f64) -> Result<Coverage> {
+        use minav_core::metrics::{BinSpec, histogram_entropy};
+        let mut rows = Vec::new();
+        for record in RecordingReader::open(recording)?.records() {
+            let r = record?;
+            let Some(p) = r.pose else { bail!("{}: a record without a pose", recording.display()) };
+            let a = r.executed.to_array();
+            rows.extend([p.x, p.y, p.yaw, f64::from(a[0]), f64::from(a[1]), f64::from(a[2])]);
+        }
+        let n = rows.len() / 6;
+        if n == 0 {
+            bail!("{}: no records", recording.display());
+        }
+        let all = ndarray::Array2::from_shape_vec((n, 6), rows)?;
+        let pi = std::f64::consts::PI;
+        let bins = [
+            BinSpec::new(0.0, extent_m.0, (extent_m.0 * bins_per_m).ceil().max(1.0) as usize)?,
+            BinSpec::new(0.0, extent_m.1, (extent_m.1 * bins_per_m).ceil().max(1.0) as usize)?,
+            BinSpec::new(-pi, pi, 12)?,
+            BinSpec::new(-1.0, 1.0, 10)?,
+            BinSpec::new(-1.0, 1.0, 10)?,
+            BinSpec::new(-1.0, 1.0, 10)?,
+        ];
+        use ndarray::s;
+        Ok(Coverage {
+            state: histogram_entropy(all.slice(s![.., 0..3]), &bins[0..3])?,
+            action: histogram_entropy(all.slice(s![.., 3..6]), &bins[3..6])?,
+            joint: histogram_entropy(all.view(), &bins)?,
+        })
+    }
+
+    /// The file a fitted whitening projection (`[k, d]`) is kept in, beside the mean.
+    pub const ENCODER_PROJECTION: &str = "encoder_projection.npy";
+
+    /// `inner` fitted to the recording: centred on its mean embedding, and PCA-whitened onto
+    /// `whiten` components when given. Read from `processed/encoder_mean.npy` (and
+    /// `encoder_projection.npy`) when they exist, else fitted on up to `frames` evenly spaced
+    /// frames of the recording and saved there.
+    ///
+    /// # Errors
+    ///
+    /// If saved parts do not match the encoder, the recording has no frames, the fit fails, or a
+    /// file cannot be read or written.
+    pub fn fitted_encoder(
         inner: Box<dyn Encoder>,
         recording: &Path,
         processed: &Path,
         frames: usize,
+        whiten: Option<minav_encoders::WhiteningConfig>,
     ) -> Result<Box<dyn Encoder>> {
-        let path = processed.join(ENCODER_MEAN);
-        if path.exists() {
-            return load_centered(inner, &path);
+        if processed.join(ENCODER_MEAN).exists() {
+            let enc = load_fitted(inner, processed)?;
+            let whitened = processed.join(ENCODER_PROJECTION).exists();
+            if whitened != whiten.is_some() {
+                bail!(
+                    "{} holds an encoder fit {} whitening, but this run asks for one {}; use another output \
+                     directory or the same settings",
+                    processed.display(),
+                    if whitened { "with" } else { "without" },
+                    if whiten.is_some() { "with" } else { "without" }
+                );
+            }
+            return Ok(enc);
         }
         let reader = RecordingReader::open(recording)?;
         let total = reader.summary()?.records as usize;
         if total == 0 {
-            bail!("{}: the recording has no frames to fit a mean on", recording.display());
+            bail!("{}: the recording has no frames to fit on", recording.display());
         }
         let stride = total.div_ceil(frames.max(1)).max(1);
         let mut images = Vec::new();
@@ -351,13 +431,49 @@ pub mod stages {
                 images.push(record?.frame.decode()?);
             }
         }
-        let centered = CenteredEncoder::fit(inner, &images)?;
         std::fs::create_dir_all(processed).with_context(|| format!("creating {}", processed.display()))?;
-        let file = std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?;
-        ndarray::Array1::from(centered.mean().to_vec())
-            .write_npy(std::io::BufWriter::new(file))
-            .with_context(|| format!("writing {}", path.display()))?;
-        Ok(Box::new(centered))
+        match whiten {
+            Some(cfg) => {
+                let enc = minav_encoders::WhitenedEncoder::fit(inner, &images, &cfg)
+                    .with_context(|| format!("whitening the encoder on {} frames", images.len()))?;
+                write_npy(&processed.join(ENCODER_PROJECTION), enc.projection())?;
+                write_npy(&processed.join(ENCODER_MEAN), &ndarray::Array1::from(enc.mean().to_vec()))?;
+                Ok(Box::new(enc))
+            }
+            None => {
+                let enc = CenteredEncoder::fit(inner, &images)?;
+                write_npy(&processed.join(ENCODER_MEAN), &ndarray::Array1::from(enc.mean().to_vec()))?;
+                Ok(Box::new(enc))
+            }
+        }
+    }
+
+    fn write_npy<A: WriteNpyExt>(path: &Path, array: &A) -> Result<()> {
+        let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        array.write_npy(std::io::BufWriter::new(file)).with_context(|| format!("writing {}", path.display()))
+    }
+
+    /// `inner` with the fit saved in `processed`: whitened when `encoder_projection.npy` is
+    /// there, else centred on `encoder_mean.npy`.
+    ///
+    /// # Errors
+    ///
+    /// If a file cannot be read or does not match the encoder's dimension.
+    pub fn load_fitted(inner: Box<dyn Encoder>, processed: &Path) -> Result<Box<dyn Encoder>> {
+        let projection = processed.join(ENCODER_PROJECTION);
+        let mean_path = processed.join(ENCODER_MEAN);
+        if !projection.exists() {
+            return load_centered(inner, &mean_path);
+        }
+        let file = std::fs::File::open(&projection).with_context(|| format!("opening {}", projection.display()))?;
+        let w = ndarray::Array2::<f32>::read_npy(std::io::BufReader::new(file))
+            .with_context(|| format!("reading {} (a 2-D float32 .npy)", projection.display()))?;
+        let file = std::fs::File::open(&mean_path).with_context(|| format!("opening {}", mean_path.display()))?;
+        let mean = ndarray::Array1::<f32>::read_npy(std::io::BufReader::new(file))
+            .with_context(|| format!("reading {} (a 1-D float32 .npy)", mean_path.display()))?;
+        let enc = minav_encoders::WhitenedEncoder::new(inner, mean.to_vec(), w)
+            .with_context(|| format!("the encoder fit in {}", processed.display()))?;
+        Ok(Box::new(enc))
     }
 
     /// The processed dataset's `meta.json`, without loading its arrays.
@@ -386,9 +502,8 @@ pub mod stages {
     ) -> Result<(Box<dyn Encoder>, minav_core::processed::ProcessedMeta)> {
         let meta = processed_meta(processed)?;
         let (mut encoder, _) = args.build()?;
-        let mean = processed.join(ENCODER_MEAN);
-        if mean.exists() {
-            encoder = load_centered(encoder, &mean)?;
+        if processed.join(ENCODER_MEAN).exists() {
+            encoder = load_fitted(encoder, processed)?;
         }
         if encoder.identity() != meta.encoder || encoder.dim() != meta.dim {
             bail!(
@@ -495,12 +610,15 @@ mod tests {
     #[test]
     fn the_dataset_encoder_must_be_the_one_the_dataset_was_made_with() {
         let dir = tempfile::tempdir().unwrap();
-        let (enc, _) = encoder_args(&["--pixel-grid", "8x8"]).build().unwrap();
+        let (enc, _) = encoder_args(&[]).build().unwrap();
         fake_dataset(dir.path(), &enc.identity(), enc.dim());
         let (got, meta) = stages::dataset_encoder(&encoder_args(&["--pixel-grid", "8x8"]), dir.path()).unwrap();
         assert_eq!((got.identity(), got.dim()), (meta.encoder.clone(), 192));
         // Another grid: a clear error naming both encoders.
-        let e = format!("{:#}", stages::dataset_encoder(&encoder_args(&[]), dir.path()).err().unwrap());
+        let e = format!(
+            "{:#}",
+            stages::dataset_encoder(&encoder_args(&["--pixel-grid", "16x16"]), dir.path()).err().unwrap()
+        );
         assert!(e.contains("pixel-8x8-rgb") && e.contains("pixel-16x16-rgb") && e.contains("d = 768"), "{e}");
         // A saved mean centres the encoder; one of the wrong length is refused.
         let mean = ndarray::Array1::<f32>::from_elem(192, 0.01);
@@ -515,11 +633,62 @@ mod tests {
         assert!(e.contains("centered-"), "the identity now names the centring, so the plain one mismatches: {e}");
         let e = format!(
             "{:#}",
-            stages::load_centered(encoder_args(&[]).build().unwrap().0, &dir.path().join(stages::ENCODER_MEAN))
-                .err()
-                .unwrap()
+            stages::load_centered(
+                encoder_args(&["--pixel-grid", "16x16"]).build().unwrap().0,
+                &dir.path().join(stages::ENCODER_MEAN),
+            )
+            .err()
+            .unwrap()
         );
         assert!(e.contains("192 values") && e.contains("d = 768"), "{e}");
+    }
+
+    /// A short simulator recording with 32x32 frames.
+    fn tiny_recording(dir: &std::path::Path) {
+        use minav_core::Robot;
+        use rand::SeedableRng;
+        let camera = minav_robots::sim::CameraConfig { width: 32, height: 32, ..Default::default() };
+        let mut robot =
+            minav_robots::sim::SimRobot::new(minav_robots::sim::SimConfig { camera, ..Default::default() }).unwrap();
+        let mut noise = minav_noise::NoiseKind::PinkUniform.build(minav_noise::DimRange::unit(3), 100).unwrap();
+        let meta = minav_core::recording::RecordingMeta::new(robot.name(), noise.name(), 5.0, robot.limits());
+        let mut w = minav_core::recording::RecordingWriter::create(dir, &meta).unwrap();
+        let cfg = minav_core::loops::CollectConfig { total_steps: 200, steps_per_episode: 100, ..Default::default() };
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(1);
+        minav_core::loops::collect(&mut robot, &mut *noise, &mut w, &cfg, &mut rng, &mut |_| {
+            std::ops::ControlFlow::Continue(())
+        })
+        .unwrap();
+        w.finish().unwrap();
+    }
+
+    #[test]
+    fn a_fitted_encoder_is_saved_once_and_reloaded_the_same() {
+        let dir = tempfile::tempdir().unwrap();
+        let (rec, processed) = (dir.path().join("rec"), dir.path().join("processed"));
+        tiny_recording(&rec);
+        let pixels = || encoder_args(&["--pixel-grid", "8x8"]).build().unwrap().0;
+        let whiten = Some(minav_encoders::WhiteningConfig { components: 16, eps_rel: 0.1 });
+        let fitted = stages::fitted_encoder(pixels(), &rec, &processed, 50, whiten).unwrap();
+        assert_eq!(fitted.dim(), 16);
+        assert!(processed.join(stages::ENCODER_PROJECTION).exists());
+        // Fitted again: the saved fit is reused, not refitted on other frames.
+        let again = stages::fitted_encoder(pixels(), &rec, &processed, 7, whiten).unwrap();
+        assert_eq!(again.identity(), fitted.identity());
+        assert_eq!(stages::load_fitted(pixels(), &processed).unwrap().identity(), fitted.identity());
+        // Asking for a centred-only encoder over a whitened fit is refused, with the reason.
+        let e = format!("{:#}", stages::fitted_encoder(pixels(), &rec, &processed, 50, None).err().unwrap());
+        assert!(e.contains("with whitening") && e.contains("without"), "{e}");
+        // Centred only, elsewhere.
+        let other = dir.path().join("centred");
+        let c = stages::fitted_encoder(pixels(), &rec, &other, 50, None).unwrap();
+        assert_eq!(c.dim(), 192);
+        assert!(c.identity().starts_with("centered-") && !other.join(stages::ENCODER_PROJECTION).exists());
+        // Coverage of the same recording: entropies in (0, 1].
+        let cov = stages::coverage(&rec, (10.0, 10.0), 2.0).unwrap();
+        for h in [cov.state, cov.action, cov.joint] {
+            assert!(h.normalized > 0.0 && h.normalized <= 1.0 && h.samples == 200, "{h:?}");
+        }
     }
 
     #[test]
@@ -537,6 +706,14 @@ mod tests {
         let e = format!("{:#}", encoder_args(&["--encoder", "dinov3"]).build().err().unwrap());
         assert!(e.contains("--dinov3-config"), "{e}");
         assert!(!e.contains('\n'), "one line: {e}");
+    }
+
+    #[test]
+    fn poses_parse_or_say_what_is_expected() {
+        assert_eq!(parse_pose("1.5, -2,0.25").unwrap(), minav_core::Pose2::new(1.5, -2.0, 0.25));
+        for bad in ["", "1,2", "1,2,3,4", "1,x,3", "1,2,inf"] {
+            assert!(format!("{:#}", parse_pose(bad).unwrap_err()).contains("x,y,yaw"), "{bad}");
+        }
     }
 
     #[test]

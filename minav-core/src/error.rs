@@ -48,8 +48,10 @@ pub enum Error {
         /// The flat index of the first bad value.
         index: usize,
     },
-    /// An operating-system I/O error on a named path.
-    #[error("I/O error on {}: {source}", path.display())]
+    /// An operating-system I/O error on a named path. The OS's reason is the error's
+    /// [`source`](std::error::Error::source) (shown by `{:#}` with anyhow, or any error-chain
+    /// reporter), not repeated in this message.
+    #[error("I/O error on {}", path.display())]
     Io {
         /// The file or directory.
         path: PathBuf,

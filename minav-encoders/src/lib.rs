@@ -44,6 +44,7 @@ pub mod dinov3;
 pub mod onnx;
 mod pixel;
 pub mod preprocess;
+mod whitened;
 
 pub use centered::CenteredEncoder;
 pub use device::ComputeDevice;
@@ -55,6 +56,7 @@ pub use minav_core::encoder::{
 pub use onnx::{OnnxConfig, OnnxEncoder, find_onnxruntime};
 pub use pixel::{PixelEncoder, PixelEncoderConfig};
 pub use preprocess::{PreprocessConfig, Preprocessor};
+pub use whitened::{WhitenedEncoder, WhiteningConfig, whitening};
 
 /// SHA-256 of `bytes`, lowercase hex: how the encoders name their weights in `identity()`.
 pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
