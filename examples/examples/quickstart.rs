@@ -19,19 +19,15 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use minav_core::loops::{CollectConfig, collect};
 use minav_core::process::{ProcessConfig, process_recording};
-use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
-use minav_core::{Encoder, GoalFilterConfig, OfflineAgent, PixelGoalFilter, Robot};
+use minav_core::{Encoder, GoalFilterConfig, OfflineAgent, PixelGoalFilter};
 use minav_encoders::{PixelEncoderConfig, WhiteningConfig};
 use minav_examples::stages;
-use minav_noise::{DimRange, NoiseKind};
+use minav_noise::NoiseKind;
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
 use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, Td3BcConfig, select};
-use minav_robots::safety::{SafetyConfig, SafetyLayer};
 use minav_robots::sim::eval::{EvalConfig, EvalSummary, evaluate, render_map, report_markdown, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
-use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 #[derive(Parser, Debug)]
@@ -74,9 +70,10 @@ struct QuickstartConfig {
     pixel: PixelEncoderConfig,
     /// Frames the encoder's mean (and whitening) is fitted on (0: no fit, raw embeddings).
     fit_frames: usize,
-    /// PCA whitening of the embeddings (`minav_encoders::WhitenedEncoder`); without it the
-    /// embeddings are only centred.
-    whitening: Option<WhiteningConfig>,
+    /// PCA-whiten the fitted embeddings (`minav_encoders::WhitenedEncoder`); false: only centre.
+    whiten: bool,
+    /// How to whiten.
+    whitening: WhiteningConfig,
     train: TrainConfig,
     fqe: FqeConfig,
     eval: EvalConfig,
@@ -93,7 +90,8 @@ impl Default for QuickstartConfig {
             camera: CameraConfig { width: 64, height: 64, ..CameraConfig::default() },
             pixel: PixelEncoderConfig { width: 8, height: 8, color: true },
             fit_frames: 2000,
-            whitening: Some(WhiteningConfig::default()),
+            whiten: true,
+            whitening: WhiteningConfig::default(),
             train: TrainConfig {
                 steps: 20_000,
                 checkpoint_every: 2_000,
@@ -142,7 +140,7 @@ fn real_main(args: Args) -> Result<()> {
     let t = Instant::now();
     let rec = out.join("recording");
     let total_steps = (cfg.minutes * 60.0 * sim_config.streamer.action_rate_hz).round() as u64;
-    collect_stage(&rec, &sim_config, &cfg, total_steps)?;
+    stages::collect_sim(&rec, &sim_config, cfg.noise, total_steps, cfg.steps_per_episode, cfg.seed)?;
     timings.insert("collect_s".into(), t.elapsed().as_secs_f64().into());
     let coverage = stages::coverage(&rec, SimRobot::new(sim_config.clone())?.grid().extent(), 2.0)?;
     println!(
@@ -307,39 +305,6 @@ fn stop_requested(stop: &AtomicBool) -> ControlFlow<()> {
     if stop.load(Ordering::SeqCst) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
 }
 
-/// Collects `total_steps` into `rec`, or reuses a complete recording there.
-fn collect_stage(rec: &Path, sim_config: &SimConfig, cfg: &QuickstartConfig, total_steps: u64) -> Result<()> {
-    if rec.join("meta.json").exists() {
-        let s = RecordingReader::open(rec)?.summary()?;
-        if s.records == total_steps {
-            println!("collect: reusing {} ({} steps)", rec.display(), s.records);
-            return Ok(());
-        }
-        bail!(
-            "{} holds {} steps, not the {total_steps} asked for; remove it or choose another --out",
-            rec.display(),
-            s.records
-        );
-    }
-    let mut robot = SafetyLayer::new(SimRobot::new(sim_config.clone())?, SafetyConfig::default())?;
-    let config = CollectConfig { total_steps, steps_per_episode: cfg.steps_per_episode, ..CollectConfig::default() };
-    let mut noise = cfg.noise.build(DimRange::unit(3), cfg.steps_per_episode.max(2) as usize)?;
-    let mut meta = RecordingMeta::new(robot.name(), cfg.noise.as_str(), config.action_rate_hz, robot.limits());
-    meta.seed = Some(cfg.seed);
-    meta.config = serde_json::json!({"sim": sim_config, "collect": config});
-    let mut writer = RecordingWriter::create(rec, &meta)?;
-    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(cfg.seed);
-    let mut bar = minav_examples::Progress::new("collect", total_steps);
-    let s = collect(&mut robot, &mut *noise, &mut writer, &config, &mut rng, &mut |p| {
-        bar.update(p.done);
-        ControlFlow::Continue(())
-    })?;
-    bar.finish();
-    writer.finish()?;
-    println!("collected {} steps in {} episodes ({} min simulated)", s.steps, s.episodes, cfg.minutes);
-    Ok(())
-}
-
 /// The encoder: DINOv3 when given, else the pixel encoder; centred on the recording's mean and
 /// whitened (fitted once, saved beside the processed dataset, reused after).
 fn build_encoder(args: &Args, cfg: &QuickstartConfig, rec: &Path, processed: &Path) -> Result<Box<dyn Encoder>> {
@@ -356,5 +321,5 @@ fn build_encoder(args: &Args, cfg: &QuickstartConfig, rec: &Path, processed: &Pa
     if cfg.fit_frames == 0 {
         return Ok(inner);
     }
-    stages::fitted_encoder(inner, rec, processed, cfg.fit_frames, cfg.whitening)
+    stages::fitted_encoder(inner, rec, processed, cfg.fit_frames, cfg.whiten.then_some(cfg.whitening))
 }

@@ -61,6 +61,12 @@ fn real_main(args: Args) -> Result<()> {
         if stop.load(Ordering::SeqCst) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
     })?;
     bar.finish();
+    minav_examples::stages::write_meta(
+        &args.out,
+        "train",
+        &serde_json::to_value(config)?,
+        &[&args.data.join("meta.json"), &args.data.join("embeddings.npy")],
+    )?;
     println!(
         "run {}: {} steps ({} this time{}), {} checkpoints written",
         args.out.display(),

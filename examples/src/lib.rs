@@ -226,6 +226,18 @@ pub fn parse_pose(text: &str) -> anyhow::Result<minav_core::Pose2> {
     }
 }
 
+impl Default for EncoderArgs {
+    /// Every option at its command-line default: the pixel encoder at 8x8.
+    fn default() -> Self {
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            encoder: EncoderArgs,
+        }
+        <Cli as clap::Parser>::parse_from(["minav"]).encoder
+    }
+}
+
 impl EncoderArgs {
     /// Builds the chosen encoder; the second value says whether it gives patch tokens.
     ///
@@ -335,6 +347,57 @@ pub mod stages {
                 "inputs_sha256": hashes,
             }),
         )
+    }
+
+    /// Collects `total_steps` of `noise` exploration in the simulator behind the safety layer into
+    /// the recording `rec`, with a progress line; a complete recording already there is reused.
+    ///
+    /// # Errors
+    ///
+    /// If `rec` holds a recording of another length, or the simulator, noise or writer fails.
+    pub fn collect_sim(
+        rec: &Path,
+        sim_config: &minav_robots::sim::SimConfig,
+        noise: minav_noise::NoiseKind,
+        total_steps: u64,
+        steps_per_episode: u32,
+        seed: u64,
+    ) -> Result<()> {
+        use minav_core::Robot;
+        use minav_core::loops::{CollectConfig, collect};
+        use minav_core::recording::{RecordingMeta, RecordingWriter};
+        use minav_robots::safety::{SafetyConfig, SafetyLayer};
+        use rand::SeedableRng;
+        if rec.join("meta.json").exists() {
+            let s = RecordingReader::open(rec)?.summary()?;
+            if s.records == total_steps {
+                println!("collect: reusing {} ({} steps)", rec.display(), s.records);
+                return Ok(());
+            }
+            bail!(
+                "{} holds {} steps, not the {total_steps} asked for; remove it or choose another output directory",
+                rec.display(),
+                s.records
+            );
+        }
+        let mut robot =
+            SafetyLayer::new(minav_robots::sim::SimRobot::new(sim_config.clone())?, SafetyConfig::default())?;
+        let config = CollectConfig { total_steps, steps_per_episode, ..CollectConfig::default() };
+        let mut process = noise.build(minav_noise::DimRange::unit(3), steps_per_episode.max(2) as usize)?;
+        let mut meta = RecordingMeta::new(robot.name(), noise.as_str(), config.action_rate_hz, robot.limits());
+        meta.seed = Some(seed);
+        meta.config = serde_json::json!({"sim": sim_config, "collect": config, "safety": SafetyConfig::default()});
+        let mut writer = RecordingWriter::create(rec, &meta)?;
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(seed);
+        let mut bar = crate::Progress::new("collect", total_steps);
+        let s = collect(&mut robot, &mut *process, &mut writer, &config, &mut rng, &mut |p| {
+            bar.update(p.done);
+            std::ops::ControlFlow::Continue(())
+        })?;
+        bar.finish();
+        writer.finish()?;
+        println!("collected {} steps in {} episodes into {}", s.steps, s.episodes, rec.display());
+        Ok(())
     }
 
     /// Normalised coverage entropies of a recording (specs/method.md "Coverage"): of the visited
