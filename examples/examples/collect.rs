@@ -58,11 +58,13 @@ fn real_main(args: Args) -> Result<()> {
     if !(args.minutes.is_finite() && args.minutes > 0.0) {
         bail!("--minutes must be a positive number, got {}", args.minutes);
     }
-    let robot: Box<dyn Robot> = match args.robot.as_str() {
+    let (robot, extent): (Box<dyn Robot>, _) = match args.robot.as_str() {
         "sim" => {
             let mut cfg = SimConfig { layout: args.layout.clone(), seed: args.seed, ..SimConfig::default() };
             cfg.streamer.action_rate_hz = args.action_rate_hz;
-            Box::new(SimRobot::new(cfg)?)
+            let sim = SimRobot::new(cfg)?;
+            let extent = Some(sim.grid().extent());
+            (Box::new(sim), extent)
         }
         "go2" | "limo" => bail!(
             "--robot {}: the driver is not built yet (see the minav-robots part 2 issue); use --robot sim",
@@ -113,6 +115,14 @@ fn real_main(args: Args) -> Result<()> {
         summary.safety_modified,
         100.0 * summary.safety_modified as f64 / s.records.max(1) as f64
     );
+    if let Some(extent) = extent {
+        let c = minav_examples::stages::coverage(&args.out, extent, 2.0)?;
+        println!(
+            "  coverage, normalised entropy (x, y at 2 bins/m, yaw 12 bins; actions 10 bins each): \
+             state {:.3}, action {:.3}, joint {:.3}",
+            c.state.normalized, c.action.normalized, c.joint.normalized
+        );
+    }
     if let Some((w, h)) = s.frame_size {
         println!("  frames {w}x{h} JPEG, {:.1} MB on disk", dir_size(&args.out) as f64 / 1e6);
     }

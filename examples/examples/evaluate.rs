@@ -14,22 +14,15 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use minav_examples::{EncoderArgs, stages};
+use minav_examples::{EncoderArgs, Policy, PolicyArgs, stages};
 use minav_robots::sim::eval::{EvalConfig, EvalSummary, evaluate, render_map, report_markdown, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 
 #[derive(Parser, Debug)]
 #[command(about = "Evaluate a policy on image goals in the simulator")]
 struct Args {
-    /// The processed dataset the policy was trained on (for its encoder).
-    #[arg(long)]
-    data: PathBuf,
-    /// A run directory: its ranking.json's best checkpoint is evaluated.
-    #[arg(long, conflicts_with = "checkpoint")]
-    run: Option<PathBuf>,
-    /// One checkpoint directory (run/checkpoints/step-N).
-    #[arg(long)]
-    checkpoint: Option<PathBuf>,
+    #[command(flatten)]
+    policy: PolicyArgs,
     #[command(flatten)]
     encoder: EncoderArgs,
     /// Simulator layout: simple, standard, complex or a layout file.
@@ -65,14 +58,7 @@ fn real_main(args: Args) -> Result<()> {
         config.seed = s;
     }
     config.validate()?;
-    let checkpoint = match (&args.run, &args.checkpoint) {
-        (_, Some(c)) => c.clone(),
-        (Some(run), None) => stages::best_checkpoint(run)?,
-        (None, None) => bail!("give --run RUN (its ranking.json's best checkpoint) or --checkpoint DIR"),
-    };
-    let (mut encoder, meta) = stages::dataset_encoder(&args.encoder, &args.data)?;
-    let agent = minav_rl::checkpoint::load(&checkpoint, None)
-        .with_context(|| format!("loading the checkpoint {}", checkpoint.display()))?;
+    let Policy { checkpoint, agent, mut encoder, meta } = args.policy.load(&args.encoder)?;
     let (height, width) = match &args.camera {
         Some(text) => minav_examples::parse_size(text).context("--camera")?,
         None => recorded_frame_size(&meta)?,
@@ -98,7 +84,7 @@ fn real_main(args: Args) -> Result<()> {
     std::fs::write(args.out.join("report.md"), md)
         .with_context(|| format!("writing {}/report.md", args.out.display()))?;
     minav_examples::write_png(&args.out.join("map.png"), &render_map(&sim, &episodes, 40.0)?)?;
-    let inputs = [args.data.join("meta.json"), checkpoint.join("agent.json")];
+    let inputs = [args.policy.data.join("meta.json"), checkpoint.join("agent.json")];
     let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).filter(|p| p.exists()).collect();
     let stage_config = serde_json::json!({
         "eval": config, "layout": args.layout, "camera": [height, width], "encoder": args.encoder.to_json(),

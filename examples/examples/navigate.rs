@@ -19,7 +19,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use minav_core::Robot;
 use minav_core::loops::{NavigateConfig, encode_goal, navigate};
-use minav_examples::{EncoderArgs, stages};
+use minav_examples::{EncoderArgs, Policy, PolicyArgs};
 use minav_robots::safety::{SafetyConfig, SafetyLayer};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 
@@ -32,15 +32,8 @@ struct Args {
     /// The goal photo (PNG or JPEG), taken by the robot's camera.
     #[arg(long)]
     goal: PathBuf,
-    /// The processed dataset the policy was trained on (for its encoder).
-    #[arg(long)]
-    data: PathBuf,
-    /// A run directory: its ranking.json's best checkpoint drives.
-    #[arg(long, conflicts_with = "checkpoint")]
-    run: Option<PathBuf>,
-    /// One checkpoint directory (run/checkpoints/step-N).
-    #[arg(long)]
-    checkpoint: Option<PathBuf>,
+    #[command(flatten)]
+    policy: PolicyArgs,
     #[command(flatten)]
     encoder: EncoderArgs,
     /// Simulator: layout (simple, standard, complex or a file).
@@ -68,14 +61,7 @@ fn real_main(args: Args) -> Result<()> {
     let config: NavigateConfig = minav_examples::load_config(args.config.as_deref())?;
     config.validate()?;
     let goal_image = minav_examples::read_image(&args.goal)?;
-    let checkpoint = match (&args.run, &args.checkpoint) {
-        (_, Some(c)) => c.clone(),
-        (Some(run), None) => stages::best_checkpoint(run)?,
-        (None, None) => bail!("give --run RUN (its ranking.json's best checkpoint) or --checkpoint DIR"),
-    };
-    let (mut encoder, _) = stages::dataset_encoder(&args.encoder, &args.data)?;
-    let agent = minav_rl::checkpoint::load(&checkpoint, None)
-        .with_context(|| format!("loading the checkpoint {}", checkpoint.display()))?;
+    let Policy { checkpoint, agent, mut encoder, .. } = args.policy.load(&args.encoder)?;
     let robot: Box<dyn Robot> = match args.robot.as_str() {
         "sim" => {
             let (height, width) = match &args.camera {

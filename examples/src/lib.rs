@@ -194,6 +194,55 @@ pub struct EncoderArgs {
     pub pixel_grid: String,
 }
 
+/// Which trained policy to run, and the dataset whose encoder it was trained on: the options
+/// `navigate` and `evaluate` share.
+#[derive(clap::Args, Debug, Clone)]
+pub struct PolicyArgs {
+    /// The processed dataset the policy was trained on (for its encoder).
+    #[arg(long)]
+    pub data: std::path::PathBuf,
+    /// A run directory: its ranking.json's best checkpoint is used.
+    #[arg(long, conflicts_with = "checkpoint")]
+    pub run: Option<std::path::PathBuf>,
+    /// One checkpoint directory (run/checkpoints/step-N).
+    #[arg(long)]
+    pub checkpoint: Option<std::path::PathBuf>,
+}
+
+/// A loaded policy with the encoder its dataset was made with.
+pub struct Policy {
+    /// The checkpoint directory.
+    pub checkpoint: std::path::PathBuf,
+    /// The TD3+BC agent.
+    pub agent: minav_rl::Td3Bc,
+    /// The dataset's encoder (with its fitted mean and whitening).
+    pub encoder: Box<dyn minav_core::Encoder>,
+    /// The dataset's meta.json.
+    pub meta: minav_core::processed::ProcessedMeta,
+}
+
+impl PolicyArgs {
+    /// Loads the checkpoint (`--checkpoint`, or the best of `--run`'s ranking) and the dataset's
+    /// encoder built from `encoder` (checked against the dataset).
+    ///
+    /// # Errors
+    ///
+    /// If neither option is given, the ranking or checkpoint cannot be read, or the encoder
+    /// differs from the dataset's.
+    pub fn load(&self, encoder: &EncoderArgs) -> anyhow::Result<Policy> {
+        use anyhow::Context;
+        let checkpoint = match (&self.run, &self.checkpoint) {
+            (_, Some(c)) => c.clone(),
+            (Some(run), None) => stages::best_checkpoint(run)?,
+            (None, None) => anyhow::bail!("give --run RUN (its ranking.json's best checkpoint) or --checkpoint DIR"),
+        };
+        let (encoder, meta) = stages::dataset_encoder(encoder, &self.data)?;
+        let agent = minav_rl::checkpoint::load(&checkpoint, None)
+            .with_context(|| format!("loading the checkpoint {}", checkpoint.display()))?;
+        Ok(Policy { checkpoint, agent, encoder, meta })
+    }
+}
+
 /// Parses `HxW` (e.g. `224x224`) into `(height, width)`.
 ///
 /// # Errors
