@@ -66,11 +66,8 @@ impl<E: Encoder> CenteredEncoder<E> {
             for (v, m) in row.iter_mut().zip(&self.mean) {
                 *v -= m;
             }
-            let norm = row.iter().map(|v| v * v).sum::<f32>().sqrt();
-            if norm > 0.0 {
-                row.mapv_inplace(|v| v / norm);
-            }
         }
+        crate::normalize_rows(&mut e);
         e
     }
 }

@@ -59,6 +59,16 @@ pub use preprocess::{PreprocessConfig, Preprocessor};
 pub use whitened::{WhitenedEncoder, WhiteningConfig, whitening};
 
 /// SHA-256 of `bytes`, lowercase hex: how the encoders name their weights in `identity()`.
+/// Scales every row of `e` to unit L2 norm in place (all-zero rows stay zero).
+pub(crate) fn normalize_rows(e: &mut ndarray::Array2<f32>) {
+    for mut row in e.rows_mut() {
+        let norm = row.iter().map(|v| v * v).sum::<f32>().sqrt();
+        if norm > 0.0 {
+            row.mapv_inplace(|v| v / norm);
+        }
+    }
+}
+
 pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
     use sha2::Digest;
     sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()

@@ -139,12 +139,7 @@ impl<E: Encoder> WhitenedEncoder<E> {
     fn whiten(&self, e: &Array2<f32>) -> Array2<f32> {
         let centred = e - &ndarray::ArrayView1::from(&self.mean[..]);
         let mut out = centred.dot(&self.projection.t());
-        for mut row in out.rows_mut() {
-            let norm = row.iter().map(|v| v * v).sum::<f32>().sqrt();
-            if norm > 0.0 {
-                row.mapv_inplace(|v| v / norm);
-            }
-        }
+        crate::normalize_rows(&mut out);
         out
     }
 }
