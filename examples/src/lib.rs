@@ -341,7 +341,8 @@ impl EncoderArgs {
     }
 }
 
-/// Pieces the stage examples share: `meta.json` files, JSON output, the fitted encoder mean.
+/// Pieces the stage examples share: `meta.json` files, JSON output, simulator collection,
+/// coverage, the fitted encoder and the dataset's encoder, reports.
 pub mod stages {
     use std::path::Path;
 
@@ -453,7 +454,7 @@ pub mod stages {
     /// states (x, y, yaw), the executed actions, and the joint state-action histogram.
     #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
     pub struct Coverage {
-        /// Over (x, y, yaw): `cell_bins` bins per metre in x and y over the world's extent, 12 in yaw.
+        /// Over (x, y, yaw): `bins_per_m` bins per metre in x and y over the world's extent, 12 in yaw.
         pub state: minav_core::metrics::EntropyReport,
         /// Over (v_x, v_y, omega_z): 10 bins each over [-1, 1].
         pub action: minav_core::metrics::EntropyReport,
@@ -529,6 +530,17 @@ pub mod stages {
                     if whiten.is_some() { "with" } else { "without" }
                 );
             }
+            if let Some(cfg) = whiten
+                && enc.dim() != cfg.components
+            {
+                bail!(
+                    "{} holds an encoder whitened onto {} components, but this run asks for {}; use another \
+                     output directory or the same settings",
+                    processed.display(),
+                    enc.dim(),
+                    cfg.components
+                );
+            }
             return Ok(enc);
         }
         let reader = RecordingReader::open(recording)?;
@@ -560,6 +572,11 @@ pub mod stages {
         }
     }
 
+    fn read_npy<A: ReadNpyExt>(path: &Path, what: &str) -> Result<A> {
+        let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+        A::read_npy(std::io::BufReader::new(file)).with_context(|| format!("reading {} ({what})", path.display()))
+    }
+
     fn write_npy<A: WriteNpyExt>(path: &Path, array: &A) -> Result<()> {
         let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
         array.write_npy(std::io::BufWriter::new(file)).with_context(|| format!("writing {}", path.display()))
@@ -577,12 +594,8 @@ pub mod stages {
         if !projection.exists() {
             return load_centered(inner, &mean_path);
         }
-        let file = std::fs::File::open(&projection).with_context(|| format!("opening {}", projection.display()))?;
-        let w = ndarray::Array2::<f32>::read_npy(std::io::BufReader::new(file))
-            .with_context(|| format!("reading {} (a 2-D float32 .npy)", projection.display()))?;
-        let file = std::fs::File::open(&mean_path).with_context(|| format!("opening {}", mean_path.display()))?;
-        let mean = ndarray::Array1::<f32>::read_npy(std::io::BufReader::new(file))
-            .with_context(|| format!("reading {} (a 1-D float32 .npy)", mean_path.display()))?;
+        let w: ndarray::Array2<f32> = read_npy(&projection, "a 2-D float32 .npy")?;
+        let mean: ndarray::Array1<f32> = read_npy(&mean_path, "a 1-D float32 .npy")?;
         let enc = minav_encoders::WhitenedEncoder::new(inner, mean.to_vec(), w)
             .with_context(|| format!("the encoder fit in {}", processed.display()))?;
         Ok(Box::new(enc))
@@ -601,8 +614,8 @@ pub mod stages {
             .with_context(|| format!("{}: not a processed dataset's meta.json", path.display()))
     }
 
-    /// The encoder a processed dataset was made with: built from `args`, centred on the
-    /// dataset's `encoder_mean.npy` when it has one, and checked against the identity and
+    /// The encoder a processed dataset was made with: built from `args`, with the dataset's saved
+    /// fit (`encoder_mean.npy`, and `encoder_projection.npy` when whitened) when it has one, and checked against the identity and
     /// dimension the dataset records, so a policy never sees embeddings of another encoder.
     ///
     /// # Errors
@@ -655,9 +668,7 @@ pub mod stages {
     ///
     /// If the file cannot be read or its length is not the encoder's dimension.
     pub fn load_centered(inner: Box<dyn Encoder>, path: &Path) -> Result<Box<dyn Encoder>> {
-        let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
-        let mean = ndarray::Array1::<f32>::read_npy(std::io::BufReader::new(file))
-            .with_context(|| format!("reading {} (a 1-D float32 .npy)", path.display()))?;
+        let mean: ndarray::Array1<f32> = read_npy(path, "a 1-D float32 .npy")?;
         if mean.len() != inner.dim() {
             bail!("{}: a mean of {} values, but the encoder gives d = {}", path.display(), mean.len(), inner.dim());
         }
@@ -788,6 +799,10 @@ mod tests {
         let again = stages::fitted_encoder(pixels(), &rec, &processed, 7, whiten).unwrap();
         assert_eq!(again.identity(), fitted.identity());
         assert_eq!(stages::load_fitted(pixels(), &processed).unwrap().identity(), fitted.identity());
+        // Asking for another component count over the saved fit is refused too.
+        let eight = Some(minav_encoders::WhiteningConfig { components: 8, eps_rel: 0.1 });
+        let e = format!("{:#}", stages::fitted_encoder(pixels(), &rec, &processed, 50, eight).err().unwrap());
+        assert!(e.contains("onto 16 components") && e.contains("asks for 8"), "{e}");
         // Asking for a centred-only encoder over a whitened fit is refused, with the reason.
         let e = format!("{:#}", stages::fitted_encoder(pixels(), &rec, &processed, 50, None).err().unwrap());
         assert!(e.contains("with whitening") && e.contains("without"), "{e}");
