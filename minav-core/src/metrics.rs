@@ -97,8 +97,12 @@ pub fn histogram_entropy(samples: ArrayView2<'_, f64>, bins: &[BinSpec]) -> Resu
         *counts.entry(key).or_insert(0) += 1;
     }
     let total = n as f64;
-    let entropy: f64 = counts
-        .values()
+    // Summed in a fixed order (the map's iteration order differs between processes), so the
+    // same samples give the same bits.
+    let mut sorted: Vec<u64> = counts.values().copied().collect();
+    sorted.sort_unstable();
+    let entropy: f64 = sorted
+        .iter()
         .map(|&c| {
             let p = c as f64 / total;
             -p * p.ln()

@@ -111,3 +111,14 @@ proptest! {
         prop_assert_eq!(r.samples, n as u64);
     }
 }
+
+#[test]
+fn the_same_samples_give_the_same_entropy_bits() {
+    // Many occupied bins, so a sum in hash-map order would differ from call to call.
+    let samples = ndarray::Array2::from_shape_fn((5000, 2), |(i, j)| ((i * 7919 + j * 104_729) % 1000) as f64 / 1000.0);
+    let bins = [BinSpec::new(0.0, 1.0, 60).unwrap(), BinSpec::new(0.0, 1.0, 60).unwrap()];
+    let first = histogram_entropy(samples.view(), &bins).unwrap().entropy_nats.to_bits();
+    for _ in 0..20 {
+        assert_eq!(histogram_entropy(samples.view(), &bins).unwrap().entropy_nats.to_bits(), first);
+    }
+}
