@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use minav_examples::{EncoderArgs, Policy, PolicyArgs, stages};
-use minav_robots::sim::eval::{EvalConfig, EvalSummary, evaluate, render_map, report_markdown, sample_pairs};
+use minav_robots::sim::eval::{EvalConfig, evaluate, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 
 #[derive(Parser, Debug)]
@@ -71,19 +71,9 @@ fn real_main(args: Args) -> Result<()> {
     let mut bar = minav_examples::Progress::new("evaluate", pairs.len() as u64);
     let episodes = evaluate(&sim_config, &pairs, &mut *encoder, &agent, &config, &mut |i, _| bar.update(i as u64))?;
     bar.finish();
-    let summary = EvalSummary::of(&episodes);
-    let report = serde_json::json!({
-        "schema": "minav.report", "layout": sim.config().layout, "checkpoint": checkpoint,
-        "encoder": meta.encoder, "success_rate": summary.success_rate,
-        "false_arrival_rate": summary.false_arrival_rate, "mean_time_s": summary.mean_time_s,
-        "stl": summary.stl, "eval": config, "episodes": episodes,
-    });
-    stages::write_json(&args.out.join("report.json"), &report)?;
     let title = format!("minav evaluation: {} on layout {}", checkpoint.display(), sim.config().layout);
-    let md = report_markdown(&title, &summary, &episodes, &config);
-    std::fs::write(args.out.join("report.md"), md)
-        .with_context(|| format!("writing {}/report.md", args.out.display()))?;
-    minav_examples::write_png(&args.out.join("map.png"), &render_map(&sim, &episodes, 40.0)?)?;
+    let extra = serde_json::json!({"checkpoint": checkpoint, "encoder": meta.encoder});
+    let summary = stages::write_eval_report(&args.out, &sim, &title, &episodes, &config, extra, "")?;
     let inputs = [args.policy.data.join("meta.json"), checkpoint.join("agent.json")];
     let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).filter(|p| p.exists()).collect();
     let stage_config = serde_json::json!({

@@ -26,7 +26,7 @@ use minav_examples::stages;
 use minav_noise::NoiseKind;
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
 use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, Td3BcConfig, select};
-use minav_robots::sim::eval::{EvalConfig, EvalSummary, evaluate, render_map, report_markdown, sample_pairs};
+use minav_robots::sim::eval::{EvalConfig, EvalSummary, evaluate, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 use serde::{Deserialize, Serialize};
 
@@ -130,7 +130,7 @@ fn real_main(args: Args) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let sim_config =
         SimConfig { layout: cfg.layout.clone(), camera: cfg.camera, seed: cfg.seed, ..SimConfig::default() };
-    SimRobot::new(sim_config.clone())?; // the layout and camera are checked before any work
+    let sim = SimRobot::new(sim_config.clone())?; // the layout and camera are checked before any work
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     minav_examples::on_ctrl_c(move || flag.store(true, Ordering::SeqCst));
@@ -142,7 +142,7 @@ fn real_main(args: Args) -> Result<()> {
     let total_steps = (cfg.minutes * 60.0 * sim_config.streamer.action_rate_hz).round() as u64;
     stages::collect_sim(&rec, &sim_config, cfg.noise, total_steps, cfg.steps_per_episode, cfg.seed)?;
     timings.insert("collect_s".into(), t.elapsed().as_secs_f64().into());
-    let coverage = stages::coverage(&rec, SimRobot::new(sim_config.clone())?.grid().extent(), 2.0)?;
+    let coverage = stages::coverage(&rec, sim.grid().extent(), 2.0)?;
     println!(
         "coverage (normalised entropy): state {:.3}, action {:.3}, joint {:.3}",
         coverage.state.normalized, coverage.action.normalized, coverage.joint.normalized
@@ -207,7 +207,6 @@ fn real_main(args: Args) -> Result<()> {
     // 5. Evaluate every checkpoint on the same pairs (the chosen one for the report, all of them
     //    for FQE's rank correlation with true success).
     let t = Instant::now();
-    let sim = SimRobot::new(sim_config.clone())?;
     let pairs = sample_pairs(&sim, &cfg.eval)?;
     let mut bar = minav_examples::Progress::new("evaluate", (pairs.len() * ranking.ranking.len()) as u64);
     let mut rows = Vec::new();
@@ -231,17 +230,10 @@ fn real_main(args: Args) -> Result<()> {
     let scores: Vec<f64> = rows.iter().map(|(r, _)| r.score).collect();
     let success: Vec<f64> = rows.iter().map(|(_, s)| s.success_rate).collect();
     let spearman = minav_core::metrics::spearman(&scores, &success)?;
-    let summary = EvalSummary::of(&episodes);
     timings.insert("total_s".into(), started.elapsed().as_secs_f64().into());
-    let report = serde_json::json!({
-        "schema": "minav.report",
-        "layout": cfg.layout,
+    let extra = serde_json::json!({
         "encoder": ds.meta.encoder,
         "checkpoint": ranking.ranking[0].checkpoint,
-        "success_rate": summary.success_rate,
-        "false_arrival_rate": summary.false_arrival_rate,
-        "mean_time_s": summary.mean_time_s,
-        "stl": summary.stl,
         "fqe_spearman": spearman,
         "noise": cfg.noise.as_str(),
         "minutes": cfg.minutes,
@@ -251,17 +243,10 @@ fn real_main(args: Args) -> Result<()> {
             "success_rate": s.success_rate, "false_arrival_rate": s.false_arrival_rate, "stl": s.stl,
         })).collect::<Vec<_>>(),
         "timings": timings,
-        "eval": cfg.eval,
-        "episodes": episodes,
     });
-    stages::write_json(&out.join("report.json"), &report)?;
-    let mut md = report_markdown(
-        &format!("minav quickstart: layout {}, {} min of pink-noise data", cfg.layout, cfg.minutes),
-        &summary,
-        &episodes,
-        &cfg.eval,
+    let mut md = String::from(
+        "\n## Checkpoints (FQE's ranking, best first)\n\n| checkpoint | steps | FQE score | success rate |\n|---|---:|---:|---:|\n",
     );
-    md.push_str("\n## Checkpoints (FQE's ranking, best first)\n\n| checkpoint | steps | FQE score | success rate |\n|---|---:|---:|---:|\n");
     for (r, s) in &rows {
         md.push_str(&format!(
             "| {} | {} | {:.4} | {:.1}% |\n",
@@ -280,8 +265,8 @@ fn real_main(args: Args) -> Result<()> {
         "\nFQE's Spearman rank correlation with true success: {}\n",
         spearman.map_or("undefined (constant scores or success)".into(), |v| format!("{v:.3}"))
     ));
-    std::fs::write(out.join("report.md"), md).with_context(|| format!("writing {}/report.md", out.display()))?;
-    minav_examples::write_png(&out.join("map.png"), &render_map(&sim, &episodes, 40.0)?)?;
+    let title = format!("minav quickstart: layout {}, {} min of {} noise", cfg.layout, cfg.minutes, cfg.noise.as_str());
+    let summary = stages::write_eval_report(out, &sim, &title, &episodes, &cfg.eval, extra, &md)?;
     stages::write_meta(out, "quickstart", &serde_json::to_value(&cfg)?, &[&rec.join("meta.json")])?;
 
     println!("\n{}", out.join("report.md").display());

@@ -450,6 +450,40 @@ pub mod stages {
         Ok(())
     }
 
+    /// Writes an evaluation into `out`: `report.json` (schema, layout, success_rate,
+    /// false_arrival_rate, mean_time_s, stl, eval, episodes, plus the keys of `extra`),
+    /// `report.md` (the summary and per-episode tables, then `extra_md`) and `map.png`.
+    ///
+    /// # Errors
+    ///
+    /// If a file cannot be written.
+    pub fn write_eval_report(
+        out: &Path,
+        sim: &minav_robots::sim::SimRobot,
+        title: &str,
+        episodes: &[minav_robots::sim::eval::EpisodeReport],
+        config: &minav_robots::sim::eval::EvalConfig,
+        extra: serde_json::Value,
+        extra_md: &str,
+    ) -> Result<minav_robots::sim::eval::EvalSummary> {
+        use minav_robots::sim::eval::{EvalSummary, render_map, report_markdown};
+        let summary = EvalSummary::of(episodes);
+        let mut report = serde_json::json!({
+            "schema": "minav.report", "layout": sim.config().layout,
+            "success_rate": summary.success_rate, "false_arrival_rate": summary.false_arrival_rate,
+            "mean_time_s": summary.mean_time_s, "stl": summary.stl, "eval": config, "episodes": episodes,
+        });
+        if let (Some(map), serde_json::Value::Object(more)) = (report.as_object_mut(), extra) {
+            map.extend(more);
+        }
+        write_json(&out.join("report.json"), &report)?;
+        let md = report_markdown(title, &summary, episodes, config) + extra_md;
+        let md_path = out.join("report.md");
+        std::fs::write(&md_path, md).with_context(|| format!("writing {}", md_path.display()))?;
+        crate::write_png(&out.join("map.png"), &render_map(sim, episodes, 40.0)?)?;
+        Ok(summary)
+    }
+
     /// Normalised coverage entropies of a recording (specs/method.md "Coverage"): of the visited
     /// states (x, y, yaw), the executed actions, and the joint state-action histogram.
     #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
