@@ -9,7 +9,9 @@
 //!   obstacle stop that still allows rotation and retreat, the watchdog, stop on drop).
 //! - [`streamer`]: action-rate targets to a smoothed command-rate stream.
 //!
-//! The Go2 and Limo drivers (features `go2` and `limo`) are not written yet.
+//! - [`limo`]: the AgileX Limo's chassis frame codec and X2L LiDAR decoder, and with feature
+//!   `limo` the serial driver [`limo::LimoRobot`].
+//! - [`camera`]: the [`camera::FrameSource`] trait hardware drivers take their frames from.
 //!
 //! ## Example: the simulator behind the safety layer
 //!
@@ -34,13 +36,16 @@
 //!
 //! ## Crate features
 //!
-//! None yet; the hardware drivers will come behind `go2` and `limo`, off by default.
+//! - `limo` (off by default): the Limo driver, with the `serialport` dependency (built without
+//!   libudev, so nothing beyond Rust is needed).
 //!
 //! ## Errors
 //!
 //! Everything reports [`minav_core::Error`]; a layout that does not parse is a
 //! [`sim::LayoutError`] (converted to `Error::InvalidConfig` naming the line and column).
 
+pub mod camera;
+pub mod limo;
 pub mod safety;
 pub mod sim;
 pub mod streamer;
