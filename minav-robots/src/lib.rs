@@ -10,7 +10,9 @@
 //! - [`streamer`]: action-rate targets to a smoothed command-rate stream.
 //!
 //! - [`limo`]: the AgileX Limo's chassis frame codec and X2L LiDAR decoder, and with feature
-//!   `limo` the serial driver [`limo::LimoRobot`].
+//!   `limo` the serial driver `limo::LimoRobot`.
+//! - [`go2`]: the Unitree Go2's DDS messages with an XCDR1/XCDR2 codec, and with feature `go2`
+//!   the DDS driver `go2::Go2Robot` (RustDDS).
 //! - [`camera`]: the [`camera::FrameSource`] trait hardware drivers take their frames from.
 //!
 //! ## Example: the simulator behind the safety layer
@@ -38,6 +40,7 @@
 //!
 //! - `limo` (off by default): the Limo driver, with the `serialport` dependency (built without
 //!   libudev, so nothing beyond Rust is needed).
+//! - `go2` (off by default): the Go2 driver, with the `rustdds` dependency (pure Rust).
 //!
 //! ## Errors
 //!
@@ -45,6 +48,7 @@
 //! [`sim::LayoutError`] (converted to `Error::InvalidConfig` naming the line and column).
 
 pub mod camera;
+pub mod go2;
 pub mod limo;
 pub mod safety;
 pub mod sim;

@@ -1,0 +1,633 @@
+//! The Go2 driver over DDS (feature `go2`).
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, AtomicI64, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use minav_core::clock::monotonic_s;
+use minav_core::{Action, Error, Observation, Pose2, Result, RgbImage, Robot, Scan, VelocityLimits};
+use rustdds::no_key::DataWriter;
+use rustdds::{DomainParticipant, TopicKind};
+use serde::{Deserialize, Serialize};
+
+use super::cdr::CdrType;
+use super::dds::{Xcdr1, participant, reader_qos, writer_qos};
+use super::msg::{PointCloud2, PointStamped, Request, Response, SportModeState, api, topic};
+use crate::camera::{FrameSource, decode_jpeg};
+use crate::streamer::{StreamerConfig, StreamerThread};
+
+/// Where the driver takes the obstacle range for the safety layer from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RangeSource {
+    /// `rt/utlidar/range_info` while it arrives, else the front sector of `rt/utlidar/cloud`.
+    Auto,
+    /// Only `rt/utlidar/range_info`.
+    RangeInfo,
+    /// Only `rt/utlidar/cloud`.
+    Cloud,
+    /// No range (no obstacle stop: only on a test stand).
+    None,
+}
+
+/// How the LiDAR cloud becomes a body-frame scan. The cloud's frame (`utlidar_lidar`) relative
+/// to the body is UNCONFIRMED: check with an object in front of the robot and set `yaw_offset_deg`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CloudSector {
+    /// Added to each point's bearing, degrees. Default 0.
+    pub yaw_offset_deg: f64,
+    /// Points below this height (cloud frame, m) are ignored (the floor). Default -0.2.
+    pub z_min_m: f64,
+    /// Points above this height are ignored. Default 0.5.
+    pub z_max_m: f64,
+    /// Points nearer than this (the robot itself) are ignored, m. Default 0.1.
+    pub range_min_m: f64,
+    /// Angular bins of the scan. Default 72 (5 degrees).
+    pub bins: usize,
+}
+
+impl Default for CloudSector {
+    fn default() -> Self {
+        Self { yaw_offset_deg: 0.0, z_min_m: -0.2, z_max_m: 0.5, range_min_m: 0.1, bins: 72 }
+    }
+}
+
+impl CloudSector {
+    /// The scan of a cloud's points: each bin holds its nearest planar distance.
+    pub fn scan(&self, points: &[[f64; 3]]) -> Scan {
+        let n = self.bins.max(1);
+        let inc = std::f64::consts::TAU / n as f64;
+        let angle_min = -std::f64::consts::PI + inc / 2.0;
+        let mut ranges = vec![f32::INFINITY; n];
+        for p in points {
+            let r = p[0].hypot(p[1]);
+            if p[2] < self.z_min_m || p[2] > self.z_max_m || r < self.range_min_m {
+                continue;
+            }
+            let a = minav_core::types::wrap_angle(p[1].atan2(p[0]) + self.yaw_offset_deg.to_radians());
+            let k = (((a - angle_min) / inc).round() as i64).rem_euclid(n as i64) as usize;
+            ranges[k] = ranges[k].min(r as f32);
+        }
+        Scan { angle_min_rad: angle_min as f32, angle_increment_rad: inc as f32, ranges_m: ranges }
+    }
+}
+
+/// The scan `rt/utlidar/range_info` stands for: three rays, right (-90 degrees), front and left
+/// (+90), from its z, x and y. Readings that are not finite and positive count as "nothing seen"
+/// (what 0 means on the robot is UNCONFIRMED).
+pub fn range_info_scan(p: &PointStamped) -> Scan {
+    let r = |v: f64| if v.is_finite() && v > 0.0 { v as f32 } else { f32::INFINITY };
+    Scan {
+        angle_min_rad: -std::f32::consts::FRAC_PI_2,
+        angle_increment_rad: std::f32::consts::FRAC_PI_2,
+        ranges_m: vec![r(p.point[2]), r(p.point[0]), r(p.point[1])],
+    }
+}
+
+/// Everything the Go2 driver needs. Defaults: domain 0 on every interface, conservative limits
+/// (0.5 m/s, 0.3 m/s sideways, 1.0 rad/s), Move at 20 Hz, the front camera over videohub.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Go2Config {
+    /// The network interface wired to the robot (the laptop at 192.168.123.99/24), or none
+    /// for all interfaces.
+    pub iface: Option<String>,
+    /// The DDS domain. Default 0 (every Unitree example).
+    pub domain: u16,
+    /// The velocities an action component of 1 stands for.
+    pub limits: VelocityLimits,
+    /// Move requests per second (at least 5; the robot holds the last Move about 1 s).
+    /// Default 20.
+    pub command_rate_hz: f64,
+    /// Actions per second the streamer ramps between. Default 5.
+    pub action_rate_hz: f64,
+    /// How long a request waits for its reply. Default 1 s (the Python SDK's).
+    pub request_timeout_s: f64,
+    /// With no `rt/sportmodestate` for this long the driver stops and reports. Default 0.5 s.
+    pub state_timeout_s: f64,
+    /// With no range for this long the driver stops and reports. Default 1 s.
+    pub range_timeout_s: f64,
+    /// How long opening waits for the first state (DDS discovery takes a few seconds).
+    /// Default 10 s.
+    pub startup_timeout_s: f64,
+    /// Where the obstacle range comes from. Default auto.
+    pub range_source: RangeSource,
+    /// How the cloud becomes a scan.
+    pub cloud: CloudSector,
+    /// Send StandUp then BalanceStand on [`Robot::start`], StopMove then StandDown on
+    /// [`Robot::shutdown`]. Default true.
+    pub lifecycle: bool,
+}
+
+impl Default for Go2Config {
+    fn default() -> Self {
+        Self {
+            iface: None,
+            domain: 0,
+            limits: VelocityLimits { vx_mps: 0.5, vy_mps: 0.3, wz_radps: 1.0 },
+            command_rate_hz: 20.0,
+            action_rate_hz: 5.0,
+            request_timeout_s: 1.0,
+            state_timeout_s: 0.5,
+            range_timeout_s: 1.0,
+            startup_timeout_s: 10.0,
+            range_source: RangeSource::Auto,
+            cloud: CloudSector::default(),
+            lifecycle: true,
+        }
+    }
+}
+
+impl Go2Config {
+    /// Checks every field.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        self.limits.validate()?;
+        if !(self.command_rate_hz.is_finite() && self.command_rate_hz >= 5.0) {
+            return Err(Error::config(
+                "command_rate_hz",
+                self.command_rate_hz,
+                "must be >= 5 (the robot drops a Move after about 1 s)",
+            ));
+        }
+        for (field, v) in [
+            ("request_timeout_s", self.request_timeout_s),
+            ("state_timeout_s", self.state_timeout_s),
+            ("range_timeout_s", self.range_timeout_s),
+            ("startup_timeout_s", self.startup_timeout_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::config(field, v, "must be finite and > 0"));
+            }
+        }
+        if !(1..=3600).contains(&self.cloud.bins) {
+            return Err(Error::config("cloud.bins", self.cloud.bins, "must be in 1..=3600"));
+        }
+        self.streamer().validate()
+    }
+
+    fn streamer(&self) -> StreamerConfig {
+        StreamerConfig {
+            action_rate_hz: self.action_rate_hz,
+            command_rate_hz: self.command_rate_hz,
+            ..Default::default()
+        }
+    }
+}
+
+#[derive(Default)]
+struct State {
+    sport: Option<(SportModeState, f64)>,
+    range: Option<(PointStamped, f64)>,
+    cloud: Option<(Scan, f64)>,
+    cloud_error: Option<String>,
+    responses: HashMap<i64, Response>,
+    decode_errors: u64,
+}
+
+struct Shared {
+    state: Mutex<State>,
+    replies: Condvar,
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, State> {
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+fn health(s: &State, config: &Go2Config, now: f64) -> Result<()> {
+    match &s.sport {
+        Some((_, t)) if now - t <= config.state_timeout_s => {}
+        Some((_, t)) => {
+            return Err(Error::Robot(format!(
+                "Go2: no {} for {:.2} s (timeout {} s); stopped",
+                topic::SPORT_MODE_STATE,
+                now - t,
+                config.state_timeout_s
+            )));
+        }
+        None => return Err(Error::Robot(format!("Go2: no {} received yet", topic::SPORT_MODE_STATE))),
+    }
+    if config.range_source != RangeSource::None && scan_of(s, config, now).is_none() {
+        return Err(Error::Robot(format!(
+            "Go2: no obstacle range ({}) for over {} s; stopped{}",
+            match config.range_source {
+                RangeSource::RangeInfo => topic::RANGE_INFO.to_string(),
+                RangeSource::Cloud => topic::CLOUD.to_string(),
+                _ => format!("{} or {}", topic::RANGE_INFO, topic::CLOUD),
+            },
+            config.range_timeout_s,
+            s.cloud_error.as_ref().map(|e| format!(" (last cloud: {e})")).unwrap_or_default()
+        )));
+    }
+    Ok(())
+}
+
+fn scan_of(s: &State, config: &Go2Config, now: f64) -> Option<Scan> {
+    let fresh = |t: f64| now - t <= config.range_timeout_s;
+    let info = s.range.as_ref().filter(|(_, t)| fresh(*t)).map(|(p, _)| range_info_scan(p));
+    let cloud = s.cloud.as_ref().filter(|(_, t)| fresh(*t)).map(|(c, _)| c.clone());
+    match config.range_source {
+        RangeSource::Auto => info.or(cloud),
+        RangeSource::RangeInfo => info,
+        RangeSource::Cloud => cloud,
+        RangeSource::None => None,
+    }
+}
+
+struct Link {
+    participant: DomainParticipant,
+    sport: Mutex<DataWriter<Request, Xcdr1<Request>>>,
+    video: Mutex<DataWriter<Request, Xcdr1<Request>>>,
+    shared: Arc<Shared>,
+    next_id: AtomicI64,
+    timeout_s: f64,
+}
+
+impl Link {
+    fn send(&self, writer: &Mutex<DataWriter<Request, Xcdr1<Request>>>, r: Request) -> Result<()> {
+        let what = format!("API {}", r.api_id);
+        writer
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .write(r, None)
+            .map_err(|e| Error::Robot(format!("Go2: cannot send {what}: {e:?}")))
+    }
+
+    fn id(&self) -> i64 {
+        self.next_id.fetch_add(1, Ordering::Relaxed)
+    }
+
+    fn send_move(&self, v: [f64; 3]) -> Result<()> {
+        self.send(&self.sport, Request::move_velocity(self.id(), v[0], v[1], v[2]))
+    }
+
+    /// A request with reply: waits for the response with the same id and checks its api id
+    /// and status code.
+    fn call(&self, service: &str, api_id: i64, parameter: &str) -> Result<Response> {
+        let id = self.id();
+        let writer = if service == "videohub" { &self.video } else { &self.sport };
+        self.send(writer, Request { parameter: parameter.into(), ..Request::call(id, api_id) })?;
+        let deadline = monotonic_s() + self.timeout_s;
+        let mut s = self.shared.lock();
+        loop {
+            if let Some(r) = s.responses.remove(&id) {
+                if r.api_id != api_id {
+                    return Err(Error::Robot(format!(
+                        "Go2 {service}: the reply to request {id} is for API {}, not {api_id}",
+                        r.api_id
+                    )));
+                }
+                if r.code != 0 {
+                    return Err(Error::Robot(format!("Go2 {service}: API {api_id} failed with code {}", r.code)));
+                }
+                return Ok(r);
+            }
+            let left = deadline - monotonic_s();
+            if left <= 0.0 {
+                return Err(Error::Robot(format!(
+                    "Go2 {service}: no reply to API {api_id} within {} s (code 3104, timeout)",
+                    self.timeout_s
+                )));
+            }
+            s = self.shared.replies.wait_timeout(s, Duration::from_secs_f64(left)).unwrap_or_else(|p| p.into_inner()).0;
+        }
+    }
+}
+
+/// The Go2's front camera through the videohub GetImageSample request.
+struct VideoHub(Arc<Link>);
+
+impl FrameSource for VideoHub {
+    fn next_frame(&mut self) -> Result<RgbImage> {
+        let r = self.0.call("videohub", api::GET_IMAGE_SAMPLE, "")?;
+        decode_jpeg(&r.binary, "Go2 videohub")
+    }
+
+    fn describe(&self) -> String {
+        "Go2 front camera (videohub)".into()
+    }
+}
+
+/// A Unitree Go2 over DDS, implementing [`Robot`].
+///
+/// Opening joins the domain, subscribes to the sport state, the range topics and the
+/// responses, and waits for the first state (and range, unless the range source is none).
+/// Motion is a stream of Move requests (API 1008, no reply) at `command_rate_hz` from a
+/// [`StreamerThread`]; [`Robot::stop`] sends a zero Move and StopMove (1003).
+///
+/// When the state or range stops arriving for longer than its timeout the driver sends a zero
+/// Move, refuses further motion and reports an error; it never replays an old command. Wrap it
+/// in [`SafetyLayer`](crate::safety::SafetyLayer): the observation's scan is the three
+/// `range_info` rays (or the cloud's front sector), so the layer's obstacle stop engages.
+pub struct Go2Robot {
+    config: Go2Config,
+    link: Arc<Link>,
+    camera: Box<dyn FrameSource>,
+    streamer: Option<StreamerThread>,
+    quit: Arc<AtomicBool>,
+    receiver: Option<JoinHandle<()>>,
+}
+
+impl std::fmt::Debug for Go2Robot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Go2Robot")
+            .field("domain", &self.config.domain)
+            .field("iface", &self.config.iface)
+            .finish_non_exhaustive()
+    }
+}
+
+fn dds_err(what: &str) -> impl Fn(rustdds::dds::CreateError) -> Error + '_ {
+    move |e| Error::Robot(format!("Go2: cannot create {what}: {e:?}"))
+}
+
+impl Go2Robot {
+    /// Joins the robot's DDS domain and waits for its state. `camera`: `None` uses the front
+    /// camera over videohub; pass any [`FrameSource`] to use another.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] for a bad config; [`Error::Robot`] for an unknown interface,
+    /// a DDS failure, or no state (or range) within `startup_timeout_s`.
+    pub fn open(config: Go2Config, camera: Option<Box<dyn FrameSource>>) -> Result<Self> {
+        config.validate()?;
+        let dp = participant(config.domain, config.iface.as_deref())?;
+        let topic_of = |name: &str, type_name: &str| {
+            dp.create_topic(name.into(), type_name.into(), &reader_qos(1), TopicKind::NoKey).map_err(dds_err(name))
+        };
+        let t_sport_req = topic_of(topic::SPORT_REQUEST, Request::TYPE_NAME)?;
+        let t_video_req = topic_of(topic::VIDEO_REQUEST, Request::TYPE_NAME)?;
+        let t_sport_resp = topic_of(topic::SPORT_RESPONSE, Response::TYPE_NAME)?;
+        let t_video_resp = topic_of(topic::VIDEO_RESPONSE, Response::TYPE_NAME)?;
+        let t_state = topic_of(topic::SPORT_MODE_STATE, SportModeState::TYPE_NAME)?;
+        let t_range = topic_of(topic::RANGE_INFO, PointStamped::TYPE_NAME)?;
+        let t_cloud = topic_of(topic::CLOUD, PointCloud2::TYPE_NAME)?;
+        let publisher = dp.create_publisher(&writer_qos(8)).map_err(dds_err("a publisher"))?;
+        let subscriber = dp.create_subscriber(&reader_qos(1)).map_err(dds_err("a subscriber"))?;
+        let sport = publisher
+            .create_datawriter_no_key::<Request, Xcdr1<Request>>(&t_sport_req, Some(writer_qos(8)))
+            .map_err(dds_err(topic::SPORT_REQUEST))?;
+        let video = publisher
+            .create_datawriter_no_key::<Request, Xcdr1<Request>>(&t_video_req, Some(writer_qos(8)))
+            .map_err(dds_err(topic::VIDEO_REQUEST))?;
+        let mut r_sport_resp = subscriber
+            .create_datareader_no_key::<Response, Xcdr1<Response>>(&t_sport_resp, Some(reader_qos(32)))
+            .map_err(dds_err(topic::SPORT_RESPONSE))?;
+        let mut r_video_resp = subscriber
+            .create_datareader_no_key::<Response, Xcdr1<Response>>(&t_video_resp, Some(reader_qos(4)))
+            .map_err(dds_err(topic::VIDEO_RESPONSE))?;
+        let mut r_state = subscriber
+            .create_datareader_no_key::<SportModeState, Xcdr1<SportModeState>>(&t_state, Some(reader_qos(1)))
+            .map_err(dds_err(topic::SPORT_MODE_STATE))?;
+        let mut r_range = subscriber
+            .create_datareader_no_key::<PointStamped, Xcdr1<PointStamped>>(&t_range, Some(reader_qos(1)))
+            .map_err(dds_err(topic::RANGE_INFO))?;
+        let mut r_cloud = subscriber
+            .create_datareader_no_key::<PointCloud2, Xcdr1<PointCloud2>>(&t_cloud, Some(reader_qos(1)))
+            .map_err(dds_err(topic::CLOUD))?;
+
+        let shared = Arc::new(Shared { state: Mutex::new(State::default()), replies: Condvar::new() });
+        let quit = Arc::new(AtomicBool::new(false));
+        let (rx_shared, rx_quit, sector) = (shared.clone(), quit.clone(), config.cloud);
+        let receiver = std::thread::Builder::new()
+            .name("minav-go2-receiver".into())
+            .spawn(move || {
+                while !rx_quit.load(Ordering::Relaxed) {
+                    let mut got_reply = false;
+                    let mut errors = 0u64;
+                    let now = monotonic_s();
+                    let mut s = rx_shared.lock();
+                    loop {
+                        match r_state.take_next_sample() {
+                            Ok(Some(x)) => s.sport = Some((x.into_value(), now)),
+                            Ok(None) => break,
+                            Err(_) => errors += 1,
+                        }
+                    }
+                    loop {
+                        match r_range.take_next_sample() {
+                            Ok(Some(x)) => s.range = Some((x.into_value(), now)),
+                            Ok(None) => break,
+                            Err(_) => errors += 1,
+                        }
+                    }
+                    loop {
+                        match r_cloud.take_next_sample() {
+                            Ok(Some(x)) => match x.into_value().xyz() {
+                                Ok(points) => s.cloud = Some((sector.scan(&points), now)),
+                                Err(e) => s.cloud_error = Some(e),
+                            },
+                            Ok(None) => break,
+                            Err(_) => errors += 1,
+                        }
+                    }
+                    for reader in [&mut r_sport_resp, &mut r_video_resp] {
+                        loop {
+                            match reader.take_next_sample() {
+                                Ok(Some(x)) => {
+                                    let r = x.into_value();
+                                    s.responses.insert(r.id, r);
+                                    got_reply = true;
+                                }
+                                Ok(None) => break,
+                                Err(_) => errors += 1,
+                            }
+                        }
+                    }
+                    // Replies nobody waits for any more (timed out) must not pile up.
+                    if s.responses.len() > 256 {
+                        s.responses.clear();
+                    }
+                    s.decode_errors += errors;
+                    drop(s);
+                    if got_reply {
+                        rx_shared.replies.notify_all();
+                    }
+                    std::thread::sleep(Duration::from_millis(2));
+                }
+            })
+            .map_err(|e| Error::Robot(format!("cannot start the Go2 receiver thread: {e}")))?;
+        let start_id =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(1, |d| d.as_nanos() as i64);
+        let link = Arc::new(Link {
+            participant: dp,
+            sport: Mutex::new(sport),
+            video: Mutex::new(video),
+            shared: shared.clone(),
+            next_id: AtomicI64::new(start_id),
+            timeout_s: config.request_timeout_s,
+        });
+        let camera = camera.unwrap_or_else(|| Box::new(VideoHub(link.clone())));
+        let mut robot =
+            Self { config: config.clone(), link: link.clone(), camera, streamer: None, quit, receiver: Some(receiver) };
+
+        let deadline = monotonic_s() + config.startup_timeout_s;
+        while let Err(e) = health(&shared.lock(), &config, monotonic_s()) {
+            if monotonic_s() > deadline {
+                return Err(Error::Robot(format!(
+                    "{e} (waited {} s on DDS domain {}{}: is the robot on, and the laptop's NIC at 192.168.123.99/24?)",
+                    config.startup_timeout_s,
+                    config.domain,
+                    config.iface.as_deref().map(|i| format!(", interface {i}")).unwrap_or_default()
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+
+        let (sink_link, sink_config) = (link, config.clone());
+        let limits = config.limits;
+        robot.streamer = Some(StreamerThread::spawn(config.streamer(), move |cmd| {
+            if cmd == [0.0; 3] {
+                return sink_link.send_move([0.0; 3]);
+            }
+            if let Err(e) = health(&sink_link.shared.lock(), &sink_config, monotonic_s()) {
+                let _ = sink_link.send_move([0.0; 3]);
+                return Err(e);
+            }
+            sink_link.send_move([cmd[0] * limits.vx_mps, cmd[1] * limits.vy_mps, cmd[2] * limits.wz_radps])
+        })?);
+        Ok(robot)
+    }
+
+    /// Samples that could not be decoded so far.
+    pub fn decode_errors(&self) -> u64 {
+        self.link.shared.lock().decode_errors
+    }
+
+    /// The latest sport mode state.
+    pub fn sport_state(&self) -> Option<SportModeState> {
+        self.link.shared.lock().sport.as_ref().map(|(s, _)| s.clone())
+    }
+
+    /// Damp (API 1001): the motors go limp and the robot sinks to the ground. The last resort.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Robot`] if the robot does not confirm.
+    pub fn damp(&mut self) -> Result<()> {
+        self.halt();
+        self.link.call("sport", api::DAMP, "{}").map(|_| ())
+    }
+
+    /// Any sport API call with a reply (for the calls this driver does not wrap).
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Robot`] on timeout or a non-zero status code.
+    pub fn call(&self, api_id: i64, parameter: &str) -> Result<Response> {
+        self.link.call("sport", api_id, parameter)
+    }
+
+    /// The DDS participant (to add topics of your own).
+    pub fn participant(&self) -> &DomainParticipant {
+        &self.link.participant
+    }
+
+    fn halt(&mut self) {
+        if let Some(s) = &self.streamer {
+            s.stop_now();
+        }
+        let _ = self.link.send_move([0.0; 3]);
+    }
+
+    fn check(&mut self) -> Result<()> {
+        let r = health(&self.link.shared.lock(), &self.config, monotonic_s()).and_then(|()| {
+            match self.streamer.as_ref().and_then(StreamerThread::last_error) {
+                Some(e) => Err(Error::Robot(format!("the Go2 command stream stopped ({e})"))),
+                None => Ok(()),
+            }
+        });
+        if r.is_err() {
+            self.halt();
+        }
+        r
+    }
+}
+
+impl Robot for Go2Robot {
+    fn observe(&mut self) -> Result<Observation> {
+        self.check()?;
+        let frame = match self.camera.next_frame() {
+            Ok(f) => f,
+            Err(e) => {
+                self.halt();
+                return Err(e);
+            }
+        };
+        let now = monotonic_s();
+        let s = self.link.shared.lock();
+        let (sport, _) = s.sport.as_ref().expect("checked by health");
+        let pose = Pose2::new(f64::from(sport.position[0]), f64::from(sport.position[1]), sport.yaw());
+        let scan = scan_of(&s, &self.config, now);
+        Ok(Observation {
+            timestamp_s: self.now_s(),
+            frame,
+            pose: pose.is_finite().then_some(pose),
+            nearest_obstacle_m: scan.as_ref().map(Scan::nearest),
+            scan,
+        })
+    }
+
+    fn command(&mut self, action: Action) -> Result<Action> {
+        self.check()?;
+        match &self.streamer {
+            Some(s) => s.set_target(action),
+            None => return Err(Error::Robot("the Go2 command streamer is not running".into())),
+        }
+        Ok(action)
+    }
+
+    fn stop(&mut self) -> Result<()> {
+        if let Some(s) = &self.streamer {
+            s.stop_now();
+        }
+        self.link.send_move([0.0; 3])?;
+        // StopMove without waiting for its reply: a stop must not block the control loop.
+        let id = self.link.id();
+        self.link.send(&self.link.sport, Request { noreply: true, ..Request::call(id, api::STOP_MOVE) })
+    }
+
+    fn start(&mut self) -> Result<()> {
+        if self.config.lifecycle {
+            self.link.call("sport", api::STAND_UP, "{}")?;
+            self.link.call("sport", api::BALANCE_STAND, "{}")?;
+        }
+        Ok(())
+    }
+
+    fn shutdown(&mut self) -> Result<()> {
+        self.halt();
+        if self.config.lifecycle {
+            self.link.call("sport", api::STOP_MOVE, "{}")?;
+            self.link.call("sport", api::STAND_DOWN, "{}")?;
+        }
+        Ok(())
+    }
+
+    fn limits(&self) -> VelocityLimits {
+        self.config.limits
+    }
+
+    fn name(&self) -> String {
+        "go2".into()
+    }
+}
+
+impl Drop for Go2Robot {
+    fn drop(&mut self) {
+        self.streamer = None;
+        let _ = self.link.send_move([0.0; 3]);
+        self.quit.store(true, Ordering::Relaxed);
+        if let Some(h) = self.receiver.take() {
+            let _ = h.join();
+        }
+    }
+}
