@@ -53,3 +53,5 @@ pub mod limo;
 pub mod safety;
 pub mod sim;
 pub mod streamer;
+#[cfg(all(feature = "limo", target_os = "linux", target_pointer_width = "64"))]
+pub mod v4l2;
