@@ -5,10 +5,18 @@
 //! ```text
 //! cargo run --release -p minav-examples --example collect -- \
 //!     --robot sim --layout simple --minutes 60 --noise pink-uniform --seed 1 --out rec/
+//! # on a Go2 (laptop wired at 192.168.123.99/24) or a Limo:
+//! cargo run --release -p minav-examples --example collect -- --robot go2 --iface eth0 --minutes 60 --out rec/
+//! cargo run --release -p minav-examples --example collect -- --robot limo --port /dev/ttyTHS1 \
+//!     --lidar-port /dev/ydlidar --camera /dev/video0 --minutes 60 --out rec/
 //! ```
+//!
+//! Ctrl-C stops the robot and finishes the recording with the steps so far.
 
 use std::ops::ControlFlow;
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -24,9 +32,8 @@ use rand::SeedableRng;
 #[derive(Parser, Debug)]
 #[command(about = "Collect an exploration recording")]
 struct Args {
-    /// Which robot: sim (the built-in simulator). The go2 and limo drivers are not built yet.
-    #[arg(long, default_value = "sim")]
-    robot: String,
+    #[command(flatten)]
+    robot: minav_examples::RobotArgs,
     /// Simulator layout: simple, standard, complex or a layout file.
     #[arg(long, default_value = "simple")]
     layout: String,
@@ -58,19 +65,20 @@ fn real_main(args: Args) -> Result<()> {
     if !(args.minutes.is_finite() && args.minutes > 0.0) {
         bail!("--minutes must be a positive number, got {}", args.minutes);
     }
-    let (robot, extent): (Box<dyn Robot>, _) = match args.robot.as_str() {
-        "sim" => {
+    let (robot, extent): (Box<dyn Robot>, _) = match args.robot.hardware()? {
+        Some(robot) => (robot, None),
+        None => {
             let mut cfg = SimConfig { layout: args.layout.clone(), seed: args.seed, ..SimConfig::default() };
+            if let Some(size) = &args.robot.camera {
+                let (height, width) = minav_examples::parse_size(size).context("--camera")?;
+                cfg.camera.width = width;
+                cfg.camera.height = height;
+            }
             cfg.streamer.action_rate_hz = args.action_rate_hz;
             let sim = SimRobot::new(cfg)?;
             let extent = Some(sim.grid().extent());
             (Box::new(sim), extent)
         }
-        "go2" | "limo" => bail!(
-            "--robot {}: the driver is not built yet (see the minav-robots part 2 issue); use --robot sim",
-            args.robot
-        ),
-        other => bail!("--robot {other}: unknown robot (sim, go2 or limo)"),
     };
     let mut robot = SafetyLayer::new(robot, SafetyConfig::default())?;
     let total_steps = (args.minutes * 60.0 * args.action_rate_hz).round() as u64;
@@ -85,7 +93,7 @@ fn real_main(args: Args) -> Result<()> {
     let mut meta = RecordingMeta::new(robot.name(), args.noise.as_str(), args.action_rate_hz, robot.limits());
     meta.seed = Some(args.seed);
     meta.config = serde_json::json!({
-        "robot": args.robot, "layout": args.layout, "minutes": args.minutes, "noise": args.noise.as_str(),
+        "robot": args.robot.robot, "layout": args.layout, "minutes": args.minutes, "noise": args.noise.as_str(),
         "steps_per_episode": args.steps_per_episode, "action_rate_hz": args.action_rate_hz, "seed": args.seed,
         "safety": SafetyConfig::default(), "collect": config,
     });
@@ -93,10 +101,15 @@ fn real_main(args: Args) -> Result<()> {
         .with_context(|| format!("creating the recording in {}", args.out.display()))?;
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(args.seed);
     let started = Instant::now();
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    minav_examples::on_ctrl_c(move || flag.store(true, Ordering::Relaxed));
     let mut progress = minav_examples::Progress::new("collect", total_steps);
     let summary = collect(&mut robot, &mut *noise, &mut writer, &config, &mut rng, &mut |p| {
         progress.update(p.done);
-        ControlFlow::Continue(())
+        // Ctrl-C ends the collection after this step; the robot is stopped and the recording
+        // finished as at the end of the budget.
+        if stop.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
     })?;
     progress.finish();
     writer.finish()?;

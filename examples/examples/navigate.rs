@@ -5,6 +5,11 @@
 //! ```text
 //! cargo run --release -p minav-examples --example navigate -- --robot sim --layout simple \
 //!     --data processed/ --run run/ --goal goal.png [--start 1.5,1.5,0] --out outcome.json
+//! # on hardware (the goal photo taken by the same robot's camera):
+//! cargo run --release -p minav-examples --example navigate -- --robot go2 --iface eth0 \
+//!     --data processed/ --run run/ --goal goal.jpg
+//! cargo run --release -p minav-examples --example navigate -- --robot limo --port /dev/ttyTHS1 \
+//!     --lidar-port /dev/ydlidar --camera /dev/video0 --data processed/ --run run/ --goal goal.jpg
 //! ```
 //!
 //! `--run` takes the best checkpoint of the run's `ranking.json`; `--checkpoint` names one. The
@@ -26,9 +31,8 @@ use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 #[derive(Parser, Debug)]
 #[command(about = "Drive to an image goal with a trained policy")]
 struct Args {
-    /// Which robot: sim (the built-in simulator). The go2 and limo drivers are not built yet.
-    #[arg(long, default_value = "sim")]
-    robot: String,
+    #[command(flatten)]
+    robot: minav_examples::RobotArgs,
     /// The goal photo (PNG or JPEG), taken by the robot's camera.
     #[arg(long)]
     goal: PathBuf,
@@ -39,9 +43,6 @@ struct Args {
     /// Simulator: layout (simple, standard, complex or a file).
     #[arg(long, default_value = "simple")]
     layout: String,
-    /// Simulator: camera size HEIGHTxWIDTH (the goal photo's size by default).
-    #[arg(long)]
-    camera: Option<String>,
     /// Simulator: start pose x,y,yaw (metres, radians); the layout's start by default.
     #[arg(long)]
     start: Option<String>,
@@ -62,9 +63,10 @@ fn real_main(args: Args) -> Result<()> {
     config.validate()?;
     let goal_image = minav_examples::read_image(&args.goal)?;
     let Policy { checkpoint, agent, mut encoder, .. } = args.policy.load(&args.encoder)?;
-    let robot: Box<dyn Robot> = match args.robot.as_str() {
-        "sim" => {
-            let (height, width) = match &args.camera {
+    let robot: Box<dyn Robot> = match args.robot.hardware()? {
+        Some(robot) => robot,
+        None => {
+            let (height, width) = match &args.robot.camera {
                 Some(t) => minav_examples::parse_size(t).context("--camera")?,
                 None => (goal_image.height(), goal_image.width()),
             };
@@ -72,11 +74,6 @@ fn real_main(args: Args) -> Result<()> {
             let camera = CameraConfig { width, height, ..CameraConfig::default() };
             Box::new(SimRobot::new(SimConfig { layout: args.layout.clone(), camera, start, ..SimConfig::default() })?)
         }
-        "go2" | "limo" => bail!(
-            "--robot {}: the driver is not built yet (see the minav-robots part 2 issue); use --robot sim",
-            args.robot
-        ),
-        other => bail!("--robot {other}: unknown robot (sim, go2 or limo)"),
     };
     let mut robot = SafetyLayer::new(robot, SafetyConfig::default())?;
     let first = robot.observe()?;

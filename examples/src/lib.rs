@@ -156,6 +156,94 @@ fn merge_tables(base: &mut toml::Table, over: toml::Table) {
     }
 }
 
+/// The robot options shared by `collect` and `navigate`: the simulator, a Unitree Go2 over
+/// DDS or an AgileX Limo over its serial ports.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RobotArgs {
+    /// Which robot: sim (the built-in simulator), go2 (DDS) or limo (serial).
+    #[arg(long, default_value = "sim")]
+    pub robot: String,
+    /// Go2: the network interface wired to the robot (the laptop at 192.168.123.99/24), e.g.
+    /// eth0. Default: every interface.
+    #[arg(long)]
+    pub iface: Option<String>,
+    /// Limo: the chassis serial port [default: /dev/ttyTHS1, or the config's].
+    #[arg(long)]
+    pub port: Option<String>,
+    /// Limo: the LiDAR serial port (EAI X2L), e.g. /dev/ydlidar. Required unless the config
+    /// names one: without it the safety layer cannot stop before obstacles.
+    #[arg(long)]
+    pub lidar_port: Option<String>,
+    /// Simulator: the camera size HEIGHTxWIDTH. Limo: the camera device streaming MJPEG,
+    /// e.g. /dev/video0 (required for the Limo). Go2: unused (the front camera comes over DDS).
+    #[arg(long)]
+    pub camera: Option<String>,
+    /// Limo: the MJPEG capture size HEIGHTxWIDTH asked of the camera.
+    #[arg(long, default_value = "480x640")]
+    pub capture_size: String,
+    /// A TOML file of driver settings over the defaults (Go2Config or LimoConfig fields:
+    /// limits, timeouts, LiDAR mounting, motion mode...).
+    #[arg(long)]
+    pub robot_config: Option<std::path::PathBuf>,
+}
+
+impl RobotArgs {
+    /// The hardware robot the options name, or `None` for `sim` (the caller builds the
+    /// simulator with its own options).
+    ///
+    /// # Errors
+    ///
+    /// An unknown robot, a bad driver config, a missing camera or LiDAR port, or the driver's
+    /// failure to reach the robot.
+    pub fn hardware(&self) -> anyhow::Result<Option<Box<dyn minav_core::Robot>>> {
+        use anyhow::{Context, bail};
+        use minav_robots::go2::{Go2Config, Go2Robot};
+        use minav_robots::limo::{LimoConfig, LimoRobot};
+        match self.robot.as_str() {
+            "sim" => Ok(None),
+            "go2" => {
+                let mut config: Go2Config = load_config(self.robot_config.as_deref()).context("--robot-config")?;
+                if self.iface.is_some() {
+                    config.iface = self.iface.clone();
+                }
+                println!("joining DDS domain {} for the Go2 (waiting for its state)...", config.domain);
+                Ok(Some(Box::new(Go2Robot::open(config, None)?)))
+            }
+            "limo" => {
+                let mut config: LimoConfig = load_config(self.robot_config.as_deref()).context("--robot-config")?;
+                if let Some(p) = &self.port {
+                    config.port = p.clone();
+                }
+                if self.lidar_port.is_some() {
+                    config.lidar_port = self.lidar_port.clone();
+                }
+                if config.lidar_port.is_none() {
+                    bail!(
+                        "--robot limo needs --lidar-port (e.g. /dev/ydlidar): without the LiDAR the safety layer cannot stop before obstacles (set lidar_port in --robot-config to override)"
+                    );
+                }
+                let Some(device) = &self.camera else {
+                    bail!("--robot limo needs --camera /dev/videoN (the colour camera streaming MJPEG)");
+                };
+                let (h, w) = parse_size(&self.capture_size).context("--capture-size")?;
+                let camera = open_v4l2(device, w, h)?;
+                Ok(Some(Box::new(LimoRobot::open(config, camera)?)))
+            }
+            other => bail!("--robot {other}: unknown robot (sim, go2 or limo)"),
+        }
+    }
+}
+
+#[cfg(all(target_os = "linux", target_pointer_width = "64"))]
+fn open_v4l2(device: &str, width: u32, height: u32) -> anyhow::Result<Box<dyn minav_robots::camera::FrameSource>> {
+    Ok(Box::new(minav_robots::v4l2::V4l2Camera::open(device, width, height)?))
+}
+
+#[cfg(not(all(target_os = "linux", target_pointer_width = "64")))]
+fn open_v4l2(device: &str, _: u32, _: u32) -> anyhow::Result<Box<dyn minav_robots::camera::FrameSource>> {
+    anyhow::bail!("--camera {device}: V4L2 capture is built only for 64-bit Linux")
+}
+
 /// The encoder options shared by the stages that turn images into embeddings.
 #[derive(clap::Args, Debug, Clone)]
 pub struct EncoderArgs {

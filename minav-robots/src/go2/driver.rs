@@ -88,7 +88,7 @@ pub fn range_info_scan(p: &PointStamped) -> Scan {
 }
 
 /// Everything the Go2 driver needs. Defaults: domain 0 on every interface, conservative limits
-/// (0.5 m/s, 0.3 m/s sideways, 1.0 rad/s), Move at 20 Hz, the front camera over videohub.
+/// (0.5 m/s, 0.5 m/s sideways, 1.0 rad/s), Move at 20 Hz, the front camera over videohub.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Go2Config {
@@ -127,7 +127,7 @@ impl Default for Go2Config {
         Self {
             iface: None,
             domain: 0,
-            limits: VelocityLimits { vx_mps: 0.5, vy_mps: 0.3, wz_radps: 1.0 },
+            limits: VelocityLimits { vx_mps: 0.5, vy_mps: 0.5, wz_radps: 1.0 },
             command_rate_hz: 20.0,
             action_rate_hz: 5.0,
             request_timeout_s: 1.0,

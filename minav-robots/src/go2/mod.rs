@@ -1,6 +1,6 @@
 //! The Unitree Go2 over DDS: its message types with a CDR codec that reads both XCDR1 and
 //! XCDR2 ([`cdr`], [`msg`], always compiled), and with feature `go2` RustDDS adapters
-//! ([`dds`]) and the driver [`Go2Robot`].
+//! (`dds`) and the driver `Go2Robot`.
 //!
 //! Facts and their sources are in the repository's `specs/robots.md` section 1; what is
 //! UNCONFIRMED there (the encapsulation Cyclone writes, the meaning of the range topic, the

@@ -9,7 +9,7 @@
 //! the length byte, and on a bad checksum drops only that 0x55 and scans on, so a 0x55 inside
 //! a payload never swallows the next good frame.
 //!
-//! Pure codec: no I/O here. The serial driver (feature `limo`) is in [`super::driver`].
+//! Pure codec: no I/O here. The serial driver (feature `limo`) is `LimoRobot` in the parent module.
 
 use std::f64::consts::PI;
 
