@@ -9,6 +9,15 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use rand::RngExt;
 
+/// faer's product `dst (+)= lhs rhs`, run sequentially when `dst` is a vector (one row or one
+/// column): faer parallelises those products over the reduction dimension, so their sums (and
+/// everything trained from them, FQE's single critic first) depended on the thread count.
+/// Matrix-matrix products split only the output, so they stay parallel and exact.
+fn product(dst: MatMut<'_, f32>, accum: Accum, lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>, par: Par) {
+    let par = if dst.nrows() == 1 || dst.ncols() == 1 { Par::Seq } else { par };
+    matmul(dst, accum, lhs, rhs, 1.0f32, par);
+}
+
 /// y = x W^T + b for a batch.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Linear {
@@ -41,7 +50,7 @@ impl Linear {
         let xm = MatRef::from_row_major_slice(x, batch, self.inputs);
         let wt = MatRef::from_row_major_slice(&self.weight, self.outputs, self.inputs).transpose();
         let ym = MatMut::from_row_major_slice_mut(y, batch, self.outputs);
-        matmul(ym, Accum::Add, xm, wt, 1.0f32, par);
+        product(ym, Accum::Add, xm, wt, par);
     }
 
     /// Accumulates `dW += dy^T x` and `db += sum_rows dy` into `grad`.
@@ -49,7 +58,7 @@ impl Linear {
         let xm = MatRef::from_row_major_slice(x, batch, self.inputs);
         let dym = MatRef::from_row_major_slice(dy, batch, self.outputs);
         let dw = MatMut::from_row_major_slice_mut(&mut grad.weight, self.outputs, self.inputs);
-        matmul(dw, Accum::Add, dym.transpose(), xm, 1.0f32, par);
+        product(dw, Accum::Add, dym.transpose(), xm, par);
         for row in dy.chunks_exact(self.outputs) {
             for (g, &d) in grad.bias.iter_mut().zip(row) {
                 *g += d;
@@ -76,7 +85,7 @@ impl Linear {
         let dym = MatRef::from_row_major_slice(dy, batch, self.outputs);
         let w = MatRef::from_row_major_slice(&self.weight, self.outputs, self.inputs).subcols(cols.start, n);
         let dxm = MatMut::from_row_major_slice_mut(dx, batch, n);
-        matmul(dxm, Accum::Replace, dym, w, 1.0f32, par);
+        product(dxm, Accum::Replace, dym, w, par);
     }
 }
 
