@@ -295,3 +295,78 @@ mod thread_tests {
         assert!(t.last_error().unwrap().contains("vanished"));
     }
 }
+
+/// A hardware driver's command stream: its [`StreamerThread`] and a direct zero command, with
+/// the checks every driver makes before an observation or a command. Dropping it stops the
+/// thread (which sends a last zero) and sends one more zero directly.
+pub(crate) struct DriverStream {
+    thread: Option<StreamerThread>,
+    zero: Box<dyn Fn() -> Result<()> + Send>,
+    robot: &'static str,
+}
+
+impl DriverStream {
+    /// No thread yet (it starts once the driver has checked its peer): `zero` sends a zero
+    /// command to `robot` directly.
+    pub(crate) fn new(robot: &'static str, zero: impl Fn() -> Result<()> + Send + 'static) -> Self {
+        Self { thread: None, zero: Box::new(zero), robot }
+    }
+
+    /// Starts streaming through `thread`.
+    pub(crate) fn start(&mut self, thread: StreamerThread) {
+        self.thread = Some(thread);
+    }
+
+    /// Zero at once, without waiting or failing.
+    pub(crate) fn halt(&self) {
+        let _ = self.stop();
+    }
+
+    /// Zero at once; the error of the direct zero command, if it could not be sent.
+    pub(crate) fn stop(&self) -> Result<()> {
+        if let Some(t) = &self.thread {
+            t.stop_now();
+        }
+        (self.zero)()
+    }
+
+    /// `health`, or the error that stopped the thread; on either the robot is halted.
+    pub(crate) fn check(&self, health: Result<()>) -> Result<()> {
+        let r = health.and_then(|()| match self.thread.as_ref().and_then(StreamerThread::last_error) {
+            Some(e) => Err(Error::Robot(format!("the {} command stream stopped ({e})", self.robot))),
+            None => Ok(()),
+        });
+        if r.is_err() {
+            self.halt();
+        }
+        r
+    }
+
+    /// A new target for the stream.
+    pub(crate) fn set_target(&self, action: Action) -> Result<()> {
+        match &self.thread {
+            Some(t) => {
+                t.set_target(action);
+                Ok(())
+            }
+            None => Err(Error::Robot(format!("the {} command streamer is not running", self.robot))),
+        }
+    }
+
+    /// The camera's next frame; on its failure the robot is halted.
+    pub(crate) fn frame(&self, camera: &mut dyn crate::camera::FrameSource) -> Result<minav_core::RgbImage> {
+        camera.next_frame().inspect_err(|_| self.halt())
+    }
+
+    /// Stops the thread (its last zero) and sends one more zero directly. Idempotent.
+    pub(crate) fn shutdown(&mut self) {
+        self.thread = None;
+        let _ = (self.zero)();
+    }
+}
+
+impl Drop for DriverStream {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}

@@ -16,7 +16,7 @@ use super::cdr::CdrType;
 use super::dds::{Xcdr1, participant, reader_qos, writer_qos};
 use super::msg::{PointCloud2, PointStamped, Request, Response, SportModeState, api, topic};
 use crate::camera::{FrameSource, decode_jpeg};
-use crate::streamer::{StreamerConfig, StreamerThread};
+use crate::streamer::{DriverStream, StreamerConfig, StreamerThread};
 
 /// Where the driver takes the obstacle range for the safety layer from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -331,7 +331,7 @@ pub struct Go2Robot {
     config: Go2Config,
     link: Arc<Link>,
     camera: Box<dyn FrameSource>,
-    streamer: Option<StreamerThread>,
+    stream: DriverStream,
     quit: Arc<AtomicBool>,
     receiver: Option<JoinHandle<()>>,
 }
@@ -466,8 +466,10 @@ impl Go2Robot {
             timeout_s: config.request_timeout_s,
         });
         let camera = camera.unwrap_or_else(|| Box::new(VideoHub(link.clone())));
+        let zero_link = link.clone();
+        let stream = DriverStream::new("Go2", move || zero_link.send_move([0.0; 3]));
         let mut robot =
-            Self { config: config.clone(), link: link.clone(), camera, streamer: None, quit, receiver: Some(receiver) };
+            Self { config: config.clone(), link: link.clone(), camera, stream, quit, receiver: Some(receiver) };
 
         let deadline = monotonic_s() + config.startup_timeout_s;
         while let Err(e) = health(&shared.lock(), &config, monotonic_s()) {
@@ -484,7 +486,7 @@ impl Go2Robot {
 
         let (sink_link, sink_config) = (link, config.clone());
         let limits = config.limits;
-        robot.streamer = Some(StreamerThread::spawn(config.streamer(), move |cmd| {
+        robot.stream.start(StreamerThread::spawn(config.streamer(), move |cmd| {
             if cmd == [0.0; 3] {
                 return sink_link.send_move([0.0; 3]);
             }
@@ -513,7 +515,7 @@ impl Go2Robot {
     ///
     /// [`Error::Robot`] if the robot does not confirm.
     pub fn damp(&mut self) -> Result<()> {
-        self.halt();
+        self.stream.halt();
         self.link.call("sport", api::DAMP, "{}").map(|_| ())
     }
 
@@ -531,37 +533,15 @@ impl Go2Robot {
         &self.link.participant
     }
 
-    fn halt(&mut self) {
-        if let Some(s) = &self.streamer {
-            s.stop_now();
-        }
-        let _ = self.link.send_move([0.0; 3]);
-    }
-
     fn check(&mut self) -> Result<()> {
-        let r = health(&self.link.shared.lock(), &self.config, monotonic_s()).and_then(|()| {
-            match self.streamer.as_ref().and_then(StreamerThread::last_error) {
-                Some(e) => Err(Error::Robot(format!("the Go2 command stream stopped ({e})"))),
-                None => Ok(()),
-            }
-        });
-        if r.is_err() {
-            self.halt();
-        }
-        r
+        self.stream.check(health(&self.link.shared.lock(), &self.config, monotonic_s()))
     }
 }
 
 impl Robot for Go2Robot {
     fn observe(&mut self) -> Result<Observation> {
         self.check()?;
-        let frame = match self.camera.next_frame() {
-            Ok(f) => f,
-            Err(e) => {
-                self.halt();
-                return Err(e);
-            }
-        };
+        let frame = self.stream.frame(&mut *self.camera)?;
         let now = monotonic_s();
         let s = self.link.shared.lock();
         let (sport, _) = s.sport.as_ref().expect("checked by health");
@@ -578,18 +558,12 @@ impl Robot for Go2Robot {
 
     fn command(&mut self, action: Action) -> Result<Action> {
         self.check()?;
-        match &self.streamer {
-            Some(s) => s.set_target(action),
-            None => return Err(Error::Robot("the Go2 command streamer is not running".into())),
-        }
+        self.stream.set_target(action)?;
         Ok(action)
     }
 
     fn stop(&mut self) -> Result<()> {
-        if let Some(s) = &self.streamer {
-            s.stop_now();
-        }
-        self.link.send_move([0.0; 3])?;
+        self.stream.stop()?;
         // StopMove without waiting for its reply: a stop must not block the control loop.
         let id = self.link.id();
         self.link.send(&self.link.sport, Request { noreply: true, ..Request::call(id, api::STOP_MOVE) })
@@ -604,7 +578,7 @@ impl Robot for Go2Robot {
     }
 
     fn shutdown(&mut self) -> Result<()> {
-        self.halt();
+        self.stream.halt();
         if self.config.lifecycle {
             self.link.call("sport", api::STOP_MOVE, "{}")?;
             self.link.call("sport", api::STAND_DOWN, "{}")?;
@@ -623,8 +597,7 @@ impl Robot for Go2Robot {
 
 impl Drop for Go2Robot {
     fn drop(&mut self) {
-        self.streamer = None;
-        let _ = self.link.send_move([0.0; 3]);
+        self.stream.shutdown();
         self.quit.store(true, Ordering::Relaxed);
         if let Some(h) = self.receiver.take() {
             let _ = h.join();

@@ -16,7 +16,7 @@ use super::protocol::{
     DEFAULT_FAULT_MASK, DecoderStats, FrameDecoder, Message, Motion, MotionMode, Odometry, SystemState, map_velocity,
 };
 use crate::camera::FrameSource;
-use crate::streamer::{StreamerConfig, StreamerThread};
+use crate::streamer::{DriverStream, StreamerConfig, StreamerThread};
 
 /// Everything the Limo driver needs to know. The defaults are the Jetson Nano's UART at
 /// 460800 baud, no LiDAR, the motion mode the base reports, and conservative limits.
@@ -249,8 +249,7 @@ pub struct LimoRobot {
     config: LimoConfig,
     mode: MotionMode,
     shared: Shared,
-    writer: Arc<Mutex<TTYPort>>,
-    streamer: Option<StreamerThread>,
+    stream: DriverStream,
     camera: Box<dyn FrameSource>,
     stop: Arc<AtomicBool>,
     readers: Vec<JoinHandle<()>>,
@@ -278,11 +277,14 @@ impl LimoRobot {
         let writer = Arc::new(Mutex::new(port));
         let shared: Shared = Arc::default();
         let stop = Arc::new(AtomicBool::new(false));
+        let (zero_writer, zero_port) = (writer.clone(), config.port.clone());
+        let stream = DriverStream::new("Limo", move || {
+            write_message(&zero_writer, Message::MotionCommand(Motion::default()), &zero_port)
+        });
         let mut robot = Self {
             mode: MotionMode::Differential,
             shared: shared.clone(),
-            writer: writer.clone(),
-            streamer: None,
+            stream,
             camera,
             stop: stop.clone(),
             readers: Vec::new(),
@@ -398,7 +400,7 @@ impl LimoRobot {
         let (sink_shared, sink_writer, sink_config, mode) =
             (shared.clone(), writer.clone(), config.clone(), robot.mode);
         let limits = config.limits;
-        robot.streamer = Some(StreamerThread::spawn(config.streamer(), move |cmd| {
+        robot.stream.start(StreamerThread::spawn(config.streamer(), move |cmd| {
             let zero = Message::MotionCommand(Motion::default());
             if cmd == [0.0; 3] {
                 return write_message(&sink_writer, zero, &sink_config.port);
@@ -423,37 +425,15 @@ impl LimoRobot {
         lock(&self.shared).status.clone()
     }
 
-    fn halt(&mut self) {
-        if let Some(s) = &self.streamer {
-            s.stop_now();
-        }
-        let _ = write_message(&self.writer, Message::MotionCommand(Motion::default()), &self.config.port);
-    }
-
     fn check(&mut self) -> Result<()> {
-        let r = health(&lock(&self.shared), &self.config, monotonic_s()).and_then(|()| {
-            match self.streamer.as_ref().and_then(StreamerThread::last_error) {
-                Some(e) => Err(Error::Robot(format!("the Limo command stream stopped ({e})"))),
-                None => Ok(()),
-            }
-        });
-        if r.is_err() {
-            self.halt();
-        }
-        r
+        self.stream.check(health(&lock(&self.shared), &self.config, monotonic_s()))
     }
 }
 
 impl Robot for LimoRobot {
     fn observe(&mut self) -> Result<Observation> {
         self.check()?;
-        let frame = match self.camera.next_frame() {
-            Ok(f) => f,
-            Err(e) => {
-                self.halt();
-                return Err(e);
-            }
-        };
+        let frame = self.stream.frame(&mut *self.camera)?;
         let s = lock(&self.shared);
         let o = s.odometry;
         Ok(Observation {
@@ -483,18 +463,12 @@ impl Robot for LimoRobot {
             norm(m.executed[1], l.vy_mps),
             norm(m.executed[2], l.wz_radps),
         )?;
-        match &self.streamer {
-            Some(s) => s.set_target(action),
-            None => return Err(Error::Robot("the Limo command streamer is not running".into())),
-        }
+        self.stream.set_target(action)?;
         Ok(executed)
     }
 
     fn stop(&mut self) -> Result<()> {
-        if let Some(s) = &self.streamer {
-            s.stop_now();
-        }
-        write_message(&self.writer, Message::MotionCommand(Motion::default()), &self.config.port)
+        self.stream.stop()
     }
 
     fn limits(&self) -> VelocityLimits {
@@ -508,9 +482,8 @@ impl Robot for LimoRobot {
 
 impl Drop for LimoRobot {
     fn drop(&mut self) {
-        // The streamer sends a final zero when dropped; send one more in case it had stopped.
-        self.streamer = None;
-        let _ = write_message(&self.writer, Message::MotionCommand(Motion::default()), &self.config.port);
+        // The streamer sends a final zero when it stops, and one more goes out directly.
+        self.stream.shutdown();
         self.stop.store(true, Ordering::Relaxed);
         for h in self.readers.drain(..) {
             let _ = h.join();
