@@ -2,81 +2,21 @@
 //! target noise match `tools/make_td3bc_fixture.py` (torch 2.15.0) to 1e-5 relative + 1e-6
 //! absolute on every weight and on both losses.
 
-use std::collections::HashMap;
+mod common;
 
-use minav_core::{Batch, Metrics};
-use minav_rl::nn::Mlp;
-use minav_rl::{Normalizer, Td3Bc, Td3BcConfig};
-use ndarray::{Array1, Array2};
-use safetensors::SafeTensors;
-
-/// Tensors by name: (shape, values).
-type Tensors = HashMap<String, (Vec<usize>, Vec<f32>)>;
-
-fn load() -> (Tensors, HashMap<String, String>) {
-    let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/testdata/td3bc_fixture.safetensors")).unwrap();
-    let (_, meta) = SafeTensors::read_metadata(&bytes).unwrap();
-    let st = SafeTensors::deserialize(&bytes).unwrap();
-    let t = st
-        .tensors()
-        .into_iter()
-        .map(|(k, v)| {
-            (
-                k,
-                (
-                    v.shape().to_vec(),
-                    v.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
-                ),
-            )
-        })
-        .collect();
-    (t, meta.metadata().clone().unwrap_or_default())
-}
-
-fn set(net: &mut Mlp, prefix: &str, t: &Tensors) {
-    let names: Vec<(String, Vec<usize>)> = net.named().into_iter().map(|(n, _, s)| (n, s)).collect();
-    for (p, (name, shape)) in net.params_mut().into_iter().zip(names) {
-        let (s, v) = &t[&format!("{prefix}.{name}")];
-        assert_eq!(s, &shape, "{prefix}.{name}");
-        *p = v.clone();
-    }
-}
-
-/// The fixture's fixed batch.
-fn fixture_batch(t: &Tensors, d: usize, b: usize) -> Batch {
-    let m2 = |k: &str, cols: usize| Array2::from_shape_vec((b, cols), t[&format!("batch.{k}")].1.clone()).unwrap();
-    Batch {
-        states: m2("states", 4 * d),
-        actions: m2("actions", 3),
-        rewards: Array1::from(t["batch.rewards"].1.clone()),
-        next_states: m2("next_states", 4 * d),
-        terminated: Array1::from(t["batch.terminated"].1.clone()),
-        goals: m2("goals", d),
-        actor_goals: m2("actor_goals", d),
-    }
-}
+use common::{agent_config, batch as fixture_batch, dims, load, set};
+use minav_core::Metrics;
+use minav_rl::Td3Bc;
 
 fn close(a: f64, b: f64) -> bool {
-    (a - b).abs() <= 1e-6 + 1e-5 * b.abs()
+    common::close(a, b, 1e-5)
 }
 
 #[test]
 fn four_updates_match_pytorch() {
     let (t, meta) = load();
-    let cfg: serde_json::Value = serde_json::from_str(&meta["config"]).unwrap();
-    let dims: serde_json::Value = serde_json::from_str(&meta["dims"]).unwrap();
-    let (d, b, steps) = (
-        dims["d"].as_u64().unwrap() as usize,
-        dims["batch"].as_u64().unwrap() as usize,
-        dims["steps"].as_u64().unwrap() as usize,
-    );
-    let normalizer = Normalizer { mean: t["init.normalizer.mean"].1.clone(), std: t["init.normalizer.std"].1.clone() };
-    let config = Td3BcConfig {
-        hidden: cfg["hidden"].as_u64().unwrap() as usize,
-        alpha: cfg["alpha"].as_f64().unwrap() as f32,
-        threads: 1,
-        ..Td3BcConfig::default()
-    };
+    let (d, b, steps) = dims(&meta);
+    let (config, normalizer) = agent_config(&t, &meta);
     let mut agent = Td3Bc::new(config, normalizer).unwrap();
     for (prefix, net) in agent.state_mut().nets_mut() {
         set(net, &format!("init.{prefix}"), &t);
@@ -120,9 +60,8 @@ fn four_updates_match_pytorch() {
 fn one_fqe_update_matches_pytorch() {
     use minav_rl::{Fqe, FqeConfig};
     let (t, meta) = load();
-    let dims: serde_json::Value = serde_json::from_str(&meta["dims"]).unwrap();
-    let (d, b) = (dims["d"].as_u64().unwrap() as usize, dims["batch"].as_u64().unwrap() as usize);
-    let normalizer = Normalizer { mean: t["init.normalizer.mean"].1.clone(), std: t["init.normalizer.std"].1.clone() };
+    let (d, b, _) = dims(&meta);
+    let (_, normalizer) = agent_config(&t, &meta);
     let mut fqe = Fqe::new(FqeConfig { hidden: 8, threads: 1, ..FqeConfig::default() }, normalizer).unwrap();
     set(fqe.critic_mut(), "fqe.init", &t);
     set(fqe.target_mut(), "fqe.init", &t);
