@@ -33,6 +33,10 @@ struct Args {
     /// Seed (overrides the config file).
     #[arg(long)]
     seed: Option<u64>,
+    /// Where the updates run: cpu (default, the fastest on a CPU), burn-cpu, or wgpu / cuda:N
+    /// with minav-rl's `wgpu` / `cuda` feature (overrides the config file).
+    #[arg(long)]
+    device: Option<minav_rl::AgentDevice>,
     /// A TOML file with TrainConfig fields.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -49,6 +53,9 @@ fn real_main(args: Args) -> Result<()> {
     }
     if let Some(s) = args.seed {
         config.seed = s;
+    }
+    if let Some(d) = args.device {
+        config.device = d;
     }
     let data =
         ProcessedDataset::load(&args.data).with_context(|| format!("loading the dataset {}", args.data.display()))?;

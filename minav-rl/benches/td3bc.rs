@@ -1,6 +1,10 @@
 //! Bench binary: TD3+BC updates per second at d = 384 (inputs 1920 / 1923), batch 256, widths
 //! 512 and 256, on random data. One JSON line per width (median of 5 timed runs).
-//! `cargo bench -p minav-rl --bench td3bc -- [--threads N] [--updates N]`
+//! `cargo bench -p minav-rl --bench td3bc -- [--threads N] [--updates N] [--device D]`
+//!
+//! `--device burn-cpu` (or `wgpu`, `cuda:0` with minav-rl's features) times the burn path
+//! (`BurnTd3Bc`) instead of the faer CPU path; every update reads its losses back, so the
+//! device is synchronised and the rate is honest.
 
 use std::time::Instant;
 
@@ -56,6 +60,18 @@ fn main() {
         return;
     }
     let threads = arg("--threads", 2);
+    let argv: Vec<String> = std::env::args().collect();
+    let device: minav_rl::AgentDevice = argv
+        .iter()
+        .position(|x| x == "--device")
+        .and_then(|i| argv.get(i + 1))
+        .map_or(Ok(minav_rl::AgentDevice::Cpu), |v| v.parse())
+        .expect("--device: cpu, burn-cpu, wgpu or cuda:N");
+    let burn = device.to_burn().expect("device");
+    let label = match &burn {
+        None => "minav-rl".to_string(),
+        Some(_) => format!("minav-rl-burn-{device:?}").to_lowercase(),
+    };
     let updates = arg("--updates", 20);
     let (d, b) = (384, 256);
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(0);
@@ -70,8 +86,12 @@ fn main() {
         actor_goals: m(b, d, -1.0, 1.0),
     };
     for hidden in [512, 256] {
-        let mut agent = Td3Bc::new(Td3BcConfig { hidden, threads, ..Td3BcConfig::default() }, Normalizer::identity(d))
+        let cpu = Td3Bc::new(Td3BcConfig { hidden, threads, ..Td3BcConfig::default() }, Normalizer::identity(d))
             .expect("config");
+        let mut agent: Box<dyn OfflineAgent> = match &burn {
+            None => Box::new(cpu),
+            Some(dev) => Box::new(minav_rl::BurnTd3Bc::from_cpu(&cpu, dev)),
+        };
         let mut r = rand::rngs::ChaCha8Rng::seed_from_u64(1);
         for _ in 0..4 {
             agent.update(&batch, &mut r).expect("update");
@@ -87,7 +107,7 @@ fn main() {
             .collect();
         rates.sort_by(f64::total_cmp);
         println!(
-            "{{\"impl\":\"minav-rl\",\"hidden\":{hidden},\"d\":{d},\"batch\":{b},\"threads\":{threads},\"updates_per_s\":{:.2},\"min\":{:.2},\"max\":{:.2}}}",
+            "{{\"impl\":\"{label}\",\"hidden\":{hidden},\"d\":{d},\"batch\":{b},\"threads\":{threads},\"updates_per_s\":{:.2},\"min\":{:.2},\"max\":{:.2}}}",
             rates[2], rates[0], rates[4]
         );
     }

@@ -39,6 +39,7 @@
 //! both shapes.
 
 pub mod batch;
+pub mod burn_agent;
 pub mod checkpoint;
 pub mod fqe;
 pub mod nn;
@@ -51,6 +52,7 @@ pub mod testing_data;
 pub mod train;
 
 pub use batch::BatchSampler;
+pub use burn_agent::{AgentDevice, BurnTd3Bc};
 pub use fqe::{EvalPairs, Fqe, FqeConfig, Ranking, select};
 pub use normalizer::Normalizer;
 pub use sampler::{GoalMixture, HindsightConfig, HindsightGoalSampler};

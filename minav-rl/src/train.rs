@@ -16,6 +16,7 @@ use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::batch::BatchSampler;
+use crate::burn_agent::{AgentDevice, BurnTd3Bc};
 use crate::normalizer::Normalizer;
 use crate::sampler::{HindsightConfig, HindsightGoalSampler};
 use crate::td3bc::{Td3Bc, Td3BcConfig};
@@ -48,6 +49,10 @@ pub struct TrainConfig {
     pub hindsight: HindsightConfig,
     /// The sparse reward.
     pub reward: RewardConfig,
+    /// Where the updates run: `cpu` (the faer path, default), `burn-cpu`, `wgpu` or `cuda:N`
+    /// (the GPUs with this crate's features). Checkpoints are the same files on every device,
+    /// and a run may resume on another device.
+    pub device: AgentDevice,
 }
 
 impl Default for TrainConfig {
@@ -61,6 +66,7 @@ impl Default for TrainConfig {
             agent: Td3BcConfig::default(),
             hindsight: HindsightConfig::default(),
             reward: RewardConfig::default(),
+            device: AgentDevice::Cpu,
         }
     }
 }
@@ -167,7 +173,12 @@ pub fn train(
         let text = std::fs::read(&cfg_path).map_err(|e| Error::io(&cfg_path, e))?;
         let old: TrainConfig =
             serde_json::from_slice(&text).map_err(|source| Error::Json { path: cfg_path.clone(), source })?;
-        let comparable = |c: &TrainConfig| TrainConfig { steps: 0, agent: Td3BcConfig { threads: 0, ..c.agent }, ..*c };
+        let comparable = |c: &TrainConfig| TrainConfig {
+            steps: 0,
+            agent: Td3BcConfig { threads: 0, ..c.agent },
+            device: AgentDevice::Cpu,
+            ..*c
+        };
         if comparable(&old) != comparable(config) {
             return Err(Error::config(
                 "config",
@@ -183,13 +194,17 @@ pub fn train(
 
     let sampler = HindsightGoalSampler::new(config.hindsight)?;
     let batches = BatchSampler::new(data, &sampler, config.reward)?;
-    let mut agent = match list_checkpoints(run)?.last() {
+    let agent = match list_checkpoints(run)?.last() {
         Some((_, dir)) => crate::checkpoint::load(dir, Some(config.agent.threads))?,
         None => Td3Bc::new(config.agent, Normalizer::fit(data.embeddings.view())?)?,
     };
     if agent.dim() != data.dim() {
         return Err(Error::shape("dataset embeddings vs the run's checkpoint", agent.dim(), data.dim()));
     }
+    let mut agent: Box<dyn OfflineAgent> = match config.device.to_burn()? {
+        None => Box::new(agent),
+        Some(device) => Box::new(BurnTd3Bc::from_cpu(&agent, &device)),
+    };
     let resumed_from = agent.steps();
     let log_path = run.join("metrics.jsonl");
     let mut log =
@@ -202,7 +217,7 @@ pub fn train(
         stopped_early: false,
         plots: Vec::new(),
     };
-    let save = |agent: &Td3Bc, summary: &mut TrainSummary| -> Result<()> {
+    let save = |agent: &dyn OfflineAgent, summary: &mut TrainSummary| -> Result<()> {
         let dir = checkpoint_dir(run, agent.steps());
         agent.save(&dir)?;
         summary.checkpoints.push(dir);
@@ -226,12 +241,12 @@ pub fn train(
             let p = TrainProgress { step: done, total: config.steps, steps_per_s: rate, metrics };
             if progress(&p).is_break() {
                 summary.stopped_early = done < config.steps;
-                save(&agent, &mut summary)?;
+                save(&*agent, &mut summary)?;
                 break;
             }
         }
         if done.is_multiple_of(config.checkpoint_every) || done == config.steps {
-            save(&agent, &mut summary)?;
+            save(&*agent, &mut summary)?;
         }
     }
     log.sync_data().map_err(|e| Error::io(&log_path, e))?;
