@@ -36,7 +36,7 @@ struct Args {
     /// Where the updates run: cpu (default, the fastest on a CPU), burn-cpu, or wgpu / cuda:N
     /// with minav-rl's `wgpu` / `cuda` feature (overrides the config file).
     #[arg(long)]
-    device: Option<minav_rl::AgentDevice>,
+    device: Option<minav_core::ComputeDevice>,
     /// A TOML file with TrainConfig fields.
     #[arg(long)]
     config: Option<PathBuf>,

@@ -82,6 +82,7 @@
 
 pub mod agent;
 pub mod clock;
+pub mod device;
 pub mod encoder;
 pub mod error;
 pub mod frame_stack;
@@ -99,6 +100,7 @@ pub mod testing;
 pub mod types;
 
 pub use agent::{Batch, Metrics, OfflineAgent};
+pub use device::ComputeDevice;
 pub use encoder::{Encoded, Encoder, GoalFilter, GoalFilterConfig, PatchGoalFilter, PixelGoalFilter};
 pub use error::{BoxError, Error, Result};
 pub use frame_stack::{FrameStack, STACK_LEN};

@@ -61,16 +61,16 @@ fn main() {
     }
     let threads = arg("--threads", 2);
     let argv: Vec<String> = std::env::args().collect();
-    let device: minav_rl::AgentDevice = argv
+    let device: minav_core::ComputeDevice = argv
         .iter()
         .position(|x| x == "--device")
         .and_then(|i| argv.get(i + 1))
-        .map_or(Ok(minav_rl::AgentDevice::Cpu), |v| v.parse())
+        .map_or(Ok(minav_core::ComputeDevice::Cpu), |v| v.parse())
         .expect("--device: cpu, burn-cpu, wgpu or cuda:N");
-    let burn = device.to_burn().expect("device");
+    let burn = minav_rl::burn_device(device).expect("device");
     let label = match &burn {
         None => "minav-rl".to_string(),
-        Some(_) => format!("minav-rl-burn-{device:?}").to_lowercase(),
+        Some(_) => format!("minav-rl-{device}"),
     };
     let updates = arg("--updates", 20);
     let (d, b) = (384, 256);

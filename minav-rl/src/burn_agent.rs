@@ -11,7 +11,7 @@
 use std::path::Path;
 
 use burn::tensor::{Device, Tensor, TensorData};
-use minav_core::{Action, Batch, Error, Metrics, OfflineAgent, Result};
+use minav_core::{Action, Batch, ComputeDevice, Error, Metrics, OfflineAgent, Result};
 use ndarray::{Array2, ArrayView2};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -20,65 +20,22 @@ use crate::nn::{Adam, AdamConfig, Linear, Mlp, Output};
 use crate::td3bc::{Td3Bc, Td3BcConfig, Td3BcState};
 use crate::{Normalizer, checkpoint};
 
-/// Where an agent trains: minav's CPU path or a burn device.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum AgentDevice {
-    /// The faer CPU path ([`Td3Bc`]), the fastest on a CPU.
-    #[default]
-    Cpu,
-    /// burn's pure-Rust CPU backend (`flex`): the burn path without a GPU (for checking it).
-    BurnCpu,
-    /// The best GPU wgpu finds (Vulkan, Metal or DX12); feature `wgpu`.
-    Wgpu,
-    /// The CUDA GPU with this index; feature `cuda`.
-    Cuda(usize),
-}
-
-impl AgentDevice {
-    /// The burn device (`None` for the CPU path), or an error naming the feature this build
-    /// lacks.
-    ///
-    /// # Errors
-    ///
-    /// [`Error::InvalidConfig`] for a GPU whose feature is not built.
-    pub fn to_burn(self) -> Result<Option<Device>> {
-        match self {
-            Self::Cpu => Ok(None),
-            Self::BurnCpu => Ok(Some(Device::flex())),
-            #[cfg(feature = "wgpu")]
-            Self::Wgpu => Ok(Some(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice))),
-            #[cfg(feature = "cuda")]
-            Self::Cuda(i) => Ok(Some(Device::cuda(i))),
-            #[allow(unreachable_patterns)]
-            other => Err(Error::config(
-                "device",
-                format!("{other:?}"),
-                format!(
-                    "this build of minav-rl lacks the `{}` feature",
-                    if other == Self::Wgpu { "wgpu" } else { "cuda" }
-                ),
-            )),
-        }
-    }
-}
-
-impl std::str::FromStr for AgentDevice {
-    type Err = Error;
-
-    /// `cpu`, `burn-cpu`, `wgpu`, `cuda` (index 0) or `cuda:N`.
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "cpu" => Ok(Self::Cpu),
-            "burn-cpu" => Ok(Self::BurnCpu),
-            "wgpu" => Ok(Self::Wgpu),
-            "cuda" => Ok(Self::Cuda(0)),
-            _ => {
-                s.strip_prefix("cuda:").and_then(|i| i.parse().ok()).map(Self::Cuda).ok_or_else(|| {
-                    Error::config("device", s.to_string(), "must be cpu, burn-cpu, wgpu, cuda or cuda:N")
-                })
-            }
-        }
+/// The burn device for `device` (`None` for the faer CPU path, [`Td3Bc`]), or an error naming
+/// the feature this build of minav-rl lacks.
+///
+/// # Errors
+///
+/// [`Error::InvalidConfig`] for a GPU whose feature is not built.
+pub fn burn_device(device: ComputeDevice) -> Result<Option<Device>> {
+    match device {
+        ComputeDevice::Cpu => Ok(None),
+        ComputeDevice::BurnCpu => Ok(Some(Device::flex())),
+        #[cfg(feature = "wgpu")]
+        ComputeDevice::Wgpu => Ok(Some(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice))),
+        #[cfg(feature = "cuda")]
+        ComputeDevice::Cuda(i) => Ok(Some(Device::cuda(i))),
+        #[allow(unreachable_patterns)]
+        other => Err(other.not_built("minav-rl")),
     }
 }
 

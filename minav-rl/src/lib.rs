@@ -52,7 +52,7 @@ pub mod testing_data;
 pub mod train;
 
 pub use batch::BatchSampler;
-pub use burn_agent::{AgentDevice, BurnTd3Bc};
+pub use burn_agent::{BurnTd3Bc, burn_device};
 pub use fqe::{EvalPairs, Fqe, FqeConfig, Ranking, select};
 pub use normalizer::Normalizer;
 pub use sampler::{GoalMixture, HindsightConfig, HindsightGoalSampler};

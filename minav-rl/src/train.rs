@@ -11,12 +11,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use minav_core::processed::ProcessedDataset;
-use minav_core::{Error, OfflineAgent, Result, RewardConfig};
+use minav_core::{ComputeDevice, Error, OfflineAgent, Result, RewardConfig};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::batch::BatchSampler;
-use crate::burn_agent::{AgentDevice, BurnTd3Bc};
+use crate::burn_agent::{BurnTd3Bc, burn_device};
 use crate::normalizer::Normalizer;
 use crate::sampler::{HindsightConfig, HindsightGoalSampler};
 use crate::td3bc::{Td3Bc, Td3BcConfig};
@@ -52,7 +52,7 @@ pub struct TrainConfig {
     /// Where the updates run: `cpu` (the faer path, default), `burn-cpu`, `wgpu` or `cuda:N`
     /// (the GPUs with this crate's features). Checkpoints are the same files on every device,
     /// and a run may resume on another device.
-    pub device: AgentDevice,
+    pub device: ComputeDevice,
 }
 
 impl Default for TrainConfig {
@@ -66,7 +66,7 @@ impl Default for TrainConfig {
             agent: Td3BcConfig::default(),
             hindsight: HindsightConfig::default(),
             reward: RewardConfig::default(),
-            device: AgentDevice::Cpu,
+            device: ComputeDevice::Cpu,
         }
     }
 }
@@ -176,7 +176,7 @@ pub fn train(
         let comparable = |c: &TrainConfig| TrainConfig {
             steps: 0,
             agent: Td3BcConfig { threads: 0, ..c.agent },
-            device: AgentDevice::Cpu,
+            device: ComputeDevice::Cpu,
             ..*c
         };
         if comparable(&old) != comparable(config) {
@@ -201,7 +201,7 @@ pub fn train(
     if agent.dim() != data.dim() {
         return Err(Error::shape("dataset embeddings vs the run's checkpoint", agent.dim(), data.dim()));
     }
-    let mut agent: Box<dyn OfflineAgent> = match config.device.to_burn()? {
+    let mut agent: Box<dyn OfflineAgent> = match burn_device(config.device)? {
         None => Box::new(agent),
         Some(device) => Box::new(BurnTd3Bc::from_cpu(&agent, &device)),
     };

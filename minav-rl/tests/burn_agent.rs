@@ -4,15 +4,15 @@
 mod common;
 
 use common::{agent_config, close, dims, load, set};
-use minav_core::{OfflineAgent, RewardConfig};
+use minav_core::{ComputeDevice, OfflineAgent, RewardConfig};
 use minav_rl::testing_data::line_dataset;
 use minav_rl::{
-    AgentDevice, BatchSampler, BurnTd3Bc, HindsightConfig, HindsightGoalSampler, Normalizer, Td3Bc, Td3BcConfig,
+    BatchSampler, BurnTd3Bc, HindsightConfig, HindsightGoalSampler, Normalizer, Td3Bc, Td3BcConfig, burn_device,
 };
 use rand::SeedableRng;
 
 fn device() -> burn::tensor::Device {
-    AgentDevice::BurnCpu.to_burn().unwrap().unwrap()
+    burn_device(ComputeDevice::BurnCpu).unwrap().unwrap()
 }
 
 #[test]
@@ -102,12 +102,9 @@ fn burn_follows_the_cpu_path_and_round_trips() {
 
 #[test]
 fn devices_parse_and_missing_features_are_named() {
-    assert_eq!("cpu".parse::<AgentDevice>().unwrap(), AgentDevice::Cpu);
-    assert_eq!("cuda:1".parse::<AgentDevice>().unwrap(), AgentDevice::Cuda(1));
-    assert!("tpu".parse::<AgentDevice>().unwrap_err().to_string().contains("cpu, burn-cpu, wgpu"));
-    assert!(AgentDevice::Cpu.to_burn().unwrap().is_none());
+    assert!(burn_device(ComputeDevice::Cpu).unwrap().is_none());
     #[cfg(not(feature = "wgpu"))]
-    assert!(AgentDevice::Wgpu.to_burn().unwrap_err().to_string().contains("`wgpu` feature"));
+    assert!(burn_device(ComputeDevice::Wgpu).unwrap_err().to_string().contains("`wgpu` feature"));
 }
 
 #[test]
@@ -119,7 +116,7 @@ fn the_training_loop_runs_on_burn_and_resumes_on_the_cpu() {
     let agent = Td3BcConfig { hidden: 16, threads: 1, ..Td3BcConfig::default() };
     let base =
         TrainConfig { steps: 20, batch_size: 32, checkpoint_every: 10, log_every: 5, agent, ..TrainConfig::default() };
-    let on_burn = TrainConfig { device: AgentDevice::BurnCpu, ..base };
+    let on_burn = TrainConfig { device: ComputeDevice::BurnCpu, ..base };
     let s = train(&data, run.path(), &on_burn, &mut |_| std::ops::ControlFlow::Continue(())).unwrap();
     assert_eq!(s.steps, 20);
     assert_eq!(s.checkpoints.len(), 2);

@@ -100,7 +100,7 @@ impl Dinov3Encoder {
             ));
         }
         let preprocessor = Preprocessor::new(pre)?;
-        let device = options.device.to_burn()?;
+        let device = crate::device::burn_device(options.device)?;
         let identity = format!(
             "dinov3-d{}-l{}-{}x{}-{}",
             config.hidden_size,
