@@ -355,3 +355,14 @@ fn opening_without_a_robot_says_why() {
     let e = Go2Robot::open(Go2Config { command_rate_hz: 2.0, ..Go2Config::default() }, None).unwrap_err().to_string();
     assert!(e.contains("command_rate_hz"), "{e}");
 }
+
+#[test]
+fn a_named_interface_is_used() {
+    // Loopback by name: the driver limits DDS to 127.0.0.1 and still finds the fake.
+    let fake = FakeGo2::start(68);
+    let config = Go2Config { iface: Some("lo".into()), ..fake.config() };
+    let mut robot = Go2Robot::open(config, None).unwrap();
+    robot.command(Action::new(0.5, 0.0, 0.0).unwrap()).unwrap();
+    sleep_s(0.5);
+    assert!(fake.last_move().unwrap()[0] > 0.0);
+}
