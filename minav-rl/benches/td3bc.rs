@@ -13,9 +13,14 @@ use minav_rl::{Normalizer, Td3Bc, Td3BcConfig};
 use ndarray::{Array1, Array2};
 use rand::{RngExt, SeedableRng};
 
-fn arg(name: &str, default: usize) -> usize {
+/// The value after `name` on the command line.
+fn arg_value(name: &str) -> Option<String> {
     let a: Vec<String> = std::env::args().collect();
-    a.iter().position(|x| x == name).and_then(|i| a.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
+    a.iter().position(|x| x == name).and_then(|i| a.get(i + 1)).cloned()
+}
+
+fn arg(name: &str, default: usize) -> usize {
+    arg_value(name).and_then(|v| v.parse().ok()).unwrap_or(default)
 }
 
 /// Peak resident memory of this process, MiB (Linux `VmHWM`).
@@ -60,11 +65,7 @@ fn main() {
         return;
     }
     let threads = arg("--threads", 2);
-    let argv: Vec<String> = std::env::args().collect();
-    let device: minav_core::ComputeDevice = argv
-        .iter()
-        .position(|x| x == "--device")
-        .and_then(|i| argv.get(i + 1))
+    let device: minav_core::ComputeDevice = arg_value("--device")
         .map_or(Ok(minav_core::ComputeDevice::Cpu), |v| v.parse())
         .expect("--device: cpu, burn-cpu, wgpu or cuda:N");
     let burn = minav_rl::burn_device(device).expect("device");

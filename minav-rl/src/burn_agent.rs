@@ -332,7 +332,7 @@ impl BurnTd3Bc {
         let a2 = (pi_t + z).clamp(-1.0, 1.0);
         let x2 = Tensor::cat(vec![s2, gc.clone(), a2], 1);
         let q_t = self.critic1_target.forward(x2.clone()).out.min_pair(self.critic2_target.forward(x2).out);
-        let y = r.clone() + (term.neg().add_scalar(1.0) * q_t).mul_scalar(c.gamma);
+        let y = r + (term.neg().add_scalar(1.0) * q_t).mul_scalar(c.gamma);
 
         // Critics: the sum of the two MSEs.
         let x = Tensor::cat(vec![s.clone(), gc, a.clone()], 1);
@@ -355,7 +355,8 @@ impl BurnTd3Bc {
         metrics.insert("critic_loss".into(), critic_loss);
         metrics.insert("mean_q".into(), mean_q);
         metrics.insert("target_q".into(), scalar(y)? / b as f64);
-        metrics.insert("reward".into(), scalar(r)? / b as f64);
+        // The batch's rewards are on the host already: no device round trip for their mean.
+        metrics.insert("reward".into(), batch.rewards.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64);
 
         self.total_it += 1;
         if self.total_it.is_multiple_of(c.policy_freq) {
