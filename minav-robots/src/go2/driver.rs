@@ -215,7 +215,7 @@ fn health(s: &State, config: &Go2Config, now: f64) -> Result<()> {
         }
         None => return Err(Error::Robot(format!("Go2: no {} received yet", topic::SPORT_MODE_STATE))),
     }
-    if config.range_source != RangeSource::None && scan_of(s, config, now).is_none() {
+    if config.range_source != RangeSource::None && fresh_range(s, config, now).is_none() {
         return Err(Error::Robot(format!(
             "Go2: no obstacle range ({}) for over {} s; stopped{}",
             match config.range_source {
@@ -230,14 +230,31 @@ fn health(s: &State, config: &Go2Config, now: f64) -> Result<()> {
     Ok(())
 }
 
-fn scan_of(s: &State, config: &Go2Config, now: f64) -> Option<Scan> {
+/// The range reading in use: which source, borrowed from the state.
+enum Range<'a> {
+    Info(&'a PointStamped),
+    Cloud(&'a Scan),
+}
+
+impl Range<'_> {
+    fn scan(self) -> Scan {
+        match self {
+            Range::Info(p) => range_info_scan(p),
+            Range::Cloud(c) => c.clone(),
+        }
+    }
+}
+
+/// The fresh range reading of the configured source, if any (nothing is copied, so the health
+/// check that runs before every command costs no allocation).
+fn fresh_range<'a>(s: &'a State, config: &Go2Config, now: f64) -> Option<Range<'a>> {
     let fresh = |t: f64| now - t <= config.range_timeout_s;
-    let info = s.range.as_ref().filter(|(_, t)| fresh(*t)).map(|(p, _)| range_info_scan(p));
-    let cloud = s.cloud.as_ref().filter(|(_, t)| fresh(*t)).map(|(c, _)| c.clone());
+    let info = || s.range.as_ref().filter(|(_, t)| fresh(*t)).map(|(p, _)| Range::Info(p));
+    let cloud = || s.cloud.as_ref().filter(|(_, t)| fresh(*t)).map(|(c, _)| Range::Cloud(c));
     match config.range_source {
-        RangeSource::Auto => info.or(cloud),
-        RangeSource::RangeInfo => info,
-        RangeSource::Cloud => cloud,
+        RangeSource::Auto => info().or_else(cloud),
+        RangeSource::RangeInfo => info(),
+        RangeSource::Cloud => cloud(),
         RangeSource::None => None,
     }
 }
@@ -546,7 +563,7 @@ impl Robot for Go2Robot {
         let s = self.link.shared.lock();
         let (sport, _) = s.sport.as_ref().expect("checked by health");
         let pose = Pose2::new(f64::from(sport.position[0]), f64::from(sport.position[1]), sport.yaw());
-        let scan = scan_of(&s, &self.config, now);
+        let scan = fresh_range(&s, &self.config, now).map(Range::scan);
         Ok(Observation {
             timestamp_s: self.now_s(),
             frame,
