@@ -448,12 +448,8 @@ impl Robot for LimoRobot {
     fn command(&mut self, action: Action) -> Result<Action> {
         self.check()?;
         let l = self.config.limits;
-        let m = map_velocity(
-            self.mode,
-            f64::from(action.vx()) * l.vx_mps,
-            f64::from(action.vy()) * l.vy_mps,
-            f64::from(action.wz()) * l.wz_radps,
-        );
+        let [vx, vy, wz] = action.to_velocity(&l);
+        let m = map_velocity(self.mode, vx, vy, wz);
         if m.reduced {
             lock(&self.shared).status.reduced_commands += 1;
         }
