@@ -17,7 +17,7 @@ use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use crate::nn::{Adam, AdamConfig, Linear, Mlp, Output};
-use crate::td3bc::{Td3Bc, Td3BcConfig, Td3BcState};
+use crate::td3bc::{Td3Bc, Td3BcConfig, Td3BcState, TwinTarget};
 use crate::{Normalizer, checkpoint};
 
 /// The burn device for `device` (`None` for the faer CPU path, [`Td3Bc`]), or an error naming
@@ -326,13 +326,20 @@ impl BurnTd3Bc {
         let a = upload(batch.actions.as_standard_layout().iter().copied().collect(), [b, 3], dev);
         let (r, term) = (col(&batch.rewards), col(&batch.terminated));
 
-        // Target: y = r + gamma (1 - terminated) min(Q1', Q2') at the smoothed target action.
+        // Target: y = r + gamma (1 - terminated) min(Q1', Q2') (or their mean) at the smoothed
+        // target action,
+        // clipped to the range of returns.
         let pi_t = self.actor_target.forward(Tensor::cat(vec![s2.clone(), gc.clone()], 1)).out;
         let z = upload(noise.to_vec(), [b, 3], dev).mul_scalar(c.policy_noise).clamp(-c.noise_clip, c.noise_clip);
         let a2 = (pi_t + z).clamp(-1.0, 1.0);
         let x2 = Tensor::cat(vec![s2, gc.clone(), a2], 1);
-        let q_t = self.critic1_target.forward(x2.clone()).out.min_pair(self.critic2_target.forward(x2).out);
-        let y = r + (term.neg().add_scalar(1.0) * q_t).mul_scalar(c.gamma);
+        let (q1_t, q2_t) = (self.critic1_target.forward(x2.clone()).out, self.critic2_target.forward(x2).out);
+        let q_t = match c.twin_target {
+            TwinTarget::Min => q1_t.min_pair(q2_t),
+            TwinTarget::Mean => (q1_t + q2_t).mul_scalar(0.5),
+        };
+        let y =
+            (r + (term.neg().add_scalar(1.0) * q_t).mul_scalar(c.gamma)).clamp(c.target_range[0], c.target_range[1]);
 
         // Critics: the sum of the two MSEs.
         let x = Tensor::cat(vec![s.clone(), gc, a.clone()], 1);

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::batch::BatchSampler;
 use crate::nn::{Adam, AdamConfig, Cache, Mlp, MlpGrad, Output};
 use crate::normalizer::Normalizer;
-use crate::td3bc::flat;
+use crate::td3bc::{check_target_range, flat, td_target};
 
 /// FQE's hyperparameters; defaults from specs/method.md.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -36,6 +36,9 @@ pub struct FqeConfig {
     pub steps: u64,
     /// The target network is a copy of the critic refreshed every this many steps. Default 100.
     pub target_update_interval: u64,
+    /// The TD target is clipped to `[lo, hi]`, the range of returns. Default `[0, 1]`, as
+    /// [`Td3BcConfig::target_range`](crate::Td3BcConfig::target_range).
+    pub target_range: [f32; 2],
     /// (start state, goal) pairs the score averages over. Default 256.
     pub eval_pairs: usize,
     /// Seed of the critic's weights, the batches and the evaluation pairs. Default 0.
@@ -53,6 +56,7 @@ impl Default for FqeConfig {
             batch_size: 256,
             steps: 20_000,
             target_update_interval: 100,
+            target_range: [0.0, 1.0],
             eval_pairs: 256,
             seed: 0,
             threads: 0,
@@ -77,6 +81,7 @@ impl FqeConfig {
         if !(self.gamma > 0.0 && self.gamma < 1.0) {
             return Err(Error::config("gamma", self.gamma, "must be in (0, 1)"));
         }
+        check_target_range(self.target_range)?;
         if self.target_update_interval == 0 {
             return Err(Error::config("target_update_interval", self.target_update_interval, "must be >= 1"));
         }
@@ -199,7 +204,8 @@ impl Fqe {
         self.target.forward(&sc.x_next, b, &mut sc.target_cache, self.par);
         let qt = sc.target_cache.output();
         sc.y.clear();
-        sc.y.extend((0..b).map(|i| batch.rewards[i] + self.config.gamma * (1.0 - batch.terminated[i]) * qt[i]));
+        let (gamma, range) = (self.config.gamma, self.config.target_range);
+        sc.y.extend((0..b).map(|i| td_target(batch.rewards[i], batch.terminated[i], gamma, qt[i], range)));
         input_into(&self.normalizer, &states, &goals, &actions, b, &mut sc.x);
         self.critic.forward(&sc.x, b, &mut self.cache, self.par);
         let q = self.cache.output();

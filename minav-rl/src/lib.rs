@@ -55,6 +55,6 @@ pub use batch::BatchSampler;
 pub use burn_agent::{BurnTd3Bc, burn_device};
 pub use fqe::{EvalPairs, Fqe, FqeConfig, Ranking, select};
 pub use normalizer::Normalizer;
-pub use sampler::{GoalMixture, HindsightConfig, HindsightGoalSampler};
-pub use td3bc::{Td3Bc, Td3BcConfig};
+pub use sampler::{FutureOffset, GoalMixture, HindsightConfig, HindsightGoalSampler};
+pub use td3bc::{Td3Bc, Td3BcConfig, TwinTarget};
 pub use train::{TrainConfig, train};

@@ -4,16 +4,33 @@ use minav_core::{DatasetIndex, Error, GoalRole, GoalSampler, Result};
 use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
+/// How far ahead a future goal lies on its trajectory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FutureOffset {
+    /// k ~ Geometric(p = 1 - gamma) on {1, 2, ...} (mean 1/(1 - gamma)), clipped at the
+    /// trajectory's last frame: mostly near goals. OGBench's critic goals.
+    #[default]
+    Geometric,
+    /// Uniform over the rest of the trajectory, `(i, final]`: as many far goals as near ones.
+    /// OGBench's actor goals. (On the simulator's `simple` layout with pose features it did not
+    /// raise success over geometric actor goals; see docs/results.md.)
+    Uniform,
+}
+
 /// Probabilities of the three goal strategies for one role; they must sum to 1.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GoalMixture {
     /// g = o'_{i+1}, the next frame.
     pub current: f64,
-    /// g = o'_{min(i+k, final)}, k ~ Geometric(1 - gamma) on {1, 2, ...}.
+    /// g = o'_{i+k}, k drawn by `offset`, on the same trajectory.
     pub future: f64,
     /// A uniform valid goal from the whole dataset.
     pub random: f64,
+    /// How the future offset k is drawn (default geometric when a file leaves it out).
+    #[serde(default)]
+    pub offset: FutureOffset,
 }
 
 impl GoalMixture {
@@ -30,9 +47,10 @@ impl GoalMixture {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HindsightConfig {
-    /// Critic goals. Default current 0.2, future 0.5, random 0.3.
+    /// Critic goals. Default current 0.2, future 0.5 (geometric offsets), random 0.3.
     pub critic: GoalMixture,
-    /// Actor goals. Default future 1.0.
+    /// Actor goals. Default future 1.0 (geometric offsets, as the method gives; OGBench draws
+    /// its actor goals uniformly, [`FutureOffset::Uniform`]).
     pub actor: GoalMixture,
     /// The discount; future offsets are Geometric(p = 1 - gamma), mean 1/(1 - gamma). Default 0.99.
     pub gamma: f64,
@@ -41,8 +59,8 @@ pub struct HindsightConfig {
 impl Default for HindsightConfig {
     fn default() -> Self {
         Self {
-            critic: GoalMixture { current: 0.2, future: 0.5, random: 0.3 },
-            actor: GoalMixture { current: 0.0, future: 1.0, random: 0.0 },
+            critic: GoalMixture { current: 0.2, future: 0.5, random: 0.3, offset: FutureOffset::Geometric },
+            actor: GoalMixture { current: 0.0, future: 1.0, random: 0.0, offset: FutureOffset::Geometric },
             gamma: 0.99,
         }
     }
@@ -71,7 +89,8 @@ pub fn geometric(rng: &mut dyn Rng, p: f64) -> u64 {
     if k.is_finite() && k >= 1.0 { k.min(1e12) as u64 } else { 1 }
 }
 
-/// Hindsight goals: current, future (geometric offset, clipped at the trajectory's end) or
+/// Hindsight goals: current, future (a geometric offset clipped at the trajectory's end, or a
+/// uniform one over the rest of the trajectory) or
 /// random, per role, always a valid goal.
 ///
 /// The invalid-goal rule (specs/method.md): a trajectory goal that falls on an invalid frame
@@ -128,8 +147,13 @@ impl GoalSampler for HindsightGoalSampler {
         let candidate = if u < mix.current {
             index + 1
         } else if u < mix.current + mix.future {
-            let k = geometric(rng, 1.0 - self.config.gamma);
-            index.saturating_add(k as usize).min(last)
+            match mix.offset {
+                FutureOffset::Geometric => {
+                    let k = geometric(rng, 1.0 - self.config.gamma);
+                    index.saturating_add(k as usize).min(last)
+                }
+                FutureOffset::Uniform => rng.random_range(index + 1..=last),
+            }
         } else {
             return Ok(random(rng));
         };

@@ -22,6 +22,30 @@ use crate::checkpoint;
 use crate::nn::{Adam, AdamConfig, Cache, Mlp, Output};
 use crate::normalizer::Normalizer;
 
+/// How the TD target combines the two target critics' values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TwinTarget {
+    /// min(Q1', Q2'): TD3's clipped double Q, against overestimation. With a sparse reward and
+    /// gamma = 0.99 it underestimates: each backup takes the lower of two noisy values, and the
+    /// shortfall adds up along the path, so values of goals a few metres away vanish (measured
+    /// in docs/results.md).
+    #[default]
+    Min,
+    /// (Q1' + Q2') / 2: no per-step bias from the pair, so values propagate over long paths.
+    Mean,
+}
+
+impl TwinTarget {
+    /// The combined target value.
+    pub fn combine(self, q1: f32, q2: f32) -> f32 {
+        match self {
+            Self::Min => q1.min(q2),
+            Self::Mean => 0.5 * (q1 + q2),
+        }
+    }
+}
+
 /// TD3+BC's hyperparameters; defaults from specs/method.md.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -40,6 +64,15 @@ pub struct Td3BcConfig {
     pub policy_freq: u64,
     /// The RL weight alpha in lambda = alpha / mean |Q|. Default 2.5 (sparse goal tasks may need more).
     pub alpha: f32,
+    /// The TD target y is clipped to `[lo, hi]`, the range every return lies in. Default
+    /// `[0, 1]`: the sparse reward is 0 or 1 and a 1 ends the episode. Without the clip, the
+    /// minimum of two noisy critics biases each target low and the bias compounds over the
+    /// 1 / (1 - gamma) steps of the horizon until values of far goals fall below zero (measured
+    /// in docs/results.md); HER clips the same way for its -1/0 reward. `[-inf, inf]` turns it off.
+    pub target_range: [f32; 2],
+    /// How the two target critics combine in y. Default [`TwinTarget::Min`] (TD3's clipped
+    /// double Q, the method's form).
+    pub twin_target: TwinTarget,
     /// The actor's Adam. Default lr 3e-4, betas (0.9, 0.999).
     pub actor_optim: AdamConfig,
     /// The critics' Adam. Default lr 3e-4, betas (0.9, 0.999).
@@ -60,6 +93,8 @@ impl Default for Td3BcConfig {
             noise_clip: 0.5,
             policy_freq: 2,
             alpha: 2.5,
+            target_range: [0.0, 1.0],
+            twin_target: TwinTarget::Min,
             actor_optim: AdamConfig::default(),
             critic_optim: AdamConfig::default(),
             threads: 0,
@@ -89,6 +124,7 @@ impl Td3BcConfig {
                 return Err(Error::config(f, v, "must be finite and >= 0"));
             }
         }
+        check_target_range(self.target_range)?;
         if self.policy_freq == 0 {
             return Err(Error::config("policy_freq", self.policy_freq, "must be >= 1"));
         }
@@ -223,6 +259,21 @@ pub(crate) fn concat_rows(parts: &[(&[f32], usize)], batch: usize) -> Vec<f32> {
 }
 
 /// Runs `a` and `b`, on two threads when `parallel`.
+/// A target range must have lo < hi (infinite bounds allowed, no NaN).
+pub(crate) fn check_target_range(range: [f32; 2]) -> Result<()> {
+    let [lo, hi] = range;
+    if lo.is_nan() || hi.is_nan() || lo >= hi {
+        return Err(Error::config("target_range", format!("[{lo}, {hi}]"), "needs lo < hi (and no NaN)"));
+    }
+    Ok(())
+}
+
+/// The TD target r + gamma (1 - terminated) q', clipped to `range` (the returns the reward can
+/// give). TD3+BC and FQE share it.
+pub fn td_target(reward: f32, terminated: f32, gamma: f32, next_q: f32, range: [f32; 2]) -> f32 {
+    (reward + gamma * (1.0 - terminated) * next_q).clamp(range[0], range[1])
+}
+
 fn both<A: Send, B: Send>(parallel: bool, a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + Send) -> (A, B) {
     if parallel { rayon::join(a, b) } else { (a(), b()) }
 }
@@ -371,7 +422,8 @@ impl Td3Bc {
         let inner = if twin { Par::Seq } else { par };
         let actor_step = (st.total_it + 1).is_multiple_of(c.policy_freq);
 
-        // Target: y = r + gamma (1 - terminated) min(Q1', Q2') at the smoothed target action.
+        // Target: y = r + gamma (1 - terminated) min(Q1', Q2') (or their mean) at the smoothed
+        // target action, clipped to the range of returns.
         // On actor steps the actor's own forward pass (it does not depend on the critics) runs
         // beside the target actor's.
         concat_rows_into(&mut ws.x_actor_target, &[(&ws.s2, sd), (&ws.gc, d)], b);
@@ -399,7 +451,15 @@ impl Td3Bc {
         }
         let (q1t, q2t) = (ws.cache_critic1_target.output(), ws.cache_critic2_target.output());
         ws.y.clear();
-        ws.y.extend((0..b).map(|i| batch.rewards[i] + c.gamma * (1.0 - batch.terminated[i]) * q1t[i].min(q2t[i])));
+        ws.y.extend((0..b).map(|i| {
+            td_target(
+                batch.rewards[i],
+                batch.terminated[i],
+                c.gamma,
+                c.twin_target.combine(q1t[i], q2t[i]),
+                c.target_range,
+            )
+        }));
 
         // Critics: the sum of the two MSEs.
         concat_rows_into(&mut ws.x_critic, &[(&ws.s, sd), (&ws.gc, d), (&ws.a, 3)], b);

@@ -62,7 +62,10 @@ fn one_fqe_update_matches_pytorch() {
     let (t, meta) = load();
     let (d, b, _) = dims(&meta);
     let (_, normalizer) = agent_config(&t, &meta);
-    let mut fqe = Fqe::new(FqeConfig { hidden: 8, threads: 1, ..FqeConfig::default() }, normalizer).unwrap();
+    // The reference does not clip its targets.
+    let unclipped = [f32::NEG_INFINITY, f32::INFINITY];
+    let cfg = FqeConfig { hidden: 8, threads: 1, target_range: unclipped, ..FqeConfig::default() };
+    let mut fqe = Fqe::new(cfg, normalizer).unwrap();
     set(fqe.critic_mut(), "fqe.init", &t);
     set(fqe.target_mut(), "fqe.init", &t);
     let batch = fixture_batch(&t, d, b);

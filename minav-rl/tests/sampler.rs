@@ -4,7 +4,7 @@ use minav_core::testing::check_goal_sampler;
 use minav_core::{DatasetIndex, GoalRole, GoalSampler, RewardConfig};
 use minav_rl::sampler::geometric;
 use minav_rl::testing_data::line_dataset;
-use minav_rl::{BatchSampler, GoalMixture, HindsightConfig, HindsightGoalSampler};
+use minav_rl::{BatchSampler, FutureOffset, GoalMixture, HindsightConfig, HindsightGoalSampler};
 use proptest::prelude::*;
 use rand::SeedableRng;
 
@@ -28,7 +28,7 @@ fn passes_the_conformance_kit() {
 #[test]
 fn mixture_proportions_and_mean_offset_match_the_config() {
     let cfg = HindsightConfig {
-        critic: GoalMixture { current: 0.2, future: 0.5, random: 0.3 },
+        critic: GoalMixture { current: 0.2, future: 0.5, random: 0.3, offset: FutureOffset::Geometric },
         gamma: 0.95,
         ..HindsightConfig::default()
     };
@@ -69,10 +69,49 @@ fn mixture_proportions_and_mean_offset_match_the_config() {
     assert!((direct * p - 1.0).abs() < 0.02, "E[k] = {direct}, expected {}", 1.0 / p);
 }
 
+/// Uniform offsets (OGBench's actor goals): 40,000 draws from frame i of a 1,000-frame
+/// episode spread evenly over (i, 999]: every tenth of that range gets its share within 0.01,
+/// and goals reach the episode's end, which geometric offsets at gamma = 0.99 rarely do.
+#[test]
+fn uniform_future_offsets_cover_the_rest_of_the_trajectory() {
+    let defaults = HindsightConfig::default();
+    assert_eq!(defaults.actor.offset, FutureOffset::Geometric);
+    assert_eq!(defaults.critic.offset, FutureOffset::Geometric);
+    let actor = GoalMixture { offset: FutureOffset::Uniform, ..defaults.actor };
+    let s = HindsightGoalSampler::new(HindsightConfig { actor, ..defaults }).unwrap();
+    let idx = DatasetIndex::all_valid(2000, vec![0, 1000]).unwrap();
+    let mut r = rng(3);
+    let i = 200;
+    let draws = 40_000;
+    let mut tenths = [0usize; 10];
+    for _ in 0..draws {
+        let g = s.sample_goal(i, GoalRole::Actor, &idx, &mut r).unwrap();
+        assert!(g > i && g < 1000, "goal {g}");
+        tenths[(g - i - 1) * 10 / (999 - i)] += 1;
+    }
+    for (t, c) in tenths.iter().enumerate() {
+        assert!((*c as f64 / draws as f64 - 0.1).abs() < 0.01, "tenth {t} got {c} of {draws}");
+    }
+    // Critic goals from the same frame: geometric offsets (mean 100) almost never reach the last
+    // tenth (0.99^720 < 0.1%); random goals land there 0.3 x 80 / 2000 = 1.2% of the time.
+    let far =
+        (0..draws).filter(|_| (920..1000).contains(&s.sample_goal(i, GoalRole::Critic, &idx, &mut r).unwrap())).count();
+    assert!((far as f64 / draws as f64) < 0.02, "{far} critic goals in the last tenth");
+}
+
+#[test]
+fn old_configs_without_an_offset_read_as_geometric() {
+    let m: GoalMixture = serde_json::from_str(r#"{"current": 0.0, "future": 1.0, "random": 0.0}"#).unwrap();
+    assert_eq!(m.offset, FutureOffset::Geometric);
+    let m: GoalMixture =
+        serde_json::from_str(r#"{"current": 0.0, "future": 1.0, "random": 0.0, "offset": "uniform"}"#).unwrap();
+    assert_eq!(m.offset, FutureOffset::Uniform);
+}
+
 #[test]
 fn bad_mixtures_are_rejected() {
     let bad = HindsightConfig {
-        critic: GoalMixture { current: 0.5, future: 0.5, random: 0.5 },
+        critic: GoalMixture { current: 0.5, future: 0.5, random: 0.5, offset: FutureOffset::Geometric },
         ..HindsightConfig::default()
     };
     assert!(HindsightGoalSampler::new(bad).unwrap_err().to_string().contains("critic"));
@@ -87,14 +126,16 @@ proptest! {
         lens in proptest::collection::vec(2usize..40, 1..6),
         invalid in proptest::collection::vec(any::<bool>(), 240),
         seed in any::<u64>(),
+        uniform in any::<bool>(),
     ) {
+        let offset = if uniform { FutureOffset::Uniform } else { FutureOffset::Geometric };
         let mut starts = vec![];
         let mut n = 0;
         for l in &lens { starts.push(n); n += l; }
         let mut mask: Vec<bool> = (0..n).map(|i| !invalid[i % invalid.len()]).collect();
         mask[n - 1] = true; // at least one valid goal
         let idx = DatasetIndex::new(n, starts, mask).unwrap();
-        let future_only = HindsightGoalSampler::new(HindsightConfig { actor: GoalMixture { current: 0.0, future: 1.0, random: 0.0 }, ..HindsightConfig::default() }).unwrap();
+        let future_only = HindsightGoalSampler::new(HindsightConfig { actor: GoalMixture { current: 0.0, future: 1.0, random: 0.0, offset }, ..HindsightConfig::default() }).unwrap();
         let mut r = rng(seed);
         for i in idx.transitions() {
             let g = future_only.sample_goal(i, GoalRole::Actor, &idx, &mut r).unwrap();

@@ -93,6 +93,86 @@ fn bad_checkpoints_name_the_problem() {
             .contains("gamma")
     );
     assert!(Td3Bc::new(Td3BcConfig { policy_freq: 0, ..Td3BcConfig::default() }, Normalizer::identity(4)).is_err());
+    for bad in [[1.0, 0.0], [0.0, 0.0], [f32::NAN, 1.0]] {
+        let cfg = Td3BcConfig { target_range: bad, ..Td3BcConfig::default() };
+        assert!(Td3Bc::new(cfg, Normalizer::identity(4)).unwrap_err().to_string().contains("target_range"));
+    }
+}
+
+#[test]
+fn td_targets_are_clipped_to_the_range_of_returns() {
+    use minav_rl::td3bc::td_target;
+    let unit = [0.0, 1.0];
+    assert_eq!(td_target(0.0, 0.0, 0.99, -0.5, unit), 0.0);
+    assert_eq!(td_target(1.0, 1.0, 0.99, 7.0, unit), 1.0);
+    assert_eq!(td_target(0.0, 0.0, 0.5, 0.5, unit), 0.25);
+    assert_eq!(td_target(0.0, 0.0, 0.99, -0.5, [f32::NEG_INFINITY, f32::INFINITY]), -0.495);
+}
+
+/// Target critics fixed at Q1' = 0.2 and Q2' = 0.6: unrewarded transitions get gamma x 0.2 with
+/// the min (the default) and gamma x 0.4 with the mean; the burn agent agrees on both.
+#[test]
+fn twin_targets_combine_by_min_or_mean() {
+    use minav_rl::{BurnTd3Bc, TwinTarget, burn_device};
+    let data = line_dataset(4, 20, 6);
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let bs = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
+    let mut batch = bs.sample(32, &mut rng(5)).unwrap();
+    batch.rewards.fill(0.0);
+    batch.terminated.fill(0.0);
+    let target = |twin: TwinTarget, burn: bool| {
+        let cfg = Td3BcConfig { hidden: 16, threads: 1, twin_target: twin, ..Td3BcConfig::default() };
+        let mut agent = Td3Bc::new(cfg, Normalizer::fit(data.embeddings.view()).unwrap()).unwrap();
+        let st = agent.state_mut();
+        for (net, v) in [(&mut st.critic1_target, 0.2), (&mut st.critic2_target, 0.6)] {
+            let mut params = net.params_mut();
+            let n = params.len();
+            params[n - 2].fill(0.0);
+            params[n - 1][0] = v;
+        }
+        let noise = vec![0.0; 32 * 3];
+        let m = if burn {
+            let device = burn_device(minav_core::ComputeDevice::BurnCpu).unwrap().unwrap();
+            let mut b = BurnTd3Bc::from_cpu(&agent, &device);
+            b.update_with_noise(&batch, &noise).unwrap()
+        } else {
+            agent.update_with_noise(&batch, &noise).unwrap()
+        };
+        m["target_q"]
+    };
+    for burn in [false, true] {
+        assert!((target(TwinTarget::Min, burn) - 0.99 * 0.2).abs() < 1e-6, "burn {burn}");
+        assert!((target(TwinTarget::Mean, burn) - 0.99 * 0.4).abs() < 1e-6, "burn {burn}");
+    }
+}
+
+/// Target critics that say every far goal is worth -5 (the state the min of two critics drives
+/// far values towards): with the default range every target stays in [0, 1]; unclipped, the
+/// targets of unrewarded transitions go negative.
+#[test]
+fn negative_target_critics_give_targets_in_the_unit_range() {
+    let data = line_dataset(4, 20, 6);
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let bs = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
+    let batch = bs.sample(64, &mut rng(4)).unwrap();
+    let mean_target = |range: [f32; 2]| {
+        let cfg = Td3BcConfig { hidden: 16, threads: 1, target_range: range, ..Td3BcConfig::default() };
+        let mut agent = Td3Bc::new(cfg, Normalizer::fit(data.embeddings.view()).unwrap()).unwrap();
+        let st = agent.state_mut();
+        for net in [&mut st.critic1_target, &mut st.critic2_target] {
+            let mut params = net.params_mut();
+            let n = params.len();
+            params[n - 2].fill(0.0); // the output layer's weights
+            params[n - 1][0] = -5.0; // and its bias
+        }
+        let m = agent.update_with_noise(&batch, &vec![0.0; 64 * 3]).unwrap();
+        m["target_q"]
+    };
+    let unrewarded = batch.rewards.iter().filter(|&&r| r == 0.0).count();
+    assert!(unrewarded > 0);
+    let clipped = mean_target([0.0, 1.0]);
+    assert!((0.0..=1.0).contains(&clipped), "mean target {clipped}");
+    assert!(mean_target([f32::NEG_INFINITY, f32::INFINITY]) < 0.0);
 }
 
 /// Rolls a policy out on the line of 12 points: from `start`, move by the sign of vx (dead zone

@@ -59,6 +59,8 @@ pub fn agent_config(t: &Tensors, meta: &HashMap<String, String>) -> (Td3BcConfig
     let config = Td3BcConfig {
         hidden: cfg["hidden"].as_u64().unwrap() as usize,
         alpha: cfg["alpha"].as_f64().unwrap() as f32,
+        // The reference does not clip its targets.
+        target_range: [f32::NEG_INFINITY, f32::INFINITY],
         threads: 1,
         ..Td3BcConfig::default()
     };
