@@ -1,0 +1,370 @@
+//! A diagnostic: the method on ground-truth pose features instead of image embeddings, to tell
+//! failures of the features (aliasing, weak similarity) from failures of the learning (reward,
+//! relabelling, value propagation).
+//!
+//! ```text
+//! cargo run --release -p minav-examples --example quickstart -- --out qs/
+//! cargo run --release -p minav-examples --example pose_oracle -- --quickstart qs/ --out oracle/
+//! ```
+//!
+//! It reads the quickstart's processed dataset (for its actions, episodes and recorded poses),
+//! replaces every embedding with pose features ([`pose_features`]: random Fourier features of
+//! the position plus the heading, so that cos >= 0.8 means about 0.3 m and a similar heading),
+//! trains TD3+BC on them with the quickstart's training config, and then, for every checkpoint:
+//! - drives the simulator from the quickstart's 50 seeded start/goal pairs, the goal given as
+//!   its pose features and arrival declared at S >= delta_done as usual;
+//! - probes the critic and actor on dataset states with goals at known distances: the mean
+//!   Q(s, pi(s, g), g) per metre of distance, how well the actor's translation points at the
+//!   goal (mean cosine; 0 is blind, 1 is straight at it), and the spread of Q over 16 headings.
+//!
+//! Everything goes to `--out`: `processed/`, `run/` and `report.json`. `--config FILE` reads
+//! [`OracleConfig`] fields from TOML (`train`, `eval`, `features`).
+
+use std::cell::Cell;
+use std::path::PathBuf;
+use std::rc::Rc;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use minav_core::loops::navigate;
+use minav_core::processed::ProcessedDataset;
+use minav_core::{Action, Encoder, Observation, OfflineAgent, Pose2, RgbImage, Robot, VelocityLimits};
+use minav_rl::train::{TrainConfig, list_checkpoints, train};
+use minav_rl::{BatchSampler, HindsightGoalSampler, Td3Bc, Td3BcConfig};
+use minav_robots::safety::SafetyLayer;
+use minav_robots::sim::eval::{EvalConfig, sample_pairs};
+use minav_robots::sim::{SimConfig, SimRobot};
+use ndarray::{Array1, Array2};
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+#[derive(Parser, Debug)]
+#[command(about = "Train and evaluate on ground-truth pose features (a diagnostic)")]
+struct Args {
+    /// A quickstart output directory (its processed/ dataset, with poses).
+    #[arg(long)]
+    quickstart: PathBuf,
+    /// Output directory.
+    #[arg(long, default_value = "oracle")]
+    out: PathBuf,
+    /// Simulator layout the quickstart ran on.
+    #[arg(long, default_value = "simple")]
+    layout: String,
+    /// A TOML file with any fields of the oracle config.
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+/// Pose features: `frequencies` random 2-D frequencies k ~ N(0, sigma^2 I) (rad/m), seeded, give
+/// cos(k . p) and sin(k . p) scaled so the position part has norm 1; the heading adds
+/// sqrt(heading_weight) (cos yaw, sin yaw). The cosine of two such vectors is about
+/// (exp(-sigma^2 |dp|^2 / 2) + w cos(dyaw)) / (1 + w). With `position_inputs`, x and y are
+/// appended at a scale (1e-4) too small to change any cosine; the agent's per-dimension
+/// normaliser makes them unit-variance inputs, so the networks see the position linearly.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct FeatureConfig {
+    frequencies: usize,
+    sigma_rad_per_m: f64,
+    heading_weight: f64,
+    position_inputs: bool,
+    seed: u64,
+}
+
+impl Default for FeatureConfig {
+    fn default() -> Self {
+        // sigma 2.2 rad/m: the position part's cosine falls to 0.8 at 0.3 m.
+        Self { frequencies: 16, sigma_rad_per_m: 2.2, heading_weight: 0.5, position_inputs: false, seed: 0 }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct OracleConfig {
+    features: FeatureConfig,
+    train: TrainConfig,
+    eval: EvalConfig,
+    /// Dataset states probed per checkpoint.
+    probes: usize,
+}
+
+impl Default for OracleConfig {
+    fn default() -> Self {
+        Self {
+            features: FeatureConfig::default(),
+            // The quickstart's training, with four checkpoints.
+            train: TrainConfig {
+                steps: 20_000,
+                checkpoint_every: 5_000,
+                agent: Td3BcConfig { hidden: 256, ..Td3BcConfig::default() },
+                ..TrainConfig::default()
+            },
+            eval: EvalConfig { seed: 1, ..EvalConfig::default() },
+            probes: 4000,
+        }
+    }
+}
+
+/// The frequencies of [`FeatureConfig`].
+fn frequencies(c: &FeatureConfig) -> Vec<(f64, f64)> {
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(c.seed);
+    let mut n = || -> f64 { StandardNormal.sample(&mut rng) };
+    (0..c.frequencies).map(|_| (c.sigma_rad_per_m * n(), c.sigma_rad_per_m * n())).collect()
+}
+
+/// The pose features of `p` (length 2 x frequencies + 2, plus 2 with position inputs).
+fn pose_features(p: &Pose2, f: &Features) -> Vec<f32> {
+    let (k, heading_weight) = (&f.k, f.heading_weight);
+    let scale = 1.0 / (k.len() as f64).sqrt();
+    let mut v = Vec::with_capacity(2 * k.len() + 2);
+    for (kx, ky) in k {
+        let phase = kx * p.x + ky * p.y;
+        v.extend([(scale * phase.cos()) as f32, (scale * phase.sin()) as f32]);
+    }
+    v.extend([(heading_weight.sqrt() * p.yaw.cos()) as f32, (heading_weight.sqrt() * p.yaw.sin()) as f32]);
+    if f.position_inputs {
+        v.extend([(1e-4 * p.x) as f32, (1e-4 * p.y) as f32]);
+    }
+    v
+}
+
+/// The drawn frequencies and the other settings of [`FeatureConfig`].
+#[derive(Debug, Clone)]
+struct Features {
+    k: Vec<(f64, f64)>,
+    heading_weight: f64,
+    position_inputs: bool,
+}
+
+impl Features {
+    fn new(c: &FeatureConfig) -> Self {
+        Self { k: frequencies(c), heading_weight: c.heading_weight, position_inputs: c.position_inputs }
+    }
+
+    fn dim(&self) -> usize {
+        2 * self.k.len() + 2 + if self.position_inputs { 2 } else { 0 }
+    }
+}
+
+/// An encoder that ignores the image and returns the features of the pose its robot last saw.
+struct PoseEncoder {
+    pose: Rc<Cell<Pose2>>,
+    features: Features,
+}
+
+impl Encoder for PoseEncoder {
+    fn dim(&self) -> usize {
+        self.features.dim()
+    }
+    fn identity(&self) -> String {
+        "pose-oracle".into()
+    }
+    fn encode(&mut self, images: &[RgbImage]) -> minav_core::Result<Array2<f32>> {
+        let f = pose_features(&self.pose.get(), &self.features);
+        Ok(Array2::from_shape_fn((images.len(), f.len()), |(_, j)| f[j]))
+    }
+}
+
+/// The simulator behind its safety layer, publishing the true pose at every observation.
+struct PoseRobot {
+    inner: SafetyLayer<SimRobot>,
+    pose: Rc<Cell<Pose2>>,
+}
+
+impl Robot for PoseRobot {
+    fn observe(&mut self) -> minav_core::Result<Observation> {
+        let obs = self.inner.observe()?;
+        self.pose.set(self.inner.inner().true_pose());
+        Ok(obs)
+    }
+    fn command(&mut self, action: Action) -> minav_core::Result<Action> {
+        self.inner.command(action)
+    }
+    fn stop(&mut self) -> minav_core::Result<()> {
+        self.inner.stop()
+    }
+    fn limits(&self) -> VelocityLimits {
+        self.inner.limits()
+    }
+    fn start(&mut self) -> minav_core::Result<()> {
+        self.inner.start()
+    }
+    fn shutdown(&mut self) -> minav_core::Result<()> {
+        self.inner.shutdown()
+    }
+    fn now_s(&self) -> f64 {
+        self.inner.now_s()
+    }
+    fn wait_until(&mut self, t_s: f64) -> minav_core::Result<()> {
+        self.inner.wait_until(t_s)
+    }
+}
+
+fn main() {
+    minav_examples::run(|| real_main(Args::parse()));
+}
+
+fn real_main(args: Args) -> Result<()> {
+    let cfg: OracleConfig = minav_examples::load_config(args.config.as_deref())?;
+    cfg.train.validate()?;
+    cfg.eval.validate()?;
+    if cfg.features.frequencies == 0 || !(cfg.features.sigma_rad_per_m > 0.0 && cfg.features.heading_weight >= 0.0) {
+        bail!("features: need frequencies >= 1, sigma_rad_per_m > 0 and heading_weight >= 0");
+    }
+    let features = Features::new(&cfg.features);
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+
+    // 1. The quickstart's dataset with pose features for embeddings.
+    let source = args.quickstart.join("processed");
+    let mut ds = ProcessedDataset::load(&source)?;
+    let poses = ds.poses.clone().with_context(|| format!("{} has no poses.npy", source.display()))?;
+    let pose =
+        |i: usize| Pose2 { x: f64::from(poses[[i, 0]]), y: f64::from(poses[[i, 1]]), yaw: f64::from(poses[[i, 2]]) };
+    let n = ds.len();
+    let dim = features.dim();
+    let rows: Vec<Vec<f32>> = (0..n).map(|i| pose_features(&pose(i), &features)).collect();
+    ds.embeddings = Array2::from_shape_fn((n, dim), |(i, j)| rows[i][j]);
+    // Every pose is a valid goal (the image goal filter has no meaning here).
+    ds.ssd = Array1::from_elem(n, 1.0);
+    ds.valid_goal = vec![true; n];
+    ds.meta.dim = dim;
+    ds.meta.encoder = format!(
+        "pose-oracle-{}x{}-w{}{}",
+        features.k.len(),
+        cfg.features.sigma_rad_per_m,
+        features.heading_weight,
+        if features.position_inputs { "-xy" } else { "" }
+    );
+    ds.meta.ssd_threshold = 0.0;
+    let processed = args.out.join("processed");
+    ds.save(&processed)?;
+    let ds = ProcessedDataset::load(&processed)?;
+
+    // 2. Train.
+    let run = args.out.join("run");
+    let mut bar = minav_examples::Progress::new("train", cfg.train.steps);
+    train(&ds, &run, &cfg.train, &mut |p| {
+        bar.update(p.step);
+        std::ops::ControlFlow::Continue(())
+    })?;
+    bar.finish();
+
+    // 3. Evaluate and probe every checkpoint.
+    // The camera is rendered but unused: keep it small. Seed 1 as in the quickstart.
+    let camera = minav_robots::sim::CameraConfig { width: 16, height: 16, ..Default::default() };
+    let sim_config = SimConfig { layout: args.layout.clone(), camera, seed: 1, ..SimConfig::default() };
+    let sim = SimRobot::new(sim_config.clone())?;
+    let pairs = sample_pairs(&sim, &cfg.eval)?;
+    let sampler = HindsightGoalSampler::new(cfg.train.hindsight)?;
+    let batches = BatchSampler::new(&ds, &sampler, cfg.train.reward)?;
+    let mut rows = Vec::new();
+    for (steps, dir) in list_checkpoints(&run)? {
+        let agent = minav_rl::checkpoint::load(&dir, None)?;
+        let (mut success, mut false_arrivals, mut closer) = (0usize, 0usize, 0usize);
+        for pair in &pairs {
+            let shared = Rc::new(Cell::new(pair.start));
+            let mut encoder = PoseEncoder { pose: shared.clone(), features: features.clone() };
+            let mut s = SimRobot::new(sim_config.clone())?;
+            s.set_pose(pair.start)?;
+            let mut robot = PoseRobot { inner: SafetyLayer::new(s, cfg.eval.safety)?, pose: shared };
+            let goal = pose_features(&pair.goal, &features);
+            let out = navigate(&mut robot, &mut encoder, &agent, &goal, &cfg.eval.navigate)?;
+            let d = robot.inner.inner().true_pose().distance(&pair.goal);
+            if out.declared_arrival {
+                if d <= cfg.eval.success_radius_m { success += 1 } else { false_arrivals += 1 }
+            }
+            closer += usize::from(d < pair.start.distance(&pair.goal));
+        }
+        let probe = probe(&agent, &batches, &pose, cfg.probes, cfg.train.seed)?;
+        let e = pairs.len() as f64;
+        println!(
+            "step {steps}: success {:.0}%, false arrivals {:.0}%, ended closer {closer}/{}; Q(pi) per metre {:?}; actor cos {:?}",
+            100.0 * success as f64 / e,
+            100.0 * false_arrivals as f64 / e,
+            pairs.len(),
+            probe.q_by_metre.iter().map(|v| (v * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
+            probe.actor_cos_by_metre.iter().map(|v| (v * 100.0).round() / 100.0).collect::<Vec<_>>(),
+        );
+        rows.push(serde_json::json!({
+            "checkpoint": dir, "policy_steps": steps,
+            "success_rate": success as f64 / e, "false_arrival_rate": false_arrivals as f64 / e,
+            "ended_closer": closer as f64 / e, "probe": probe,
+        }));
+    }
+    minav_examples::stages::write_json(
+        &args.out.join("report.json"),
+        &serde_json::json!({"schema": "minav.pose-oracle", "config": cfg, "checkpoints": rows}),
+    )?;
+    println!("{}", args.out.join("report.json").display());
+    Ok(())
+}
+
+/// What the critic and actor make of goals at known distances, per metre bin (0-1, 1-2, ... 6+).
+#[derive(Debug, Serialize)]
+struct Probe {
+    pairs_by_metre: Vec<usize>,
+    /// Mean Q1(s, pi(s, g), g).
+    q_by_metre: Vec<f64>,
+    /// Mean cosine between the actor's translation and the body-frame goal direction.
+    actor_cos_by_metre: Vec<f64>,
+    /// Mean cosine between the best of 16 full-speed headings by Q1 and the goal direction.
+    critic_argmax_cos_by_metre: Vec<f64>,
+    /// Mean max - min of Q1 over those 16 headings.
+    critic_spread_by_metre: Vec<f64>,
+}
+
+fn probe(agent: &Td3Bc, batches: &BatchSampler, pose: &dyn Fn(usize) -> Pose2, n: usize, seed: u64) -> Result<Probe> {
+    use rand::RngExt;
+    const BINS: usize = 7;
+    let data = batches.data();
+    let transitions = batches.transitions();
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(seed);
+    let mut acc = [[0.0f64; 4]; BINS];
+    let mut count = [0usize; BINS];
+    let nz = agent.normalizer();
+    for _ in 0..n {
+        let i = transitions[rng.random_range(0..transitions.len())];
+        let j = rng.random_range(0..data.len());
+        let (pi, pj) = (pose(i), pose(j));
+        let bin = (pi.distance(&pj) as usize).min(BINS - 1);
+        let state = batches.state(i);
+        let goal = data.embeddings.row(j).to_vec();
+        let heading = (pj.y - pi.y).atan2(pj.x - pi.x) - pi.yaw;
+        let a = agent.act(&state, &goal)?;
+        let (vx, vy) = (f64::from(a.vx()), f64::from(a.vy()));
+        let norm = vx.hypot(vy).max(1e-9);
+        let st = Array2::from_shape_vec((1, state.len()), state.clone())?;
+        let gg = Array2::from_shape_vec((1, goal.len()), goal.clone())?;
+        let q = agent.q_of_policy(st.view(), gg.view())?[0];
+        let (mut sn, mut gn) = (state, goal);
+        nz.apply(&mut sn);
+        nz.apply(&mut gn);
+        sn.extend_from_slice(&gn);
+        let (mut best, mut best_angle, mut worst) = (f32::MIN, 0.0f64, f32::MAX);
+        for h in 0..16 {
+            let angle = f64::from(h) * std::f64::consts::TAU / 16.0;
+            let mut x = sn.clone();
+            x.extend_from_slice(&[angle.cos() as f32, angle.sin() as f32, 0.0]);
+            let qa = agent.state().critic1.infer(&x, 1, faer::Par::Seq)[0];
+            if qa > best {
+                (best, best_angle) = (qa, angle);
+            }
+            worst = worst.min(qa);
+        }
+        let row = &mut acc[bin];
+        row[0] += f64::from(q);
+        row[1] += (vx * heading.cos() + vy * heading.sin()) / norm;
+        row[2] += (best_angle - heading).cos();
+        row[3] += f64::from(best - worst);
+        count[bin] += 1;
+    }
+    let mean = |c: usize| (0..BINS).map(|b| acc[b][c] / count[b].max(1) as f64).collect();
+    Ok(Probe {
+        pairs_by_metre: count.to_vec(),
+        q_by_metre: mean(0),
+        actor_cos_by_metre: mean(1),
+        critic_argmax_cos_by_metre: mean(2),
+        critic_spread_by_metre: mean(3),
+    })
+}
