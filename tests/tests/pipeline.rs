@@ -62,16 +62,31 @@ impl OfflineAgent for RandomPolicy {
     }
 }
 
-/// Successes over the pairs (arrival declared within 0.5 m of the goal pose), through the
-/// simulator's evaluation harness.
-fn successes(agent: &dyn OfflineAgent, pairs: &[EvalPair], encoder: &CenteredEncoder<PixelEncoder>) -> usize {
+/// How a policy did on the pairs, through the simulator's evaluation harness.
+#[derive(Debug)]
+struct Outcome {
+    /// Arrivals declared within 0.5 m of the goal pose.
+    successes: usize,
+    /// Mean over episodes of the closest the robot came to the goal, metres.
+    closest_m: f64,
+    /// Mean S(s_t, g) at the last observation.
+    final_similarity: f64,
+}
+
+fn outcome(agent: &dyn OfflineAgent, pairs: &[EvalPair], encoder: &CenteredEncoder<PixelEncoder>) -> Outcome {
     let cfg = eval_config();
     let eps = evaluate(&sim_config(), pairs, &mut encoder.clone(), agent, &cfg, &mut |_, _| {}).unwrap();
     assert_eq!(eps.len(), pairs.len());
     let summary = EvalSummary::of(&eps);
-    let ok = eps.iter().filter(|e| e.outcome.success).count();
-    assert!((summary.success_rate - ok as f64 / pairs.len() as f64).abs() < 1e-12);
-    ok
+    let successes = eps.iter().filter(|e| e.outcome.success).count();
+    assert!((summary.success_rate - successes as f64 / pairs.len() as f64).abs() < 1e-12);
+    let mean =
+        |f: &dyn Fn(&minav_robots::sim::eval::EpisodeReport) -> f64| eps.iter().map(f).sum::<f64>() / eps.len() as f64;
+    Outcome {
+        successes,
+        closest_m: mean(&|e| e.path.iter().map(|p| p.distance(&e.pair.goal)).fold(f64::INFINITY, f64::min)),
+        final_similarity: mean(&|e| f64::from(e.final_similarity)),
+    }
 }
 
 fn eval_config() -> EvalConfig {
@@ -153,12 +168,14 @@ fn a_miniature_pipeline_runs_end_to_end() {
     // Navigate to image goals 0.8 to 2.0 m away, the chosen policy against a random one.
     let chosen = minav_rl::checkpoint::load(&ranking.ranking[0].checkpoint, None).unwrap();
     let pairs = sample_pairs(&SimRobot::new(sim_config()).unwrap(), &eval_config()).unwrap();
-    let trained = successes(&chosen, &pairs, &encoder);
+    let trained = outcome(&chosen, &pairs, &encoder);
     let random =
-        successes(&RandomPolicy(std::cell::RefCell::new(rand::rngs::ChaCha8Rng::seed_from_u64(4))), &pairs, &encoder);
-    // Not asserted yet: at this scale the chosen policy does not beat the random one (both 0/12,
-    // with raw and with centred pixel embeddings); the end-to-end issue tracks why (arrival
-    // threshold for centred embeddings, training length). The counts are printed so a change
-    // shows up in the test log.
-    eprintln!("miniature pipeline: trained {trained}/12, random {random}/12");
+        outcome(&RandomPolicy(std::cell::RefCell::new(rand::rngs::ChaCha8Rng::seed_from_u64(4))), &pairs, &encoder);
+    eprintln!("miniature pipeline: trained {trained:?}, random {random:?}");
+    // The trained policy beats the random one on the same goals: at least as many arrivals, a
+    // closer approach to the goal, and a view more like the goal's at the end. (At this scale
+    // both arrive rarely: 1 and 0 of 12 when this was written; see docs/results.md for why.)
+    assert!(trained.successes >= random.successes, "{trained:?} vs {random:?}");
+    assert!(trained.closest_m < random.closest_m, "{trained:?} vs {random:?}");
+    assert!(trained.final_similarity > random.final_similarity, "{trained:?} vs {random:?}");
 }
