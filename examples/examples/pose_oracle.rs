@@ -238,8 +238,7 @@ fn real_main(args: Args) -> Result<()> {
     );
     ds.meta.ssd_threshold = 0.0;
     let processed = args.out.join("processed");
-    ds.save(&processed)?;
-    let ds = ProcessedDataset::load(&processed)?;
+    ds.save(&processed)?; // validates, so the dataset is trained on as saved
 
     // 2. Train.
     let run = args.out.join("run");

@@ -327,8 +327,7 @@ impl BurnTd3Bc {
         let (r, term) = (col(&batch.rewards), col(&batch.terminated));
 
         // Target: y = r + gamma (1 - terminated) min(Q1', Q2') (or their mean) at the smoothed
-        // target action,
-        // clipped to the range of returns.
+        // target action, clipped to the range of returns.
         let pi_t = self.actor_target.forward(Tensor::cat(vec![s2.clone(), gc.clone()], 1)).out;
         let z = upload(noise.to_vec(), [b, 3], dev).mul_scalar(c.policy_noise).clamp(-c.noise_clip, c.noise_clip);
         let a2 = (pi_t + z).clamp(-1.0, 1.0);

@@ -90,8 +90,7 @@ pub fn geometric(rng: &mut dyn Rng, p: f64) -> u64 {
 }
 
 /// Hindsight goals: current, future (a geometric offset clipped at the trajectory's end, or a
-/// uniform one over the rest of the trajectory) or
-/// random, per role, always a valid goal.
+/// uniform one over the rest of the trajectory) or random, per role, always a valid goal.
 ///
 /// The invalid-goal rule (specs/method.md): a trajectory goal that falls on an invalid frame
 /// moves to the next valid frame of the trajectory, or else the last valid one after the
