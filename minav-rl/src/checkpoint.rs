@@ -1,4 +1,4 @@
-//! TD3+BC checkpoints: `model.safetensors` in PyTorch layout plus `agent.json`.
+//! TD3+BC and GCIVL checkpoints: `model.safetensors` in PyTorch layout plus `agent.json`.
 //!
 //! `model.safetensors` holds every network as `nn.Sequential` state-dict keys (`actor.0.weight`
 //! `[out, in]`, `actor.0.bias`, `actor.2.weight`, ...; likewise `actor_target`, `critic1`,
@@ -9,12 +9,13 @@
 //! loading and continuing gives the same result as never stopping.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use minav_core::{Error, Result};
+use minav_core::{Error, OfflineAgent, Result};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 
+use crate::gcivl::{Gcivl, GcivlConfig};
 use crate::nn::{Adam, Mlp};
 use crate::normalizer::Normalizer;
 use crate::td3bc::{Td3Bc, Td3BcConfig};
@@ -55,22 +56,7 @@ fn opts(agent: &Td3Bc) -> [(&'static str, &Adam, &Mlp); 3] {
 
 /// Every tensor of the checkpoint: name, values, shape.
 fn tensors(agent: &Td3Bc) -> Vec<(String, Vec<f32>, Vec<usize>)> {
-    let mut out = Vec::new();
-    for (prefix, net) in agent.state().nets() {
-        for (name, v, shape) in net.named() {
-            out.push((format!("{prefix}.{name}"), v.clone(), shape));
-        }
-    }
-    for (prefix, opt, net) in opts(agent) {
-        for (k, (name, _, shape)) in net.named().into_iter().enumerate() {
-            out.push((format!("optim.{prefix}.exp_avg.{name}"), opt.exp_avg[k].clone(), shape.clone()));
-            out.push((format!("optim.{prefix}.exp_avg_sq.{name}"), opt.exp_avg_sq[k].clone(), shape));
-        }
-    }
-    let n = agent.normalizer();
-    out.push(("normalizer.mean".into(), n.mean.clone(), vec![n.dim()]));
-    out.push(("normalizer.std".into(), n.std.clone(), vec![n.dim()]));
-    out
+    named_tensors(agent.state().nets(), opts(agent), agent.normalizer())
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
@@ -81,14 +67,10 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
 }
 
-/// Writes `agent` into `dir` (created if missing).
-///
-/// # Errors
-///
-/// [`Error::Io`] naming the file.
-pub fn save(agent: &Td3Bc, dir: &Path) -> Result<()> {
+/// Writes named f32 tensors to `dir/model.safetensors` and `meta` to `dir/agent.json`
+/// (`dir` created if missing; each file written atomically).
+fn write_checkpoint(dir: &Path, all: Vec<(String, Vec<f32>, Vec<usize>)>, meta: &impl Serialize) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let all = tensors(agent);
     let bytes: Vec<(String, Vec<u8>, Vec<usize>)> =
         all.into_iter().map(|(n, v, s)| (n, v.iter().flat_map(|x| x.to_le_bytes()).collect(), s)).collect();
     let views: BTreeMap<String, TensorView<'_>> = bytes
@@ -99,48 +81,51 @@ pub fn save(agent: &Td3Bc, dir: &Path) -> Result<()> {
     let data = safetensors::tensor::serialize(views, None)
         .map_err(|e| Error::Io { path: model.clone(), source: std::io::Error::other(e) })?;
     write_atomic(&model, &data)?;
-    let s = agent.state();
-    let meta = AgentMeta {
-        schema: AGENT_SCHEMA.into(),
-        version: AGENT_VERSION,
-        library_version: env!("CARGO_PKG_VERSION").into(),
-        dim: agent.dim(),
-        config: *agent.config(),
-        total_it: s.total_it,
-        adam_steps: [s.actor_opt.step, s.critic1_opt.step, s.critic2_opt.step],
-    };
     let json_path = dir.join("agent.json");
-    let mut text =
-        serde_json::to_vec_pretty(&meta).map_err(|source| Error::Json { path: json_path.clone(), source })?;
+    let mut text = serde_json::to_vec_pretty(meta).map_err(|source| Error::Json { path: json_path.clone(), source })?;
     text.push(b'\n');
     write_atomic(&json_path, &text)
 }
 
-/// Reads a checkpoint written by [`save`]. `threads` overrides the saved thread count (a
-/// machine setting, not part of the model).
-///
-/// # Errors
-///
-/// [`Error::Io`] for a missing file, [`Error::Json`] or [`Error::Schema`] for a bad `agent.json`,
-/// [`Error::Corrupt`] for an unreadable safetensors file, and [`Error::Shape`] naming any tensor
-/// that is missing, extra, of another dtype or of another shape (with both shapes).
-pub fn load(dir: &Path, threads: Option<usize>) -> Result<Td3Bc> {
+/// The `schema` field of `dir/agent.json`.
+fn read_schema(dir: &Path) -> Result<(PathBuf, Vec<u8>, String)> {
     let json_path = dir.join("agent.json");
     let text = std::fs::read(&json_path).map_err(|e| Error::io(&json_path, e))?;
-    let meta: AgentMeta =
+    let value: serde_json::Value =
         serde_json::from_slice(&text).map_err(|source| Error::Json { path: json_path.clone(), source })?;
-    if meta.schema != AGENT_SCHEMA || meta.version != AGENT_VERSION {
+    let schema = value.get("schema").and_then(|s| s.as_str()).unwrap_or("(none)").to_owned();
+    Ok((json_path, text, schema))
+}
+
+/// `dir/agent.json`, which must have schema `schema` and version [`AGENT_VERSION`].
+fn read_meta<M: serde::de::DeserializeOwned>(
+    dir: &Path,
+    schema: &str,
+    version: impl Fn(&M) -> (String, u32),
+) -> Result<M> {
+    let (json_path, text, found) = read_schema(dir)?;
+    if found != schema {
+        return Err(Error::Schema { path: json_path, found, expected: format!("{schema} v{AGENT_VERSION}") });
+    }
+    let meta: M = serde_json::from_slice(&text).map_err(|source| Error::Json { path: json_path.clone(), source })?;
+    let (s, v) = version(&meta);
+    if v != AGENT_VERSION {
         return Err(Error::Schema {
             path: json_path,
-            found: format!("{} v{}", meta.schema, meta.version),
-            expected: format!("{AGENT_SCHEMA} v{AGENT_VERSION}"),
+            found: format!("{s} v{v}"),
+            expected: format!("{schema} v{AGENT_VERSION}"),
         });
     }
-    let mut config = meta.config;
-    if let Some(t) = threads {
-        config.threads = t;
-    }
-    let mut agent = Td3Bc::new(config, Normalizer::identity(meta.dim))?;
+    Ok(meta)
+}
+
+/// Reads `dir/model.safetensors`, which must hold exactly the tensors `expected` (name, shape),
+/// f32 and finite. `what` names the checkpoint kind in errors.
+fn read_tensors(
+    dir: &Path,
+    expected: &[(String, Vec<f32>, Vec<usize>)],
+    what: &str,
+) -> Result<BTreeMap<String, Vec<f32>>> {
     let model = dir.join("model.safetensors");
     let bytes = std::fs::read(&model).map_err(|e| Error::io(&model, e))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| Error::Corrupt {
@@ -148,9 +133,8 @@ pub fn load(dir: &Path, threads: Option<usize>) -> Result<Td3Bc> {
         offset: 0,
         reason: format!("not a readable safetensors file: {e}"),
     })?;
-    let expected = tensors(&agent);
     let mut values: BTreeMap<String, Vec<f32>> = BTreeMap::new();
-    for (name, _, shape) in &expected {
+    for (name, _, shape) in expected {
         let view = st.tensor(name).map_err(|_| {
             Error::shape(format!("{} tensor `{name}`", model.display()), format!("{shape:?}"), "missing")
         })?;
@@ -175,30 +159,193 @@ pub fn load(dir: &Path, threads: Option<usize>) -> Result<Td3Bc> {
     if let Some(extra) = st.names().into_iter().find(|n| !known.contains(n)) {
         return Err(Error::shape(
             format!("{} tensor `{extra}`", model.display()),
-            "absent (not part of a TD3+BC checkpoint)",
+            format!("absent (not part of a {what} checkpoint)"),
             "present",
         ));
     }
-    let normalizer = Normalizer { mean: values["normalizer.mean"].clone(), std: values["normalizer.std"].clone() };
-    let mut state = agent.state().clone();
-    for (prefix, net) in state.nets_mut() {
+    Ok(values)
+}
+
+/// Every tensor of networks, their optimisers and a normaliser, in checkpoint naming.
+fn named_tensors<'a>(
+    nets: impl IntoIterator<Item = (&'static str, &'a Mlp)>,
+    opts: impl IntoIterator<Item = (&'static str, &'a Adam, &'a Mlp)>,
+    n: &Normalizer,
+) -> Vec<(String, Vec<f32>, Vec<usize>)> {
+    let mut out = Vec::new();
+    for (prefix, net) in nets {
+        for (name, v, shape) in net.named() {
+            out.push((format!("{prefix}.{name}"), v.clone(), shape));
+        }
+    }
+    for (prefix, opt, net) in opts {
+        for (k, (name, _, shape)) in net.named().into_iter().enumerate() {
+            out.push((format!("optim.{prefix}.exp_avg.{name}"), opt.exp_avg[k].clone(), shape.clone()));
+            out.push((format!("optim.{prefix}.exp_avg_sq.{name}"), opt.exp_avg_sq[k].clone(), shape));
+        }
+    }
+    out.push(("normalizer.mean".into(), n.mean.clone(), vec![n.dim()]));
+    out.push(("normalizer.std".into(), n.std.clone(), vec![n.dim()]));
+    out
+}
+
+/// Copies loaded values into networks and optimisers named as by [`named_tensors`].
+fn restore<'a>(values: &BTreeMap<String, Vec<f32>>, nets: impl IntoIterator<Item = (&'static str, &'a mut Mlp)>) {
+    for (prefix, net) in nets {
         let names: Vec<String> = net.named().into_iter().map(|(n, _, _)| n).collect();
         for (p, name) in net.params_mut().into_iter().zip(names) {
             *p = values[&format!("{prefix}.{name}")].clone();
         }
     }
+}
+
+fn restore_opt(values: &BTreeMap<String, Vec<f32>>, prefix: &str, opt: &mut Adam, net: &Mlp, step: u64) {
+    for (k, (name, _, _)) in net.named().into_iter().enumerate() {
+        opt.exp_avg[k] = values[&format!("optim.{prefix}.exp_avg.{name}")].clone();
+        opt.exp_avg_sq[k] = values[&format!("optim.{prefix}.exp_avg_sq.{name}")].clone();
+    }
+    opt.step = step;
+}
+
+fn normalizer_of(values: &BTreeMap<String, Vec<f32>>) -> Normalizer {
+    Normalizer { mean: values["normalizer.mean"].clone(), std: values["normalizer.std"].clone() }
+}
+
+/// Writes `agent` into `dir` (created if missing).
+///
+/// # Errors
+///
+/// [`Error::Io`] naming the file.
+pub fn save(agent: &Td3Bc, dir: &Path) -> Result<()> {
+    let s = agent.state();
+    let meta = AgentMeta {
+        schema: AGENT_SCHEMA.into(),
+        version: AGENT_VERSION,
+        library_version: env!("CARGO_PKG_VERSION").into(),
+        dim: agent.dim(),
+        config: *agent.config(),
+        total_it: s.total_it,
+        adam_steps: [s.actor_opt.step, s.critic1_opt.step, s.critic2_opt.step],
+    };
+    write_checkpoint(dir, tensors(agent), &meta)
+}
+
+/// Reads a checkpoint written by [`save`]. `threads` overrides the saved thread count (a
+/// machine setting, not part of the model).
+///
+/// # Errors
+///
+/// [`Error::Io`] for a missing file, [`Error::Json`] or [`Error::Schema`] for a bad `agent.json`,
+/// [`Error::Corrupt`] for an unreadable safetensors file, and [`Error::Shape`] naming any tensor
+/// that is missing, extra, of another dtype or of another shape (with both shapes).
+pub fn load(dir: &Path, threads: Option<usize>) -> Result<Td3Bc> {
+    let meta: AgentMeta = read_meta(dir, AGENT_SCHEMA, |m: &AgentMeta| (m.schema.clone(), m.version))?;
+    let mut config = meta.config;
+    if let Some(t) = threads {
+        config.threads = t;
+    }
+    let agent = Td3Bc::new(config, Normalizer::identity(meta.dim))?;
+    let values = read_tensors(dir, &tensors(&agent), "TD3+BC")?;
+    let mut state = agent.state().clone();
+    restore(&values, state.nets_mut());
     for (prefix, opt, net, step) in [
         ("actor", &mut state.actor_opt, &state.actor, meta.adam_steps[0]),
         ("critic1", &mut state.critic1_opt, &state.critic1, meta.adam_steps[1]),
         ("critic2", &mut state.critic2_opt, &state.critic2, meta.adam_steps[2]),
     ] {
-        for (k, (name, _, _)) in net.named().into_iter().enumerate() {
-            opt.exp_avg[k] = values[&format!("optim.{prefix}.exp_avg.{name}")].clone();
-            opt.exp_avg_sq[k] = values[&format!("optim.{prefix}.exp_avg_sq.{name}")].clone();
-        }
-        opt.step = step;
+        restore_opt(&values, prefix, opt, net, step);
     }
     state.total_it = meta.total_it;
-    agent = Td3Bc::from_parts(config, normalizer, state);
-    Ok(agent)
+    Ok(Td3Bc::from_parts(config, normalizer_of(&values), state))
+}
+
+/// The `schema` of a GCIVL checkpoint's `agent.json`.
+pub const GCIVL_SCHEMA: &str = "minav.gcivl";
+
+/// `agent.json` of a [`Gcivl`] checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GcivlMeta {
+    /// [`GCIVL_SCHEMA`].
+    pub schema: String,
+    /// [`AGENT_VERSION`].
+    pub version: u32,
+    /// The minav-rl version that wrote it.
+    pub library_version: String,
+    /// Embedding dimension d.
+    pub dim: usize,
+    /// The agent's configuration.
+    pub config: GcivlConfig,
+    /// Updates applied.
+    pub total_it: u64,
+    /// Adam steps of the actor, value 1, value 2 and (DDPG+BC) the critic.
+    pub adam_steps: Vec<u64>,
+}
+
+/// Writes a [`Gcivl`] agent into `dir`: `model.safetensors` with `actor.*`, `value1.*`,
+/// `value2.*`, `value1_target.*`, `value2_target.*` (and `critic.*` with DDPG+BC), Adam moments and the normaliser, in the
+/// same PyTorch layout as TD3+BC's, and `agent.json` ([`GcivlMeta`]).
+///
+/// # Errors
+///
+/// [`Error::Io`] naming the file.
+pub fn save_gcivl(agent: &Gcivl, dir: &Path) -> Result<()> {
+    let s = agent.state();
+    let meta = GcivlMeta {
+        schema: GCIVL_SCHEMA.into(),
+        version: AGENT_VERSION,
+        library_version: env!("CARGO_PKG_VERSION").into(),
+        dim: agent.dim(),
+        config: *agent.config(),
+        total_it: s.total_it,
+        adam_steps: s.opts().iter().map(|(_, o, _)| o.step).collect(),
+    };
+    write_checkpoint(dir, named_tensors(s.nets(), s.opts(), agent.normalizer()), &meta)
+}
+
+/// Reads a checkpoint written by [`save_gcivl`]; errors as [`load`].
+///
+/// # Errors
+///
+/// As [`load`].
+pub fn load_gcivl(dir: &Path, threads: Option<usize>) -> Result<Gcivl> {
+    let meta: GcivlMeta = read_meta(dir, GCIVL_SCHEMA, |m: &GcivlMeta| (m.schema.clone(), m.version))?;
+    let mut config = meta.config;
+    if let Some(t) = threads {
+        config.threads = t;
+    }
+    let fresh = Gcivl::new(config, Normalizer::identity(meta.dim))?;
+    let s = fresh.state();
+    let values = read_tensors(dir, &named_tensors(s.nets(), s.opts(), fresh.normalizer()), "GCIVL")?;
+    let mut state = s.clone();
+    if meta.adam_steps.len() != state.opts().len() {
+        return Err(Error::shape(
+            format!("{} adam_steps", dir.join("agent.json").display()),
+            state.opts().len(),
+            meta.adam_steps.len(),
+        ));
+    }
+    restore(&values, state.nets_mut());
+    for ((prefix, opt, net), step) in state.opts_mut().into_iter().zip(meta.adam_steps) {
+        restore_opt(&values, prefix, opt, net, step);
+    }
+    state.total_it = meta.total_it;
+    Ok(Gcivl::from_parts(config, normalizer_of(&values), state))
+}
+
+/// Reads any checkpoint this crate writes (TD3+BC or GCIVL, told apart by `agent.json`'s
+/// `schema`) as an [`OfflineAgent`].
+///
+/// # Errors
+///
+/// [`Error::Schema`] for an unknown schema; otherwise as [`load`].
+pub fn load_agent(dir: &Path, threads: Option<usize>) -> Result<Box<dyn OfflineAgent>> {
+    let (json_path, _, schema) = read_schema(dir)?;
+    match schema.as_str() {
+        AGENT_SCHEMA => Ok(Box::new(load(dir, threads)?)),
+        GCIVL_SCHEMA => Ok(Box::new(load_gcivl(dir, threads)?)),
+        _ => {
+            Err(Error::Schema { path: json_path, found: schema, expected: format!("{AGENT_SCHEMA} or {GCIVL_SCHEMA}") })
+        }
+    }
 }

@@ -1,9 +1,9 @@
 //! # minav-rl
 //!
 //! The learning half of minav: hindsight goal relabelling ([`HindsightGoalSampler`]), batch
-//! assembly from a processed dataset ([`BatchSampler`]), goal-conditioned TD3+BC ([`Td3Bc`]),
-//! its checkpoints in PyTorch layout ([`checkpoint`]), the training loop ([`train()`]), and
-//! fitted Q-evaluation with checkpoint selection ([`fqe`]).
+//! assembly from a processed dataset ([`BatchSampler`]), goal-conditioned TD3+BC ([`Td3Bc`]) and
+//! implicit V-learning ([`Gcivl`]), their checkpoints in PyTorch layout ([`checkpoint`]), the
+//! training loop ([`train()`]), and fitted Q-evaluation with checkpoint selection ([`fqe`]).
 //!
 //! The networks are small MLPs with hand-written gradients on faer matrix products ([`nn`]):
 //! the method's actor and critics are three- and four-layer ReLU MLPs, for which a direct
@@ -42,6 +42,7 @@ pub mod batch;
 pub mod burn_agent;
 pub mod checkpoint;
 pub mod fqe;
+pub mod gcivl;
 pub mod nn;
 pub mod normalizer;
 pub mod plot;
@@ -54,7 +55,8 @@ pub mod train;
 pub use batch::BatchSampler;
 pub use burn_agent::{BurnTd3Bc, burn_device};
 pub use fqe::{EvalPairs, Fqe, FqeConfig, Ranking, select};
+pub use gcivl::{Extraction, Gcivl, GcivlConfig};
 pub use normalizer::Normalizer;
 pub use sampler::{FutureOffset, GoalMixture, HindsightConfig, HindsightGoalSampler};
 pub use td3bc::{Td3Bc, Td3BcConfig, TwinTarget};
-pub use train::{TrainConfig, train};
+pub use train::{Algorithm, TrainConfig, train};

@@ -110,15 +110,7 @@ impl Td3BcConfig {
     ///
     /// [`Error::InvalidConfig`] naming the first bad field.
     pub fn validate(&self) -> Result<()> {
-        if self.hidden == 0 {
-            return Err(Error::config("hidden", self.hidden, "must be >= 1"));
-        }
-        if !(self.gamma > 0.0 && self.gamma < 1.0) {
-            return Err(Error::config("gamma", self.gamma, "must be in (0, 1)"));
-        }
-        if !(self.tau > 0.0 && self.tau <= 1.0) {
-            return Err(Error::config("tau", self.tau, "must be in (0, 1]"));
-        }
+        check_shared(self.hidden, self.gamma, self.tau)?;
         for (f, v) in [("policy_noise", self.policy_noise), ("noise_clip", self.noise_clip), ("alpha", self.alpha)] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(Error::config(f, v, "must be finite and >= 0"));
@@ -128,24 +120,47 @@ impl Td3BcConfig {
         if self.policy_freq == 0 {
             return Err(Error::config("policy_freq", self.policy_freq, "must be >= 1"));
         }
-        for (f, o) in [("actor_optim", self.actor_optim), ("critic_optim", self.critic_optim)] {
-            if !(o.lr.is_finite()
-                && o.lr > 0.0
-                && (0.0..1.0).contains(&o.beta1)
-                && (0.0..1.0).contains(&o.beta2)
-                && o.eps > 0.0)
-            {
-                return Err(Error::config(f, o, "need lr > 0, betas in [0, 1), eps > 0"));
-            }
-        }
+        check_adam("actor_optim", self.actor_optim)?;
+        check_adam("critic_optim", self.critic_optim)?;
         Ok(())
     }
 
     pub(crate) fn par(&self) -> Par {
-        let n =
-            if self.threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { self.threads };
-        if n <= 1 { Par::Seq } else { Par::rayon(n) }
+        par_for(self.threads)
     }
+}
+
+/// The checks every agent config shares: `hidden >= 1`, `gamma` in (0, 1), `tau` in (0, 1].
+pub(crate) fn check_shared(hidden: usize, gamma: f32, tau: f32) -> Result<()> {
+    if hidden == 0 {
+        return Err(Error::config("hidden", hidden, "must be >= 1"));
+    }
+    if !(gamma > 0.0 && gamma < 1.0) {
+        return Err(Error::config("gamma", gamma, "must be in (0, 1)"));
+    }
+    if !(tau > 0.0 && tau <= 1.0) {
+        return Err(Error::config("tau", tau, "must be in (0, 1]"));
+    }
+    Ok(())
+}
+
+/// An Adam config must have lr > 0, betas in [0, 1) and eps > 0.
+pub(crate) fn check_adam(field: &'static str, o: AdamConfig) -> Result<()> {
+    if !(o.lr.is_finite()
+        && o.lr > 0.0
+        && (0.0..1.0).contains(&o.beta1)
+        && (0.0..1.0).contains(&o.beta2)
+        && o.eps > 0.0)
+    {
+        return Err(Error::config(field, o, "need lr > 0, betas in [0, 1), eps > 0"));
+    }
+    Ok(())
+}
+
+/// The matrix products' parallelism for a thread count (0: every core).
+pub(crate) fn par_for(threads: usize) -> Par {
+    let n = if threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { threads };
+    if n <= 1 { Par::Seq } else { Par::rayon(n) }
 }
 
 /// The networks and optimiser state of a TD3+BC agent.
@@ -242,7 +257,7 @@ struct Workspace {
 }
 
 /// Row-wise concatenation of `[B, w_k]` matrices into `out` (its allocation is reused).
-fn concat_rows_into(out: &mut Vec<f32>, parts: &[(&[f32], usize)], batch: usize) {
+pub(crate) fn concat_rows_into(out: &mut Vec<f32>, parts: &[(&[f32], usize)], batch: usize) {
     out.clear();
     for r in 0..batch {
         for (data, w) in parts {
@@ -258,7 +273,6 @@ pub(crate) fn concat_rows(parts: &[(&[f32], usize)], batch: usize) -> Vec<f32> {
     out
 }
 
-/// Runs `a` and `b`, on two threads when `parallel`.
 /// A target range must have lo < hi (infinite bounds allowed, no NaN).
 pub(crate) fn check_target_range(range: [f32; 2]) -> Result<()> {
     let [lo, hi] = range;
@@ -274,13 +288,18 @@ pub fn td_target(reward: f32, terminated: f32, gamma: f32, next_q: f32, range: [
     (reward + gamma * (1.0 - terminated) * next_q).clamp(range[0], range[1])
 }
 
-fn both<A: Send, B: Send>(parallel: bool, a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + Send) -> (A, B) {
+/// Runs `a` and `b`, on two threads when `parallel`.
+pub(crate) fn both<A: Send, B: Send>(
+    parallel: bool,
+    a: impl FnOnce() -> A + Send,
+    b: impl FnOnce() -> B + Send,
+) -> (A, B) {
     if parallel { rayon::join(a, b) } else { (a(), b()) }
 }
 
 /// One critic's MSE step towards `y`: forward, backward, Adam. Returns (loss, mean Q).
 #[allow(clippy::too_many_arguments)]
-fn critic_step(
+pub(crate) fn critic_step(
     net: &mut Mlp,
     opt: &mut Adam,
     cache: &mut Cache,
@@ -304,7 +323,7 @@ fn critic_step(
 }
 
 /// A gradient buffer shaped like `net`, zeroed (allocated on first use only).
-fn zeroed<'g>(slot: &'g mut Option<crate::nn::MlpGrad>, net: &Mlp) -> &'g mut crate::nn::MlpGrad {
+pub(crate) fn zeroed<'g>(slot: &'g mut Option<crate::nn::MlpGrad>, net: &Mlp) -> &'g mut crate::nn::MlpGrad {
     let g = slot.get_or_insert_with(|| net.zero_grad());
     g.zero();
     g

@@ -73,3 +73,51 @@ pub fn line_dataset(episodes: usize, len: usize, d: usize) -> ProcessedDataset {
         },
     }
 }
+
+/// Rolls a policy out on the line of 12 points: from `start`, move by the sign of vx (dead zone
+/// 0.33) until the stacked view matches the goal (S >= 0.8) or 30 steps pass. Success means the
+/// arrival was declared within one point of the goal.
+pub fn line_rollout(act: &mut dyn FnMut(&[f32], &[f32]) -> f32, start: i64, goal: i64, d: usize) -> bool {
+    let n = 12;
+    let g = line_embedding(goal as f32, n, d);
+    let mut stack = minav_core::FrameStack::new(4, d).expect("d >= 1");
+    let mut x = start;
+    for _ in 0..30 {
+        stack.push(&line_embedding(x as f32, n, d)).expect("d values");
+        let s = stack.state();
+        if minav_core::similarity(&s, &g).expect("matching sizes") >= 0.8 {
+            return (x - goal).abs() <= 1;
+        }
+        let v = act(&s, &g);
+        let step = if v > 0.33 {
+            1
+        } else if v < -0.33 {
+            -1
+        } else {
+            0
+        };
+        x = (x + step).clamp(0, n as i64 - 1);
+    }
+    false
+}
+
+/// 60 seeded (start, goal) pairs on the line at least 4 points apart, and how many of them
+/// `agent` reaches and a seeded uniformly random policy reaches by [`line_rollout`]:
+/// `(agent, random)`.
+pub fn line_reach(agent: &dyn minav_core::OfflineAgent, d: usize) -> (usize, usize) {
+    use rand::{RngExt, SeedableRng};
+    let mut pr = rand::rngs::ChaCha8Rng::seed_from_u64(7);
+    let mut pairs = vec![];
+    while pairs.len() < 60 {
+        let (s, g) = (pr.random_range(0..12i64), pr.random_range(0..12i64));
+        if (s - g).abs() >= 4 {
+            pairs.push((s, g));
+        }
+    }
+    let mut act = |st: &[f32], gl: &[f32]| agent.act(st, gl).expect("line states and goals fit the agent").vx();
+    let trained = pairs.iter().filter(|&&(s, g)| line_rollout(&mut act, s, g, d)).count();
+    let mut rr = rand::rngs::ChaCha8Rng::seed_from_u64(8);
+    let random =
+        pairs.iter().filter(|&&(s, g)| line_rollout(&mut |_, _| rr.random_range(-1.0f32..1.0), s, g, d)).count();
+    (trained, random)
+}

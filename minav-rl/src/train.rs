@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::batch::BatchSampler;
 use crate::burn_agent::{BurnTd3Bc, burn_device};
+use crate::gcivl::{Gcivl, GcivlConfig};
 use crate::normalizer::Normalizer;
 use crate::sampler::{HindsightConfig, HindsightGoalSampler};
 use crate::td3bc::{Td3Bc, Td3BcConfig};
@@ -27,6 +28,18 @@ pub fn step_seed(seed: u64, step: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
+}
+
+/// Which offline agent a run trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algorithm {
+    /// The method's goal-conditioned TD3+BC ([`Td3Bc`], configured by `agent`). The default.
+    #[default]
+    Td3bc,
+    /// Goal-conditioned implicit V-learning with an advantage-weighted actor ([`Gcivl`],
+    /// configured by `gcivl`; the faer CPU path only).
+    Gcivl,
 }
 
 /// What a training run does.
@@ -43,8 +56,12 @@ pub struct TrainConfig {
     pub log_every: u64,
     /// Seed of every step's randomness (the agent's initial weights use `agent.seed`). Default 1.
     pub seed: u64,
-    /// The agent.
+    /// Which agent to train. Default [`Algorithm::Td3bc`].
+    pub algorithm: Algorithm,
+    /// The TD3+BC agent (used when `algorithm` is `td3bc`).
     pub agent: Td3BcConfig,
+    /// The GCIVL agent (used when `algorithm` is `gcivl`).
+    pub gcivl: GcivlConfig,
     /// The goal relabelling.
     pub hindsight: HindsightConfig,
     /// The sparse reward.
@@ -63,7 +80,9 @@ impl Default for TrainConfig {
             checkpoint_every: 10_000,
             log_every: 100,
             seed: 1,
+            algorithm: Algorithm::Td3bc,
             agent: Td3BcConfig::default(),
+            gcivl: GcivlConfig::default(),
             hindsight: HindsightConfig::default(),
             reward: RewardConfig::default(),
             device: ComputeDevice::Cpu,
@@ -89,6 +108,10 @@ impl TrainConfig {
             return Err(Error::config("batch_size", self.batch_size, "must be >= 1"));
         }
         self.agent.validate()?;
+        self.gcivl.validate()?;
+        if self.algorithm == Algorithm::Gcivl && self.device != ComputeDevice::Cpu {
+            return Err(Error::config("device", self.device, "GCIVL runs on the `cpu` (faer) path only"));
+        }
         self.hindsight.validate()?;
         self.reward.validate()
     }
@@ -151,7 +174,7 @@ pub fn list_checkpoints(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
     Ok(out)
 }
 
-/// Trains TD3+BC on `data` into the run directory `run`: `metrics.jsonl`, `checkpoints/step-N/`,
+/// Trains the configured agent (TD3+BC by default, or GCIVL) on `data` into the run directory `run`: `metrics.jsonl`, `checkpoints/step-N/`,
 /// `train.json` (the config) and, at the end, `plots/<metric>.png` of every curve in the log.
 /// If `run` holds checkpoints, training resumes from the last one (the config must match). `progress` is called every `log_every` steps; returning
 /// [`ControlFlow::Break`] stops with a final checkpoint.
@@ -176,6 +199,7 @@ pub fn train(
         let comparable = |c: &TrainConfig| TrainConfig {
             steps: 0,
             agent: Td3BcConfig { threads: 0, ..c.agent },
+            gcivl: GcivlConfig { threads: 0, ..c.gcivl },
             device: ComputeDevice::Cpu,
             ..*c
         };
@@ -194,16 +218,31 @@ pub fn train(
 
     let sampler = HindsightGoalSampler::new(config.hindsight)?;
     let batches = BatchSampler::new(data, &sampler, config.reward)?;
-    let agent = match list_checkpoints(run)?.last() {
-        Some((_, dir)) => crate::checkpoint::load(dir, Some(config.agent.threads))?,
-        None => Td3Bc::new(config.agent, Normalizer::fit(data.embeddings.view())?)?,
-    };
-    if agent.dim() != data.dim() {
-        return Err(Error::shape("dataset embeddings vs the run's checkpoint", agent.dim(), data.dim()));
-    }
-    let mut agent: Box<dyn OfflineAgent> = match burn_device(config.device)? {
-        None => Box::new(agent),
-        Some(device) => Box::new(BurnTd3Bc::from_cpu(&agent, &device)),
+    let last = list_checkpoints(run)?.last().map(|(_, dir)| dir.clone());
+    let mut agent: Box<dyn OfflineAgent> = match config.algorithm {
+        Algorithm::Td3bc => {
+            let agent = match &last {
+                Some(dir) => crate::checkpoint::load(dir, Some(config.agent.threads))?,
+                None => Td3Bc::new(config.agent, Normalizer::fit(data.embeddings.view())?)?,
+            };
+            if agent.dim() != data.dim() {
+                return Err(Error::shape("dataset embeddings vs the run's checkpoint", agent.dim(), data.dim()));
+            }
+            match burn_device(config.device)? {
+                None => Box::new(agent),
+                Some(device) => Box::new(BurnTd3Bc::from_cpu(&agent, &device)),
+            }
+        }
+        Algorithm::Gcivl => {
+            let agent = match &last {
+                Some(dir) => crate::checkpoint::load_gcivl(dir, Some(config.gcivl.threads))?,
+                None => Gcivl::new(config.gcivl, Normalizer::fit(data.embeddings.view())?)?,
+            };
+            if agent.dim() != data.dim() {
+                return Err(Error::shape("dataset embeddings vs the run's checkpoint", agent.dim(), data.dim()));
+            }
+            Box::new(agent)
+        }
     };
     let resumed_from = agent.steps();
     let log_path = run.join("metrics.jsonl");

@@ -2,10 +2,10 @@
 //! task with a known optimal policy.
 
 use minav_core::testing::check_agent;
-use minav_core::{OfflineAgent, RewardConfig, similarity};
-use minav_rl::testing_data::{line_dataset, line_embedding};
+use minav_core::{OfflineAgent, RewardConfig};
+use minav_rl::testing_data::{line_dataset, line_reach};
 use minav_rl::{BatchSampler, HindsightConfig, HindsightGoalSampler, Normalizer, Td3Bc, Td3BcConfig};
-use rand::{RngExt, SeedableRng};
+use rand::SeedableRng;
 
 fn rng(seed: u64) -> rand::rngs::ChaCha8Rng {
     rand::rngs::ChaCha8Rng::seed_from_u64(seed)
@@ -175,33 +175,6 @@ fn negative_target_critics_give_targets_in_the_unit_range() {
     assert!(mean_target([f32::NEG_INFINITY, f32::INFINITY]) < 0.0);
 }
 
-/// Rolls a policy out on the line of 12 points: from `start`, move by the sign of vx (dead zone
-/// 0.33) until the stacked view matches the goal (S >= 0.8) or 30 steps pass. Success means the
-/// arrival was declared within one point of the goal.
-fn rollout(act: &mut dyn FnMut(&[f32], &[f32]) -> f32, start: i64, goal: i64, d: usize) -> bool {
-    let n = 12;
-    let g = line_embedding(goal as f32, n, d);
-    let mut stack = minav_core::FrameStack::new(4, d).unwrap();
-    let mut x = start;
-    for _ in 0..30 {
-        stack.push(&line_embedding(x as f32, n, d)).unwrap();
-        let s = stack.state();
-        if similarity(&s, &g).unwrap() >= 0.8 {
-            return (x - goal).abs() <= 1;
-        }
-        let v = act(&s, &g);
-        let step = if v > 0.33 {
-            1
-        } else if v < -0.33 {
-            -1
-        } else {
-            0
-        };
-        x = (x + step).clamp(0, n as i64 - 1);
-    }
-    false
-}
-
 /// On a line whose embeddings are fixed features of position, the policy trained from random
 /// walks reaches far-away goals far more often than a random policy (seeded, so deterministic).
 #[test]
@@ -220,17 +193,6 @@ fn learns_to_reach_goals_on_a_line() {
         let b = bs.sample(128, &mut r).unwrap();
         agent.update(&b, &mut r).unwrap();
     }
-    let mut pairs = vec![];
-    let mut pr = rng(7);
-    while pairs.len() < 60 {
-        let (s, g) = (pr.random_range(0..12i64), pr.random_range(0..12i64));
-        if (s - g).abs() >= 4 {
-            pairs.push((s, g));
-        }
-    }
-    let trained =
-        pairs.iter().filter(|&&(s, g)| rollout(&mut |st, gl| agent.act(st, gl).unwrap().vx(), s, g, d)).count();
-    let mut rr = rng(8);
-    let random = pairs.iter().filter(|&&(s, g)| rollout(&mut |_, _| rr.random_range(-1.0f32..1.0), s, g, d)).count();
+    let (trained, random) = line_reach(&agent, d);
     assert!(trained >= 40 && trained >= 3 * random.max(1), "trained {trained}/60, random {random}/60");
 }

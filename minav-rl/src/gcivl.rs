@@ -1,0 +1,608 @@
+//! [`Gcivl`]: goal-conditioned implicit V-learning (OGBench's GCIVL, Park et al. 2024, after
+//! IQL, Kostrikov et al. 2022), on the same faer networks as [`Td3Bc`](crate::Td3Bc).
+//!
+//! TD3+BC learns Q of its own actor, so every backup asks the critic about actions the data
+//! never took; with the sparse goal reward those values shrink along the path (see
+//! docs/results.md). GCIVL learns values only from the data's own transitions:
+//!
+//! - two value networks `V_k([s, g])`, fitted by expectile regression (expectile tau > 0.5
+//!   leans towards the best outcomes the data shows, so V approaches the optimal value
+//!   in-sample) to `y_k = r + gamma (1 - terminated) V'_k(s', g)`, each weighted by
+//!   `|tau - 1(A < 0)|` with the shared advantage `A = r + gamma (1 - terminated) c(V'_1(s', g),
+//!   V'_2(s', g)) - (V'_1(s, g) + V'_2(s, g)) / 2` (`c` the [`TwinTarget`]), targets clipped to
+//!   the range of returns, Polyak targets every step;
+//! - a deterministic tanh actor on the actor goals, fitted one of two ways ([`Extraction`]):
+//!   - **AWR** (GCIVL's): minimise `mean_b w_b mean_j (pi_j(s_b, g_b) - a_bj)^2` with
+//!     `w = min(exp(beta A_pi), w_max)` and `A_pi = V(s', g) - V(s, g)` (`V` the mean of the two
+//!     online networks). This is OGBench's Gaussian actor with a fixed standard deviation, whose
+//!     log-likelihood is this squared error.
+//!   - **DDPG+BC**: a critic `Q([s, g, a])` regressed onto the in-sample target
+//!     `r + gamma (1 - terminated) c(V'_1(s', g), V'_2(s', g))`, and TD3+BC's actor loss on it,
+//!     `-lambda mean Q(s, pi(s, g), g) + mean (pi - a)^2` with `lambda = alpha / mean |Q|`.
+//!
+//! OGBench's reward is -1 per step and 0 at the goal; minav's is 1 at the goal and 0 before, so
+//! that values lie in [0, 1] and one step of progress is worth about `1 - gamma` of value. AWR's
+//! advantage is therefore divided by `1 - gamma` before the temperature applies, and `beta`
+//! keeps OGBench's meaning: per step of progress. (Expectile regression, the clip and DDPG+BC's
+//! `lambda` do not depend on that affine change of reward.)
+
+use std::path::Path;
+
+use faer::Par;
+use minav_core::{Action, Batch, Error, Metrics, OfflineAgent, Result, STACK_LEN};
+use ndarray::{Array2, ArrayView2};
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use crate::nn::{Adam, AdamConfig, Cache, Mlp, MlpGrad, Output};
+use crate::normalizer::Normalizer;
+use crate::td3bc::{
+    TwinTarget, both, check_adam, check_shared, check_target_range, concat_rows, concat_rows_into, critic_step, flat,
+    par_for, td_target, zeroed,
+};
+
+/// How GCIVL's actor is fitted to the learned values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Extraction {
+    /// Advantage-weighted regression onto the data's actions with weights
+    /// `min(exp(beta (V(s', g) - V(s, g)) / (1 - gamma)), w_max)` (GCIVL's; no Q network).
+    #[default]
+    Awr,
+    /// DDPG+BC (TD3+BC's actor loss) on a critic `Q([s, g, a])` fitted by regression to the
+    /// in-sample target `r + gamma (1 - terminated) c(V'_1(s', g), V'_2(s', g))`: the values stay
+    /// in-sample, and the actor follows Q's action gradient (Park et al. 2024 found this
+    /// extraction stronger than AWR). Adds one critic network.
+    DdpgBc,
+}
+
+/// GCIVL's hyperparameters. Defaults are OGBench's `gcivl` (expectile 0.9, temperature 10,
+/// weights clipped at 100, Polyak 0.005 every step, lr 3e-4) at the widths of the method's
+/// TD3+BC.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GcivlConfig {
+    /// Hidden width of the actor (two hidden layers) and the value networks (three). Default 512.
+    pub hidden: usize,
+    /// Discount. Default 0.99.
+    pub gamma: f32,
+    /// Polyak rate of the target value networks, applied every update. Default 0.005.
+    pub tau: f32,
+    /// The expectile tau of the value loss, in (0, 1); 0.5 is plain regression (the data's own
+    /// value), larger leans towards the best the data shows. Default 0.9.
+    pub expectile: f32,
+    /// How the actor is fitted. Default [`Extraction::Awr`] (GCIVL's).
+    pub extraction: Extraction,
+    /// AWR's temperature beta, per step of progress (see the module docs). Default 10.
+    pub temperature: f32,
+    /// AWR's largest weight exp(beta A). Default 100.
+    pub max_weight: f32,
+    /// DDPG+BC's RL weight alpha in lambda = alpha / mean |Q|, as TD3+BC's. Default 2.5.
+    pub alpha: f32,
+    /// How the two target values combine in the shared advantage. Default
+    /// [`TwinTarget::Min`] (OGBench's).
+    pub twin_target: TwinTarget,
+    /// TD targets are clipped to `[lo, hi]`. Default `[0, 1]`, as
+    /// [`Td3BcConfig::target_range`](crate::Td3BcConfig::target_range).
+    pub target_range: [f32; 2],
+    /// The actor's Adam. Default lr 3e-4.
+    pub actor_optim: AdamConfig,
+    /// The value networks' Adam. Default lr 3e-4.
+    pub value_optim: AdamConfig,
+    /// Threads for matrix products; 0 uses every core. Default 0.
+    pub threads: usize,
+    /// Seed of the initial weights. Default 0.
+    pub seed: u64,
+}
+
+impl Default for GcivlConfig {
+    fn default() -> Self {
+        Self {
+            hidden: 512,
+            gamma: 0.99,
+            tau: 0.005,
+            expectile: 0.9,
+            extraction: Extraction::Awr,
+            temperature: 10.0,
+            max_weight: 100.0,
+            alpha: 2.5,
+            twin_target: TwinTarget::Min,
+            target_range: [0.0, 1.0],
+            actor_optim: AdamConfig::default(),
+            value_optim: AdamConfig::default(),
+            threads: 0,
+            seed: 0,
+        }
+    }
+}
+
+impl GcivlConfig {
+    /// Checks every field.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        check_shared(self.hidden, self.gamma, self.tau)?;
+        if !(self.expectile > 0.0 && self.expectile < 1.0) {
+            return Err(Error::config("expectile", self.expectile, "must be in (0, 1)"));
+        }
+        if !(self.temperature.is_finite() && self.temperature >= 0.0) {
+            return Err(Error::config("temperature", self.temperature, "must be finite and >= 0"));
+        }
+        if !(self.alpha.is_finite() && self.alpha >= 0.0) {
+            return Err(Error::config("alpha", self.alpha, "must be finite and >= 0"));
+        }
+        if !(self.max_weight.is_finite() && self.max_weight > 0.0) {
+            return Err(Error::config("max_weight", self.max_weight, "must be finite and > 0"));
+        }
+        check_target_range(self.target_range)?;
+        check_adam("actor_optim", self.actor_optim)?;
+        check_adam("value_optim", self.value_optim)?;
+        Ok(())
+    }
+
+    fn par(&self) -> Par {
+        par_for(self.threads)
+    }
+}
+
+/// The expectile weight `|tau - 1(adv < 0)|`: tau where the advantage is >= 0, else 1 - tau.
+pub fn expectile_weight(adv: f32, expectile: f32) -> f32 {
+    if adv >= 0.0 { expectile } else { 1.0 - expectile }
+}
+
+/// The actor's weight for a value advantage `adv` (in value units): `min(exp(beta adv / (1 -
+/// gamma)), max_weight)`.
+pub fn awr_weight(adv: f32, gamma: f32, temperature: f32, max_weight: f32) -> f32 {
+    (temperature * adv / (1.0 - gamma)).exp().min(max_weight)
+}
+
+/// The networks and optimiser state of a GCIVL agent.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GcivlState {
+    /// pi.
+    pub actor: Mlp,
+    /// V1.
+    pub value1: Mlp,
+    /// V2.
+    pub value2: Mlp,
+    /// V1'.
+    pub value1_target: Mlp,
+    /// V2'.
+    pub value2_target: Mlp,
+    /// The actor's Adam.
+    pub actor_opt: Adam,
+    /// V1's Adam.
+    pub value1_opt: Adam,
+    /// V2's Adam.
+    pub value2_opt: Adam,
+    /// Q and its Adam ([`Extraction::DdpgBc`] only).
+    pub critic: Option<(Mlp, Adam)>,
+    /// Updates applied.
+    pub total_it: u64,
+}
+
+impl GcivlState {
+    /// The networks by their checkpoint prefixes (`actor`, `value1`, `value2`,
+    /// `value1_target`, `value2_target`, and `critic` with DDPG+BC).
+    pub fn nets(&self) -> Vec<(&'static str, &Mlp)> {
+        let mut out = vec![
+            ("actor", &self.actor),
+            ("value1", &self.value1),
+            ("value2", &self.value2),
+            ("value1_target", &self.value1_target),
+            ("value2_target", &self.value2_target),
+        ];
+        out.extend(self.critic.as_ref().map(|(q, _)| ("critic", q)));
+        out
+    }
+
+    /// [`nets`](Self::nets), mutably.
+    pub fn nets_mut(&mut self) -> Vec<(&'static str, &mut Mlp)> {
+        let mut out = vec![
+            ("actor", &mut self.actor),
+            ("value1", &mut self.value1),
+            ("value2", &mut self.value2),
+            ("value1_target", &mut self.value1_target),
+            ("value2_target", &mut self.value2_target),
+        ];
+        out.extend(self.critic.as_mut().map(|(q, _)| ("critic", q)));
+        out
+    }
+
+    /// The optimisers with their networks' prefixes.
+    pub fn opts(&self) -> Vec<(&'static str, &Adam, &Mlp)> {
+        let mut out = vec![
+            ("actor", &self.actor_opt, &self.actor),
+            ("value1", &self.value1_opt, &self.value1),
+            ("value2", &self.value2_opt, &self.value2),
+        ];
+        out.extend(self.critic.as_ref().map(|(q, o)| ("critic", o, q)));
+        out
+    }
+
+    /// The optimisers with their networks' prefixes, mutably.
+    pub fn opts_mut(&mut self) -> Vec<(&'static str, &mut Adam, &Mlp)> {
+        let mut out = vec![
+            ("actor", &mut self.actor_opt, &self.actor),
+            ("value1", &mut self.value1_opt, &self.value1),
+            ("value2", &mut self.value2_opt, &self.value2),
+        ];
+        out.extend(self.critic.as_mut().map(|(q, o)| ("critic", o, &*q)));
+        out
+    }
+}
+
+#[derive(Debug, Clone, Default)]
+struct Workspace {
+    s: Vec<f32>,
+    s2: Vec<f32>,
+    gc: Vec<f32>,
+    ga: Vec<f32>,
+    /// `[[s2, gc]; [s, gc]]`: the target networks' inputs, 2B rows.
+    x_target: Vec<f32>,
+    /// `[[s, ga]; [s2, ga]]`: the actor advantage's inputs, 2B rows.
+    x_adv: Vec<f32>,
+    y1: Vec<f32>,
+    y2: Vec<f32>,
+    w: Vec<f32>,
+    dv1: Vec<f32>,
+    dv2: Vec<f32>,
+    dpi: Vec<f32>,
+    x_q: Vec<f32>,
+    yq: Vec<f32>,
+    dq: Vec<f32>,
+    cache_q: Cache,
+    grad_q: Option<MlpGrad>,
+    cache_t1: Cache,
+    cache_t2: Cache,
+    cache_v1: Cache,
+    cache_v2: Cache,
+    cache_actor: Cache,
+    grad_actor: Option<MlpGrad>,
+    grad_v1: Option<MlpGrad>,
+    grad_v2: Option<MlpGrad>,
+}
+
+/// Goal-conditioned implicit V-learning with an advantage-weighted deterministic actor.
+#[derive(Debug, Clone)]
+pub struct Gcivl {
+    config: GcivlConfig,
+    normalizer: Normalizer,
+    state: GcivlState,
+    par: Par,
+    ws: Workspace,
+}
+
+/// One value network's expectile step towards `y` with weights `|tau - 1(adv < 0)|` given per
+/// row in `w`. Returns (loss, mean V).
+#[allow(clippy::too_many_arguments)]
+fn value_step(
+    net: &mut Mlp,
+    opt: &mut Adam,
+    cache: &mut Cache,
+    slot: &mut Option<MlpGrad>,
+    dv: &mut Vec<f32>,
+    x: &[f32],
+    y: &[f32],
+    w: &[f32],
+    b: usize,
+    par: Par,
+) -> (f64, f64) {
+    net.forward(x, b, cache, par);
+    let v = cache.output();
+    dv.clear();
+    dv.extend((0..b).map(|i| 2.0 * w[i] * (v[i] - y[i]) / b as f32));
+    let loss = (0..b).map(|i| f64::from(w[i]) * f64::from(v[i] - y[i]).powi(2)).sum::<f64>() / b as f64;
+    let mean_v = v.iter().map(|&x| f64::from(x)).sum::<f64>() / b as f64;
+    let grad = zeroed(slot, net);
+    net.backward(cache, dv, Some(&mut *grad), false, par);
+    opt.step(net, grad);
+    (loss, mean_v)
+}
+
+impl Gcivl {
+    /// A fresh agent for embeddings of dimension `normalizer.dim()`, weights seeded by
+    /// `config.seed`, initialised like PyTorch.
+    ///
+    /// # Errors
+    ///
+    /// As [`GcivlConfig::validate`]; [`Error::Shape`] for an empty normaliser.
+    pub fn new(config: GcivlConfig, normalizer: Normalizer) -> Result<Self> {
+        config.validate()?;
+        let d = normalizer.dim();
+        if d == 0 {
+            return Err(Error::shape("normaliser dimension", "> 0", 0));
+        }
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(config.seed);
+        let h = config.hidden;
+        let actor = Mlp::new(&[5 * d, h, h, 3], Output::Tanh, &mut rng);
+        let value1 = Mlp::new(&[5 * d, h, h, h, 1], Output::Identity, &mut rng);
+        let value2 = Mlp::new(&[5 * d, h, h, h, 1], Output::Identity, &mut rng);
+        let critic = (config.extraction == Extraction::DdpgBc).then(|| {
+            let q = Mlp::new(&[5 * d + 3, h, h, h, 1], Output::Identity, &mut rng);
+            let opt = Adam::new(&q, config.value_optim);
+            (q, opt)
+        });
+        let state = GcivlState {
+            critic,
+            actor_opt: Adam::new(&actor, config.actor_optim),
+            value1_opt: Adam::new(&value1, config.value_optim),
+            value2_opt: Adam::new(&value2, config.value_optim),
+            value1_target: value1.clone(),
+            value2_target: value2.clone(),
+            actor,
+            value1,
+            value2,
+            total_it: 0,
+        };
+        Ok(Self::from_parts(config, normalizer, state))
+    }
+
+    pub(crate) fn from_parts(config: GcivlConfig, normalizer: Normalizer, state: GcivlState) -> Self {
+        Self { par: config.par(), config, normalizer, state, ws: Workspace::default() }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &GcivlConfig {
+        &self.config
+    }
+
+    /// The input normaliser.
+    pub fn normalizer(&self) -> &Normalizer {
+        &self.normalizer
+    }
+
+    /// The networks and optimiser state.
+    pub fn state(&self) -> &GcivlState {
+        &self.state
+    }
+
+    /// The networks and optimiser state, mutably (shapes must stay).
+    pub fn state_mut(&mut self) -> &mut GcivlState {
+        &mut self.state
+    }
+
+    /// The embedding dimension d.
+    pub fn dim(&self) -> usize {
+        self.normalizer.dim()
+    }
+
+    fn normalized(&self, a: &Array2<f32>, out: &mut Vec<f32>) {
+        out.clear();
+        out.extend(a.iter().copied());
+        self.normalizer.apply(out);
+    }
+
+    fn check_pair(&self, what: &str, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Result<()> {
+        let (b, d) = (states.nrows(), self.dim());
+        if states.ncols() != STACK_LEN * d || goals.dim() != (b, d) {
+            return Err(Error::shape(
+                what,
+                format!("[B, {}] and [B, {d}]", STACK_LEN * d),
+                format!("{:?} and {:?}", states.dim(), goals.dim()),
+            ));
+        }
+        minav_core::error::ensure_finite(what, states.as_slice().unwrap_or(&flat(&states.to_owned())))?;
+        minav_core::error::ensure_finite(what, goals.as_slice().unwrap_or(&flat(&goals.to_owned())))
+    }
+
+    fn input(&self, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Vec<f32> {
+        let b = states.nrows();
+        let d = self.dim();
+        let (mut s, mut g) = (flat(&states.to_owned()), flat(&goals.to_owned()));
+        self.normalizer.apply(&mut s);
+        self.normalizer.apply(&mut g);
+        concat_rows(&[(&s, STACK_LEN * d), (&g, d)], b)
+    }
+
+    /// V(s, g), the mean of the two online value networks, for a batch.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] for inputs of the wrong sizes, [`Error::NonFinite`](minav_core::Error)
+    /// for NaN or infinite inputs.
+    pub fn value(&self, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Result<Vec<f32>> {
+        self.check_pair("Gcivl::value inputs", states, goals)?;
+        let (b, x) = (states.nrows(), self.input(states, goals));
+        let v1 = self.state.value1.infer(&x, b, self.par);
+        let v2 = self.state.value2.infer(&x, b, self.par);
+        Ok(v1.iter().zip(&v2).map(|(a, b)| 0.5 * (a + b)).collect())
+    }
+
+    /// One update.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] for a batch of the wrong dimensions.
+    pub fn step(&mut self, batch: &Batch) -> Result<Metrics> {
+        batch.validate()?;
+        let d = self.dim();
+        let sd = STACK_LEN * d;
+        if batch.goal_dim() != d || batch.state_dim() != sd {
+            return Err(Error::shape(
+                "Gcivl batch",
+                format!("states of {sd} and goals of {d} values"),
+                format!("{} and {}", batch.state_dim(), batch.goal_dim()),
+            ));
+        }
+        let (b, c, par) = (batch.len(), self.config, self.par);
+        let twin = !matches!(par, Par::Seq);
+        let inner = if twin { Par::Seq } else { par };
+        let mut ws = std::mem::take(&mut self.ws);
+        self.normalized(&batch.states, &mut ws.s);
+        self.normalized(&batch.next_states, &mut ws.s2);
+        self.normalized(&batch.goals, &mut ws.gc);
+        self.normalized(&batch.actor_goals, &mut ws.ga);
+        let st = &mut self.state;
+
+        // Targets at s' and s (one 2B-row pass per target network).
+        let mut x = concat_rows(&[(&ws.s2, sd), (&ws.gc, d)], b);
+        x.extend_from_slice(&concat_rows(&[(&ws.s, sd), (&ws.gc, d)], b));
+        ws.x_target = x;
+        {
+            let (x, c1, c2) = (&ws.x_target, &mut ws.cache_t1, &mut ws.cache_t2);
+            let (n1, n2) = (&st.value1_target, &st.value2_target);
+            both(twin, || n1.forward(x, 2 * b, c1, inner), || n2.forward(x, 2 * b, c2, inner));
+        }
+        let (t1, t2) = (ws.cache_t1.output(), ws.cache_t2.output());
+        let (r, term) = (&batch.rewards, &batch.terminated);
+        let target = |i: usize, v: f32| td_target(r[i], term[i], c.gamma, v, c.target_range);
+        ws.y1.clear();
+        ws.y1.extend((0..b).map(|i| target(i, t1[i])));
+        ws.y2.clear();
+        ws.y2.extend((0..b).map(|i| target(i, t2[i])));
+        ws.w.clear();
+        ws.w.extend((0..b).map(|i| {
+            let adv = target(i, c.twin_target.combine(t1[i], t2[i])) - 0.5 * (t1[b + i] + t2[b + i]);
+            expectile_weight(adv, c.expectile)
+        }));
+
+        // DDPG+BC's critic target: one step on the data, then the target values.
+        ws.yq.clear();
+        ws.yq.extend((0..b).map(|i| target(i, c.twin_target.combine(t1[i], t2[i]))));
+
+        // AWR's advantage V(s', g) - V(s, g) from the online networks before this update
+        // (OGBench differentiates both losses at the same parameters).
+        let x_actor = concat_rows(&[(&ws.s, sd), (&ws.ga, d)], b);
+        let awr = (c.extraction == Extraction::Awr).then(|| {
+            ws.x_adv.clear();
+            ws.x_adv.extend_from_slice(&x_actor);
+            ws.x_adv.extend_from_slice(&concat_rows(&[(&ws.s2, sd), (&ws.ga, d)], b));
+            let (x, c1, c2) = (&ws.x_adv, &mut ws.cache_v1, &mut ws.cache_v2);
+            let (n1, n2) = (&st.value1, &st.value2);
+            both(twin, || n1.forward(x, 2 * b, c1, inner), || n2.forward(x, 2 * b, c2, inner));
+            let (a1, a2) = (ws.cache_v1.output(), ws.cache_v2.output());
+            let v = |i: usize| 0.5 * (a1[i] + a2[i]);
+            let adv: Vec<f32> = (0..b).map(|i| v(b + i) - v(i)).collect();
+            let weights: Vec<f32> = adv.iter().map(|&a| awr_weight(a, c.gamma, c.temperature, c.max_weight)).collect();
+            (adv, weights)
+        });
+
+        // Values: expectile regression.
+        let xv = concat_rows(&[(&ws.s, sd), (&ws.gc, d)], b);
+        let (y1, y2, w) = (&ws.y1, &ws.y2, &ws.w);
+        let (n1, o1, c1, g1, d1) = (&mut st.value1, &mut st.value1_opt, &mut ws.cache_v1, &mut ws.grad_v1, &mut ws.dv1);
+        let (n2, o2, c2, g2, d2) = (&mut st.value2, &mut st.value2_opt, &mut ws.cache_v2, &mut ws.grad_v2, &mut ws.dv2);
+        let ((loss1, mean_v), (loss2, _)) = both(
+            twin,
+            || value_step(n1, o1, c1, g1, d1, &xv, y1, w, b, inner),
+            || value_step(n2, o2, c2, g2, d2, &xv, y2, w, b, inner),
+        );
+
+        let mut metrics = Metrics::new();
+        let mean = |v: &[f32]| v.iter().map(|&x| f64::from(x)).sum::<f64>() / v.len() as f64;
+        st.actor.forward(&x_actor, b, &mut ws.cache_actor, par);
+        let actions = batch.actions.as_slice().expect("standard layout");
+        let n = (b * 3) as f32;
+        match (&awr, &mut st.critic) {
+            (Some((adv, weights)), _) => {
+                // Advantage-weighted regression onto the data's actions.
+                let pi = ws.cache_actor.output();
+                ws.dpi.clear();
+                ws.dpi.extend((0..b * 3).map(|k| 2.0 * weights[k / 3] * (pi[k] - actions[k]) / n));
+                let sq = |k: usize| f64::from(pi[k] - actions[k]).powi(2);
+                let loss = (0..b * 3).map(|k| f64::from(weights[k / 3]) * sq(k)).sum::<f64>() / f64::from(n);
+                metrics.insert("actor_loss".into(), loss);
+                metrics.insert("bc_mse".into(), (0..b * 3).map(sq).sum::<f64>() / f64::from(n));
+                metrics.insert("actor_adv".into(), mean(adv));
+                metrics.insert("actor_weight".into(), mean(weights));
+            }
+            (None, Some((q, q_opt))) => {
+                // The critic on the data's actions, then DDPG+BC through it.
+                concat_rows_into(&mut ws.x_q, &[(&ws.s, sd), (&ws.gc, d), (actions, 3)], b);
+                let (loss, mean_q) =
+                    critic_step(q, q_opt, &mut ws.cache_q, &mut ws.grad_q, &mut ws.dq, &ws.x_q, &ws.yq, b, par);
+                let pi = ws.cache_actor.output();
+                concat_rows_into(&mut ws.x_q, &[(&ws.s, sd), (&ws.ga, d), (pi, 3)], b);
+                q.forward(&ws.x_q, b, &mut ws.cache_q, par);
+                let qpi = ws.cache_q.output();
+                let lambda =
+                    (f64::from(c.alpha) / (qpi.iter().map(|v| f64::from(v.abs())).sum::<f64>() / b as f64)) as f32;
+                let mean_qpi = mean(qpi);
+                ws.dq.clear();
+                ws.dq.resize(b, -lambda / b as f32);
+                let dq_dpi = q
+                    .backward_cols(&mut ws.cache_q, &ws.dq, None, Some(sd + d..sd + d + 3), par)
+                    .expect("input gradient requested");
+                let pi = ws.cache_actor.output();
+                ws.dpi.clear();
+                ws.dpi.extend((0..b * 3).map(|k| dq_dpi[k] + 2.0 * (pi[k] - actions[k]) / n));
+                let bc = (0..b * 3).map(|k| f64::from(pi[k] - actions[k]).powi(2)).sum::<f64>() / f64::from(n);
+                metrics.insert("critic_loss".into(), loss);
+                metrics.insert("mean_q".into(), mean_q);
+                metrics.insert("lambda".into(), f64::from(lambda));
+                metrics.insert("actor_loss".into(), -f64::from(lambda) * mean_qpi + bc);
+                metrics.insert("bc_mse".into(), bc);
+            }
+            (None, None) => unreachable!("a DDPG+BC agent is built with its critic"),
+        }
+        let grad = zeroed(&mut ws.grad_actor, &st.actor);
+        st.actor.backward(&mut ws.cache_actor, &ws.dpi, Some(&mut *grad), false, par);
+        st.actor_opt.step(&mut st.actor, grad);
+        st.value1_target.polyak(&st.value1, c.tau);
+        st.value2_target.polyak(&st.value2, c.tau);
+        st.total_it += 1;
+
+        metrics.insert("value_loss".into(), loss1 + loss2);
+        metrics.insert("mean_v".into(), mean_v);
+        metrics.insert("target_v".into(), mean(&ws.y1));
+        metrics.insert("reward".into(), mean(batch.rewards.as_slice().expect("contiguous")));
+        self.ws = ws;
+        Ok(metrics)
+    }
+}
+
+impl OfflineAgent for Gcivl {
+    fn update(&mut self, batch: &Batch, _rng: &mut dyn Rng) -> Result<Metrics> {
+        self.step(batch)
+    }
+
+    fn act(&self, state: &[f32], goal: &[f32]) -> Result<Action> {
+        let d = self.dim();
+        if state.len() != STACK_LEN * d {
+            return Err(Error::shape("Gcivl::act state", STACK_LEN * d, state.len()));
+        }
+        if goal.len() != d {
+            return Err(Error::shape("Gcivl::act goal", d, goal.len()));
+        }
+        let s = ArrayView2::from_shape((1, state.len()), state).expect("one row");
+        let g = ArrayView2::from_shape((1, d), goal).expect("one row");
+        let a = self.act_batch(s, g)?;
+        Action::clamped(a[[0, 0]], a[[0, 1]], a[[0, 2]])
+    }
+
+    fn act_batch(&self, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Result<Array2<f32>> {
+        self.check_pair("Gcivl::act_batch inputs", states, goals)?;
+        let b = states.nrows();
+        let par = if b == 1 { Par::Seq } else { self.par };
+        let out = self.state.actor.infer(&self.input(states, goals), b, par);
+        Ok(Array2::from_shape_vec((b, 3), out.into_iter().map(|v| v.clamp(-1.0, 1.0)).collect()).expect("3 per row"))
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        crate::checkpoint::save_gcivl(self, dir)
+    }
+
+    fn load(&mut self, dir: &Path) -> Result<()> {
+        let loaded = crate::checkpoint::load_gcivl(dir, Some(self.config.threads))?;
+        if loaded.dim() != self.dim() || loaded.config.hidden != self.config.hidden {
+            return Err(Error::shape(
+                format!("checkpoint {}", dir.display()),
+                format!("d = {}, hidden = {}", self.dim(), self.config.hidden),
+                format!("d = {}, hidden = {}", loaded.dim(), loaded.config.hidden),
+            ));
+        }
+        *self = loaded;
+        Ok(())
+    }
+
+    fn steps(&self) -> u64 {
+        self.state.total_it
+    }
+
+    fn name(&self) -> String {
+        "gcivl".into()
+    }
+}
