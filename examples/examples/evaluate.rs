@@ -69,7 +69,7 @@ fn real_main(args: Args) -> Result<()> {
     let pairs = sample_pairs(&sim, &config)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut bar = minav_examples::Progress::new("evaluate", pairs.len() as u64);
-    let episodes = evaluate(&sim_config, &pairs, &mut *encoder, &agent, &config, &mut |i, _| bar.update(i as u64))?;
+    let episodes = evaluate(&sim_config, &pairs, &mut *encoder, &*agent, &config, &mut |i, _| bar.update(i as u64))?;
     bar.finish();
     let title = format!("minav evaluation: {} on layout {}", checkpoint.display(), sim.config().layout);
     let extra = serde_json::json!({"checkpoint": checkpoint, "encoder": meta.encoder});

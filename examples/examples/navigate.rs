@@ -92,7 +92,7 @@ fn real_main(args: Args) -> Result<()> {
     let flag = stop.clone();
     minav_examples::on_ctrl_c(move || flag.store(true, Ordering::SeqCst));
     let mut robot = StopOnFlag { inner: robot, stop };
-    let outcome = navigate(&mut robot, &mut *encoder, &agent, &goal, &config)?;
+    let outcome = navigate(&mut robot, &mut *encoder, &*agent, &goal, &config)?;
     let text = serde_json::to_string_pretty(&serde_json::json!({
         "schema": "minav.navigate", "goal": args.goal, "checkpoint": checkpoint, "outcome": outcome,
     }))?;

@@ -10,12 +10,16 @@
 //! It reads the quickstart's processed dataset (for its actions, episodes and recorded poses),
 //! replaces every embedding with pose features ([`pose_features`]: random Fourier features of
 //! the position plus the heading, so that cos >= 0.8 means about 0.3 m and a similar heading),
-//! trains TD3+BC on them with the quickstart's training config, and then, for every checkpoint:
+//! trains on them with the quickstart's training config (TD3+BC, or GCIVL with `[train]
+//! algorithm = "gcivl"`), drives two reference controllers that know the true poses (straight
+//! at the goal, and along the shortest path) to calibrate what the pairs allow, and then, for
+//! every checkpoint:
 //! - drives the simulator from the quickstart's 50 seeded start/goal pairs, the goal given as
 //!   its pose features and arrival declared at S >= delta_done as usual;
 //! - probes the critic and actor on dataset states with goals at known distances: the mean
-//!   Q(s, pi(s, g), g) per metre of distance, how well the actor's translation points at the
-//!   goal (mean cosine; 0 is blind, 1 is straight at it), and the spread of Q over 16 headings.
+//!   Q(s, pi(s, g), g) (GCIVL: V(s, g)) per metre of distance, how well the actor's translation
+//!   points at the goal (mean cosine; 0 is blind, 1 is straight at it), and (TD3+BC) the spread
+//!   of Q over 16 headings.
 //!
 //! Everything goes to `--out`: `processed/`, `run/` and `report.json`. `--config FILE` reads
 //! [`OracleConfig`] fields from TOML (`train`, `eval`, `features`).
@@ -30,7 +34,7 @@ use minav_core::loops::navigate;
 use minav_core::processed::ProcessedDataset;
 use minav_core::{Action, Encoder, Observation, OfflineAgent, Pose2, RgbImage, Robot, VelocityLimits};
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
-use minav_rl::{BatchSampler, HindsightGoalSampler, Td3Bc, Td3BcConfig};
+use minav_rl::{BatchSampler, Gcivl, GcivlConfig, HindsightGoalSampler, Td3Bc, Td3BcConfig};
 use minav_robots::safety::SafetyLayer;
 use minav_robots::sim::eval::{EvalConfig, sample_pairs};
 use minav_robots::sim::{SimConfig, SimRobot};
@@ -98,6 +102,7 @@ impl Default for OracleConfig {
                 steps: 20_000,
                 checkpoint_every: 5_000,
                 agent: Td3BcConfig { hidden: 256, ..Td3BcConfig::default() },
+                gcivl: GcivlConfig { hidden: 256, ..GcivlConfig::default() },
                 ..TrainConfig::default()
             },
             eval: EvalConfig { seed: 1, ..EvalConfig::default() },
@@ -257,26 +262,71 @@ fn real_main(args: Args) -> Result<()> {
     let pairs = sample_pairs(&sim, &cfg.eval)?;
     let sampler = HindsightGoalSampler::new(cfg.train.hindsight)?;
     let batches = BatchSampler::new(&ds, &sampler, cfg.train.reward)?;
-    let mut rows = Vec::new();
-    for (steps, dir) in list_checkpoints(&run)? {
-        let agent = minav_rl::checkpoint::load(&dir, None)?;
-        let (mut success, mut false_arrivals, mut closer) = (0usize, 0usize, 0usize);
+    // The shared cells: the robot publishes its true pose, the greedy reference reads the goal.
+    let near_wall = |p: &Pose2| sim.scan_at(p).nearest() < cfg.eval.safety.stop_distance_m;
+    let (pose_cell, goal_cell) = (Rc::new(Cell::new(Pose2::default())), Rc::new(Cell::new(Pose2::default())));
+    let drive = |agent: &dyn OfflineAgent| -> Result<Driven> {
+        let mut out = Driven::default();
         for pair in &pairs {
-            let shared = Rc::new(Cell::new(pair.start));
-            let mut encoder = PoseEncoder { pose: shared.clone(), features: features.clone() };
+            pose_cell.set(pair.start);
+            goal_cell.set(pair.goal);
+            let mut encoder = PoseEncoder { pose: pose_cell.clone(), features: features.clone() };
             let mut s = SimRobot::new(sim_config.clone())?;
             s.set_pose(pair.start)?;
-            let mut robot = PoseRobot { inner: SafetyLayer::new(s, cfg.eval.safety)?, pose: shared };
+            let mut robot = PoseRobot { inner: SafetyLayer::new(s, cfg.eval.safety)?, pose: pose_cell.clone() };
             let goal = pose_features(&pair.goal, &features);
-            let out = navigate(&mut robot, &mut encoder, &agent, &goal, &cfg.eval.navigate)?;
+            let episode = navigate(&mut robot, &mut encoder, agent, &goal, &cfg.eval.navigate)?;
             let d = robot.inner.inner().true_pose().distance(&pair.goal);
-            if out.declared_arrival {
-                if d <= cfg.eval.success_radius_m { success += 1 } else { false_arrivals += 1 }
+            if episode.declared_arrival {
+                if d <= cfg.eval.success_radius_m { out.success += 1 } else { out.false_arrivals += 1 }
             }
-            closer += usize::from(d < pair.start.distance(&pair.goal));
+            out.closer += usize::from(d < pair.start.distance(&pair.goal));
+            let near = near_wall(&pair.start) || near_wall(&pair.goal);
+            let success = episode.declared_arrival && d <= cfg.eval.success_radius_m;
+            out.failed_near_wall += usize::from(near && !success);
         }
-        let probe = probe(&agent, &batches, &pose, cfg.probes, cfg.train.seed)?;
-        let e = pairs.len() as f64;
+        Ok(out)
+    };
+    let e = pairs.len() as f64;
+    let near = pairs.iter().filter(|p| near_wall(&p.start) || near_wall(&p.goal)).count();
+    println!(
+        "{near} of {} pairs start or end within the safety stop distance ({:.2} m) of a wall",
+        pairs.len(),
+        cfg.eval.safety.stop_distance_m
+    );
+    let reference =
+        |planner| Greedy { pose: pose_cell.clone(), goal: goal_cell.clone(), limits: sim.limits(), planner };
+    // Plan for a wider disc (0.45 m) so the path keeps clear of the safety layer's 0.35 m
+    // stop zone, which a path hugging corners at the robot's 0.2 m radius runs into.
+    let wide = SimRobot::new(SimConfig { radius_m: 0.45, ..sim_config.clone() })?;
+    let (greedy, planned) = (drive(&reference(None))?, drive(&reference(Some([&wide, &sim])))?);
+    for (what, r) in [("straight at the goal", &greedy), ("along the shortest path", &planned)] {
+        println!(
+            "reference controller knowing both poses, {what}: success {:.0}%, false arrivals {:.0}%, ended closer {}/{}, \
+             {} of its failures start or end near a wall",
+            100.0 * r.success as f64 / e,
+            100.0 * r.false_arrivals as f64 / e,
+            r.closer,
+            pairs.len(),
+            r.failed_near_wall,
+        );
+    }
+    let mut rows = Vec::new();
+    for (steps, dir) in list_checkpoints(&run)? {
+        let agent = minav_rl::checkpoint::load_agent(&dir, None)?;
+        let Driven { success, false_arrivals, closer, .. } = drive(&*agent)?;
+        let probe = match cfg.train.algorithm {
+            minav_rl::Algorithm::Td3bc => {
+                let agent = minav_rl::checkpoint::load(&dir, None)?;
+                let value = |s: &Array2<f32>, g: &Array2<f32>| agent.q_of_policy(s.view(), g.view());
+                probe(&agent, &value, Some(&agent), &batches, &pose, cfg.probes, cfg.train.seed)?
+            }
+            minav_rl::Algorithm::Gcivl => {
+                let agent: Gcivl = minav_rl::checkpoint::load_gcivl(&dir, None)?;
+                let value = |s: &Array2<f32>, g: &Array2<f32>| agent.value(s.view(), g.view());
+                probe(&agent, &value, None, &batches, &pose, cfg.probes, cfg.train.seed)?
+            }
+        };
         println!(
             "step {steps}: success {:.0}%, false arrivals {:.0}%, ended closer {closer}/{}; Q(pi) per metre {:?}; actor cos {:?}",
             100.0 * success as f64 / e,
@@ -293,27 +343,120 @@ fn real_main(args: Args) -> Result<()> {
     }
     minav_examples::stages::write_json(
         &args.out.join("report.json"),
-        &serde_json::json!({"schema": "minav.pose-oracle", "config": cfg, "checkpoints": rows}),
+        &serde_json::json!({
+            "schema": "minav.pose-oracle", "config": cfg, "checkpoints": rows,
+            "pairs_near_a_wall": near,
+            "straight_reference": greedy.json(e),
+            "planned_reference": planned.json(e),
+        }),
     )?;
     println!("{}", args.out.join("report.json").display());
     Ok(())
+}
+
+/// Episode counts of one policy on the pairs.
+#[derive(Debug, Default)]
+struct Driven {
+    success: usize,
+    false_arrivals: usize,
+    closer: usize,
+    /// Failures (no arrival within 0.5 m) among the episodes that start or end inside the
+    /// safety layer's stop distance of a wall.
+    failed_near_wall: usize,
+}
+
+impl Driven {
+    fn json(&self, episodes: f64) -> serde_json::Value {
+        serde_json::json!({
+            "success_rate": self.success as f64 / episodes,
+            "false_arrival_rate": self.false_arrivals as f64 / episodes,
+            "ended_closer": self.closer as f64 / episodes,
+            "failed_near_a_wall": self.failed_near_wall,
+        })
+    }
+}
+
+/// A reference, not a learner: it reads the true pose and the goal pose and drives straight at
+/// the goal (translation in the body frame, full speed until 0.5 m out), turning to the goal's
+/// heading on the way. Walls and pillars in the straight line stop it (the safety layer), so
+/// its success rate is what straight-line driving can reach on these pairs.
+///
+/// With a `planner` it heads instead for the next corner of the shortest path that keeps
+/// 0.45 m from walls (re-planned at every step; where the robot stands too close to a wall
+/// for that, the path for its own 0.2 m radius): what a policy that knew the map could reach.
+struct Greedy<'a> {
+    pose: Rc<Cell<Pose2>>,
+    goal: Rc<Cell<Pose2>>,
+    limits: VelocityLimits,
+    planner: Option<[&'a SimRobot; 2]>,
+}
+
+impl OfflineAgent for Greedy<'_> {
+    fn update(&mut self, _: &minav_core::Batch, _: &mut dyn rand::Rng) -> minav_core::Result<minav_core::Metrics> {
+        Err(minav_core::Error::config("agent", "greedy", "the greedy reference does not train"))
+    }
+    fn act(&self, _: &[f32], _: &[f32]) -> minav_core::Result<Action> {
+        let (p, g) = (self.pose.get(), self.goal.get());
+        let path =
+            self.planner.and_then(|[wide, narrow]| wide.shortest_path(&p, &g).or_else(|| narrow.shortest_path(&p, &g)));
+        let (tx, ty) = match path {
+            Some(path) if path.len() > 2 => path[1],
+            _ => (g.x, g.y),
+        };
+        let (dx, dy) = (tx - p.x, ty - p.y);
+        let (c, s) = (p.yaw.cos(), p.yaw.sin());
+        let (bx, by) = (c * dx + s * dy, -s * dx + c * dy);
+        let dist = bx.hypot(by).max(1e-9);
+        let speed = (dist / 0.5).min(1.0);
+        // The body-frame direction in action units, scaled so the faster axis runs at `speed`.
+        let (ax, ay) = if self.limits.vy_mps > 0.0 {
+            let (rx, ry) = (bx / dist / self.limits.vx_mps, by / dist / self.limits.vy_mps);
+            let k = speed / rx.abs().max(ry.abs()).max(1e-9);
+            (rx * k, ry * k)
+        } else {
+            (bx.signum() * speed, 0.0)
+        };
+        let turn = (g.yaw - p.yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        let wz = (2.0 * turn / self.limits.wz_radps.max(1e-9)).clamp(-1.0, 1.0);
+        Action::clamped(ax as f32, ay as f32, wz as f32)
+    }
+    fn save(&self, _: &std::path::Path) -> minav_core::Result<()> {
+        Ok(())
+    }
+    fn load(&mut self, _: &std::path::Path) -> minav_core::Result<()> {
+        Ok(())
+    }
+    fn steps(&self) -> u64 {
+        0
+    }
 }
 
 /// What the critic and actor make of goals at known distances, per metre bin (0-1, 1-2, ... 6+).
 #[derive(Debug, Serialize)]
 struct Probe {
     pairs_by_metre: Vec<usize>,
-    /// Mean Q1(s, pi(s, g), g).
+    /// Mean Q1(s, pi(s, g), g) (TD3+BC) or V(s, g) (GCIVL).
     q_by_metre: Vec<f64>,
     /// Mean cosine between the actor's translation and the body-frame goal direction.
     actor_cos_by_metre: Vec<f64>,
-    /// Mean cosine between the best of 16 full-speed headings by Q1 and the goal direction.
-    critic_argmax_cos_by_metre: Vec<f64>,
-    /// Mean max - min of Q1 over those 16 headings.
-    critic_spread_by_metre: Vec<f64>,
+    /// Mean cosine between the best of 16 full-speed headings by Q1 and the goal direction
+    /// (TD3+BC only).
+    critic_argmax_cos_by_metre: Option<Vec<f64>>,
+    /// Mean max - min of Q1 over those 16 headings (TD3+BC only).
+    critic_spread_by_metre: Option<Vec<f64>>,
 }
 
-fn probe(agent: &Td3Bc, batches: &BatchSampler, pose: &dyn Fn(usize) -> Pose2, n: usize, seed: u64) -> Result<Probe> {
+type ValueFn<'a> = dyn Fn(&Array2<f32>, &Array2<f32>) -> minav_core::Result<Vec<f32>> + 'a;
+
+fn probe(
+    agent: &dyn OfflineAgent,
+    value: &ValueFn<'_>,
+    critic: Option<&Td3Bc>,
+    batches: &BatchSampler,
+    pose: &dyn Fn(usize) -> Pose2,
+    n: usize,
+    seed: u64,
+) -> Result<Probe> {
     use rand::RngExt;
     const BINS: usize = 7;
     let data = batches.data();
@@ -321,7 +464,6 @@ fn probe(agent: &Td3Bc, batches: &BatchSampler, pose: &dyn Fn(usize) -> Pose2, n
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(seed);
     let mut acc = [[0.0f64; 4]; BINS];
     let mut count = [0usize; BINS];
-    let nz = agent.normalizer();
     for _ in 0..n {
         let i = transitions[rng.random_range(0..transitions.len())];
         let j = rng.random_range(0..data.len());
@@ -335,7 +477,13 @@ fn probe(agent: &Td3Bc, batches: &BatchSampler, pose: &dyn Fn(usize) -> Pose2, n
         let norm = vx.hypot(vy).max(1e-9);
         let st = Array2::from_shape_vec((1, state.len()), state.clone())?;
         let gg = Array2::from_shape_vec((1, goal.len()), goal.clone())?;
-        let q = agent.q_of_policy(st.view(), gg.view())?[0];
+        let q = value(&st, &gg)?[0];
+        let row = &mut acc[bin];
+        row[0] += f64::from(q);
+        row[1] += (vx * heading.cos() + vy * heading.sin()) / norm;
+        count[bin] += 1;
+        let Some(critic) = critic else { continue };
+        let nz = critic.normalizer();
         let (mut sn, mut gn) = (state, goal);
         nz.apply(&mut sn);
         nz.apply(&mut gn);
@@ -345,25 +493,21 @@ fn probe(agent: &Td3Bc, batches: &BatchSampler, pose: &dyn Fn(usize) -> Pose2, n
             let angle = f64::from(h) * std::f64::consts::TAU / 16.0;
             let mut x = sn.clone();
             x.extend_from_slice(&[angle.cos() as f32, angle.sin() as f32, 0.0]);
-            let qa = agent.state().critic1.infer(&x, 1, faer::Par::Seq)[0];
+            let qa = critic.state().critic1.infer(&x, 1, faer::Par::Seq)[0];
             if qa > best {
                 (best, best_angle) = (qa, angle);
             }
             worst = worst.min(qa);
         }
-        let row = &mut acc[bin];
-        row[0] += f64::from(q);
-        row[1] += (vx * heading.cos() + vy * heading.sin()) / norm;
         row[2] += (best_angle - heading).cos();
         row[3] += f64::from(best - worst);
-        count[bin] += 1;
     }
-    let mean = |c: usize| (0..BINS).map(|b| acc[b][c] / count[b].max(1) as f64).collect();
+    let mean = |c: usize| -> Vec<f64> { (0..BINS).map(|b| acc[b][c] / count[b].max(1) as f64).collect() };
     Ok(Probe {
         pairs_by_metre: count.to_vec(),
         q_by_metre: mean(0),
         actor_cos_by_metre: mean(1),
-        critic_argmax_cos_by_metre: mean(2),
-        critic_spread_by_metre: mean(3),
+        critic_argmax_cos_by_metre: critic.map(|_| mean(2)),
+        critic_spread_by_metre: critic.map(|_| mean(3)),
     })
 }

@@ -1,5 +1,6 @@
 //! The whole method on the simulator in one command: collect exploration data with pink noise,
-//! encode it, train TD3+BC, pick a checkpoint with FQE, and drive to image goals, with a report.
+//! encode it, train TD3+BC (or GCIVL: `[train] algorithm = "gcivl"`), pick a checkpoint with
+//! FQE, and drive to image goals, with a report.
 //!
 //! ```text
 //! cargo run --release -p minav-examples --example quickstart
@@ -20,7 +21,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use minav_core::process::{ProcessConfig, process_recording};
-use minav_core::{Encoder, GoalFilterConfig, OfflineAgent, PixelGoalFilter};
+use minav_core::{Encoder, GoalFilterConfig, PixelGoalFilter};
 use minav_encoders::{PixelEncoderConfig, WhiteningConfig};
 use minav_examples::stages;
 use minav_noise::NoiseKind;
@@ -195,7 +196,7 @@ fn real_main(args: Args) -> Result<()> {
     let mut bar = minav_examples::Progress::new("fqe", cfg.fqe.steps * checkpoints.len() as u64);
     let ranking = select(
         &checkpoints,
-        &mut |d| Ok(Box::new(minav_rl::checkpoint::load(d, None)?) as Box<dyn OfflineAgent>),
+        &mut |d| minav_rl::checkpoint::load_agent(d, None),
         &batches,
         &cfg.fqe,
         Some(&run.join("ranking.json")),
@@ -212,8 +213,8 @@ fn real_main(args: Args) -> Result<()> {
     let mut rows = Vec::new();
     let mut chosen = None;
     for (k, r) in ranking.ranking.iter().enumerate() {
-        let agent = minav_rl::checkpoint::load(&r.checkpoint, None)?;
-        let eps = evaluate(&sim_config, &pairs, &mut *encoder, &agent, &cfg.eval, &mut |i, _| {
+        let agent = minav_rl::checkpoint::load_agent(&r.checkpoint, None)?;
+        let eps = evaluate(&sim_config, &pairs, &mut *encoder, &*agent, &cfg.eval, &mut |i, _| {
             bar.update((k * pairs.len() + i) as u64);
         })?;
         let s = EvalSummary::of(&eps);

@@ -8,8 +8,8 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use minav_core::RewardConfig;
 use minav_core::processed::ProcessedDataset;
-use minav_core::{OfflineAgent, RewardConfig};
 use minav_rl::train::{TrainConfig, list_checkpoints};
 use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, select};
 
@@ -56,7 +56,7 @@ fn real_main(args: Args) -> Result<()> {
     let mut bar = minav_examples::Progress::new("fqe", config.steps * checkpoints.len() as u64);
     let ranking = select(
         &checkpoints,
-        &mut |dir| Ok(Box::new(minav_rl::checkpoint::load(dir, Some(config.threads))?) as Box<dyn OfflineAgent>),
+        &mut |dir| minav_rl::checkpoint::load_agent(dir, Some(config.threads)),
         &batches,
         &config,
         Some(&out),

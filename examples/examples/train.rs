@@ -1,4 +1,4 @@
-//! Trains TD3+BC on a processed dataset: checkpoints under `OUT/checkpoints/`, metrics in
+//! Trains TD3+BC (or GCIVL, `algorithm = "gcivl"` in the config) on a processed dataset: checkpoints under `OUT/checkpoints/`, metrics in
 //! `OUT/metrics.jsonl`. Ctrl-C stops with a final checkpoint; running again resumes.
 //!
 //! ```text
@@ -6,7 +6,8 @@
 //! ```
 //!
 //! `train.toml` holds any fields of `minav_rl::TrainConfig` (unknown keys are errors), e.g.
-//! `batch_size = 256` and `[agent]` `alpha = 2.5`; command-line `--steps` and `--seed` win.
+//! `batch_size = 256` and `[agent]` `alpha = 2.5`, or `algorithm = "gcivl"` and `[gcivl]`
+//! `extraction = "ddpg-bc"`; command-line `--steps` and `--seed` win.
 
 use std::ops::ControlFlow;
 use std::path::PathBuf;

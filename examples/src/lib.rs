@@ -301,8 +301,8 @@ pub struct PolicyArgs {
 pub struct Policy {
     /// The checkpoint directory.
     pub checkpoint: std::path::PathBuf,
-    /// The TD3+BC agent.
-    pub agent: minav_rl::Td3Bc,
+    /// The agent (TD3+BC or GCIVL, as the checkpoint's `agent.json` says).
+    pub agent: Box<dyn minav_core::OfflineAgent>,
     /// The dataset's encoder (with its fitted mean and whitening).
     pub encoder: Box<dyn minav_core::Encoder>,
     /// The dataset's meta.json.
@@ -325,7 +325,7 @@ impl PolicyArgs {
             (None, None) => anyhow::bail!("give --run RUN (its ranking.json's best checkpoint) or --checkpoint DIR"),
         };
         let (encoder, meta) = stages::dataset_encoder(encoder, &self.data)?;
-        let agent = minav_rl::checkpoint::load(&checkpoint, None)
+        let agent = minav_rl::checkpoint::load_agent(&checkpoint, None)
             .with_context(|| format!("loading the checkpoint {}", checkpoint.display()))?;
         Ok(Policy { checkpoint, agent, encoder, meta })
     }
