@@ -421,10 +421,10 @@ impl OfflineAgent for Greedy<'_> {
         Action::clamped(ax as f32, ay as f32, wz as f32)
     }
     fn save(&self, _: &std::path::Path) -> minav_core::Result<()> {
-        Ok(())
+        Err(minav_core::Error::config("agent", "greedy", "the greedy reference has nothing to save"))
     }
     fn load(&mut self, _: &std::path::Path) -> minav_core::Result<()> {
-        Ok(())
+        Err(minav_core::Error::config("agent", "greedy", "the greedy reference has nothing to load"))
     }
     fn steps(&self) -> u64 {
         0

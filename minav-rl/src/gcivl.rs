@@ -494,7 +494,8 @@ impl Gcivl {
         let mut metrics = Metrics::new();
         let mean = |v: &[f32]| v.iter().map(|&x| f64::from(x)).sum::<f64>() / v.len() as f64;
         st.actor.forward(&x_actor, b, &mut ws.cache_actor, par);
-        let actions = batch.actions.as_slice().expect("standard layout");
+        let actions: Vec<f32> = batch.actions.iter().copied().collect();
+        let actions = &actions[..];
         let n = (b * 3) as f32;
         match (&awr, &mut st.critic) {
             (Some((adv, weights)), _) => {
@@ -536,7 +537,13 @@ impl Gcivl {
                 metrics.insert("actor_loss".into(), -f64::from(lambda) * mean_qpi + bc);
                 metrics.insert("bc_mse".into(), bc);
             }
-            (None, None) => unreachable!("a DDPG+BC agent is built with its critic"),
+            (None, None) => {
+                return Err(Error::config(
+                    "extraction",
+                    "ddpg-bc",
+                    "the agent's state has no critic network (was it replaced through state_mut?)",
+                ));
+            }
         }
         let grad = zeroed(&mut ws.grad_actor, &st.actor);
         st.actor.backward(&mut ws.cache_actor, &ws.dpi, Some(&mut *grad), false, par);
@@ -548,7 +555,7 @@ impl Gcivl {
         metrics.insert("value_loss".into(), loss1 + loss2);
         metrics.insert("mean_v".into(), mean_v);
         metrics.insert("target_v".into(), mean(&ws.y1));
-        metrics.insert("reward".into(), mean(batch.rewards.as_slice().expect("contiguous")));
+        metrics.insert("reward".into(), batch.rewards.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64);
         self.ws = ws;
         Ok(metrics)
     }
