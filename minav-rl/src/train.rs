@@ -37,7 +37,7 @@ pub enum Algorithm {
     /// The method's goal-conditioned TD3+BC ([`Td3Bc`], configured by `agent`). The default.
     #[default]
     Td3bc,
-    /// Goal-conditioned implicit V-learning with an advantage-weighted actor ([`Gcivl`],
+    /// Goal-conditioned implicit V-learning, its actor fitted by AWR or DDPG+BC ([`Gcivl`],
     /// configured by `gcivl`; the faer CPU path only).
     Gcivl,
 }
@@ -174,10 +174,11 @@ pub fn list_checkpoints(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
     Ok(out)
 }
 
-/// Trains the configured agent (TD3+BC by default, or GCIVL) on `data` into the run directory `run`: `metrics.jsonl`, `checkpoints/step-N/`,
-/// `train.json` (the config) and, at the end, `plots/<metric>.png` of every curve in the log.
-/// If `run` holds checkpoints, training resumes from the last one (the config must match). `progress` is called every `log_every` steps; returning
-/// [`ControlFlow::Break`] stops with a final checkpoint.
+/// Trains the configured agent (TD3+BC by default, or GCIVL) on `data` into the run directory
+/// `run`: `metrics.jsonl`, `checkpoints/step-N/`, `train.json` (the config) and, at the end,
+/// `plots/<metric>.png` of every curve in the log. If `run` holds checkpoints, training resumes
+/// from the last one (the config must match). `progress` is called every `log_every` steps;
+/// returning [`ControlFlow::Break`] stops with a final checkpoint.
 ///
 /// # Errors
 ///
