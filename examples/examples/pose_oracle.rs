@@ -11,9 +11,9 @@
 //! replaces every embedding with pose features ([`pose_features`]: random Fourier features of
 //! the position plus the heading, so that cos >= 0.8 means about 0.3 m and a similar heading),
 //! trains on them with the quickstart's training config (TD3+BC, or GCIVL with `[train]
-//! algorithm = "gcivl"`), drives two reference controllers that know the true poses (straight
-//! at the goal, and along the shortest path) to calibrate what the pairs allow, and then, for
-//! every checkpoint:
+//! algorithm = "gcivl"`), drives three reference controllers that know the true poses
+//! (straight at the goal, along the shortest path, and that path sliding off walls) to
+//! calibrate what the pairs allow, and then, for every checkpoint:
 //! - drives the simulator from the quickstart's 50 seeded start/goal pairs, the goal given as
 //!   its pose features and arrival declared at S >= delta_done as usual;
 //! - probes the critic and actor on dataset states with goals at known distances: the mean
@@ -294,13 +294,25 @@ fn real_main(args: Args) -> Result<()> {
         pairs.len(),
         cfg.eval.safety.stop_distance_m
     );
-    let reference =
-        |planner| Greedy { pose: pose_cell.clone(), goal: goal_cell.clone(), limits: sim.limits(), planner };
+    let reference = |planner, slide| Greedy {
+        pose: pose_cell.clone(),
+        goal: goal_cell.clone(),
+        limits: sim.limits(),
+        planner,
+        slide,
+    };
     // Plan for a wider disc (0.45 m) so the path keeps clear of the safety layer's 0.35 m
     // stop zone, which a path hugging corners at the robot's 0.2 m radius runs into.
     let wide = SimRobot::new(SimConfig { radius_m: 0.45, ..sim_config.clone() })?;
-    let (greedy, planned) = (drive(&reference(None))?, drive(&reference(Some([&wide, &sim])))?);
-    for (what, r) in [("straight at the goal", &greedy), ("along the shortest path", &planned)] {
+    let greedy = drive(&reference(None, None))?;
+    let planned = drive(&reference(Some([&wide, &sim]), None))?;
+    let slide_at = f64::from(cfg.eval.safety.stop_distance_m) + 0.05;
+    let sliding = drive(&reference(Some([&wide, &sim]), Some((&sim, slide_at))))?;
+    for (what, r) in [
+        ("straight at the goal", &greedy),
+        ("along the shortest path", &planned),
+        ("along the shortest path, sliding off walls", &sliding),
+    ] {
         println!(
             "reference controller knowing both poses, {what}: success {:.0}%, false arrivals {:.0}%, ended closer {}/{}, \
              {} of its failures start or end near a wall",
@@ -348,6 +360,7 @@ fn real_main(args: Args) -> Result<()> {
             "pairs_near_a_wall": near,
             "straight_reference": greedy.json(e),
             "planned_reference": planned.json(e),
+            "sliding_reference": sliding.json(e),
         }),
     )?;
     println!("{}", args.out.join("report.json").display());
@@ -384,11 +397,16 @@ impl Driven {
 /// With a `planner` it heads instead for the next corner of the shortest path that keeps
 /// 0.45 m from walls (re-planned at every step; where the robot stands too close to a wall
 /// for that, the path for its own 0.2 m radius): what a policy that knew the map could reach.
+///
+/// With `slide` it also steers off walls it stands too close to: when the direction it wants
+/// points within the safety layer's sector at an obstacle nearer than `slide` metres, it drops
+/// the part of the direction towards that obstacle and adds a push away from it.
 struct Greedy<'a> {
     pose: Rc<Cell<Pose2>>,
     goal: Rc<Cell<Pose2>>,
     limits: VelocityLimits,
     planner: Option<[&'a SimRobot; 2]>,
+    slide: Option<(&'a SimRobot, f64)>,
 }
 
 impl OfflineAgent for Greedy<'_> {
@@ -405,7 +423,27 @@ impl OfflineAgent for Greedy<'_> {
         };
         let (dx, dy) = (tx - p.x, ty - p.y);
         let (c, s) = (p.yaw.cos(), p.yaw.sin());
-        let (bx, by) = (c * dx + s * dy, -s * dx + c * dy);
+        let (mut bx, mut by) = (c * dx + s * dy, -s * dx + c * dy);
+        if let Some((sim, near)) = self.slide {
+            let scan = sim.scan_at(&p);
+            let (i, r) = scan
+                .ranges_m
+                .iter()
+                .enumerate()
+                .filter(|(_, r)| !r.is_nan())
+                .fold((0, f32::INFINITY), |best, (i, &r)| if r < best.1 { (i, r) } else { best });
+            if f64::from(r) < near {
+                let a = f64::from(scan.angle(i));
+                let (ox, oy) = (a.cos(), a.sin());
+                let n = bx.hypot(by).max(1e-9);
+                let toward = (bx * ox + by * oy) / n;
+                if toward > 0.5 {
+                    // cos 60 degrees: the safety layer's sector.
+                    let (ux, uy) = (bx / n - toward * ox - 0.5 * ox, by / n - toward * oy - 0.5 * oy);
+                    (bx, by) = (ux * n, uy * n);
+                }
+            }
+        }
         let dist = bx.hypot(by).max(1e-9);
         let speed = (dist / 0.5).min(1.0);
         // The body-frame direction in action units, scaled so the faster axis runs at `speed`.
