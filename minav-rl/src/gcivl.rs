@@ -384,8 +384,13 @@ impl Gcivl {
                 format!("{:?} and {:?}", states.dim(), goals.dim()),
             ));
         }
-        minav_core::error::ensure_finite(what, states.as_slice().unwrap_or(&flat(&states.to_owned())))?;
-        minav_core::error::ensure_finite(what, goals.as_slice().unwrap_or(&flat(&goals.to_owned())))
+        for (part, a) in [("states", states), ("goals", goals)] {
+            // The index counts row-major, whatever the view's layout.
+            if let Some(index) = a.iter().position(|v| !v.is_finite()) {
+                return Err(Error::NonFinite { what: format!("{what}: {part}"), index });
+            }
+        }
+        Ok(())
     }
 
     fn input(&self, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Vec<f32> {

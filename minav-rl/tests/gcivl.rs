@@ -200,6 +200,13 @@ fn bad_checkpoints_and_configs_name_the_problem() {
         let err = Gcivl::new(bad, Normalizer::identity(4)).unwrap_err().to_string();
         assert!(err.contains(field), "{field}: {err}");
     }
+    // Non-finite inputs are named, not acted on.
+    let mut state = vec![0.1f32; 24];
+    state[7] = f32::NAN;
+    let err = agent.act(&state, &[0.0; 6]).unwrap_err().to_string();
+    assert!(err.contains("states") && err.contains('7'), "{err}");
+    let err = agent.act(&[0.1; 24], &[0.0, f32::INFINITY, 0.0, 0.0, 0.0, 0.0]).unwrap_err().to_string();
+    assert!(err.contains("goals"), "{err}");
     let on_gpu = TrainConfig { device: minav_core::ComputeDevice::Wgpu, ..cfg(10) };
     assert!(on_gpu.validate().unwrap_err().to_string().contains("GCIVL"));
 }
