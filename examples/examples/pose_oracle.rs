@@ -21,6 +21,9 @@
 //!   points at the goal (mean cosine; 0 is blind, 1 is straight at it), and (TD3+BC) the spread
 //!   of Q over 16 headings.
 //!
+//! With `q_choice = true` it also drives every checkpoint choosing each action by its critic
+//! (TD3+BC's Q1, or GCIVL's DDPG+BC critic) among the actor's action and 16 full-speed headings.
+//!
 //! Everything goes to `--out`: `processed/`, `run/` and `report.json`. `--config FILE` reads
 //! [`OracleConfig`] fields from TOML (`train`, `eval`, `features`).
 
@@ -91,6 +94,9 @@ struct OracleConfig {
     eval: EvalConfig,
     /// Dataset states probed per checkpoint.
     probes: usize,
+    /// Also drive every checkpoint choosing, at each step, the action its critic values most
+    /// among the actor's own and 16 full-speed headings (with the actor's turn rate).
+    q_choice: bool,
 }
 
 impl Default for OracleConfig {
@@ -107,6 +113,7 @@ impl Default for OracleConfig {
             },
             eval: EvalConfig { seed: 1, ..EvalConfig::default() },
             probes: 4000,
+            q_choice: false,
         }
     }
 }
@@ -339,6 +346,30 @@ fn real_main(args: Args) -> Result<()> {
                 probe(&agent, &value, None, &batches, &pose, cfg.probes, cfg.train.seed)?
             }
         };
+        let q_choice = if cfg.q_choice {
+            let (critic, normalizer) = match cfg.train.algorithm {
+                minav_rl::Algorithm::Td3bc => {
+                    let a = minav_rl::checkpoint::load(&dir, None)?;
+                    (a.state().critic1.clone(), a.normalizer().clone())
+                }
+                minav_rl::Algorithm::Gcivl => {
+                    let a = minav_rl::checkpoint::load_gcivl(&dir, None)?;
+                    let q = a.state().critic.as_ref().map(|(q, _)| q.clone());
+                    (q.context("q_choice needs a critic: GCIVL with extraction = \"ddpg-bc\"")?, a.normalizer().clone())
+                }
+            };
+            let d = drive(&QChoice { actor: &*agent, critic, normalizer })?;
+            println!(
+                "step {steps} choosing by Q: success {:.0}%, false arrivals {:.0}%, ended closer {}/{}",
+                100.0 * d.success as f64 / e,
+                100.0 * d.false_arrivals as f64 / e,
+                d.closer,
+                pairs.len()
+            );
+            Some(d.json(e))
+        } else {
+            None
+        };
         println!(
             "step {steps}: success {:.0}%, false arrivals {:.0}%, ended closer {closer}/{}; Q(pi) per metre {:?}; actor cos {:?}",
             100.0 * success as f64 / e,
@@ -350,7 +381,7 @@ fn real_main(args: Args) -> Result<()> {
         rows.push(serde_json::json!({
             "checkpoint": dir, "policy_steps": steps,
             "success_rate": success as f64 / e, "false_arrival_rate": false_arrivals as f64 / e,
-            "ended_closer": closer as f64 / e, "probe": probe,
+            "ended_closer": closer as f64 / e, "probe": probe, "q_choice": q_choice,
         }));
     }
     minav_examples::stages::write_json(
@@ -466,6 +497,52 @@ impl OfflineAgent for Greedy<'_> {
     }
     fn steps(&self) -> u64 {
         0
+    }
+}
+
+/// A checkpoint's actor, overruled by its critic: of the actor's action and 16 full-speed
+/// headings (each with the actor's turn rate), the one with the highest Q.
+struct QChoice<'a> {
+    actor: &'a dyn OfflineAgent,
+    critic: minav_rl::nn::Mlp,
+    normalizer: minav_rl::Normalizer,
+}
+
+impl OfflineAgent for QChoice<'_> {
+    fn update(&mut self, _: &minav_core::Batch, _: &mut dyn rand::Rng) -> minav_core::Result<minav_core::Metrics> {
+        Err(minav_core::Error::config("agent", "q-choice", "the Q-choice wrapper does not train"))
+    }
+    fn act(&self, state: &[f32], goal: &[f32]) -> minav_core::Result<Action> {
+        let pi = self.actor.act(state, goal)?;
+        let mut candidates = vec![pi.to_array()];
+        for h in 0..16 {
+            let a = f64::from(h) * std::f64::consts::TAU / 16.0;
+            let (c, s) = (a.cos(), a.sin());
+            let k = 1.0 / c.abs().max(s.abs());
+            candidates.push([(c * k) as f32, (s * k) as f32, pi.wz()]);
+        }
+        let (mut sn, mut gn) = (state.to_vec(), goal.to_vec());
+        self.normalizer.apply(&mut sn);
+        self.normalizer.apply(&mut gn);
+        let mut x = Vec::new();
+        for a in &candidates {
+            x.extend_from_slice(&sn);
+            x.extend_from_slice(&gn);
+            x.extend_from_slice(a);
+        }
+        let q = self.critic.infer(&x, candidates.len(), faer::Par::Seq);
+        let best = (0..q.len()).fold(0, |b, i| if q[i] > q[b] { i } else { b });
+        let [vx, vy, wz] = candidates[best];
+        Action::clamped(vx, vy, wz)
+    }
+    fn save(&self, _: &std::path::Path) -> minav_core::Result<()> {
+        Err(minav_core::Error::config("agent", "q-choice", "the Q-choice wrapper has nothing to save"))
+    }
+    fn load(&mut self, _: &std::path::Path) -> minav_core::Result<()> {
+        Err(minav_core::Error::config("agent", "q-choice", "the Q-choice wrapper has nothing to load"))
+    }
+    fn steps(&self) -> u64 {
+        self.actor.steps()
     }
 }
 
