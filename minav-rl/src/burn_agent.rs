@@ -448,13 +448,7 @@ impl OfflineAgent for BurnTd3Bc {
 
     fn load(&mut self, dir: &Path) -> Result<()> {
         let loaded = checkpoint::load(dir, None)?;
-        if loaded.dim() != self.dim() || loaded.config().hidden != self.config.hidden {
-            return Err(Error::shape(
-                format!("checkpoint {}", dir.display()),
-                format!("d = {}, hidden = {}", self.dim(), self.config.hidden),
-                format!("d = {}, hidden = {}", loaded.dim(), loaded.config().hidden),
-            ));
-        }
+        checkpoint::check_fits(dir, (self.dim(), self.config.hidden), (loaded.dim(), loaded.config().hidden))?;
         *self = Self::from_cpu(&loaded, &self.device);
         Ok(())
     }

@@ -211,6 +211,19 @@ fn normalizer_of(values: &BTreeMap<String, Vec<f32>>) -> Normalizer {
     Normalizer { mean: values["normalizer.mean"].clone(), std: values["normalizer.std"].clone() }
 }
 
+/// An agent of dimension and width `ours` may load a checkpoint of `theirs` only if they match;
+/// the error names the checkpoint and both.
+pub(crate) fn check_fits(dir: &Path, ours: (usize, usize), theirs: (usize, usize)) -> Result<()> {
+    if ours != theirs {
+        return Err(Error::shape(
+            format!("checkpoint {}", dir.display()),
+            format!("d = {}, hidden = {}", ours.0, ours.1),
+            format!("d = {}, hidden = {}", theirs.0, theirs.1),
+        ));
+    }
+    Ok(())
+}
+
 /// Writes `agent` into `dir` (created if missing).
 ///
 /// # Errors

@@ -37,8 +37,8 @@ use serde::{Deserialize, Serialize};
 use crate::nn::{Adam, AdamConfig, Cache, Mlp, MlpGrad, Output};
 use crate::normalizer::Normalizer;
 use crate::td3bc::{
-    TwinTarget, both, check_adam, check_shared, check_target_range, concat_rows, concat_rows_into, critic_step, flat,
-    par_for, td_target, zeroed,
+    TwinTarget, both, check_adam, check_shared, check_target_range, concat_rows, concat_rows_append, concat_rows_into,
+    critic_step, flat, par_for, td_target, zeroed,
 };
 
 /// How GCIVL's actor is fitted to the learned values.
@@ -242,8 +242,9 @@ struct Workspace {
     ga: Vec<f32>,
     /// `[[s2, gc]; [s, gc]]`: the target networks' inputs, 2B rows.
     x_target: Vec<f32>,
-    /// `[[s, ga]; [s2, ga]]`: the actor advantage's inputs, 2B rows.
+    /// `[s, ga]`, the actor's input; with AWR followed by `[s2, ga]` (the advantage's inputs).
     x_adv: Vec<f32>,
+    a: Vec<f32>,
     y1: Vec<f32>,
     y2: Vec<f32>,
     w: Vec<f32>,
@@ -442,10 +443,10 @@ impl Gcivl {
         self.normalized(&batch.actor_goals, &mut ws.ga);
         let st = &mut self.state;
 
-        // Targets at s' and s (one 2B-row pass per target network).
-        let mut x = concat_rows(&[(&ws.s2, sd), (&ws.gc, d)], b);
-        x.extend_from_slice(&concat_rows(&[(&ws.s, sd), (&ws.gc, d)], b));
-        ws.x_target = x;
+        // Targets at s' and s (one 2B-row pass per target network). The second half, [s, gc],
+        // is also the online values' input.
+        concat_rows_into(&mut ws.x_target, &[(&ws.s2, sd), (&ws.gc, d)], b);
+        concat_rows_append(&mut ws.x_target, &[(&ws.s, sd), (&ws.gc, d)], b);
         {
             let (x, c1, c2) = (&ws.x_target, &mut ws.cache_t1, &mut ws.cache_t2);
             let (n1, n2) = (&st.value1_target, &st.value2_target);
@@ -468,13 +469,13 @@ impl Gcivl {
         ws.yq.clear();
         ws.yq.extend((0..b).map(|i| target(i, c.twin_target.combine(t1[i], t2[i]))));
 
-        // AWR's advantage V(s', g) - V(s, g) from the online networks before this update
-        // (OGBench differentiates both losses at the same parameters).
-        let x_actor = concat_rows(&[(&ws.s, sd), (&ws.ga, d)], b);
-        let awr = (c.extraction == Extraction::Awr).then(|| {
-            ws.x_adv.clear();
-            ws.x_adv.extend_from_slice(&x_actor);
-            ws.x_adv.extend_from_slice(&concat_rows(&[(&ws.s2, sd), (&ws.ga, d)], b));
+        // The actor's input [s, ga]; for AWR, followed by [s2, ga]: the advantage V(s', g) -
+        // V(s, g) comes from the online networks before this update (OGBench differentiates both
+        // losses at the same parameters).
+        let rows = b * (sd + d);
+        concat_rows_into(&mut ws.x_adv, &[(&ws.s, sd), (&ws.ga, d)], b);
+        let awr = if c.extraction == Extraction::Awr {
+            concat_rows_append(&mut ws.x_adv, &[(&ws.s2, sd), (&ws.ga, d)], b);
             let (x, c1, c2) = (&ws.x_adv, &mut ws.cache_v1, &mut ws.cache_v2);
             let (n1, n2) = (&st.value1, &st.value2);
             both(twin, || n1.forward(x, 2 * b, c1, inner), || n2.forward(x, 2 * b, c2, inner));
@@ -482,25 +483,27 @@ impl Gcivl {
             let v = |i: usize| 0.5 * (a1[i] + a2[i]);
             let adv: Vec<f32> = (0..b).map(|i| v(b + i) - v(i)).collect();
             let weights: Vec<f32> = adv.iter().map(|&a| awr_weight(a, c.gamma, c.temperature, c.max_weight)).collect();
-            (adv, weights)
-        });
+            Some((adv, weights))
+        } else {
+            None
+        };
 
         // Values: expectile regression.
-        let xv = concat_rows(&[(&ws.s, sd), (&ws.gc, d)], b);
-        let (y1, y2, w) = (&ws.y1, &ws.y2, &ws.w);
+        let (xv, y1, y2, w) = (&ws.x_target[rows..], &ws.y1, &ws.y2, &ws.w);
         let (n1, o1, c1, g1, d1) = (&mut st.value1, &mut st.value1_opt, &mut ws.cache_v1, &mut ws.grad_v1, &mut ws.dv1);
         let (n2, o2, c2, g2, d2) = (&mut st.value2, &mut st.value2_opt, &mut ws.cache_v2, &mut ws.grad_v2, &mut ws.dv2);
         let ((loss1, mean_v), (loss2, _)) = both(
             twin,
-            || value_step(n1, o1, c1, g1, d1, &xv, y1, w, b, inner),
-            || value_step(n2, o2, c2, g2, d2, &xv, y2, w, b, inner),
+            || value_step(n1, o1, c1, g1, d1, xv, y1, w, b, inner),
+            || value_step(n2, o2, c2, g2, d2, xv, y2, w, b, inner),
         );
 
         let mut metrics = Metrics::new();
         let mean = |v: &[f32]| v.iter().map(|&x| f64::from(x)).sum::<f64>() / v.len() as f64;
-        st.actor.forward(&x_actor, b, &mut ws.cache_actor, par);
-        let actions: Vec<f32> = batch.actions.iter().copied().collect();
-        let actions = &actions[..];
+        st.actor.forward(&ws.x_adv[..rows], b, &mut ws.cache_actor, par);
+        ws.a.clear();
+        ws.a.extend(batch.actions.iter().copied());
+        let actions = &ws.a[..];
         let n = (b * 3) as f32;
         match (&awr, &mut st.critic) {
             (Some((adv, weights)), _) => {
@@ -599,13 +602,7 @@ impl OfflineAgent for Gcivl {
 
     fn load(&mut self, dir: &Path) -> Result<()> {
         let loaded = crate::checkpoint::load_gcivl(dir, Some(self.config.threads))?;
-        if loaded.dim() != self.dim() || loaded.config.hidden != self.config.hidden {
-            return Err(Error::shape(
-                format!("checkpoint {}", dir.display()),
-                format!("d = {}, hidden = {}", self.dim(), self.config.hidden),
-                format!("d = {}, hidden = {}", loaded.dim(), loaded.config.hidden),
-            ));
-        }
+        crate::checkpoint::check_fits(dir, (self.dim(), self.config.hidden), (loaded.dim(), loaded.config.hidden))?;
         *self = loaded;
         Ok(())
     }

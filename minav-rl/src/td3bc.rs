@@ -259,6 +259,11 @@ struct Workspace {
 /// Row-wise concatenation of `[B, w_k]` matrices into `out` (its allocation is reused).
 pub(crate) fn concat_rows_into(out: &mut Vec<f32>, parts: &[(&[f32], usize)], batch: usize) {
     out.clear();
+    concat_rows_append(out, parts, batch);
+}
+
+/// As [`concat_rows_into`], appending `B` more rows after what `out` holds.
+pub(crate) fn concat_rows_append(out: &mut Vec<f32>, parts: &[(&[f32], usize)], batch: usize) {
     for r in 0..batch {
         for (data, w) in parts {
             out.extend_from_slice(&data[r * w..(r + 1) * w]);
@@ -612,13 +617,7 @@ impl OfflineAgent for Td3Bc {
 
     fn load(&mut self, dir: &Path) -> Result<()> {
         let loaded = checkpoint::load(dir, Some(self.config.threads))?;
-        if loaded.dim() != self.dim() || loaded.config.hidden != self.config.hidden {
-            return Err(Error::shape(
-                format!("checkpoint {}", dir.display()),
-                format!("d = {}, hidden = {}", self.dim(), self.config.hidden),
-                format!("d = {}, hidden = {}", loaded.dim(), loaded.config.hidden),
-            ));
-        }
+        checkpoint::check_fits(dir, (self.dim(), self.config.hidden), (loaded.dim(), loaded.config.hidden))?;
         *self = loaded;
         Ok(())
     }

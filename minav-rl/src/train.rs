@@ -220,15 +220,20 @@ pub fn train(
     let sampler = HindsightGoalSampler::new(config.hindsight)?;
     let batches = BatchSampler::new(data, &sampler, config.reward)?;
     let last = list_checkpoints(run)?.last().map(|(_, dir)| dir.clone());
+    let fits = |dim: usize| {
+        if dim == data.dim() {
+            Ok(())
+        } else {
+            Err(Error::shape("dataset embeddings vs the run's checkpoint", dim, data.dim()))
+        }
+    };
     let mut agent: Box<dyn OfflineAgent> = match config.algorithm {
         Algorithm::Td3bc => {
             let agent = match &last {
                 Some(dir) => crate::checkpoint::load(dir, Some(config.agent.threads))?,
                 None => Td3Bc::new(config.agent, Normalizer::fit(data.embeddings.view())?)?,
             };
-            if agent.dim() != data.dim() {
-                return Err(Error::shape("dataset embeddings vs the run's checkpoint", agent.dim(), data.dim()));
-            }
+            fits(agent.dim())?;
             match burn_device(config.device)? {
                 None => Box::new(agent),
                 Some(device) => Box::new(BurnTd3Bc::from_cpu(&agent, &device)),
@@ -239,9 +244,7 @@ pub fn train(
                 Some(dir) => crate::checkpoint::load_gcivl(dir, Some(config.gcivl.threads))?,
                 None => Gcivl::new(config.gcivl, Normalizer::fit(data.embeddings.view())?)?,
             };
-            if agent.dim() != data.dim() {
-                return Err(Error::shape("dataset embeddings vs the run's checkpoint", agent.dim(), data.dim()));
-            }
+            fits(agent.dim())?;
             Box::new(agent)
         }
     };
