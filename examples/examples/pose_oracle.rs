@@ -269,12 +269,14 @@ fn real_main(args: Args) -> Result<()> {
     let pairs = sample_pairs(&sim, &cfg.eval)?;
     let sampler = HindsightGoalSampler::new(cfg.train.hindsight)?;
     let batches = BatchSampler::new(&ds, &sampler, cfg.train.reward)?;
+    // Which pairs start or end inside the safety layer's stop distance of a wall.
+    let inside = |p: &Pose2| sim.scan_at(p).nearest() < cfg.eval.safety.stop_distance_m;
+    let near_wall: Vec<bool> = pairs.iter().map(|p| inside(&p.start) || inside(&p.goal)).collect();
     // The shared cells: the robot publishes its true pose, the greedy reference reads the goal.
-    let near_wall = |p: &Pose2| sim.scan_at(p).nearest() < cfg.eval.safety.stop_distance_m;
     let (pose_cell, goal_cell) = (Rc::new(Cell::new(Pose2::default())), Rc::new(Cell::new(Pose2::default())));
     let drive = |agent: &dyn OfflineAgent| -> Result<Driven> {
         let mut out = Driven::default();
-        for pair in &pairs {
+        for (pair, &near) in pairs.iter().zip(&near_wall) {
             pose_cell.set(pair.start);
             goal_cell.set(pair.goal);
             let mut encoder = PoseEncoder { pose: pose_cell.clone(), features: features.clone() };
@@ -284,18 +286,16 @@ fn real_main(args: Args) -> Result<()> {
             let goal = pose_features(&pair.goal, &features);
             let episode = navigate(&mut robot, &mut encoder, agent, &goal, &cfg.eval.navigate)?;
             let d = robot.inner.inner().true_pose().distance(&pair.goal);
-            if episode.declared_arrival {
-                if d <= cfg.eval.success_radius_m { out.success += 1 } else { out.false_arrivals += 1 }
-            }
-            out.closer += usize::from(d < pair.start.distance(&pair.goal));
-            let near = near_wall(&pair.start) || near_wall(&pair.goal);
             let success = episode.declared_arrival && d <= cfg.eval.success_radius_m;
+            out.success += usize::from(success);
+            out.false_arrivals += usize::from(episode.declared_arrival && !success);
+            out.closer += usize::from(d < pair.start.distance(&pair.goal));
             out.failed_near_wall += usize::from(near && !success);
         }
         Ok(out)
     };
     let e = pairs.len() as f64;
-    let near = pairs.iter().filter(|p| near_wall(&p.start) || near_wall(&p.goal)).count();
+    let near = near_wall.iter().filter(|&&n| n).count();
     println!(
         "{near} of {} pairs start or end within the safety stop distance ({:.2} m) of a wall",
         pairs.len(),
@@ -332,33 +332,35 @@ fn real_main(args: Args) -> Result<()> {
     }
     let mut rows = Vec::new();
     for (steps, dir) in list_checkpoints(&run)? {
-        let agent = minav_rl::checkpoint::load_agent(&dir, None)?;
-        let Driven { success, false_arrivals, closer, .. } = drive(&*agent)?;
-        let probe = match cfg.train.algorithm {
-            minav_rl::Algorithm::Td3bc => {
-                let agent = minav_rl::checkpoint::load(&dir, None)?;
-                let value = |s: &Array2<f32>, g: &Array2<f32>| agent.q_of_policy(s.view(), g.view());
-                probe(&agent, &value, Some(&agent), &batches, &pose, cfg.probes, cfg.train.seed)?
+        // Each checkpoint is read once.
+        let loaded = match cfg.train.algorithm {
+            minav_rl::Algorithm::Td3bc => Loaded::Td3bc(minav_rl::checkpoint::load(&dir, None)?),
+            minav_rl::Algorithm::Gcivl => Loaded::Gcivl(minav_rl::checkpoint::load_gcivl(&dir, None)?),
+        };
+        let agent: &dyn OfflineAgent = match &loaded {
+            Loaded::Td3bc(a) => a,
+            Loaded::Gcivl(a) => a,
+        };
+        let Driven { success, false_arrivals, closer, .. } = drive(agent)?;
+        let probe = match &loaded {
+            Loaded::Td3bc(a) => {
+                let value = |s: &Array2<f32>, g: &Array2<f32>| a.q_of_policy(s.view(), g.view());
+                probe(a, &value, Some(a), &batches, &pose, cfg.probes, cfg.train.seed)?
             }
-            minav_rl::Algorithm::Gcivl => {
-                let agent: Gcivl = minav_rl::checkpoint::load_gcivl(&dir, None)?;
-                let value = |s: &Array2<f32>, g: &Array2<f32>| agent.value(s.view(), g.view());
-                probe(&agent, &value, None, &batches, &pose, cfg.probes, cfg.train.seed)?
+            Loaded::Gcivl(a) => {
+                let value = |s: &Array2<f32>, g: &Array2<f32>| a.value(s.view(), g.view());
+                probe(a, &value, None, &batches, &pose, cfg.probes, cfg.train.seed)?
             }
         };
         let q_choice = if cfg.q_choice {
-            let (critic, normalizer) = match cfg.train.algorithm {
-                minav_rl::Algorithm::Td3bc => {
-                    let a = minav_rl::checkpoint::load(&dir, None)?;
-                    (a.state().critic1.clone(), a.normalizer().clone())
-                }
-                minav_rl::Algorithm::Gcivl => {
-                    let a = minav_rl::checkpoint::load_gcivl(&dir, None)?;
+            let (critic, normalizer) = match &loaded {
+                Loaded::Td3bc(a) => (a.state().critic1.clone(), a.normalizer().clone()),
+                Loaded::Gcivl(a) => {
                     let q = a.state().critic.as_ref().map(|(q, _)| q.clone());
                     (q.context("q_choice needs a critic: GCIVL with extraction = \"ddpg-bc\"")?, a.normalizer().clone())
                 }
             };
-            let d = drive(&QChoice { actor: &*agent, critic, normalizer })?;
+            let d = drive(&QChoice { actor: agent, critic, normalizer })?;
             println!(
                 "step {steps} choosing by Q: success {:.0}%, false arrivals {:.0}%, ended closer {}/{}",
                 100.0 * d.success as f64 / e,
@@ -396,6 +398,12 @@ fn real_main(args: Args) -> Result<()> {
     )?;
     println!("{}", args.out.join("report.json").display());
     Ok(())
+}
+
+/// A checkpoint read as its concrete agent (the probes need its networks).
+enum Loaded {
+    Td3bc(Td3Bc),
+    Gcivl(Gcivl),
 }
 
 /// Episode counts of one policy on the pairs.

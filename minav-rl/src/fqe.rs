@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::batch::BatchSampler;
 use crate::nn::{Adam, AdamConfig, Cache, Mlp, MlpGrad, Output};
 use crate::normalizer::Normalizer;
-use crate::td3bc::{check_target_range, flat, td_target};
+use crate::td3bc::{check_target_range, flat, par_for, td_target};
 
 /// FQE's hyperparameters; defaults from specs/method.md.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -92,9 +92,7 @@ impl FqeConfig {
     }
 
     fn par(&self) -> Par {
-        let n =
-            if self.threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { self.threads };
-        if n <= 1 { Par::Seq } else { Par::rayon(n) }
+        par_for(self.threads)
     }
 }
 
