@@ -15,6 +15,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Result, bail};
 use clap::Parser;
 use minav_core::process::{ProcessConfig, process_recording};
+use minav_core::processed::ActionSource;
 use minav_core::{GoalFilter, GoalFilterConfig, PatchGoalFilter, PixelGoalFilter};
 use minav_encoders::WhiteningConfig;
 use minav_examples::stages;
@@ -46,6 +47,10 @@ struct Args {
     /// Frames per resumable chunk.
     #[arg(long, default_value_t = 512)]
     chunk_frames: usize,
+    /// Which action of each record to train on: `commanded` (before the safety layer) or
+    /// `executed` (after it). See `minav_core::processed::ActionSource`.
+    #[arg(long, default_value = "executed", value_parser = ["commanded", "executed"])]
+    actions: String,
     /// Output directory.
     #[arg(long, default_value = "processed")]
     out: PathBuf,
@@ -74,7 +79,8 @@ fn real_main(args: Args) -> Result<()> {
     let flag = stop.clone();
     minav_examples::on_ctrl_c(move || flag.store(true, Ordering::SeqCst));
     let mut progress = minav_examples::Progress::new("process", 0);
-    let config = ProcessConfig { chunk_frames: args.chunk_frames };
+    let actions = if args.actions == "commanded" { ActionSource::Commanded } else { ActionSource::Executed };
+    let config = ProcessConfig { chunk_frames: args.chunk_frames, actions };
     let ds = process_recording(
         &args.recording,
         &mut *encoder,

@@ -75,6 +75,8 @@ struct QuickstartConfig {
     whiten: bool,
     /// How to whiten.
     whitening: WhiteningConfig,
+    /// Processing: chunk size, and which action of each record to train on.
+    process: ProcessConfig,
     train: TrainConfig,
     fqe: FqeConfig,
     eval: EvalConfig,
@@ -93,6 +95,7 @@ impl Default for QuickstartConfig {
             fit_frames: 2000,
             whiten: true,
             whitening: WhiteningConfig::default(),
+            process: ProcessConfig::default(),
             train: TrainConfig {
                 steps: 20_000,
                 checkpoint_every: 2_000,
@@ -160,7 +163,7 @@ fn real_main(args: Args) -> Result<()> {
         &mut *encoder,
         &filter,
         &processed,
-        &ProcessConfig::default(),
+        &cfg.process,
         serde_json::json!({"quickstart": cfg}),
         &mut |p| {
             bar.set_total(p.total);

@@ -846,6 +846,7 @@ mod tests {
             goal_filter: "pixel-std".into(),
             ssd_threshold: 0.02,
             action_rate_hz: 5.0,
+            actions: minav_core::processed::ActionSource::Executed,
             source: serde_json::Value::Null,
             config: serde_json::Value::Null,
         };

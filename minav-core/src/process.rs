@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use crate::encoder::{Encoder, GoalFilter};
 use crate::error::{Error, Result};
 use crate::loops::Progress;
-use crate::processed::{PROCESSED_SCHEMA, PROCESSED_VERSION, ProcessedDataset, ProcessedMeta};
+use crate::processed::{ActionSource, PROCESSED_SCHEMA, PROCESSED_VERSION, ProcessedDataset, ProcessedMeta};
 use crate::recording::{EpisodeEnd, Record, RecordingReader};
 
 /// What the processing stage does.
@@ -23,11 +23,13 @@ use crate::recording::{EpisodeEnd, Record, RecordingReader};
 pub struct ProcessConfig {
     /// Frames per resumable chunk (also the most frames decoded at once). Default 512.
     pub chunk_frames: usize,
+    /// Which of each record's actions to keep ([`ActionSource`]). Default: executed.
+    pub actions: ActionSource,
 }
 
 impl Default for ProcessConfig {
     fn default() -> Self {
-        Self { chunk_frames: 512 }
+        Self { chunk_frames: 512, actions: ActionSource::default() }
     }
 }
 
@@ -51,13 +53,17 @@ struct Columns {
 }
 
 impl Columns {
-    fn push(&mut self, r: &Record) {
+    fn push(&mut self, r: &Record, source: ActionSource) {
         let i = self.actions.len();
         if self.last_episode != Some(r.episode) {
             self.starts.push(i);
             self.last_episode = Some(r.episode);
         }
-        self.actions.push(r.executed.to_array());
+        let action = match source {
+            ActionSource::Commanded => r.commanded,
+            ActionSource::Executed => r.executed,
+        };
+        self.actions.push(action.to_array());
         self.ends.push(r.end);
         self.timestamps.push(r.timestamp_s);
         self.poses.push(r.pose.map(|p| [p.x as f32, p.y as f32, p.yaw as f32]));
@@ -204,7 +210,7 @@ pub fn process_recording(
         if cols.actions.len() >= total {
             break;
         }
-        cols.push(&r);
+        cols.push(&r, config.actions);
         chunk.push(r);
         if chunk.len() == config.chunk_frames {
             if flush(&mut chunk, k, &mut done)?.is_break() {
@@ -258,6 +264,7 @@ pub fn process_recording(
             goal_filter: filter.name(),
             ssd_threshold: threshold,
             action_rate_hz: reader.meta().action_rate_hz,
+            actions: config.actions,
             source: serde_json::json!({
                 "recording": recording.display().to_string(), "records": summary.records,
                 "robot": reader.meta().robot, "noise": reader.meta().noise, "seed": reader.meta().seed,

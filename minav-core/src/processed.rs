@@ -5,7 +5,7 @@
 //! | file | dtype | shape | meaning |
 //! |---|---|---|---|
 //! | `embeddings.npy` | f32 | `[N, d]` | phi(o_t) per frame |
-//! | `actions.npy` | f32 | `[N, 3]` | the executed action after frame t, in [-1, 1] |
+//! | `actions.npy` | f32 | `[N, 3]` | the action after frame t, in [-1, 1]: executed (after the safety layer) or commanded, as `meta.json` `actions` says |
 //! | `episode_starts.npy` | i64 | `[E]` | first frame of each episode, ascending from 0 |
 //! | `terminals.npy` | bool | `[N]` | the episode truly terminated after frame t |
 //! | `truncations.npy` | bool | `[N]` | the episode was cut by a time limit after frame t |
@@ -58,12 +58,37 @@ pub struct ProcessedMeta {
     pub ssd_threshold: f32,
     /// Action steps per second of the source recording.
     pub action_rate_hz: f64,
+    /// Which of the recording's two actions `actions.npy` holds. Datasets written before the
+    /// field existed hold the executed ones.
+    #[serde(default = "executed")]
+    pub actions: ActionSource,
     /// Where the frames came from (the recording directory) and its fingerprint, free-form.
     #[serde(default)]
     pub source: serde_json::Value,
     /// The processing stage's configuration, free-form.
     #[serde(default)]
     pub config: serde_json::Value,
+}
+
+/// Which action of each record a processed dataset trains on.
+///
+/// A recording keeps both: the action the exploration policy commanded and the one the safety
+/// layer let through. A policy's output passes through the same safety layer when it drives, so
+/// the commanded action is the one whose consequences it must learn: where the layer stopped
+/// translation towards a wall, the commanded action records that pushing on leads nowhere,
+/// while the executed action (zero translation) says nothing about what pushing would do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionSource {
+    /// The action commanded, before the safety layer.
+    Commanded,
+    /// The action executed, after the safety layer.
+    #[default]
+    Executed,
+}
+
+fn executed() -> ActionSource {
+    ActionSource::Executed
 }
 
 /// A processed dataset in memory.

@@ -5,7 +5,7 @@ use std::fs;
 use std::path::Path;
 
 use minav_core::Error;
-use minav_core::processed::{PROCESSED_SCHEMA, PROCESSED_VERSION, ProcessedDataset, ProcessedMeta};
+use minav_core::processed::{ActionSource, PROCESSED_SCHEMA, PROCESSED_VERSION, ProcessedDataset, ProcessedMeta};
 use ndarray::{Array1, Array2};
 use proptest::prelude::*;
 
@@ -43,6 +43,7 @@ fn dataset() -> ProcessedDataset {
             goal_filter: "pixel-std".into(),
             ssd_threshold: threshold,
             action_rate_hz: 5.0,
+            actions: minav_core::processed::ActionSource::Executed,
             source: serde_json::json!({"recording": "rec/"}),
             config: serde_json::Value::Null,
         },
@@ -66,6 +67,25 @@ fn round_trip_and_index() {
     no_pose.save(dir.path()).unwrap();
     assert!(!dir.path().join("poses.npy").exists());
     assert_eq!(ProcessedDataset::load(dir.path()).unwrap().poses, None);
+}
+
+#[test]
+fn datasets_written_before_the_action_source_field_read_as_executed() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut ds = dataset();
+    ds.meta.actions = ActionSource::Commanded;
+    ds.save(dir.path()).unwrap();
+    assert_eq!(ProcessedDataset::load(dir.path()).unwrap().meta.actions, ActionSource::Commanded);
+    let meta_path = dir.path().join("meta.json");
+    let mut meta: serde_json::Value = serde_json::from_slice(&fs::read(&meta_path).unwrap()).unwrap();
+    assert_eq!(meta["actions"], "commanded");
+    meta.as_object_mut().unwrap().remove("actions");
+    fs::write(&meta_path, serde_json::to_vec(&meta).unwrap()).unwrap();
+    assert_eq!(ProcessedDataset::load(dir.path()).unwrap().meta.actions, ActionSource::Executed);
+    meta["actions"] = "wished-for".into();
+    fs::write(&meta_path, serde_json::to_vec(&meta).unwrap()).unwrap();
+    let err = ProcessedDataset::load(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("meta.json") && err.contains("wished-for"), "{err}");
 }
 
 fn expect_inconsistent(err: Error, file: &str, field: &str) {

@@ -68,6 +68,7 @@ pub fn line_dataset(episodes: usize, len: usize, d: usize) -> ProcessedDataset {
             goal_filter: "none".into(),
             ssd_threshold: 0.02,
             action_rate_hz: 5.0,
+            actions: minav_core::processed::ActionSource::Executed,
             source: serde_json::Value::Null,
             config: serde_json::Value::Null,
         },

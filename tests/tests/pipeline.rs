@@ -7,7 +7,7 @@ use std::path::Path;
 
 use minav_core::loops::{CollectConfig, NavigateConfig, collect};
 use minav_core::process::{ProcessConfig, process_recording};
-use minav_core::processed::ProcessedDataset;
+use minav_core::processed::{ActionSource, ProcessedDataset};
 use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
 use minav_core::{Action, Batch, GoalFilterConfig, Metrics, OfflineAgent, PixelGoalFilter, Result, RgbImage, Robot};
 use minav_encoders::{CenteredEncoder, PixelEncoder, PixelEncoderConfig};
@@ -89,6 +89,58 @@ fn outcome(agent: &dyn OfflineAgent, pairs: &[EvalPair], encoder: &CenteredEncod
     }
 }
 
+/// Collects `steps` of pink-uniform noise in the simulator behind the safety layer, seeded.
+fn record(dir: &Path, steps: u64, steps_per_episode: u32) -> minav_core::loops::CollectSummary {
+    let mut robot = SafetyLayer::new(SimRobot::new(sim_config()).unwrap(), SafetyConfig::default()).unwrap();
+    let mut noise = NoiseKind::PinkUniform.build(DimRange::unit(3), steps_per_episode as usize).unwrap();
+    let meta = RecordingMeta::new(robot.name(), noise.name(), 5.0, robot.limits());
+    let mut writer = RecordingWriter::create(dir, &meta).unwrap();
+    let cfg = CollectConfig { total_steps: steps, steps_per_episode, ..CollectConfig::default() };
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(1);
+    let s = collect(&mut robot, &mut *noise, &mut writer, &cfg, &mut rng, &mut |_| ControlFlow::Continue(())).unwrap();
+    writer.finish().unwrap();
+    s
+}
+
+fn process(rec: &Path, encoder: &CenteredEncoder<PixelEncoder>, out: &Path, config: ProcessConfig) -> ProcessedDataset {
+    let filter = PixelGoalFilter::new(GoalFilterConfig::default()).unwrap();
+    let mut encoder = encoder.clone();
+    process_recording(rec, &mut encoder, &filter, out, &config, serde_json::Value::Null, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap()
+}
+
+#[test]
+fn processing_keeps_the_chosen_action_of_every_record() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    record(&rec, 600, 300);
+    let records: Vec<_> = RecordingReader::open(&rec).unwrap().records().map(|r| r.unwrap()).collect();
+    let stopped = records.iter().filter(|r| r.commanded != r.executed).count();
+    assert!(stopped > 0, "the safety layer never acted in 600 steps");
+    let encoder = fitted_encoder(&rec);
+    let mut by_source = Vec::new();
+    for (name, source) in [("executed", ActionSource::Executed), ("commanded", ActionSource::Commanded)] {
+        let out = dir.path().join(name);
+        let ds = process(&rec, &encoder, &out, ProcessConfig { actions: source, ..ProcessConfig::default() });
+        assert_eq!(ds.meta.actions, source);
+        let reloaded = ProcessedDataset::load(&out).unwrap();
+        assert_eq!(reloaded.meta.actions, source);
+        for (i, r) in records.iter().enumerate() {
+            let want = if source == ActionSource::Commanded { r.commanded } else { r.executed };
+            assert_eq!(reloaded.actions.row(i).to_vec(), want.to_array().to_vec(), "{name}, record {i}");
+        }
+        by_source.push(reloaded);
+    }
+    // Only the actions differ, at exactly the records the safety layer changed.
+    let (executed, commanded) = (&by_source[0], &by_source[1]);
+    assert_eq!(executed.embeddings, commanded.embeddings);
+    assert_eq!(executed.episode_starts, commanded.episode_starts);
+    let differ = (0..records.len()).filter(|&i| executed.actions.row(i) != commanded.actions.row(i)).count();
+    assert_eq!(differ, stopped);
+}
+
 fn eval_config() -> EvalConfig {
     EvalConfig {
         episodes: 12,
@@ -106,30 +158,13 @@ fn a_miniature_pipeline_runs_end_to_end() {
     let (rec, processed, run) = (dir.path().join("rec"), dir.path().join("processed"), dir.path().join("run"));
 
     // Collect: 10 simulated minutes of pink-uniform noise.
-    let mut robot = SafetyLayer::new(SimRobot::new(sim_config()).unwrap(), SafetyConfig::default()).unwrap();
-    let mut noise = NoiseKind::PinkUniform.build(DimRange::unit(3), 500).unwrap();
-    let meta = RecordingMeta::new(robot.name(), noise.name(), 5.0, robot.limits());
-    let mut writer = RecordingWriter::create(&rec, &meta).unwrap();
-    let cfg = CollectConfig { total_steps: 3000, steps_per_episode: 500, ..CollectConfig::default() };
-    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(1);
-    let s = collect(&mut robot, &mut *noise, &mut writer, &cfg, &mut rng, &mut |_| ControlFlow::Continue(())).unwrap();
-    writer.finish().unwrap();
+    let s = record(&rec, 3000, 500);
     assert_eq!((s.steps, s.episodes), (3000, 6));
     assert_eq!(RecordingReader::open(&rec).unwrap().summary().unwrap().records, 3000);
 
     // Process.
     let encoder = fitted_encoder(&rec);
-    let filter = PixelGoalFilter::new(GoalFilterConfig::default()).unwrap();
-    let ds = process_recording(
-        &rec,
-        &mut encoder.clone(),
-        &filter,
-        &processed,
-        &ProcessConfig::default(),
-        serde_json::Value::Null,
-        &mut |_| ControlFlow::Continue(()),
-    )
-    .unwrap();
+    let ds = process(&rec, &encoder, &processed, ProcessConfig::default());
     assert_eq!(ds, ProcessedDataset::load(&processed).unwrap());
     assert_eq!((ds.len(), ds.dim(), ds.meta.episodes), (3000, 192, 6));
 
