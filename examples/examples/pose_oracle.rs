@@ -21,8 +21,14 @@
 //!   points at the goal (mean cosine; 0 is blind, 1 is straight at it), and (TD3+BC) the spread
 //!   of Q over 16 headings.
 //!
+//! Every policy's episodes that never declare arrival are sorted by how they ended: it passed
+//! within the success radius of the goal, it ended blocked at a wall or pillar, it stalled in
+//! the open, or it was still wandering.
+//!
 //! With `q_choice = true` it also drives every checkpoint choosing each action by its critic
 //! (TD3+BC's Q1, or GCIVL's DDPG+BC critic) among the actor's action and 16 full-speed headings.
+//! With `commanded_actions = true` it trains on the actions the noise commanded (from the
+//! quickstart's `recording/`) instead of those the safety layer let through.
 //!
 //! Everything goes to `--out`: `processed/`, `run/` and `report.json`. `--config FILE` reads
 //! [`OracleConfig`] fields from TOML (`train`, `eval`, `features`).
@@ -97,6 +103,17 @@ struct OracleConfig {
     /// Also drive every checkpoint choosing, at each step, the action its critic values most
     /// among the actor's own and 16 full-speed headings (with the actor's turn rate).
     q_choice: bool,
+    /// Train on the actions the noise commanded (read from the quickstart's `recording/`)
+    /// instead of those the safety layer let through.
+    commanded_actions: bool,
+    /// Decide every this many action steps: the dataset keeps every k-th frame of each episode
+    /// with the mean of the k actions between, and the learned policies drive holding each
+    /// action for k steps, their frame stack made of every k-th frame. 1: the recording's rate.
+    decision_every: usize,
+    /// Also drive every checkpoint with seeded Gaussian noise of these standard deviations added
+    /// to each action of its actor (clamped to [-1, 1]): whether a policy that gets stuck is
+    /// stuck for want of a nudge.
+    eval_noise: Vec<f64>,
 }
 
 impl Default for OracleConfig {
@@ -114,6 +131,9 @@ impl Default for OracleConfig {
             eval: EvalConfig { seed: 1, ..EvalConfig::default() },
             probes: 4000,
             q_choice: false,
+            commanded_actions: false,
+            decision_every: 1,
+            eval_noise: Vec::new(),
         }
     }
 }
@@ -178,16 +198,20 @@ impl Encoder for PoseEncoder {
     }
 }
 
-/// The simulator behind its safety layer, publishing the true pose at every observation.
+/// The simulator behind its safety layer, publishing the true pose at every observation and
+/// keeping them all in `trail`.
 struct PoseRobot {
     inner: SafetyLayer<SimRobot>,
     pose: Rc<Cell<Pose2>>,
+    trail: Vec<Pose2>,
 }
 
 impl Robot for PoseRobot {
     fn observe(&mut self) -> minav_core::Result<Observation> {
         let obs = self.inner.observe()?;
-        self.pose.set(self.inner.inner().true_pose());
+        let pose = self.inner.inner().true_pose();
+        self.pose.set(pose);
+        self.trail.push(pose);
         Ok(obs)
     }
     fn command(&mut self, action: Action) -> minav_core::Result<Action> {
@@ -231,12 +255,21 @@ fn real_main(args: Args) -> Result<()> {
     let source = args.quickstart.join("processed");
     let mut ds = ProcessedDataset::load(&source)?;
     let poses = ds.poses.clone().with_context(|| format!("{} has no poses.npy", source.display()))?;
-    let pose =
-        |i: usize| Pose2 { x: f64::from(poses[[i, 0]]), y: f64::from(poses[[i, 1]]), yaw: f64::from(poses[[i, 2]]) };
     let n = ds.len();
     let dim = features.dim();
-    let rows: Vec<Vec<f32>> = (0..n).map(|i| pose_features(&pose(i), &features)).collect();
+    let rows: Vec<Vec<f32>> = (0..n).map(|i| pose_features(&pose_at(&poses, i), &features)).collect();
     ds.embeddings = Array2::from_shape_fn((n, dim), |(i, j)| rows[i][j]);
+    if cfg.commanded_actions {
+        let recording = args.quickstart.join("recording");
+        let mut commanded = Vec::with_capacity(3 * n);
+        for r in minav_core::recording::RecordingReader::open(&recording)?.records() {
+            commanded.extend(r?.commanded.to_array());
+        }
+        if commanded.len() != 3 * n {
+            bail!("{}: {} records, the processed dataset has {n} frames", recording.display(), commanded.len() / 3);
+        }
+        ds.actions = Array2::from_shape_vec((n, 3), commanded)?;
+    }
     // Every pose is a valid goal (the image goal filter has no meaning here).
     ds.ssd = Array1::from_elem(n, 1.0);
     ds.valid_goal = vec![true; n];
@@ -249,8 +282,17 @@ fn real_main(args: Args) -> Result<()> {
         if features.position_inputs { "-xy" } else { "" }
     );
     ds.meta.ssd_threshold = 0.0;
+    if cfg.decision_every == 0 {
+        bail!("decision_every must be >= 1");
+    }
+    if cfg.decision_every > 1 {
+        ds = coarsen(&ds, cfg.decision_every)?;
+    }
     let processed = args.out.join("processed");
     ds.save(&processed)?; // validates, so the dataset is trained on as saved
+
+    let poses = ds.poses.clone().context("poses")?;
+    let pose = |i: usize| pose_at(&poses, i);
 
     // 2. Train.
     let run = args.out.join("run");
@@ -274,26 +316,48 @@ fn real_main(args: Args) -> Result<()> {
     let near_wall: Vec<bool> = pairs.iter().map(|p| inside(&p.start) || inside(&p.goal)).collect();
     // The shared cells: the robot publishes its true pose, the greedy reference reads the goal.
     let (pose_cell, goal_cell) = (Rc::new(Cell::new(Pose2::default())), Rc::new(Cell::new(Pose2::default())));
-    let drive = |agent: &dyn OfflineAgent| -> Result<Driven> {
+    // A failed episode that ends this near an obstacle ended blocked (the sliding reference's
+    // trigger distance).
+    let blocked_at = f64::from(cfg.eval.safety.stop_distance_m) + 0.05;
+    let drive_noisy = |agent: &dyn OfflineAgent, every: usize, sigma: f64| -> Result<Driven> {
         let mut out = Driven::default();
-        for (pair, &near) in pairs.iter().zip(&near_wall) {
+        for (e, (pair, &near)) in pairs.iter().zip(&near_wall).enumerate() {
+            let held = Held::new(agent, every, dim, sigma, cfg.train.seed ^ (e as u64 + 1));
+            let agent: &dyn OfflineAgent = if every > 1 || sigma > 0.0 { &held } else { agent };
             pose_cell.set(pair.start);
             goal_cell.set(pair.goal);
             let mut encoder = PoseEncoder { pose: pose_cell.clone(), features: features.clone() };
             let mut s = SimRobot::new(sim_config.clone())?;
             s.set_pose(pair.start)?;
-            let mut robot = PoseRobot { inner: SafetyLayer::new(s, cfg.eval.safety)?, pose: pose_cell.clone() };
+            let mut robot =
+                PoseRobot { inner: SafetyLayer::new(s, cfg.eval.safety)?, pose: pose_cell.clone(), trail: Vec::new() };
             let goal = pose_features(&pair.goal, &features);
             let episode = navigate(&mut robot, &mut encoder, agent, &goal, &cfg.eval.navigate)?;
-            let d = robot.inner.inner().true_pose().distance(&pair.goal);
+            let end = robot.inner.inner().true_pose();
+            let d = end.distance(&pair.goal);
             let success = episode.declared_arrival && d <= cfg.eval.success_radius_m;
             out.success += usize::from(success);
             out.false_arrivals += usize::from(episode.declared_arrival && !success);
             out.closer += usize::from(d < pair.start.distance(&pair.goal));
             out.failed_near_wall += usize::from(near && !success);
+            if !success && !episode.declared_arrival {
+                let closest = robot.trail.iter().map(|p| p.distance(&pair.goal)).fold(f64::INFINITY, f64::min);
+                let w = robot.trail.len().saturating_sub(STALL_STEPS);
+                let moved = robot.trail.get(w).map_or(f64::INFINITY, |p| p.distance(&end));
+                let kind = match () {
+                    () if closest <= cfg.eval.success_radius_m => Failure::Passed,
+                    () if f64::from(sim.scan_at(&end).nearest()) < blocked_at => Failure::Blocked,
+                    () if moved < STALL_M => Failure::Stalled,
+                    () => Failure::Wandered,
+                };
+                out.failures[kind as usize] += 1;
+                out.final_distance_m += d;
+            }
         }
         Ok(out)
     };
+    let drive_every = |agent: &dyn OfflineAgent, every: usize| drive_noisy(agent, every, 0.0);
+    let drive = |agent: &dyn OfflineAgent| -> Result<Driven> { drive_every(agent, 1) };
     let e = pairs.len() as f64;
     let near = near_wall.iter().filter(|&&n| n).count();
     println!(
@@ -313,8 +377,7 @@ fn real_main(args: Args) -> Result<()> {
     let wide = SimRobot::new(SimConfig { radius_m: 0.45, ..sim_config.clone() })?;
     let greedy = drive(&reference(None, None))?;
     let planned = drive(&reference(Some([&wide, &sim]), None))?;
-    let slide_at = f64::from(cfg.eval.safety.stop_distance_m) + 0.05;
-    let sliding = drive(&reference(Some([&wide, &sim]), Some((&sim, slide_at))))?;
+    let sliding = drive(&reference(Some([&wide, &sim]), Some((&sim, blocked_at))))?;
     for (what, r) in [
         ("straight at the goal", &greedy),
         ("along the shortest path", &planned),
@@ -322,12 +385,13 @@ fn real_main(args: Args) -> Result<()> {
     ] {
         println!(
             "reference controller knowing both poses, {what}: success {:.0}%, false arrivals {:.0}%, ended closer {}/{}, \
-             {} of its failures start or end near a wall",
+             {} of its failures start or end near a wall; {}",
             100.0 * r.success as f64 / e,
             100.0 * r.false_arrivals as f64 / e,
             r.closer,
             pairs.len(),
             r.failed_near_wall,
+            r.failure_line(),
         );
     }
     let mut rows = Vec::new();
@@ -341,7 +405,8 @@ fn real_main(args: Args) -> Result<()> {
             Loaded::Td3bc(a) => a,
             Loaded::Gcivl(a) => a,
         };
-        let Driven { success, false_arrivals, closer, .. } = drive(agent)?;
+        let driven = drive_every(agent, cfg.decision_every)?;
+        let Driven { success, false_arrivals, closer, .. } = driven;
         let probe = match &loaded {
             Loaded::Td3bc(a) => {
                 let value = |s: &Array2<f32>, g: &Array2<f32>| a.q_of_policy(s.view(), g.view());
@@ -360,13 +425,14 @@ fn real_main(args: Args) -> Result<()> {
                     (q.context("q_choice needs a critic: GCIVL with extraction = \"ddpg-bc\"")?, a.normalizer().clone())
                 }
             };
-            let d = drive(&QChoice { actor: agent, critic, normalizer })?;
+            let d = drive_every(&QChoice { actor: agent, critic, normalizer }, cfg.decision_every)?;
             println!(
-                "step {steps} choosing by Q: success {:.0}%, false arrivals {:.0}%, ended closer {}/{}",
+                "step {steps} choosing by Q: success {:.0}%, false arrivals {:.0}%, ended closer {}/{}; {}",
                 100.0 * d.success as f64 / e,
                 100.0 * d.false_arrivals as f64 / e,
                 d.closer,
-                pairs.len()
+                pairs.len(),
+                d.failure_line()
             );
             Some(d.json(e))
         } else {
@@ -380,10 +446,25 @@ fn real_main(args: Args) -> Result<()> {
             probe.q_by_metre.iter().map(|v| (v * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
             probe.actor_cos_by_metre.iter().map(|v| (v * 100.0).round() / 100.0).collect::<Vec<_>>(),
         );
+        println!("step {steps}: {}", driven.failure_line());
+        let mut noisy = Vec::new();
+        for &sigma in &cfg.eval_noise {
+            let d = drive_noisy(agent, cfg.decision_every, sigma)?;
+            println!(
+                "step {steps} with action noise {sigma}: success {:.0}%, false arrivals {:.0}%, ended closer {}/{}; {}",
+                100.0 * d.success as f64 / e,
+                100.0 * d.false_arrivals as f64 / e,
+                d.closer,
+                pairs.len(),
+                d.failure_line()
+            );
+            noisy.push(serde_json::json!({"sigma": sigma, "driven": d.json(e)}));
+        }
         rows.push(serde_json::json!({
             "checkpoint": dir, "policy_steps": steps,
             "success_rate": success as f64 / e, "false_arrival_rate": false_arrivals as f64 / e,
-            "ended_closer": closer as f64 / e, "probe": probe, "q_choice": q_choice,
+            "ended_closer": closer as f64 / e, "failures": driven.failures_json(),
+            "probe": probe, "q_choice": q_choice, "eval_noise": noisy,
         }));
     }
     minav_examples::stages::write_json(
@@ -400,11 +481,144 @@ fn real_main(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// The pose of row `i` of a dataset's poses.
+fn pose_at(poses: &Array2<f32>, i: usize) -> Pose2 {
+    Pose2 { x: f64::from(poses[[i, 0]]), y: f64::from(poses[[i, 1]]), yaw: f64::from(poses[[i, 2]]) }
+}
+
+/// The dataset at one decision every `k` steps: each episode keeps frames 0, k, 2k, ... and the
+/// mean of the k actions after each kept frame; an episode's end flag moves to its last kept
+/// frame.
+fn coarsen(ds: &ProcessedDataset, k: usize) -> Result<ProcessedDataset> {
+    let n = ds.len();
+    let mut keep = Vec::new();
+    let mut starts = Vec::new();
+    let (mut terminals, mut truncations) = (Vec::new(), Vec::new());
+    for (e, &start) in ds.episode_starts.iter().enumerate() {
+        let end = ds.episode_starts.get(e + 1).copied().unwrap_or(n);
+        starts.push(keep.len());
+        let rows: Vec<usize> = (start..end).step_by(k).collect();
+        for (j, &i) in rows.iter().enumerate() {
+            keep.push(i);
+            let last = j + 1 == rows.len();
+            terminals.push(last && ds.terminals[end - 1]);
+            truncations.push(last && ds.truncations[end - 1]);
+        }
+    }
+    let m = keep.len();
+    let rows = |a: &Array2<f32>| Array2::from_shape_fn((m, a.ncols()), |(r, c)| a[[keep[r], c]]);
+    let mut actions = Array2::zeros((m, 3));
+    for (r, &i) in keep.iter().enumerate() {
+        let episode_end = ds.episode_starts.iter().copied().find(|&s| s > i).unwrap_or(n);
+        let to = (i + k).min(episode_end);
+        for c in 0..3 {
+            actions[[r, c]] = (i..to).map(|t| ds.actions[[t, c]]).sum::<f32>() / (to - i) as f32;
+        }
+    }
+    let mut out = ds.clone();
+    out.embeddings = rows(&ds.embeddings);
+    out.actions = actions;
+    out.poses = ds.poses.as_ref().map(rows);
+    out.episode_starts = starts;
+    out.terminals = terminals;
+    out.truncations = truncations;
+    out.ssd = Array1::from_iter(keep.iter().map(|&i| ds.ssd[i]));
+    out.valid_goal = keep.iter().map(|&i| ds.valid_goal[i]).collect();
+    out.timestamps = Array1::from_iter(keep.iter().map(|&i| ds.timestamps[i]));
+    out.meta.frames = m;
+    out.meta.action_rate_hz = ds.meta.action_rate_hz / k as f64;
+    Ok(out)
+}
+
+/// A policy deciding every `every` steps: it holds its action in between, and sees a frame
+/// stack of every `every`-th frame (the newest frame of each state it is given when it decides).
+/// With `sigma > 0`, seeded Gaussian noise is added to each decision.
+struct Held<'a> {
+    inner: &'a dyn OfflineAgent,
+    every: usize,
+    dim: usize,
+    sigma: f64,
+    memory: std::cell::RefCell<(usize, Action, std::collections::VecDeque<Vec<f32>>)>,
+    rng: std::cell::RefCell<rand::rngs::ChaCha8Rng>,
+}
+
+impl<'a> Held<'a> {
+    fn new(inner: &'a dyn OfflineAgent, every: usize, dim: usize, sigma: f64, seed: u64) -> Self {
+        let memory = std::cell::RefCell::new((0, Action::default(), std::collections::VecDeque::new()));
+        let rng = std::cell::RefCell::new(rand::rngs::ChaCha8Rng::seed_from_u64(seed));
+        Self { inner, every, dim, sigma, memory, rng }
+    }
+}
+
+impl OfflineAgent for Held<'_> {
+    fn update(&mut self, _: &minav_core::Batch, _: &mut dyn rand::Rng) -> minav_core::Result<minav_core::Metrics> {
+        Err(minav_core::Error::config("agent", "held", "the held-action wrapper does not train"))
+    }
+    fn act(&self, state: &[f32], goal: &[f32]) -> minav_core::Result<Action> {
+        let mut m = self.memory.borrow_mut();
+        let (count, action, frames) = &mut *m;
+        if *count % self.every == 0 {
+            let newest = state[state.len() - self.dim..].to_vec();
+            if frames.is_empty() {
+                // An episode starts with the first frame repeated, as the frame stack does.
+                frames.extend(std::iter::repeat_n(newest.clone(), minav_core::STACK_LEN - 1));
+            }
+            frames.push_back(newest);
+            while frames.len() > minav_core::STACK_LEN {
+                frames.pop_front();
+            }
+            let stacked: Vec<f32> = frames.iter().flatten().copied().collect();
+            *action = self.inner.act(&stacked, goal)?;
+            if self.sigma > 0.0 {
+                let mut rng = self.rng.borrow_mut();
+                let mut n = || {
+                    let z: f64 = StandardNormal.sample(&mut *rng);
+                    (self.sigma * z) as f32
+                };
+                let [vx, vy, wz] = action.to_array();
+                *action = Action::clamped(vx + n(), vy + n(), wz + n())?;
+            }
+        }
+        *count += 1;
+        Ok(*action)
+    }
+    fn save(&self, _: &std::path::Path) -> minav_core::Result<()> {
+        Err(minav_core::Error::config("agent", "held", "the held-action wrapper has nothing to save"))
+    }
+    fn load(&mut self, _: &std::path::Path) -> minav_core::Result<()> {
+        Err(minav_core::Error::config("agent", "held", "the held-action wrapper has nothing to load"))
+    }
+    fn steps(&self) -> u64 {
+        self.inner.steps()
+    }
+}
+
 /// A checkpoint read as its concrete agent (the probes need its networks).
 enum Loaded {
     Td3bc(Td3Bc),
     Gcivl(Gcivl),
 }
+
+/// The last this many steps (10 s at 5 Hz) of an episode that moved less than [`STALL_M`]
+/// make it a stall.
+const STALL_STEPS: usize = 50;
+const STALL_M: f64 = 0.25;
+
+/// How an episode that never declared arrival failed, checked in this order.
+#[derive(Debug, Clone, Copy)]
+enum Failure {
+    /// It came within the success radius of the goal at some step, and did not declare arrival
+    /// there (S < delta_done: the heading or the four-frame average was short) or drove on.
+    Passed,
+    /// It ended within the safety layer's stop distance (plus 5 cm) of a wall or pillar.
+    Blocked,
+    /// It ended in the open, having moved under 0.25 m in its last 10 s.
+    Stalled,
+    /// It was still moving in the open when the step limit came.
+    Wandered,
+}
+
+const FAILURES: [&str; 4] = ["passed_the_goal", "blocked", "stalled", "wandered"];
 
 /// Episode counts of one policy on the pairs.
 #[derive(Debug, Default)]
@@ -415,6 +629,10 @@ struct Driven {
     /// Failures (no arrival within 0.5 m) among the episodes that start or end inside the
     /// safety layer's stop distance of a wall.
     failed_near_wall: usize,
+    /// Episodes that never declared arrival, by [`Failure`].
+    failures: [usize; 4],
+    /// Sum over those episodes of the final distance to the goal.
+    final_distance_m: f64,
 }
 
 impl Driven {
@@ -424,7 +642,28 @@ impl Driven {
             "false_arrival_rate": self.false_arrivals as f64 / episodes,
             "ended_closer": self.closer as f64 / episodes,
             "failed_near_a_wall": self.failed_near_wall,
+            "failures": self.failures_json(),
         })
+    }
+
+    fn failures_json(&self) -> serde_json::Value {
+        let mut m: serde_json::Map<String, serde_json::Value> =
+            FAILURES.iter().zip(self.failures).map(|(k, n)| ((*k).to_string(), n.into())).collect();
+        let n: usize = self.failures.iter().sum();
+        m.insert("mean_final_distance_m".into(), (self.final_distance_m / n.max(1) as f64).into());
+        m.into()
+    }
+
+    /// The failures as one line: "no arrival 12: passed the goal 2, blocked 5, ...".
+    fn failure_line(&self) -> String {
+        let n: usize = self.failures.iter().sum();
+        let parts: Vec<String> =
+            FAILURES.iter().zip(self.failures).map(|(k, c)| format!("{} {c}", k.replace('_', " "))).collect();
+        format!(
+            "no arrival {n} ({}; mean final distance {:.2} m)",
+            parts.join(", "),
+            self.final_distance_m / n.max(1) as f64
+        )
     }
 }
 
