@@ -89,6 +89,7 @@ fn real_main(args: Args) -> Result<()> {
         summary.mean_time_s,
         summary.stl
     );
+    println!("  {}", summary.timeouts);
     Ok(())
 }
 

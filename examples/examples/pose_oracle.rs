@@ -21,9 +21,9 @@
 //!   points at the goal (mean cosine; 0 is blind, 1 is straight at it), and (TD3+BC) the spread
 //!   of Q over 16 headings.
 //!
-//! Every policy's episodes that never declare arrival are sorted by how they ended: it passed
-//! within the success radius of the goal, it ended blocked at a wall or pillar, it stalled in
-//! the open, or it was still wandering.
+//! Every policy's episodes that time out are sorted by how they ended
+//! ([`minav_robots::sim::eval::Ending`]): it passed within the success radius of the goal, it
+//! ended blocked at a wall or pillar, it stalled in the open, or it was still wandering.
 //!
 //! With `q_choice = true` it also drives every checkpoint choosing each action by its critic
 //! (TD3+BC's Q1, or GCIVL's DDPG+BC critic) among the actor's action and 16 full-speed headings.
@@ -45,7 +45,7 @@ use minav_core::{Action, Encoder, Observation, OfflineAgent, Pose2, RgbImage, Ro
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
 use minav_rl::{BatchSampler, Gcivl, GcivlConfig, HindsightGoalSampler, Td3Bc, Td3BcConfig};
 use minav_robots::safety::SafetyLayer;
-use minav_robots::sim::eval::{EvalConfig, sample_pairs};
+use minav_robots::sim::eval::{Ending, EvalConfig, Timeouts, ending, sample_pairs};
 use minav_robots::sim::{SimConfig, SimRobot};
 use ndarray::{Array1, Array2};
 use rand::SeedableRng;
@@ -316,9 +316,9 @@ fn real_main(args: Args) -> Result<()> {
     let near_wall: Vec<bool> = pairs.iter().map(|p| inside(&p.start) || inside(&p.goal)).collect();
     // The shared cells: the robot publishes its true pose, the greedy reference reads the goal.
     let (pose_cell, goal_cell) = (Rc::new(Cell::new(Pose2::default())), Rc::new(Cell::new(Pose2::default())));
-    // A failed episode that ends this near an obstacle ended blocked (the sliding reference's
-    // trigger distance).
-    let blocked_at = f64::from(cfg.eval.safety.stop_distance_m) + 0.05;
+    // The sliding reference steers off obstacles nearer than this (where an episode that times
+    // out counts as blocked).
+    let blocked_at = f64::from(cfg.eval.safety.stop_distance_m) + minav_robots::sim::eval::BLOCKED_MARGIN_M;
     let drive_noisy = |agent: &dyn OfflineAgent, every: usize, sigma: f64| -> Result<Driven> {
         let mut out = Driven::default();
         for (e, (pair, &near)) in pairs.iter().zip(&near_wall).enumerate() {
@@ -340,17 +340,10 @@ fn real_main(args: Args) -> Result<()> {
             out.false_arrivals += usize::from(episode.declared_arrival && !success);
             out.closer += usize::from(d < pair.start.distance(&pair.goal));
             out.failed_near_wall += usize::from(near && !success);
-            if !success && !episode.declared_arrival {
-                let closest = robot.trail.iter().map(|p| p.distance(&pair.goal)).fold(f64::INFINITY, f64::min);
-                let w = robot.trail.len().saturating_sub(STALL_STEPS);
-                let moved = robot.trail.get(w).map_or(f64::INFINITY, |p| p.distance(&end));
-                let kind = match () {
-                    () if closest <= cfg.eval.success_radius_m => Failure::Passed,
-                    () if f64::from(sim.scan_at(&end).nearest()) < blocked_at => Failure::Blocked,
-                    () if moved < STALL_M => Failure::Stalled,
-                    () => Failure::Wandered,
-                };
-                out.failures[kind as usize] += 1;
+            let clearance = f64::from(sim.scan_at(&end).nearest());
+            let ending = ending(success, episode.declared_arrival, &robot.trail, &pair.goal, clearance, &cfg.eval);
+            out.endings.push(ending);
+            if !episode.declared_arrival {
                 out.final_distance_m += d;
             }
         }
@@ -599,27 +592,6 @@ enum Loaded {
     Gcivl(Gcivl),
 }
 
-/// The last this many steps (10 s at 5 Hz) of an episode that moved less than [`STALL_M`]
-/// make it a stall.
-const STALL_STEPS: usize = 50;
-const STALL_M: f64 = 0.25;
-
-/// How an episode that never declared arrival failed, checked in this order.
-#[derive(Debug, Clone, Copy)]
-enum Failure {
-    /// It came within the success radius of the goal at some step, and did not declare arrival
-    /// there (S < delta_done: the heading or the four-frame average was short) or drove on.
-    Passed,
-    /// It ended within the safety layer's stop distance (plus 5 cm) of a wall or pillar.
-    Blocked,
-    /// It ended in the open, having moved under 0.25 m in its last 10 s.
-    Stalled,
-    /// It was still moving in the open when the step limit came.
-    Wandered,
-}
-
-const FAILURES: [&str; 4] = ["passed_the_goal", "blocked", "stalled", "wandered"];
-
 /// Episode counts of one policy on the pairs.
 #[derive(Debug, Default)]
 struct Driven {
@@ -629,9 +601,9 @@ struct Driven {
     /// Failures (no arrival within 0.5 m) among the episodes that start or end inside the
     /// safety layer's stop distance of a wall.
     failed_near_wall: usize,
-    /// Episodes that never declared arrival, by [`Failure`].
-    failures: [usize; 4],
-    /// Sum over those episodes of the final distance to the goal.
+    /// How each episode ended.
+    endings: Vec<Ending>,
+    /// Sum over the episodes that timed out of the final distance to the goal.
     final_distance_m: f64,
 }
 
@@ -646,24 +618,21 @@ impl Driven {
         })
     }
 
-    fn failures_json(&self) -> serde_json::Value {
-        let mut m: serde_json::Map<String, serde_json::Value> =
-            FAILURES.iter().zip(self.failures).map(|(k, n)| ((*k).to_string(), n.into())).collect();
-        let n: usize = self.failures.iter().sum();
-        m.insert("mean_final_distance_m".into(), (self.final_distance_m / n.max(1) as f64).into());
-        m.into()
+    fn timeouts(&self) -> Timeouts {
+        Timeouts::of(self.endings.iter().copied())
     }
 
-    /// The failures as one line: "no arrival 12: passed the goal 2, blocked 5, ...".
+    fn failures_json(&self) -> serde_json::Value {
+        let t = self.timeouts();
+        serde_json::json!({
+            "timeouts": t, "mean_final_distance_m": self.final_distance_m / t.total().max(1) as f64,
+        })
+    }
+
+    /// The timeouts as one line.
     fn failure_line(&self) -> String {
-        let n: usize = self.failures.iter().sum();
-        let parts: Vec<String> =
-            FAILURES.iter().zip(self.failures).map(|(k, c)| format!("{} {c}", k.replace('_', " "))).collect();
-        format!(
-            "no arrival {n} ({}; mean final distance {:.2} m)",
-            parts.join(", "),
-            self.final_distance_m / n.max(1) as f64
-        )
+        let t = self.timeouts();
+        format!("{t}; mean final distance {:.2} m", self.final_distance_m / t.total().max(1) as f64)
     }
 }
 

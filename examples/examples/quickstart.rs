@@ -245,6 +245,7 @@ fn real_main(args: Args) -> Result<()> {
         "checkpoints": rows.iter().map(|(r, s)| serde_json::json!({
             "checkpoint": r.checkpoint, "policy_steps": r.policy_steps, "fqe_score": r.score,
             "success_rate": s.success_rate, "false_arrival_rate": s.false_arrival_rate, "stl": s.stl,
+            "timeouts": s.timeouts,
         })).collect::<Vec<_>>(),
         "timings": timings,
     });
@@ -286,6 +287,7 @@ fn real_main(args: Args) -> Result<()> {
         summary.stl,
         spearman.map_or("n/a".into(), |v| format!("{v:.2}"))
     );
+    println!("of the {} episodes, {}", summary.episodes, summary.timeouts);
     println!("total {:.0} s", started.elapsed().as_secs_f64());
     Ok(())
 }

@@ -559,7 +559,8 @@ pub mod stages {
         let mut report = serde_json::json!({
             "schema": "minav.report", "layout": sim.config().layout,
             "success_rate": summary.success_rate, "false_arrival_rate": summary.false_arrival_rate,
-            "mean_time_s": summary.mean_time_s, "stl": summary.stl, "eval": config, "episodes": episodes,
+            "mean_time_s": summary.mean_time_s, "stl": summary.stl, "timeouts": summary.timeouts,
+            "eval": config, "episodes": episodes,
         });
         if let (Some(map), serde_json::Value::Object(more)) = (report.as_object_mut(), extra) {
             map.extend(more);

@@ -128,11 +128,90 @@ pub fn sample_pairs(sim: &SimRobot, config: &EvalConfig) -> Result<Vec<EvalPair>
     Ok(pairs)
 }
 
+/// How an evaluation episode ended. An episode that timed out is one of the last four, the
+/// first that applies in their order here: they tell a policy that drives into walls from one
+/// that stops short or wanders.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Ending {
+    /// Arrival declared within the success radius.
+    Success,
+    /// Arrival declared outside the success radius.
+    FalseArrival,
+    /// Timed out after passing within the success radius of the goal at some step: the
+    /// similarity stayed below delta_done there (heading, the four-frame average), or the policy
+    /// drove on.
+    PassedGoal,
+    /// Timed out within [`BLOCKED_MARGIN_M`] beyond the safety layer's stop distance of a wall or
+    /// pillar: the layer was refusing the policy's translation.
+    Blocked,
+    /// Timed out in the open, having moved less than [`STALL_M`] in its last [`STALL_S`] seconds.
+    Stalled,
+    /// Timed out in the open, still moving.
+    Wandered,
+}
+
+impl Ending {
+    /// Every ending, in the order they are checked.
+    pub const ALL: [Ending; 6] =
+        [Ending::Success, Ending::FalseArrival, Ending::PassedGoal, Ending::Blocked, Ending::Stalled, Ending::Wandered];
+
+    /// Its name in reports (as serialised).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Ending::Success => "success",
+            Ending::FalseArrival => "false-arrival",
+            Ending::PassedGoal => "passed-goal",
+            Ending::Blocked => "blocked",
+            Ending::Stalled => "stalled",
+            Ending::Wandered => "wandered",
+        }
+    }
+}
+
+/// An episode that times out this far (metres) beyond the stop distance of an obstacle, or
+/// nearer, ended [`Ending::Blocked`].
+pub const BLOCKED_MARGIN_M: f64 = 0.05;
+/// The window (seconds) and distance (metres) of [`Ending::Stalled`].
+pub const STALL_S: f64 = 10.0;
+/// See [`STALL_S`].
+pub const STALL_M: f64 = 0.25;
+
+/// How an episode ended, from its outcome, the pose at every observation (`path`, at
+/// `config.navigate.action_rate_hz`; non-empty), the goal pose, and the distance from the last
+/// pose to the nearest obstacle.
+pub fn ending(
+    success: bool,
+    declared_arrival: bool,
+    path: &[Pose2],
+    goal: &Pose2,
+    clearance_m: f64,
+    config: &EvalConfig,
+) -> Ending {
+    if declared_arrival {
+        return if success { Ending::Success } else { Ending::FalseArrival };
+    }
+    let Some(end) = path.last() else { return Ending::Wandered };
+    if path.iter().any(|p| p.distance(goal) <= config.success_radius_m) {
+        return Ending::PassedGoal;
+    }
+    if clearance_m < f64::from(config.safety.stop_distance_m) + BLOCKED_MARGIN_M {
+        return Ending::Blocked;
+    }
+    let window = (STALL_S * config.navigate.action_rate_hz).round() as usize;
+    match path.len().checked_sub(window + 1) {
+        Some(i) if path[i].distance(end) < STALL_M => Ending::Stalled,
+        _ => Ending::Wandered,
+    }
+}
+
 /// One evaluation episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeReport {
     /// The task.
     pub pair: EvalPair,
+    /// How it ended.
+    pub ending: Ending,
     /// The metrics' view of the episode (success, declared arrival, T_i, T*_i).
     pub outcome: EpisodeOutcome,
     /// Actions taken.
@@ -158,6 +237,57 @@ pub struct EvalSummary {
     pub mean_time_s: f64,
     /// Success weighted by time (minav's definition, see [`metrics::stl`]).
     pub stl: f64,
+    /// How the episodes that timed out ended.
+    pub timeouts: Timeouts,
+}
+
+/// Counts of the episodes that timed out, by [`Ending`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Timeouts {
+    /// [`Ending::PassedGoal`].
+    pub passed_goal: usize,
+    /// [`Ending::Blocked`].
+    pub blocked: usize,
+    /// [`Ending::Stalled`].
+    pub stalled: usize,
+    /// [`Ending::Wandered`].
+    pub wandered: usize,
+}
+
+impl Timeouts {
+    /// The counts over `endings`.
+    pub fn of(endings: impl IntoIterator<Item = Ending>) -> Self {
+        let mut t = Self::default();
+        for e in endings {
+            match e {
+                Ending::Success | Ending::FalseArrival => {}
+                Ending::PassedGoal => t.passed_goal += 1,
+                Ending::Blocked => t.blocked += 1,
+                Ending::Stalled => t.stalled += 1,
+                Ending::Wandered => t.wandered += 1,
+            }
+        }
+        t
+    }
+
+    /// All four together.
+    pub fn total(&self) -> usize {
+        self.passed_goal + self.blocked + self.stalled + self.wandered
+    }
+}
+
+impl std::fmt::Display for Timeouts {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} timed out: {} passed the goal, {} blocked at an obstacle, {} stalled, {} wandering",
+            self.total(),
+            self.passed_goal,
+            self.blocked,
+            self.stalled,
+            self.wandered
+        )
+    }
 }
 
 impl EvalSummary {
@@ -170,6 +300,7 @@ impl EvalSummary {
             false_arrival_rate: metrics::false_arrival_rate(&outcomes),
             mean_time_s: metrics::mean_time_s(&outcomes),
             stl: metrics::stl(&outcomes),
+            timeouts: Timeouts::of(episodes.iter().map(|e| e.ending)),
         }
     }
 }
@@ -203,6 +334,7 @@ pub fn evaluate(
         let end = robot.inner().true_pose();
         let final_distance_m = end.distance(&pair.goal);
         let success = out.declared_arrival && final_distance_m <= config.success_radius_m;
+        let clearance = f64::from(robot.inner().scan_at(&end).nearest());
         let outcome = EpisodeOutcome {
             success,
             declared_arrival: out.declared_arrival,
@@ -216,6 +348,7 @@ pub fn evaluate(
         };
         episodes.push(EpisodeReport {
             pair: *pair,
+            ending: ending(success, out.declared_arrival, &out.path, &pair.goal, clearance, config),
             outcome,
             steps: out.steps,
             final_distance_m,
@@ -243,6 +376,7 @@ pub fn report_markdown(title: &str, summary: &EvalSummary, episodes: &[EpisodeRe
         summary.mean_time_s,
         summary.stl
     );
+    let _ = writeln!(s, "Of the {} episodes, {}.\n", summary.episodes, summary.timeouts);
     let _ = writeln!(
         s,
         "Success: arrival declared (S >= {}) within {} m of the goal. Time: steps / {} Hz, {} steps ({} s) \
@@ -260,10 +394,13 @@ pub fn report_markdown(title: &str, summary: &EvalSummary, episodes: &[EpisodeRe
     );
     let _ = writeln!(s, "|---:|---|---|---:|---|---:|---:|---:|");
     for (i, e) in episodes.iter().enumerate() {
-        let result = match (e.outcome.success, e.outcome.declared_arrival) {
-            (true, _) => "success",
-            (false, true) => "false arrival",
-            (false, false) => "timeout",
+        let result = match e.ending {
+            Ending::Success => "success",
+            Ending::FalseArrival => "false arrival",
+            Ending::PassedGoal => "timeout, passed the goal",
+            Ending::Blocked => "timeout, blocked",
+            Ending::Stalled => "timeout, stalled",
+            Ending::Wandered => "timeout, wandering",
         };
         let p = |q: &Pose2| format!("{:.2}, {:.2}, {:.2}", q.x, q.y, q.yaw);
         let _ = writeln!(
@@ -459,6 +596,9 @@ mod tests {
         assert_eq!(eps[1].path[0], p.start);
         let summary = EvalSummary::of(&eps);
         assert_eq!(summary.episodes, 2);
+        assert_eq!(eps[0].ending, Ending::Success);
+        let timed_out = eps.iter().filter(|e| !e.outcome.declared_arrival).count();
+        assert_eq!(summary.timeouts.total(), timed_out);
         let expect_success = if eps[1].outcome.success { 1.0 } else { 0.5 };
         assert!((summary.success_rate - expect_success).abs() < 1e-12);
         if !eps[1].outcome.declared_arrival {
@@ -470,11 +610,51 @@ mod tests {
     }
 
     #[test]
+    fn endings_tell_passing_blocked_stalled_and_wandering_apart() {
+        let cfg = EvalConfig::default(); // radius 0.5 m, stop distance 0.35 m, 5 Hz: a 50-step window
+        let goal = Pose2 { x: 5.0, y: 5.0, yaw: 0.0 };
+        let at = |x: f64| Pose2 { x, y: 5.0, yaw: 0.0 };
+        // Driving from x = 1 towards the goal at 0.02 m a step for 150 steps: ends at x = 4.
+        let approach: Vec<Pose2> = (0..=150).map(|i| at(1.0 + 0.02 * f64::from(i))).collect();
+        let open = 2.0;
+        assert_eq!(ending(true, true, &approach, &goal, open, &cfg), Ending::Success);
+        assert_eq!(ending(false, true, &approach, &goal, 0.0, &cfg), Ending::FalseArrival);
+        assert_eq!(ending(false, false, &approach, &goal, open, &cfg), Ending::Wandered);
+        assert_eq!(ending(false, false, &approach, &goal, 0.39, &cfg), Ending::Blocked);
+        assert_eq!(ending(false, false, &approach, &goal, 0.41, &cfg), Ending::Wandered);
+        // Passing the goal counts first, even blocked afterwards.
+        let mut passed = approach.clone();
+        passed.extend((0..=100).map(|i| at(4.0 + 0.03 * f64::from(i))));
+        assert!(passed.iter().any(|p| p.distance(&goal) <= 0.5));
+        assert_eq!(ending(false, false, &passed, &goal, 0.1, &cfg), Ending::PassedGoal);
+        // Standing still for the last 10 s (50 steps) in the open is a stall. After 30 steps
+        // still, the pose 50 steps back is 20 steps of 0.02 m away: 0.4 m, so not yet; after
+        // 40 it is 0.2 m: a stall.
+        let still = |k: usize| {
+            let mut p = approach.clone();
+            p.extend(std::iter::repeat_n(at(4.0), k));
+            ending(false, false, &p, &goal, open, &cfg)
+        };
+        assert_eq!((still(30), still(40), still(50)), (Ending::Wandered, Ending::Stalled, Ending::Stalled));
+        // An episode shorter than the window is not a stall; an empty path is wandering.
+        assert_eq!(ending(false, false, &[at(1.0); 10], &goal, open, &cfg), Ending::Wandered);
+        assert_eq!(ending(false, false, &[], &goal, open, &cfg), Ending::Wandered);
+        let t =
+            Timeouts::of([Ending::Success, Ending::Blocked, Ending::Blocked, Ending::Stalled, Ending::FalseArrival]);
+        assert_eq!((t.passed_goal, t.blocked, t.stalled, t.wandered, t.total()), (0, 2, 1, 0, 3));
+        assert_eq!(t.to_string(), "3 timed out: 0 passed the goal, 2 blocked at an obstacle, 1 stalled, 0 wandering");
+        let names: Vec<String> =
+            Ending::ALL.iter().map(|e| serde_json::to_value(e).unwrap().as_str().unwrap().to_owned()).collect();
+        assert_eq!(names, Ending::ALL.map(Ending::as_str));
+    }
+
+    #[test]
     fn the_map_draws_walls_paths_and_goals() {
         let s = SimRobot::new(sim()).unwrap();
         let p = sample_pairs(&s, &EvalConfig { episodes: 1, ..EvalConfig::default() }).unwrap()[0];
         let ep = EpisodeReport {
             pair: p,
+            ending: Ending::Success,
             outcome: EpisodeOutcome { success: true, declared_arrival: true, time_s: 1.0, shortest_time_s: 1.0 },
             steps: 1,
             final_distance_m: 0.0,
