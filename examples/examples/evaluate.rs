@@ -25,9 +25,14 @@ struct Args {
     policy: PolicyArgs,
     #[command(flatten)]
     encoder: EncoderArgs,
-    /// Simulator layout: simple, standard, complex or a layout file.
-    #[arg(long, default_value = "simple")]
-    layout: String,
+    /// Simulator layout: simple, standard, complex or a layout file. Default: the layout the
+    /// dataset was recorded in.
+    #[arg(long)]
+    layout: Option<String>,
+    /// Seed of the simulated world (its textures and lighting). Default: the seed the dataset
+    /// was recorded with, so the policy drives in the world it learned.
+    #[arg(long)]
+    world_seed: Option<u64>,
     /// Camera size HEIGHTxWIDTH; by default the size of the dataset's recorded frames.
     #[arg(long)]
     camera: Option<String>,
@@ -64,7 +69,8 @@ fn real_main(args: Args) -> Result<()> {
         None => recorded_frame_size(&meta)?,
     };
     let camera = CameraConfig { width, height, ..CameraConfig::default() };
-    let sim_config = SimConfig { layout: args.layout.clone(), camera, ..SimConfig::default() };
+    let (layout, world_seed) = stages::sim_world(&meta, args.layout.as_deref(), args.world_seed)?;
+    let sim_config = SimConfig { layout: layout.clone(), camera, seed: world_seed, ..SimConfig::default() };
     let sim = SimRobot::new(sim_config.clone())?;
     let pairs = sample_pairs(&sim, &config)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
@@ -77,11 +83,16 @@ fn real_main(args: Args) -> Result<()> {
     let inputs = [args.policy.data.join("meta.json"), checkpoint.join("agent.json")];
     let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).filter(|p| p.exists()).collect();
     let stage_config = serde_json::json!({
-        "eval": config, "layout": args.layout, "camera": [height, width], "encoder": args.encoder.to_json(),
+        "eval": config, "layout": layout, "world_seed": world_seed, "camera": [height, width], "encoder": args.encoder.to_json(),
         "checkpoint": checkpoint,
     });
     stages::write_meta(&args.out, "evaluate", &stage_config, &inputs)?;
-    println!("{}: {} episodes on {}", args.out.display(), summary.episodes, sim.config().layout);
+    println!(
+        "{}: {} episodes on {} (world seed {world_seed})",
+        args.out.display(),
+        summary.episodes,
+        sim.config().layout
+    );
     println!(
         "  success {:.1}%, false arrivals {:.1}%, mean time {:.1} s, STL {:.3}",
         100.0 * summary.success_rate,

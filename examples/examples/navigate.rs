@@ -40,9 +40,14 @@ struct Args {
     policy: PolicyArgs,
     #[command(flatten)]
     encoder: EncoderArgs,
-    /// Simulator: layout (simple, standard, complex or a file).
-    #[arg(long, default_value = "simple")]
-    layout: String,
+    /// Simulator: layout (simple, standard, complex or a file). Default: the layout the
+    /// dataset was recorded in.
+    #[arg(long)]
+    layout: Option<String>,
+    /// Simulator: seed of the world (its textures and lighting). Default: the seed the dataset
+    /// was recorded with (`sim_view --world-seed` must match it for the goal photo).
+    #[arg(long)]
+    world_seed: Option<u64>,
     /// Simulator: start pose x,y,yaw (metres, radians); the layout's start by default.
     #[arg(long)]
     start: Option<String>,
@@ -62,7 +67,7 @@ fn real_main(args: Args) -> Result<()> {
     let config: NavigateConfig = minav_examples::load_config(args.config.as_deref())?;
     config.validate()?;
     let goal_image = minav_examples::read_image(&args.goal)?;
-    let Policy { checkpoint, agent, mut encoder, .. } = args.policy.load(&args.encoder)?;
+    let Policy { checkpoint, agent, mut encoder, meta } = args.policy.load(&args.encoder)?;
     let robot: Box<dyn Robot> = match args.robot.hardware()? {
         Some(robot) => robot,
         None => {
@@ -72,7 +77,8 @@ fn real_main(args: Args) -> Result<()> {
             };
             let start = args.start.as_deref().map(minav_examples::parse_pose).transpose().context("--start")?;
             let camera = CameraConfig { width, height, ..CameraConfig::default() };
-            Box::new(SimRobot::new(SimConfig { layout: args.layout.clone(), camera, start, ..SimConfig::default() })?)
+            let (layout, seed) = minav_examples::stages::sim_world(&meta, args.layout.as_deref(), args.world_seed)?;
+            Box::new(SimRobot::new(SimConfig { layout, camera, start, seed, ..SimConfig::default() })?)
         }
     };
     let mut robot = SafetyLayer::new(robot, SafetyConfig::default())?;

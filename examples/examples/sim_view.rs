@@ -26,6 +26,11 @@ struct Args {
     /// How many random poses.
     #[arg(long, default_value_t = 4)]
     count: usize,
+    /// Seed of the world (its textures and lighting): the `--seed` the recording was collected
+    /// with (`collect` and `quickstart` default to 1), for goal photos of the world the policy
+    /// learned.
+    #[arg(long, default_value_t = 1)]
+    world_seed: u64,
     /// Seed for the poses.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -47,7 +52,12 @@ fn main() {
 fn real_main(args: Args) -> Result<()> {
     let (height, width) = minav_examples::parse_size(&args.size).context("--size")?;
     let camera = CameraConfig { width, height, ..CameraConfig::default() };
-    let mut sim = SimRobot::new(SimConfig { layout: args.layout.clone(), camera, ..SimConfig::default() })?;
+    let mut sim = SimRobot::new(SimConfig {
+        layout: args.layout.clone(),
+        camera,
+        seed: args.world_seed,
+        ..SimConfig::default()
+    })?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(args.seed);
     let chosen = args.pose.as_deref().map(minav_examples::parse_pose).transpose()?;

@@ -767,6 +767,40 @@ pub mod stages {
         Ok((encoder, meta))
     }
 
+    /// The simulated world (layout, seed) to evaluate a dataset's policies in: `layout` and
+    /// `seed` where given, else those the dataset's recording was made in (its source robot
+    /// `sim:LAYOUT` and seed). The seed sets the simulator's wall textures and lighting, so a
+    /// policy driven in another seed's world sees walls it was never trained on.
+    ///
+    /// # Errors
+    ///
+    /// If one is not given and the dataset's recording did not come from the simulator (or does
+    /// not say).
+    pub fn sim_world(
+        meta: &minav_core::processed::ProcessedMeta,
+        layout: Option<&str>,
+        seed: Option<u64>,
+    ) -> Result<(String, u64)> {
+        let robot = meta.source.get("robot").and_then(serde_json::Value::as_str);
+        let recorded_layout = robot.and_then(|r| r.strip_prefix("sim:"));
+        let recorded_seed = recorded_layout.and(meta.source.get("seed").and_then(serde_json::Value::as_u64));
+        let what = || robot.map_or("an unknown robot".to_string(), |r| format!("robot {r}"));
+        let layout = match (layout, recorded_layout) {
+            (Some(l), _) => l.to_string(),
+            (None, Some(l)) => l.to_string(),
+            (None, None) => {
+                bail!("the dataset was not recorded in the simulator ({}); pass --layout and --world-seed", what())
+            }
+        };
+        let seed = match (seed, recorded_seed) {
+            (Some(s), _) | (None, Some(s)) => s,
+            (None, None) => {
+                bail!("the dataset's recording names no simulator seed ({}); pass --world-seed", what())
+            }
+        };
+        Ok((layout, seed))
+    }
+
     /// The best checkpoint of `run/ranking.json` (written by `select`).
     ///
     /// # Errors
@@ -852,6 +886,26 @@ mod tests {
             config: serde_json::Value::Null,
         };
         std::fs::write(dir.join("meta.json"), serde_json::to_vec(&meta).unwrap()).unwrap();
+    }
+
+    #[test]
+    fn policies_are_evaluated_in_the_world_their_data_was_recorded_in() {
+        let dir = tempfile::tempdir().unwrap();
+        fake_dataset(dir.path(), "pixel", 3);
+        let mut meta = stages::processed_meta(dir.path()).unwrap();
+        meta.source = serde_json::json!({"robot": "sim:standard", "seed": 7});
+        assert_eq!(stages::sim_world(&meta, None, None).unwrap(), ("standard".into(), 7));
+        assert_eq!(stages::sim_world(&meta, Some("complex"), Some(2)).unwrap(), ("complex".into(), 2));
+        assert_eq!(stages::sim_world(&meta, None, Some(0)).unwrap(), ("standard".into(), 0));
+        // A robot's dataset: the world must be named.
+        meta.source = serde_json::json!({"robot": "go2", "seed": 7});
+        let e = stages::sim_world(&meta, None, None).unwrap_err().to_string();
+        assert!(e.contains("go2") && e.contains("--layout") && e.contains("--world-seed"), "{e}");
+        let e = stages::sim_world(&meta, Some("simple"), None).unwrap_err().to_string();
+        assert!(e.contains("--world-seed") && !e.contains("--layout"), "{e}");
+        assert_eq!(stages::sim_world(&meta, Some("simple"), Some(1)).unwrap(), ("simple".into(), 1));
+        meta.source = serde_json::Value::Null;
+        assert!(stages::sim_world(&meta, None, None).unwrap_err().to_string().contains("unknown robot"));
     }
 
     #[test]
