@@ -114,6 +114,9 @@ struct OracleConfig {
     /// to each action of its actor (clamped to [-1, 1]): whether a policy that gets stuck is
     /// stuck for want of a nudge.
     eval_noise: Vec<f64>,
+    /// Also drive every checkpoint with its translations steered off walls by the sliding
+    /// reference's rule (it knows the true pose and the map).
+    slide_policies: bool,
 }
 
 impl Default for OracleConfig {
@@ -134,6 +137,7 @@ impl Default for OracleConfig {
             commanded_actions: false,
             decision_every: 1,
             eval_noise: Vec::new(),
+            slide_policies: false,
         }
     }
 }
@@ -453,11 +457,26 @@ fn real_main(args: Args) -> Result<()> {
             );
             noisy.push(serde_json::json!({"sigma": sigma, "driven": d.json(e)}));
         }
+        let slid = if cfg.slide_policies {
+            let sliding = Sliding { inner: agent, sim: &sim, pose: pose_cell.clone(), near: blocked_at };
+            let d = drive_every(&sliding, cfg.decision_every)?;
+            println!(
+                "step {steps} sliding off walls: success {:.0}%, false arrivals {:.0}%, ended closer {}/{}; {}",
+                100.0 * d.success as f64 / e,
+                100.0 * d.false_arrivals as f64 / e,
+                d.closer,
+                pairs.len(),
+                d.failure_line()
+            );
+            Some(d.json(e))
+        } else {
+            None
+        };
         rows.push(serde_json::json!({
             "checkpoint": dir, "policy_steps": steps,
             "success_rate": success as f64 / e, "false_arrival_rate": false_arrivals as f64 / e,
             "ended_closer": closer as f64 / e, "failures": driven.failures_json(),
-            "probe": probe, "q_choice": q_choice, "eval_noise": noisy,
+            "probe": probe, "q_choice": q_choice, "eval_noise": noisy, "sliding": slid,
         }));
     }
     minav_examples::stages::write_json(
@@ -672,24 +691,7 @@ impl OfflineAgent for Greedy<'_> {
         let (c, s) = (p.yaw.cos(), p.yaw.sin());
         let (mut bx, mut by) = (c * dx + s * dy, -s * dx + c * dy);
         if let Some((sim, near)) = self.slide {
-            let scan = sim.scan_at(&p);
-            let (i, r) = scan
-                .ranges_m
-                .iter()
-                .enumerate()
-                .filter(|(_, r)| !r.is_nan())
-                .fold((0, f32::INFINITY), |best, (i, &r)| if r < best.1 { (i, r) } else { best });
-            if f64::from(r) < near {
-                let a = f64::from(scan.angle(i));
-                let (ox, oy) = (a.cos(), a.sin());
-                let n = bx.hypot(by).max(1e-9);
-                let toward = (bx * ox + by * oy) / n;
-                if toward > 0.5 {
-                    // cos 60 degrees: the safety layer's sector.
-                    let (ux, uy) = (bx / n - toward * ox - 0.5 * ox, by / n - toward * oy - 0.5 * oy);
-                    (bx, by) = (ux * n, uy * n);
-                }
-            }
+            (bx, by) = slide_off(bx, by, &sim.scan_at(&p), near);
         }
         let dist = bx.hypot(by).max(1e-9);
         let speed = (dist / 0.5).min(1.0);
@@ -713,6 +715,62 @@ impl OfflineAgent for Greedy<'_> {
     }
     fn steps(&self) -> u64 {
         0
+    }
+}
+
+/// The body-frame translation `(bx, by)` steered off the nearest obstacle when it is nearer
+/// than `near` metres and the translation points within 60 degrees (the safety layer's sector)
+/// of it: the part towards it is dropped and a push away added, at the same speed.
+fn slide_off(bx: f64, by: f64, scan: &minav_core::Scan, near: f64) -> (f64, f64) {
+    let (i, r) = scan
+        .ranges_m
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| !r.is_nan())
+        .fold((0, f32::INFINITY), |best, (i, &r)| if r < best.1 { (i, r) } else { best });
+    if f64::from(r) >= near {
+        return (bx, by);
+    }
+    let a = f64::from(scan.angle(i));
+    let (ox, oy) = (a.cos(), a.sin());
+    let n = bx.hypot(by).max(1e-9);
+    let toward = (bx * ox + by * oy) / n;
+    if toward <= 0.5 {
+        return (bx, by);
+    }
+    let (ux, uy) = (bx / n - toward * ox - 0.5 * ox, by / n - toward * oy - 0.5 * oy);
+    (ux * n, uy * n)
+}
+
+/// A policy whose translations are steered off walls by [`slide_off`] before the safety layer
+/// sees them (the sliding reference's rule, applied to a learned policy).
+struct Sliding<'a> {
+    inner: &'a dyn OfflineAgent,
+    sim: &'a SimRobot,
+    pose: Rc<Cell<Pose2>>,
+    near: f64,
+}
+
+impl OfflineAgent for Sliding<'_> {
+    fn update(&mut self, _: &minav_core::Batch, _: &mut dyn rand::Rng) -> minav_core::Result<minav_core::Metrics> {
+        Err(minav_core::Error::config("agent", "sliding", "the sliding wrapper does not train"))
+    }
+    fn act(&self, state: &[f32], goal: &[f32]) -> minav_core::Result<Action> {
+        let a = self.inner.act(state, goal)?;
+        let l = self.sim.limits();
+        let (bx, by) = (f64::from(a.vx()) * l.vx_mps, f64::from(a.vy()) * l.vy_mps);
+        let (bx, by) = slide_off(bx, by, &self.sim.scan_at(&self.pose.get()), self.near);
+        let vy = if l.vy_mps > 0.0 { by / l.vy_mps } else { 0.0 };
+        Action::clamped((bx / l.vx_mps) as f32, vy as f32, a.wz())
+    }
+    fn save(&self, _: &std::path::Path) -> minav_core::Result<()> {
+        Err(minav_core::Error::config("agent", "sliding", "the sliding wrapper has nothing to save"))
+    }
+    fn load(&mut self, _: &std::path::Path) -> minav_core::Result<()> {
+        Err(minav_core::Error::config("agent", "sliding", "the sliding wrapper has nothing to load"))
+    }
+    fn steps(&self) -> u64 {
+        self.inner.steps()
     }
 }
 
