@@ -44,7 +44,7 @@ use minav_core::processed::ProcessedDataset;
 use minav_core::{Action, Encoder, Observation, OfflineAgent, Pose2, RgbImage, Robot, VelocityLimits};
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
 use minav_rl::{BatchSampler, Gcivl, GcivlConfig, HindsightGoalSampler, Td3Bc, Td3BcConfig};
-use minav_robots::safety::SafetyLayer;
+use minav_robots::safety::{SafetyConfig, SafetyLayer};
 use minav_robots::sim::eval::{Ending, EvalConfig, Timeouts, ending, sample_pairs};
 use minav_robots::sim::{SimConfig, SimRobot};
 use ndarray::{Array1, Array2};
@@ -114,8 +114,9 @@ struct OracleConfig {
     /// to each action of its actor (clamped to [-1, 1]): whether a policy that gets stuck is
     /// stuck for want of a nudge.
     eval_noise: Vec<f64>,
-    /// Also drive every checkpoint with its translations steered off walls by the sliding
-    /// reference's rule (it knows the true pose and the map).
+    /// Also drive every checkpoint behind a safety layer that slides off walls (its
+    /// `slide_distance_m` at the stop distance plus 5 cm: the sliding reference's rule, from the
+    /// robot's own LiDAR scan).
     slide_policies: bool,
 }
 
@@ -323,7 +324,7 @@ fn real_main(args: Args) -> Result<()> {
     // The sliding reference steers off obstacles nearer than this (where an episode that times
     // out counts as blocked).
     let blocked_at = f64::from(cfg.eval.safety.stop_distance_m) + minav_robots::sim::eval::BLOCKED_MARGIN_M;
-    let drive_noisy = |agent: &dyn OfflineAgent, every: usize, sigma: f64| -> Result<Driven> {
+    let drive_with = |agent: &dyn OfflineAgent, every: usize, sigma: f64, safety: SafetyConfig| -> Result<Driven> {
         let mut out = Driven::default();
         for (e, (pair, &near)) in pairs.iter().zip(&near_wall).enumerate() {
             let held = Held::new(agent, every, dim, sigma, cfg.train.seed ^ (e as u64 + 1));
@@ -334,7 +335,7 @@ fn real_main(args: Args) -> Result<()> {
             let mut s = SimRobot::new(sim_config.clone())?;
             s.set_pose(pair.start)?;
             let mut robot =
-                PoseRobot { inner: SafetyLayer::new(s, cfg.eval.safety)?, pose: pose_cell.clone(), trail: Vec::new() };
+                PoseRobot { inner: SafetyLayer::new(s, safety)?, pose: pose_cell.clone(), trail: Vec::new() };
             let goal = pose_features(&pair.goal, &features);
             let episode = navigate(&mut robot, &mut encoder, agent, &goal, &cfg.eval.navigate)?;
             let end = robot.inner.inner().true_pose();
@@ -353,6 +354,8 @@ fn real_main(args: Args) -> Result<()> {
         }
         Ok(out)
     };
+    let drive_noisy =
+        |agent: &dyn OfflineAgent, every: usize, sigma: f64| drive_with(agent, every, sigma, cfg.eval.safety);
     let drive_every = |agent: &dyn OfflineAgent, every: usize| drive_noisy(agent, every, 0.0);
     let drive = |agent: &dyn OfflineAgent| -> Result<Driven> { drive_every(agent, 1) };
     let e = pairs.len() as f64;
@@ -423,14 +426,7 @@ fn real_main(args: Args) -> Result<()> {
                 }
             };
             let d = drive_every(&QChoice { actor: agent, critic, normalizer }, cfg.decision_every)?;
-            println!(
-                "step {steps} choosing by Q: success {:.0}%, false arrivals {:.0}%, ended closer {}/{}; {}",
-                100.0 * d.success as f64 / e,
-                100.0 * d.false_arrivals as f64 / e,
-                d.closer,
-                pairs.len(),
-                d.failure_line()
-            );
+            println!("step {steps} choosing by Q: {}", d.line(pairs.len()));
             Some(d.json(e))
         } else {
             None
@@ -447,27 +443,13 @@ fn real_main(args: Args) -> Result<()> {
         let mut noisy = Vec::new();
         for &sigma in &cfg.eval_noise {
             let d = drive_noisy(agent, cfg.decision_every, sigma)?;
-            println!(
-                "step {steps} with action noise {sigma}: success {:.0}%, false arrivals {:.0}%, ended closer {}/{}; {}",
-                100.0 * d.success as f64 / e,
-                100.0 * d.false_arrivals as f64 / e,
-                d.closer,
-                pairs.len(),
-                d.failure_line()
-            );
+            println!("step {steps} with action noise {sigma}: {}", d.line(pairs.len()));
             noisy.push(serde_json::json!({"sigma": sigma, "driven": d.json(e)}));
         }
         let slid = if cfg.slide_policies {
-            let sliding = Sliding { inner: agent, sim: &sim, pose: pose_cell.clone(), near: blocked_at };
-            let d = drive_every(&sliding, cfg.decision_every)?;
-            println!(
-                "step {steps} sliding off walls: success {:.0}%, false arrivals {:.0}%, ended closer {}/{}; {}",
-                100.0 * d.success as f64 / e,
-                100.0 * d.false_arrivals as f64 / e,
-                d.closer,
-                pairs.len(),
-                d.failure_line()
-            );
+            let safety = SafetyConfig { slide_distance_m: blocked_at as f32, ..cfg.eval.safety };
+            let d = drive_with(agent, cfg.decision_every, 0.0, safety)?;
+            println!("step {steps} sliding off walls: {}", d.line(pairs.len()));
             Some(d.json(e))
         } else {
             None
@@ -648,6 +630,18 @@ impl Driven {
         })
     }
 
+    /// Success, false arrivals, episodes that ended closer and the timeouts, as one line.
+    fn line(&self, episodes: usize) -> String {
+        let e = episodes as f64;
+        format!(
+            "success {:.0}%, false arrivals {:.0}%, ended closer {}/{episodes}; {}",
+            100.0 * self.success as f64 / e,
+            100.0 * self.false_arrivals as f64 / e,
+            self.closer,
+            self.failure_line()
+        )
+    }
+
     /// The timeouts as one line.
     fn failure_line(&self) -> String {
         let t = self.timeouts();
@@ -740,38 +734,6 @@ fn slide_off(bx: f64, by: f64, scan: &minav_core::Scan, near: f64) -> (f64, f64)
     }
     let (ux, uy) = (bx / n - toward * ox - 0.5 * ox, by / n - toward * oy - 0.5 * oy);
     (ux * n, uy * n)
-}
-
-/// A policy whose translations are steered off walls by [`slide_off`] before the safety layer
-/// sees them (the sliding reference's rule, applied to a learned policy).
-struct Sliding<'a> {
-    inner: &'a dyn OfflineAgent,
-    sim: &'a SimRobot,
-    pose: Rc<Cell<Pose2>>,
-    near: f64,
-}
-
-impl OfflineAgent for Sliding<'_> {
-    fn update(&mut self, _: &minav_core::Batch, _: &mut dyn rand::Rng) -> minav_core::Result<minav_core::Metrics> {
-        Err(minav_core::Error::config("agent", "sliding", "the sliding wrapper does not train"))
-    }
-    fn act(&self, state: &[f32], goal: &[f32]) -> minav_core::Result<Action> {
-        let a = self.inner.act(state, goal)?;
-        let l = self.sim.limits();
-        let (bx, by) = (f64::from(a.vx()) * l.vx_mps, f64::from(a.vy()) * l.vy_mps);
-        let (bx, by) = slide_off(bx, by, &self.sim.scan_at(&self.pose.get()), self.near);
-        let vy = if l.vy_mps > 0.0 { by / l.vy_mps } else { 0.0 };
-        Action::clamped((bx / l.vx_mps) as f32, vy as f32, a.wz())
-    }
-    fn save(&self, _: &std::path::Path) -> minav_core::Result<()> {
-        Err(minav_core::Error::config("agent", "sliding", "the sliding wrapper has nothing to save"))
-    }
-    fn load(&mut self, _: &std::path::Path) -> minav_core::Result<()> {
-        Err(minav_core::Error::config("agent", "sliding", "the sliding wrapper has nothing to load"))
-    }
-    fn steps(&self) -> u64 {
-        self.inner.steps()
-    }
 }
 
 /// A checkpoint's actor, overruled by its critic: of the actor's action and 16 full-speed

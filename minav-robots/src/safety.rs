@@ -7,6 +7,9 @@
 //!   allowed ([`safe_action`]). With a range [`Scan`], "towards" means the
 //!   rays within `sector_half_width_deg` of the direction of travel; with only a nearest
 //!   distance, every translation except straight backwards is stopped.
+//! - Optionally (`slide_distance_m > 0`), translation pointing at a nearby wall is first steered
+//!   along and away from it ([`slide_action`]), so a policy that heads for a goal behind a wall
+//!   slides around it instead of standing at it. The stop still applies to the steered command.
 //! - A watchdog commands a stop when no command has arrived for `watchdog_timeout_s` of the
 //!   robot's clock.
 //! - Dropping the layer stops the robot.
@@ -30,11 +33,16 @@ pub struct SafetyConfig {
     pub sector_half_width_deg: f32,
     /// With no command for this long (robot clock), the robot is stopped. Default 0.5 s.
     pub watchdog_timeout_s: f64,
+    /// Steer translation off the nearest obstacle when it is nearer than this and the
+    /// translation points within the sector at it ([`slide_action`]); 0 turns it off. Needs a
+    /// range [`Scan`] and sideways motion (`vy_mps > 0`). Default 0 (off: the method's plain
+    /// stop); 0.40 m (the stop distance plus 5 cm) is what `docs/results.md` measured.
+    pub slide_distance_m: f32,
 }
 
 impl Default for SafetyConfig {
     fn default() -> Self {
-        Self { stop_distance_m: 0.35, sector_half_width_deg: 60.0, watchdog_timeout_s: 0.5 }
+        Self { stop_distance_m: 0.35, sector_half_width_deg: 60.0, watchdog_timeout_s: 0.5, slide_distance_m: 0.0 }
     }
 }
 
@@ -51,6 +59,9 @@ impl SafetyConfig {
         if !(self.sector_half_width_deg > 0.0 && self.sector_half_width_deg <= 180.0) {
             return Err(Error::config("sector_half_width_deg", self.sector_half_width_deg, "must be in (0, 180]"));
         }
+        if !(self.slide_distance_m.is_finite() && self.slide_distance_m >= 0.0) {
+            return Err(Error::config("slide_distance_m", self.slide_distance_m, "must be finite and >= 0"));
+        }
         if !(self.watchdog_timeout_s.is_finite() && self.watchdog_timeout_s > 0.0) {
             return Err(Error::config("watchdog_timeout_s", self.watchdog_timeout_s, "must be finite and > 0"));
         }
@@ -58,8 +69,40 @@ impl SafetyConfig {
     }
 }
 
-/// The action the layer lets through, given what the robot last saw: translation towards an
-/// obstacle nearer than the stop distance is zeroed, rotation is kept.
+/// The action steered off walls: when the nearest obstacle of `scan` is nearer than
+/// `config.slide_distance_m` and the translation points within the sector at it (the cosine
+/// between them above cos(sector half-width)), the part of the translation towards it is
+/// dropped and a push away from it added (cos(sector half-width) of the speed), so the robot
+/// slides along the wall instead of standing at it. Rotation is kept. Unchanged when sliding is
+/// off, without a scan, or for a robot that cannot move sideways.
+pub fn slide_action(action: Action, scan: Option<&Scan>, limits: &VelocityLimits, config: &SafetyConfig) -> Action {
+    let Some(scan) = scan else { return action };
+    if config.slide_distance_m <= 0.0 || limits.vy_mps <= 0.0 || limits.vx_mps <= 0.0 {
+        return action;
+    }
+    let [vx, vy, _] = action.to_velocity(limits);
+    let speed = vx.hypot(vy);
+    let nearest = scan.ranges_m.iter().enumerate().filter(|(_, r)| !r.is_nan()).min_by(|a, b| a.1.total_cmp(b.1));
+    let Some((i, &r)) = nearest else { return action };
+    if speed == 0.0 || r >= config.slide_distance_m {
+        return action;
+    }
+    let bearing = f64::from(scan.angle(i));
+    let (ox, oy) = (bearing.cos(), bearing.sin());
+    let toward = (vx * ox + vy * oy) / speed;
+    let sector_cos = f64::from(config.sector_half_width_deg).to_radians().cos();
+    if toward <= sector_cos {
+        return action;
+    }
+    let k = toward + sector_cos;
+    let (sx, sy) = (vx - k * speed * ox, vy - k * speed * oy);
+    Action::clamped((sx / limits.vx_mps) as f32, (sy / limits.vy_mps) as f32, action.wz())
+        .expect("finite components stay valid once clamped")
+}
+
+/// The action the layer lets through, given what the robot last saw: the translation steered
+/// off walls when sliding is on ([`slide_action`]), then translation towards an obstacle nearer
+/// than the stop distance zeroed; rotation is kept.
 pub fn safe_action(
     action: Action,
     scan: Option<&Scan>,
@@ -67,6 +110,7 @@ pub fn safe_action(
     limits: &VelocityLimits,
     config: &SafetyConfig,
 ) -> Action {
+    let action = slide_action(action, scan, limits, config);
     let [vx, vy, wz] = action.to_velocity(limits);
     if vx == 0.0 && vy == 0.0 {
         return action;
@@ -150,7 +194,7 @@ impl<R: Robot> SafetyLayer<R> {
         self.last_executed
     }
 
-    /// How many commands the obstacle stop has changed.
+    /// How many commands the obstacle stop (or the slide) has changed.
     pub fn interventions(&self) -> u64 {
         self.interventions
     }
@@ -201,8 +245,11 @@ impl<R: Robot> Robot for SafetyLayer<R> {
         let limits = self.robot().limits();
         let safe = safe_action(action, self.scan.as_ref(), self.nearest_m, &limits, &self.config);
         if safe != action {
-            // A hard stop first, so no smoothing or ramp carries the robot on towards the obstacle.
             self.interventions += 1;
+        }
+        let stopped = safe.vx() == 0.0 && safe.vy() == 0.0 && (action.vx() != 0.0 || action.vy() != 0.0);
+        if stopped {
+            // A hard stop first, so no smoothing or ramp carries the robot on towards the obstacle.
             self.robot_mut().stop()?;
         }
         self.last_command_s = self.robot().now_s();

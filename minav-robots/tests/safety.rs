@@ -187,3 +187,108 @@ fn the_wrapped_simulator_passes_the_conformance_kit() {
     let mut robot = SafetyLayer::new(SimRobot::new(SimConfig::default()).unwrap(), SafetyConfig::default()).unwrap();
     check_robot(&mut robot, 40).unwrap();
 }
+
+/// A scan of 360 rays, one per degree from 0, of a straight wall at `d` metres in the body
+/// direction `wall_deg` (rays not hitting it see 10 m).
+fn wall_scan(d: f32, wall_deg: f32) -> minav_core::Scan {
+    let inc = 1f32.to_radians();
+    let normal = wall_deg.to_radians();
+    let ranges = (0..360)
+        .map(|i| {
+            let c = (i as f32 * inc - normal).cos();
+            if c > 0.05 { (d / c).min(10.0) } else { 10.0 }
+        })
+        .collect();
+    minav_core::Scan { angle_min_rad: 0.0, angle_increment_rad: inc, ranges_m: ranges }
+}
+
+#[test]
+fn sliding_steers_along_a_near_wall_and_never_towards_it() {
+    use minav_robots::safety::{safe_action, slide_action};
+    let lim = VelocityLimits::default();
+    let slide = SafetyConfig { slide_distance_m: 0.40, ..SafetyConfig::default() };
+    // A wall ahead (the normal at 0 degrees), 0.38 m away: outside the stop distance, inside the
+    // slide distance. Forward and a little left is steered left and back, keeping its turn rate.
+    let scan = wall_scan(0.38, 0.0);
+    let a = Action::new(1.0, 0.3, 0.4).unwrap();
+    let s = slide_action(a, Some(&scan), &lim, &slide);
+    let [vx, vy, _] = s.to_velocity(&lim);
+    assert!(vx < 0.0 && vy > 0.0 && s.wz() == 0.4, "{s:?}");
+    // Off, or for a robot that cannot move sideways, nothing changes.
+    assert_eq!(slide_action(a, Some(&scan), &lim, &SafetyConfig::default()), a);
+    let ackermann = VelocityLimits { vy_mps: 0.0, ..lim };
+    assert_eq!(slide_action(a, Some(&scan), &ackermann, &slide), a);
+    assert_eq!(slide_action(a, None, &lim, &slide), a);
+    // Pointing away from or along the wall, or the wall farther than the slide distance: unchanged.
+    for b in [Action::new(-1.0, 0.2, 0.0).unwrap(), Action::new(0.0, 1.0, 0.0).unwrap()] {
+        assert_eq!(slide_action(b, Some(&scan), &lim, &slide), b);
+    }
+    assert_eq!(slide_action(a, Some(&wall_scan(0.5, 0.0)), &lim, &slide), a);
+    assert!(SafetyConfig { slide_distance_m: f32::NAN, ..slide }.validate().is_err());
+    assert!(SafetyConfig { slide_distance_m: -0.1, ..slide }.validate().is_err());
+    // Inside the stop distance a slid command is let through (it leaves the wall), where the
+    // plain stop zeroes the translation.
+    let close = wall_scan(0.30, 0.0);
+    let plain = safe_action(a, Some(&close), None, &lim, &SafetyConfig::default());
+    assert_eq!((plain.vx(), plain.vy()), (0.0, 0.0));
+    let slid = safe_action(a, Some(&close), None, &lim, &slide);
+    assert!(slid.vy() != 0.0 && slid.to_velocity(&lim)[0] < 0.0, "{slid:?}");
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+    /// With sliding on, any command near a wall at any bearing and distance comes out either
+    /// moving away from the wall's nearest point or with no translation at all.
+    #[test]
+    fn a_slid_command_never_closes_on_the_nearest_wall(
+        d in 0.21f32..0.6,
+        wall_deg in 0.0f32..360.0,
+        a in minav_core::testing::strategies::action(),
+    ) {
+        use minav_robots::safety::safe_action;
+        let lim = VelocityLimits::default();
+        let slide = SafetyConfig { slide_distance_m: 0.40, ..SafetyConfig::default() };
+        let scan = wall_scan(d, wall_deg);
+        let out = safe_action(a, Some(&scan), None, &lim, &slide);
+        let [vx, vy, _] = out.to_velocity(&lim);
+        let n = wall_deg.to_radians();
+        let toward = vx * f64::from(n.cos()) + vy * f64::from(n.sin());
+        if d < slide.slide_distance_m {
+            // Never within the sector at the wall's nearest point (cos 60 degrees = 0.5).
+            prop_assert!(toward <= 0.5 * vx.hypot(vy) + 1e-6, "closing at {toward} from {a:?} to {out:?}");
+        }
+        if d < slide.stop_distance_m {
+            // The plain stop's guarantee holds for the slid command too.
+            let bearing = vy.atan2(vx) as f32;
+            let blocked = scan.nearest_within(bearing, 60f32.to_radians()) < slide.stop_distance_m;
+            prop_assert!(!blocked || (vx == 0.0 && vy == 0.0), "{a:?} -> {out:?}");
+        }
+    }
+}
+
+#[test]
+fn a_sliding_layer_carries_the_robot_along_a_wall_it_drives_at() {
+    // Facing the west wall from 0.6 m, commanded forward and a little left (north-west) for 6 s.
+    let start = Pose2::new(1.6, 4.0, std::f64::consts::PI);
+    let run = |config: SafetyConfig| {
+        let sim = SimRobot::with_layout(
+            Layout::parse("hall", HALL).unwrap(),
+            SimConfig { start: Some(start), ..SimConfig::default() },
+        )
+        .unwrap();
+        let mut robot = SafetyLayer::new(sim, config).unwrap();
+        let min_clear = drive(&mut robot, Action::new(1.0, -0.2, 0.0).unwrap(), 30);
+        (robot.inner().true_pose(), min_clear, robot.inner().config().radius_m)
+    };
+    let (stopped, _, _) = run(SafetyConfig::default());
+    let (slid, clear, r) = run(SafetyConfig { slide_distance_m: 0.40, ..SafetyConfig::default() });
+    assert!(clear > r + 0.02, "clearance fell to {clear:.3}");
+    // The slide keeps the command's part along the wall (0.2 of the sideways limit, for 6 s),
+    // where the plain stop holds the robot at the wall.
+    let (moved_stopped, moved_slid) = ((stopped.y - start.y).abs(), (slid.y - start.y).abs());
+    let along = 0.2 * VelocityLimits::default().vy_mps * 6.0;
+    assert!(
+        moved_slid > 0.8 * along && moved_stopped < 0.2 * along,
+        "along the wall: {moved_slid:.2} m slid, {moved_stopped:.2} m stopped, {along:.2} m commanded"
+    );
+}
