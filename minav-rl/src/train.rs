@@ -174,15 +174,53 @@ pub fn list_checkpoints(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
     Ok(out)
 }
 
+/// What a run directory records of the dataset it was trained on (`dataset.json`), so that
+/// resuming on another dataset (other frames, actions, episodes or goal marks) is refused.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DatasetStamp {
+    /// Frames N.
+    pub frames: usize,
+    /// Embedding dimension d.
+    pub dim: usize,
+    /// FNV-1a (64-bit, hex) over the embeddings, actions, episode starts, terminal, truncation
+    /// and valid-goal marks.
+    pub fingerprint: String,
+}
+
+impl DatasetStamp {
+    /// The stamp of `data`.
+    pub fn of(data: &ProcessedDataset) -> Self {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |bytes: &[u8]| {
+            for &b in bytes {
+                h ^= u64::from(b);
+                h = h.wrapping_mul(0x0100_0000_01b3);
+            }
+        };
+        for v in data.embeddings.iter().chain(data.actions.iter()) {
+            eat(&v.to_le_bytes());
+        }
+        for &s in &data.episode_starts {
+            eat(&(s as u64).to_le_bytes());
+        }
+        for marks in [&data.terminals, &data.truncations, &data.valid_goal] {
+            eat(&marks.iter().map(|&m| u8::from(m)).collect::<Vec<u8>>());
+        }
+        Self { frames: data.len(), dim: data.dim(), fingerprint: format!("{h:016x}") }
+    }
+}
+
 /// Trains the configured agent (TD3+BC by default, or GCIVL) on `data` into the run directory
-/// `run`: `metrics.jsonl`, `checkpoints/step-N/`, `train.json` (the config) and, at the end,
-/// `plots/<metric>.png` of every curve in the log. If `run` holds checkpoints, training resumes
-/// from the last one (the config must match). `progress` is called every `log_every` steps;
+/// `run`: `metrics.jsonl`, `checkpoints/step-N/`, `train.json` (the config), `dataset.json`
+/// ([`DatasetStamp`]) and, at the end, `plots/<metric>.png` of every curve in the log. If `run`
+/// holds checkpoints, training resumes from the last one (the config and the dataset must
+/// match; a run from before `dataset.json` existed is resumed and stamped). `progress` is called every `log_every` steps;
 /// returning [`ControlFlow::Break`] stops with a final checkpoint.
 ///
 /// # Errors
 ///
-/// [`Error::InvalidConfig`] for a bad config or one that differs from the run's, the dataset's
+/// [`Error::InvalidConfig`] for a bad config or one that differs from the run's, or another
+/// dataset than the run's, the dataset's
 /// and the agent's errors, and [`Error::Io`] naming the file that could not be written.
 pub fn train(
     data: &ProcessedDataset,
@@ -212,10 +250,32 @@ pub fn train(
             ));
         }
     }
+    let stamp = DatasetStamp::of(data);
+    let stamp_path = run.join("dataset.json");
+    if stamp_path.exists() {
+        let text = std::fs::read(&stamp_path).map_err(|e| Error::io(&stamp_path, e))?;
+        let old: DatasetStamp =
+            serde_json::from_slice(&text).map_err(|source| Error::Json { path: stamp_path.clone(), source })?;
+        if old != stamp {
+            return Err(Error::config(
+                "dataset",
+                stamp_path.display().to_string(),
+                format!(
+                    "the run directory was trained on another dataset ({} frames, d = {}, fingerprint {}; this one: {} \
+                     frames, d = {}, fingerprint {}); use a new directory",
+                    old.frames, old.dim, old.fingerprint, stamp.frames, stamp.dim, stamp.fingerprint
+                ),
+            ));
+        }
+    }
     let mut text =
         serde_json::to_vec_pretty(config).map_err(|source| Error::Json { path: cfg_path.clone(), source })?;
     text.push(b'\n');
     std::fs::write(&cfg_path, text).map_err(|e| Error::io(&cfg_path, e))?;
+    let mut text =
+        serde_json::to_vec_pretty(&stamp).map_err(|source| Error::Json { path: stamp_path.clone(), source })?;
+    text.push(b'\n');
+    std::fs::write(&stamp_path, text).map_err(|e| Error::io(&stamp_path, e))?;
 
     let sampler = HindsightGoalSampler::new(config.hindsight)?;
     let batches = BatchSampler::new(data, &sampler, config.reward)?;

@@ -54,3 +54,29 @@ fn stop_and_resume_equals_one_run() {
     let err = train(&data, split.path(), &other, &mut |_| ControlFlow::Continue(())).unwrap_err().to_string();
     assert!(err.contains("another config"), "{err}");
 }
+
+#[test]
+fn another_dataset_in_the_same_run_directory_is_refused() {
+    let data = line_dataset(4, 30, 6);
+    let run = tempfile::tempdir().unwrap();
+    train(&data, run.path(), &cfg(10), &mut |_| ControlFlow::Continue(())).unwrap();
+    let stamp: minav_rl::train::DatasetStamp =
+        serde_json::from_slice(&std::fs::read(run.path().join("dataset.json")).unwrap()).unwrap();
+    assert_eq!(stamp, minav_rl::train::DatasetStamp::of(&data));
+    assert_eq!((stamp.frames, stamp.dim), (120, 6));
+    // The same data resumes; one action changed (same shapes) is another dataset.
+    let s = train(&data, run.path(), &cfg(20), &mut |_| ControlFlow::Continue(())).unwrap();
+    assert_eq!((s.resumed_from, s.steps), (10, 20));
+    let mut other = data.clone();
+    let a = other.actions[[7, 1]];
+    other.actions[[7, 1]] = if a > 0.0 { a - 0.5 } else { a + 0.5 };
+    assert_ne!(minav_rl::train::DatasetStamp::of(&other), stamp);
+    let err = train(&other, run.path(), &cfg(30), &mut |_| ControlFlow::Continue(())).unwrap_err().to_string();
+    assert!(err.contains("another dataset") && err.contains("dataset.json"), "{err}");
+    assert_eq!(list_checkpoints(run.path()).unwrap().last().unwrap().0, 20, "nothing was trained on it");
+    // A run from before the stamp existed resumes and is stamped.
+    std::fs::remove_file(run.path().join("dataset.json")).unwrap();
+    let s = train(&data, run.path(), &cfg(30), &mut |_| ControlFlow::Continue(())).unwrap();
+    assert_eq!((s.resumed_from, s.steps), (20, 30));
+    assert!(run.path().join("dataset.json").exists());
+}
