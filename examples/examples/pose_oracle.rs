@@ -341,8 +341,6 @@ fn real_main(args: Args) -> Result<()> {
             let end = robot.inner.inner().true_pose();
             let d = end.distance(&pair.goal);
             let success = episode.declared_arrival && d <= cfg.eval.success_radius_m;
-            out.success += usize::from(success);
-            out.false_arrivals += usize::from(episode.declared_arrival && !success);
             out.closer += usize::from(d < pair.start.distance(&pair.goal));
             out.failed_near_wall += usize::from(near && !success);
             let clearance = f64::from(sim.scan_at(&end).nearest());
@@ -354,10 +352,9 @@ fn real_main(args: Args) -> Result<()> {
         }
         Ok(out)
     };
-    let drive_noisy =
-        |agent: &dyn OfflineAgent, every: usize, sigma: f64| drive_with(agent, every, sigma, cfg.eval.safety);
-    let drive_every = |agent: &dyn OfflineAgent, every: usize| drive_noisy(agent, every, 0.0);
-    let drive = |agent: &dyn OfflineAgent| -> Result<Driven> { drive_every(agent, 1) };
+    // The references decide every step, with no noise, behind the configured layer.
+    let drive = |agent: &dyn OfflineAgent| drive_with(agent, 1, 0.0, cfg.eval.safety);
+    let every = cfg.decision_every;
     let e = pairs.len() as f64;
     let near = near_wall.iter().filter(|&&n| n).count();
     println!(
@@ -386,8 +383,8 @@ fn real_main(args: Args) -> Result<()> {
         println!(
             "reference controller knowing both poses, {what}: success {:.0}%, false arrivals {:.0}%, ended closer {}/{}, \
              {} of its failures start or end near a wall; {}",
-            100.0 * r.success as f64 / e,
-            100.0 * r.false_arrivals as f64 / e,
+            100.0 * r.success() as f64 / e,
+            100.0 * r.false_arrivals() as f64 / e,
             r.closer,
             pairs.len(),
             r.failed_near_wall,
@@ -405,8 +402,8 @@ fn real_main(args: Args) -> Result<()> {
             Loaded::Td3bc(a) => a,
             Loaded::Gcivl(a) => a,
         };
-        let driven = drive_every(agent, cfg.decision_every)?;
-        let Driven { success, false_arrivals, closer, .. } = driven;
+        let driven = drive_with(agent, every, 0.0, cfg.eval.safety)?;
+        let (success, false_arrivals, closer) = (driven.success(), driven.false_arrivals(), driven.closer);
         let probe = match &loaded {
             Loaded::Td3bc(a) => {
                 let value = |s: &Array2<f32>, g: &Array2<f32>| a.q_of_policy(s.view(), g.view());
@@ -425,7 +422,7 @@ fn real_main(args: Args) -> Result<()> {
                     (q.context("q_choice needs a critic: GCIVL with extraction = \"ddpg-bc\"")?, a.normalizer().clone())
                 }
             };
-            let d = drive_every(&QChoice { actor: agent, critic, normalizer }, cfg.decision_every)?;
+            let d = drive_with(&QChoice { actor: agent, critic, normalizer }, every, 0.0, cfg.eval.safety)?;
             println!("step {steps} choosing by Q: {}", d.line(pairs.len()));
             Some(d.json(e))
         } else {
@@ -442,13 +439,13 @@ fn real_main(args: Args) -> Result<()> {
         println!("step {steps}: {}", driven.failure_line());
         let mut noisy = Vec::new();
         for &sigma in &cfg.eval_noise {
-            let d = drive_noisy(agent, cfg.decision_every, sigma)?;
+            let d = drive_with(agent, every, sigma, cfg.eval.safety)?;
             println!("step {steps} with action noise {sigma}: {}", d.line(pairs.len()));
             noisy.push(serde_json::json!({"sigma": sigma, "driven": d.json(e)}));
         }
         let slid = if cfg.slide_policies {
             let safety = SafetyConfig { slide_distance_m: blocked_at as f32, ..cfg.eval.safety };
-            let d = drive_with(agent, cfg.decision_every, 0.0, safety)?;
+            let d = drive_with(agent, every, 0.0, safety)?;
             println!("step {steps} sliding off walls: {}", d.line(pairs.len()));
             Some(d.json(e))
         } else {
@@ -488,6 +485,7 @@ fn coarsen(ds: &ProcessedDataset, k: usize) -> Result<ProcessedDataset> {
     let mut keep = Vec::new();
     let mut starts = Vec::new();
     let (mut terminals, mut truncations) = (Vec::new(), Vec::new());
+    let mut mean_actions = Vec::new();
     for (e, &start) in ds.episode_starts.iter().enumerate() {
         let end = ds.episode_starts.get(e + 1).copied().unwrap_or(n);
         starts.push(keep.len());
@@ -497,18 +495,13 @@ fn coarsen(ds: &ProcessedDataset, k: usize) -> Result<ProcessedDataset> {
             let last = j + 1 == rows.len();
             terminals.push(last && ds.terminals[end - 1]);
             truncations.push(last && ds.truncations[end - 1]);
+            let to = (i + k).min(end);
+            mean_actions.extend((0..3).map(|c| (i..to).map(|t| ds.actions[[t, c]]).sum::<f32>() / (to - i) as f32));
         }
     }
     let m = keep.len();
     let rows = |a: &Array2<f32>| Array2::from_shape_fn((m, a.ncols()), |(r, c)| a[[keep[r], c]]);
-    let mut actions = Array2::zeros((m, 3));
-    for (r, &i) in keep.iter().enumerate() {
-        let episode_end = ds.episode_starts.iter().copied().find(|&s| s > i).unwrap_or(n);
-        let to = (i + k).min(episode_end);
-        for c in 0..3 {
-            actions[[r, c]] = (i..to).map(|t| ds.actions[[t, c]]).sum::<f32>() / (to - i) as f32;
-        }
-    }
+    let actions = Array2::from_shape_vec((m, 3), mean_actions)?;
     let mut out = ds.clone();
     out.embeddings = rows(&ds.embeddings);
     out.actions = actions;
@@ -596,8 +589,6 @@ enum Loaded {
 /// Episode counts of one policy on the pairs.
 #[derive(Debug, Default)]
 struct Driven {
-    success: usize,
-    false_arrivals: usize,
     closer: usize,
     /// Failures (no arrival within 0.5 m) among the episodes that start or end inside the
     /// safety layer's stop distance of a wall.
@@ -609,10 +600,22 @@ struct Driven {
 }
 
 impl Driven {
+    fn count(&self, what: Ending) -> usize {
+        self.endings.iter().filter(|&&e| e == what).count()
+    }
+
+    fn success(&self) -> usize {
+        self.count(Ending::Success)
+    }
+
+    fn false_arrivals(&self) -> usize {
+        self.count(Ending::FalseArrival)
+    }
+
     fn json(&self, episodes: f64) -> serde_json::Value {
         serde_json::json!({
-            "success_rate": self.success as f64 / episodes,
-            "false_arrival_rate": self.false_arrivals as f64 / episodes,
+            "success_rate": self.success() as f64 / episodes,
+            "false_arrival_rate": self.false_arrivals() as f64 / episodes,
             "ended_closer": self.closer as f64 / episodes,
             "failed_near_a_wall": self.failed_near_wall,
             "failures": self.failures_json(),
@@ -635,8 +638,8 @@ impl Driven {
         let e = episodes as f64;
         format!(
             "success {:.0}%, false arrivals {:.0}%, ended closer {}/{episodes}; {}",
-            100.0 * self.success as f64 / e,
-            100.0 * self.false_arrivals as f64 / e,
+            100.0 * self.success() as f64 / e,
+            100.0 * self.false_arrivals() as f64 / e,
             self.closer,
             self.failure_line()
         )
