@@ -5,12 +5,18 @@
 //! ```text
 //! cargo run --release -p minav-examples --example inspect -- rec/
 //! cargo run --release -p minav-examples --example inspect -- processed/ --json
+//! cargo run --release -p minav-examples --example inspect -- processed/ --alias
 //! ```
+//!
+//! `--alias` also measures how well the dataset's embeddings tell places apart
+//! ([`minav_core::aliasing::alias_probe`]; needs recorded poses): how often a view near a goal
+//! reaches the arrival threshold, and how often one far from it does.
 
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use clap::Parser;
+use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe};
 use minav_core::processed::{PROCESSED_SCHEMA, ProcessedDataset};
 use minav_core::recording::{RECORDING_SCHEMA, RecordingReader};
 use serde_json::json;
@@ -23,6 +29,16 @@ struct Args {
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
+    /// For a processed dataset with poses: probe its embeddings for aliasing (seeded goal frames
+    /// from the valid goals, each compared with every frame).
+    #[arg(long)]
+    alias: bool,
+    /// With --alias: goal frames to draw.
+    #[arg(long, default_value_t = 200, requires = "alias")]
+    alias_goals: usize,
+    /// With --alias: the similarity that counts as arrival (the reward's delta_done).
+    #[arg(long, default_value_t = 0.8, requires = "alias")]
+    threshold: f32,
 }
 
 fn main() {
@@ -120,8 +136,61 @@ fn processed(args: &Args) -> Result<serde_json::Value> {
             100.0 * valid as f64 / ds.len().max(1) as f64
         );
     }
+    let alias = if args.alias { Some(alias(args, &ds)?) } else { None };
     Ok(json!({
         "kind": "processed", "path": args.path, "encoder": m.encoder, "dim": m.dim, "frames": ds.len(), "episodes": m.episodes,
         "valid_goals": valid, "goal_filter": m.goal_filter, "ssd_threshold": m.ssd_threshold, "poses": ds.poses.is_some(),
+        "alias": alias,
     }))
+}
+
+fn alias(args: &Args, ds: &ProcessedDataset) -> Result<AliasReport> {
+    let Some(poses) = &ds.poses else {
+        bail!(
+            "--alias: {} has no poses.npy (only a recording with poses, such as the simulator's, can be probed)",
+            args.path.display()
+        );
+    };
+    let config = AliasProbeConfig { goals: args.alias_goals, threshold: args.threshold, ..AliasProbeConfig::default() };
+    let goals: Vec<usize> = (0..ds.len()).filter(|&i| ds.valid_goal[i]).collect();
+    let r = alias_probe(ds.embeddings.view(), poses.view(), &goals, &config)
+        .map_err(|e| anyhow::anyhow!("--alias on {}: {e}", args.path.display()))?;
+    if !args.json {
+        println!(
+            "  aliasing at similarity >= {} ({} goals x {} frames, seed {}):",
+            config.threshold, r.goals, r.frames, config.seed
+        );
+        println!(
+            "    near the goal (<= {} m, <= {} rad): {:.1}% match ({} pairs)",
+            config.near_m,
+            config.near_rad,
+            100.0 * r.near_match_rate,
+            r.near_pairs
+        );
+        println!(
+            "    far from it (> {} m): {:.3}% match ({} pairs); {:.1}% of goals have such an alias",
+            config.far_m,
+            100.0 * r.far_match_rate,
+            r.far_pairs,
+            100.0 * r.aliased_goal_rate
+        );
+        match r.match_precision {
+            Some(p) => println!("    of all matches, {:.1}% lie within {} m of the goal", 100.0 * p, config.near_m),
+            None => println!("    nothing matched"),
+        }
+        let cells: Vec<String> = r
+            .profile
+            .iter()
+            .map(|b| {
+                format!(
+                    "{:.0}-{}: {:.2}",
+                    b.from_m * 10.0,
+                    if b.to_m.is_finite() { format!("{:.0}", b.to_m * 10.0) } else { "..".into() },
+                    b.mean_similarity
+                )
+            })
+            .collect();
+        println!("    mean similarity facing the same way, by distance (dm): {}", cells.join(", "));
+    }
+    Ok(r)
 }

@@ -81,6 +81,7 @@
 //! through [`Error::plugin`], which keeps it as the source.
 
 pub mod agent;
+pub mod aliasing;
 pub mod clock;
 pub mod device;
 pub mod encoder;
