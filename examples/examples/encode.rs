@@ -72,7 +72,7 @@ fn real_main(args: Args) -> Result<()> {
         size: args.size.clone(),
         device: args.device.clone(),
         batch: args.batch,
-        pixel_grid: "8x8".into(),
+        ..minav_examples::EncoderArgs::default()
     };
     let (mut encoder, _) = encoder_args.build()?;
     let n = args.images.len();

@@ -20,9 +20,11 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe};
 use minav_core::process::{ProcessConfig, process_recording};
+use minav_core::processed::ProcessedDataset;
 use minav_core::{Encoder, GoalFilterConfig, PixelGoalFilter};
-use minav_encoders::{PixelEncoderConfig, WhiteningConfig};
+use minav_encoders::{HistogramEncoderConfig, PixelEncoderConfig, WhiteningConfig};
 use minav_examples::stages;
 use minav_noise::NoiseKind;
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
@@ -67,8 +69,12 @@ struct QuickstartConfig {
     noise: NoiseKind,
     steps_per_episode: u32,
     camera: CameraConfig,
-    /// The pixel encoder (when DINOv3 is not given).
+    /// The weight-free encoder used when DINOv3 is not given: `pixel` or `histogram`.
+    encoder: SimEncoder,
+    /// The pixel encoder's grid (with `encoder = "pixel"`).
     pixel: PixelEncoderConfig,
+    /// The histogram encoder's bins (with `encoder = "histogram"`).
+    histogram: HistogramEncoderConfig,
     /// Frames the encoder's mean (and whitening) is fitted on (0: no fit, raw embeddings).
     fit_frames: usize,
     /// PCA-whiten the fitted embeddings (`minav_encoders::WhitenedEncoder`); false: only centre.
@@ -91,7 +97,9 @@ impl Default for QuickstartConfig {
             noise: NoiseKind::PinkUniform,
             steps_per_episode: 2048,
             camera: CameraConfig { width: 64, height: 64, ..CameraConfig::default() },
+            encoder: SimEncoder::Pixel,
             pixel: PixelEncoderConfig { width: 8, height: 8, color: true },
+            histogram: HistogramEncoderConfig::default(),
             fit_frames: 2000,
             whiten: true,
             whitening: WhiteningConfig::default(),
@@ -106,6 +114,16 @@ impl Default for QuickstartConfig {
             eval: EvalConfig::default(),
         }
     }
+}
+
+/// The weight-free encoders the quickstart can use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum SimEncoder {
+    /// `minav_encoders::PixelEncoder`.
+    Pixel,
+    /// `minav_encoders::HistogramEncoder`.
+    Histogram,
 }
 
 fn main() {
@@ -173,6 +191,7 @@ fn real_main(args: Args) -> Result<()> {
     )?;
     bar.finish();
     println!("processed: {} frames, d = {}, encoder {}", ds.len(), ds.dim(), ds.meta.encoder);
+    let aliasing = probe_features(&ds, cfg.eval.navigate.reward.delta_done)?;
     timings.insert("process_s".into(), t.elapsed().as_secs_f64().into());
 
     // 3. Train.
@@ -242,6 +261,7 @@ fn real_main(args: Args) -> Result<()> {
         "noise": cfg.noise.as_str(),
         "minutes": cfg.minutes,
         "coverage": coverage,
+        "aliasing": aliasing,
         "checkpoints": rows.iter().map(|(r, s)| serde_json::json!({
             "checkpoint": r.checkpoint, "policy_steps": r.policy_steps, "fqe_score": r.score,
             "success_rate": s.success_rate, "false_arrival_rate": s.false_arrival_rate, "stl": s.stl,
@@ -265,6 +285,20 @@ fn real_main(args: Args) -> Result<()> {
         "\nCollection coverage, normalised entropy H / ln B (state: x, y at 2 bins/m and yaw in 12 bins; \
          action: 10 bins per component): state {:.3}, action {:.3}, joint {:.3}.\n",
         coverage.state.normalized, coverage.action.normalized, coverage.joint.normalized
+    ));
+    md.push_str(&format!(
+        "\nThe features' aliasing at the arrival threshold ({} goal frames against all {} frames; \
+         `minav_core::aliasing`): {:.1}% of views within {} m and {} rad of a goal reach it, {:.3}% of views \
+         farther than {} m do; {:.1}% of matches lie within {} m.\n",
+        aliasing.goals,
+        aliasing.frames,
+        100.0 * aliasing.near_match_rate,
+        AliasProbeConfig::default().near_m,
+        AliasProbeConfig::default().near_rad,
+        100.0 * aliasing.far_match_rate,
+        AliasProbeConfig::default().far_m,
+        100.0 * aliasing.match_precision.unwrap_or(0.0),
+        AliasProbeConfig::default().near_m,
     ));
     md.push_str(&format!(
         "\nFQE's Spearman rank correlation with true success: {}\n",
@@ -292,11 +326,30 @@ fn real_main(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// The features' aliasing at the arrival threshold (the recording's poses say where each frame
+/// was), printed and returned for the report.
+fn probe_features(ds: &ProcessedDataset, threshold: f32) -> Result<AliasReport> {
+    let poses = ds.poses.as_ref().context("the simulator's processed dataset has no poses")?;
+    let goals: Vec<usize> = (0..ds.len()).filter(|&i| ds.valid_goal[i]).collect();
+    let r =
+        alias_probe(ds.embeddings.view(), poses.view(), &goals, &AliasProbeConfig { threshold, ..Default::default() })?;
+    println!(
+        "features at similarity >= {threshold}: {:.1}% of views near a goal match it, {:.3}% of views over {} m away do \
+         ({:.1}% of matches are within {} m)",
+        100.0 * r.near_match_rate,
+        100.0 * r.far_match_rate,
+        AliasProbeConfig::default().far_m,
+        100.0 * r.match_precision.unwrap_or(0.0),
+        AliasProbeConfig::default().near_m
+    );
+    Ok(r)
+}
+
 fn stop_requested(stop: &AtomicBool) -> ControlFlow<()> {
     if stop.load(Ordering::SeqCst) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
 }
 
-/// The encoder: DINOv3 when given, else the pixel encoder; centred on the recording's mean and
+/// The encoder: DINOv3 when given, else the configured weight-free one; centred on the recording's mean and
 /// whitened (fitted once, saved beside the processed dataset, reused after).
 fn build_encoder(args: &Args, cfg: &QuickstartConfig, rec: &Path, processed: &Path) -> Result<Box<dyn Encoder>> {
     let inner: Box<dyn Encoder> = match (&args.dinov3_config, &args.dinov3_weights) {
@@ -307,7 +360,10 @@ fn build_encoder(args: &Args, cfg: &QuickstartConfig, rec: &Path, processed: &Pa
                     .with_context(|| format!("loading DINOv3 from {} and {}", c.display(), w.display()))?,
             )
         }
-        _ => Box::new(minav_encoders::PixelEncoder::new(cfg.pixel)?),
+        _ => match cfg.encoder {
+            SimEncoder::Pixel => Box::new(minav_encoders::PixelEncoder::new(cfg.pixel)?),
+            SimEncoder::Histogram => Box::new(minav_encoders::HistogramEncoder::new(cfg.histogram)?),
+        },
     };
     if cfg.fit_frames == 0 {
         return Ok(inner);

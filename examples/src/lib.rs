@@ -247,8 +247,8 @@ fn open_v4l2(device: &str, _: u32, _: u32) -> anyhow::Result<Box<dyn minav_robot
 /// The encoder options shared by the stages that turn images into embeddings.
 #[derive(clap::Args, Debug, Clone)]
 pub struct EncoderArgs {
-    /// The encoder: pixel (weight-free), dinov3 (needs --dinov3-config and --dinov3-weights, or
-    /// --dinov3-dir) or onnx (needs --onnx-model).
+    /// The encoder: pixel or histogram (weight-free), dinov3 (needs --dinov3-config and
+    /// --dinov3-weights, or --dinov3-dir) or onnx (needs --onnx-model).
     #[arg(long, default_value = "pixel")]
     pub encoder: String,
     /// DINOv3: a Hugging Face snapshot directory holding config.json and model.safetensors.
@@ -280,6 +280,10 @@ pub struct EncoderArgs {
     /// quickstart's, by default).
     #[arg(long, default_value = "8x8")]
     pub pixel_grid: String,
+    /// Histogram encoder: STRIPSxHUESxVALUES, the vertical strips and the hue and brightness
+    /// bins of each strip's colour histogram (`minav_encoders::HistogramEncoder`).
+    #[arg(long, default_value = "4x16x3")]
+    pub histogram: String,
 }
 
 /// Which trained policy to run, and the dataset whose encoder it was trained on: the options
@@ -348,6 +352,21 @@ pub fn parse_size(text: &str) -> anyhow::Result<(u32, u32)> {
     }
 }
 
+/// Parses `STRIPSxHUESxVALUES` (e.g. `4x16x3`) into a histogram encoder's config.
+///
+/// # Errors
+///
+/// If the text is not three positive integers joined by `x`.
+pub fn parse_histogram(text: &str) -> anyhow::Result<minav_encoders::HistogramEncoderConfig> {
+    let v: Vec<u32> = text.to_ascii_lowercase().split('x').filter_map(|s| s.trim().parse().ok()).collect();
+    match v.as_slice() {
+        [strips, hue_bins, value_bins] if text.split(['x', 'X']).count() == 3 && v.iter().all(|&n| n > 0) => {
+            Ok(minav_encoders::HistogramEncoderConfig { strips: *strips, hue_bins: *hue_bins, value_bins: *value_bins })
+        }
+        _ => anyhow::bail!("--histogram {text}: expected STRIPSxHUESxVALUES, e.g. 4x16x3"),
+    }
+}
+
 /// Parses a pose `x,y,yaw` (metres, radians).
 ///
 /// # Errors
@@ -391,6 +410,7 @@ impl EncoderArgs {
                 let (height, width) = parse_size(&self.pixel_grid).context("--pixel-grid")?;
                 (Box::new(PixelEncoder::new(PixelEncoderConfig { width, height, color: true })?), false)
             }
+            "histogram" => (Box::new(minav_encoders::HistogramEncoder::new(parse_histogram(&self.histogram)?)?), false),
             "dinov3" => {
                 let (config, weights) = match (&self.dinov3_dir, &self.dinov3_config, &self.dinov3_weights) {
                     (Some(dir), None, None) => (dir.join("config.json"), dir.join("model.safetensors")),
@@ -414,7 +434,7 @@ impl EncoderArgs {
                 let patches = config.patches_output.is_some();
                 (Box::new(minav_encoders::OnnxEncoder::new(config)?), patches)
             }
-            other => bail!("--encoder {other}: unknown encoder (pixel, dinov3 or onnx)"),
+            other => bail!("--encoder {other}: unknown encoder (pixel, histogram, dinov3 or onnx)"),
         })
     }
 
@@ -424,7 +444,7 @@ impl EncoderArgs {
             "encoder": self.encoder, "dinov3_dir": self.dinov3_dir, "dinov3_config": self.dinov3_config,
             "dinov3_weights": self.dinov3_weights, "onnx_model": self.onnx_model,
             "onnx_patches_output": self.onnx_patches_output, "size": self.size, "device": self.device,
-            "batch": self.batch, "pixel_grid": self.pixel_grid,
+            "batch": self.batch, "pixel_grid": self.pixel_grid, "histogram": self.histogram,
         })
     }
 }
@@ -1011,6 +1031,16 @@ mod tests {
         let e = format!("{:#}", encoder_args(&["--encoder", "dinov3"]).build().err().unwrap());
         assert!(e.contains("--dinov3-config"), "{e}");
         assert!(!e.contains('\n'), "one line: {e}");
+        for bad in ["4x16", "4x16x3x1", "4x0x3", "axbxc", ""] {
+            let e =
+                format!("{:#}", encoder_args(&["--encoder", "histogram", "--histogram", bad]).build().err().unwrap());
+            assert!(e.contains("--histogram") && e.contains("STRIPSxHUESxVALUES"), "{bad}: {e}");
+        }
+        let e =
+            format!("{:#}", encoder_args(&["--encoder", "histogram", "--histogram", "4x300x3"]).build().err().unwrap());
+        assert!(e.contains("hue_bins"), "{e}");
+        let (enc, patches) = encoder_args(&["--encoder", "histogram", "--histogram", "2X8x1"]).build().unwrap();
+        assert_eq!((enc.identity(), enc.dim(), patches), ("hist-2x8x1".to_string(), 16, false));
     }
 
     #[test]

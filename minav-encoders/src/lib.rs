@@ -40,6 +40,7 @@
 mod centered;
 mod device;
 pub mod dinov3;
+mod histogram;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 mod pixel;
@@ -49,6 +50,7 @@ mod whitened;
 pub use centered::CenteredEncoder;
 pub use device::ComputeDevice;
 pub use dinov3::{Dinov3Config, Dinov3Encoder, Dinov3Options};
+pub use histogram::{HistogramEncoder, HistogramEncoderConfig};
 pub use minav_core::encoder::{
     GoalFilterConfig, PatchGoalFilter, PixelGoalFilter, patch_spatial_std, pixel_spatial_std,
 };

@@ -1,0 +1,270 @@
+//! [`HistogramEncoder`]: a weight-free place descriptor: colour histograms of vertical strips.
+//!
+//! Downsampled pixels ([`crate::PixelEncoder`]) change as soon as the robot moves a few
+//! centimetres, because every texture edge moves to another cell; at the same time many views
+//! from different places share the same coarse layout of floor, wall and ceiling. Both hurt the
+//! arrival test, which compares a view with the goal's. A histogram of the colours seen in each
+//! vertical strip of the image keeps what identifies a place (which coloured walls are in view,
+//! and roughly where) and drops where exactly each edge falls. Measured on the simulator's
+//! quickstart recording with [`minav_core::aliasing::alias_probe`], see `docs/results.md`.
+
+use minav_core::{Encoder, Error, Result, RgbImage};
+use ndarray::Array2;
+use serde::{Deserialize, Serialize};
+
+/// Configuration of [`HistogramEncoder`]; the embedding has `strips x hue_bins x value_bins`
+/// entries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HistogramEncoderConfig {
+    /// Vertical strips across the image, each with its own histogram. Default 4.
+    pub strips: u32,
+    /// Hue bins around the colour circle. Default 16.
+    pub hue_bins: u32,
+    /// Brightness (HSV value) bins. Default 3.
+    pub value_bins: u32,
+}
+
+impl Default for HistogramEncoderConfig {
+    fn default() -> Self {
+        Self { strips: 4, hue_bins: 16, value_bins: 3 }
+    }
+}
+
+/// Per pixel: its hue, saturation and value (HSV, each in `[0, 1)` or `[0, 1]`); the pixel adds
+/// its saturation to the hue bins either side of its hue, in proportion to the hue's distance
+/// from their centres (around the circle), in its value bin, in the strips either side of its
+/// column (in proportion to the column's distance from the strips' centres), so that a small
+/// change of colour or a shift of a column moves weight smoothly between bins. The histogram is
+/// divided by the pixel count, square-rooted (the Hellinger embedding, under which cosine
+/// similarity is the Bhattacharyya coefficient) and scaled to unit L2 norm; an image with no
+/// colour at all (greys only) maps to zeros.
+///
+/// Deterministic, batch-independent and weight-free. Grey floors and ceilings add nothing, so
+/// the descriptor is the walls in view.
+#[derive(Debug, Clone)]
+pub struct HistogramEncoder {
+    config: HistogramEncoderConfig,
+}
+
+impl HistogramEncoder {
+    /// An encoder with a validated config.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming a field outside `1..=64` (`value_bins`, `strips`) or
+    /// `1..=256` (`hue_bins`).
+    pub fn new(config: HistogramEncoderConfig) -> Result<Self> {
+        for (field, v, max) in
+            [("strips", config.strips, 64), ("hue_bins", config.hue_bins, 256), ("value_bins", config.value_bins, 64)]
+        {
+            if v == 0 || v > max {
+                return Err(Error::config(field, v, format!("must be in 1..={max}")));
+            }
+        }
+        Ok(Self { config })
+    }
+
+    /// The config.
+    pub fn config(&self) -> &HistogramEncoderConfig {
+        &self.config
+    }
+
+    /// The embedding of one image into `out` (of length [`Encoder::dim`]).
+    pub fn embed(&self, image: &RgbImage, out: &mut [f32]) {
+        let (strips, hues, values) =
+            (self.config.strips as usize, self.config.hue_bins as usize, self.config.value_bins as usize);
+        let (w, h) = (image.width() as usize, image.height() as usize);
+        let px = image.as_bytes();
+        let mut hist = vec![0.0f64; strips * hues * values];
+        for x in 0..w {
+            let ((s0, s1), fs) = soft_bin((x as f64 + 0.5) / w as f64 * strips as f64 - 0.5, strips, false);
+            for y in 0..h {
+                let p = &px[(y * w + x) * 3..(y * w + x) * 3 + 3];
+                let (hue, sat, val) = hsv(p);
+                if sat == 0.0 {
+                    continue;
+                }
+                let ((h0, h1), fh) = soft_bin(hue * hues as f64 - 0.5, hues, true);
+                let v = ((val * values as f64) as usize).min(values - 1);
+                for (s, ws) in [(s0, 1.0 - fs), (s1, fs)] {
+                    for (hb, wh) in [(h0, 1.0 - fh), (h1, fh)] {
+                        hist[(s * hues + hb) * values + v] += sat * ws * wh;
+                    }
+                }
+            }
+        }
+        let pixels = (w * h).max(1) as f64;
+        let mut norm = 0.0;
+        for v in &mut hist {
+            *v = (*v / pixels).sqrt();
+            norm += *v * *v;
+        }
+        let norm = norm.sqrt();
+        for (o, v) in out.iter_mut().zip(&hist) {
+            *o = if norm > 1e-12 { (v / norm) as f32 } else { 0.0 };
+        }
+    }
+}
+
+/// The two bins either side of the continuous position `t` (bin centres at 0, 1, ...) and the
+/// weight of the second: linear interpolation, wrapping round for a circular axis, clamped to
+/// the end bins otherwise.
+fn soft_bin(t: f64, bins: usize, circular: bool) -> ((usize, usize), f64) {
+    if circular {
+        let t = t.rem_euclid(bins as f64);
+        let lo = (t.floor() as usize).min(bins - 1);
+        ((lo, (lo + 1) % bins), t - lo as f64)
+    } else {
+        let t = t.clamp(0.0, (bins - 1) as f64);
+        let lo = (t.floor() as usize).min(bins - 1);
+        ((lo, (lo + 1).min(bins - 1)), t - lo as f64)
+    }
+}
+
+/// Hue in `[0, 1)`, saturation and value in `[0, 1]` of one RGB pixel.
+fn hsv(p: &[u8]) -> (f64, f64, f64) {
+    let (r, g, b) = (f64::from(p[0]) / 255.0, f64::from(p[1]) / 255.0, f64::from(p[2]) / 255.0);
+    let max = r.max(g).max(b);
+    let chroma = max - r.min(g).min(b);
+    if chroma <= 0.0 {
+        return (0.0, 0.0, max);
+    }
+    let sector = if max == r {
+        ((g - b) / chroma).rem_euclid(6.0)
+    } else if max == g {
+        (b - r) / chroma + 2.0
+    } else {
+        (r - g) / chroma + 4.0
+    };
+    ((sector / 6.0).rem_euclid(1.0), chroma / max, max)
+}
+
+impl Encoder for HistogramEncoder {
+    fn dim(&self) -> usize {
+        (self.config.strips * self.config.hue_bins * self.config.value_bins) as usize
+    }
+
+    fn identity(&self) -> String {
+        format!("hist-{}x{}x{}", self.config.strips, self.config.hue_bins, self.config.value_bins)
+    }
+
+    fn encode(&mut self, images: &[RgbImage]) -> Result<Array2<f32>> {
+        let mut out = Array2::zeros((images.len(), self.dim()));
+        for (img, mut row) in images.iter().zip(out.rows_mut()) {
+            self.embed(img, row.as_slice_mut().expect("standard layout"));
+        }
+        Ok(out)
+    }
+
+    fn preferred_batch_size(&self) -> usize {
+        64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use minav_core::reward::cosine;
+    use minav_core::testing::check_encoder;
+    use proptest::prelude::*;
+
+    /// Vertical stripes of two colours, each `period` pixels wide, shifted `shift` pixels.
+    fn stripes(w: u32, h: u32, period: u32, shift: u32, a: [u8; 3], b: [u8; 3]) -> RgbImage {
+        let data = (0..w * h).flat_map(|i| if ((i % w + shift) / period).is_multiple_of(2) { a } else { b }).collect();
+        RgbImage::new(w, h, data).unwrap()
+    }
+
+    fn encode(enc: &mut HistogramEncoder, img: &RgbImage) -> Vec<f32> {
+        enc.encode(std::slice::from_ref(img)).unwrap().row(0).to_vec()
+    }
+
+    #[test]
+    fn passes_the_conformance_kit_and_names_its_config() {
+        let mut enc = HistogramEncoder::new(HistogramEncoderConfig::default()).unwrap();
+        assert_eq!((enc.dim(), enc.identity()), (192, "hist-4x16x3".to_string()));
+        let imgs = vec![
+            stripes(64, 48, 5, 0, [200, 30, 30], [20, 90, 200]),
+            stripes(40, 40, 3, 1, [30, 200, 60], [90, 90, 90]),
+            RgbImage::filled(20, 20, [5, 5, 5]).unwrap(),
+        ];
+        check_encoder(&mut enc, &imgs).unwrap();
+        for bad in [
+            HistogramEncoderConfig { strips: 0, ..Default::default() },
+            HistogramEncoderConfig { hue_bins: 257, ..Default::default() },
+            HistogramEncoderConfig { value_bins: 0, ..Default::default() },
+        ] {
+            assert!(matches!(HistogramEncoder::new(bad), Err(Error::InvalidConfig { .. })), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn greys_map_to_zero_and_colours_to_their_hue_bins() {
+        let cfg = HistogramEncoderConfig { strips: 1, hue_bins: 6, value_bins: 1 };
+        let mut enc = HistogramEncoder::new(cfg).unwrap();
+        assert!(encode(&mut enc, &RgbImage::filled(8, 8, [120, 120, 120]).unwrap()).iter().all(|&v| v == 0.0));
+        // Pure red has hue 0, half-way between the centres of bins 5 (hue 11/12) and 0 (1/12).
+        let red = encode(&mut enc, &RgbImage::filled(8, 8, [255, 0, 0]).unwrap());
+        let half = std::f32::consts::FRAC_1_SQRT_2;
+        assert!((red[0] - half).abs() < 1e-6 && (red[5] - half).abs() < 1e-6, "{red:?}");
+        // Pure green (hue 1/3) sits between bins 1 and 2; pure blue (2/3) between 3 and 4.
+        let green = encode(&mut enc, &RgbImage::filled(8, 8, [0, 255, 0]).unwrap());
+        assert!((green[1] - half).abs() < 1e-6 && (green[2] - half).abs() < 1e-6, "{green:?}");
+        assert_eq!(cosine(&red, &green), 0.0);
+    }
+
+    #[test]
+    fn strips_say_where_a_colour_is() {
+        let cfg = HistogramEncoderConfig { strips: 2, hue_bins: 6, value_bins: 1 };
+        let mut enc = HistogramEncoder::new(cfg).unwrap();
+        // Red on the left half, grey on the right: all weight in the left strip's bins ...
+        let data: Vec<u8> = (0..16 * 4).flat_map(|i| if i % 16 < 8 { [255, 0, 0] } else { [100, 100, 100] }).collect();
+        let left = encode(&mut enc, &RgbImage::new(16, 4, data.clone()).unwrap());
+        let in_left: f32 = left[..6].iter().map(|v| v * v).sum();
+        assert!(in_left > 0.8, "{left:?}");
+        // ... and mirrored, in the right strip's.
+        let mirrored: Vec<u8> =
+            (0..16 * 4).flat_map(|i| if i % 16 >= 8 { [255, 0, 0] } else { [100, 100, 100] }).collect();
+        let right = encode(&mut enc, &RgbImage::new(16, 4, mirrored).unwrap());
+        assert!((right[6..].iter().map(|v| v * v).sum::<f32>() - in_left).abs() < 1e-6, "{right:?}");
+    }
+
+    #[test]
+    fn a_small_shift_changes_the_histogram_less_than_the_pixel_grid() {
+        use crate::{PixelEncoder, PixelEncoderConfig};
+        let (a, b) = ([200, 40, 40], [40, 60, 200]);
+        let (base, shifted) = (stripes(64, 64, 4, 0, a, b), stripes(64, 64, 4, 4, a, b));
+        let mut hist = HistogramEncoder::new(HistogramEncoderConfig::default()).unwrap();
+        let hist_cos = cosine(&encode(&mut hist, &base), &encode(&mut hist, &shifted));
+        let mut pixel = PixelEncoder::new(PixelEncoderConfig { width: 16, height: 16, color: true }).unwrap();
+        let p = pixel.encode(&[base, shifted]).unwrap();
+        let pixel_cos = cosine(p.row(0).as_slice().unwrap(), p.row(1).as_slice().unwrap());
+        assert!(hist_cos > 0.99, "histogram cosine {hist_cos}");
+        assert!(pixel_cos < 0.0, "pixel cosine {pixel_cos}: one stripe's width flips every cell");
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        /// Every embedding is finite, non-negative and of unit norm, or all zeros for an image
+        /// without colour.
+        #[test]
+        fn embeddings_are_unit_or_zero(
+            (w, h, data) in (1u32..12, 1u32..12).prop_flat_map(|(w, h)| {
+                (Just(w), Just(h), proptest::collection::vec(any::<u8>(), (w * h * 3) as usize))
+            }),
+            strips in 1u32..5, hue_bins in 1u32..20, value_bins in 1u32..4,
+        ) {
+            let mut enc = HistogramEncoder::new(HistogramEncoderConfig { strips, hue_bins, value_bins }).unwrap();
+            let coloured = data.chunks(3).any(|p| p[0] != p[1] || p[1] != p[2]);
+            let e = encode(&mut enc, &RgbImage::new(w, h, data).unwrap());
+            prop_assert!(e.iter().all(|v| v.is_finite() && *v >= 0.0));
+            let norm: f32 = e.iter().map(|v| v * v).sum::<f32>().sqrt();
+            if coloured {
+                prop_assert!((norm - 1.0).abs() < 1e-5, "norm {}", norm);
+            } else {
+                prop_assert_eq!(norm, 0.0);
+            }
+        }
+    }
+}

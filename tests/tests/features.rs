@@ -1,0 +1,67 @@
+//! The weight-free encoders on the simulator's views, through the alias probe: the strip colour
+//! histogram tells places apart better than downsampled pixels (fewer far views reach the
+//! arrival threshold, more of the views that do are near the goal).
+
+use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe};
+use minav_core::{Encoder, Pose2, RgbImage};
+use minav_encoders::{CenteredEncoder, HistogramEncoder, HistogramEncoderConfig, PixelEncoder, PixelEncoderConfig};
+use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
+use ndarray::Array2;
+use rand::{RngExt, SeedableRng};
+
+/// Views of `simple` (64x64, world seed 1) in clusters: 300 seeded free poses, each with three
+/// more within 0.25 m and 0.2 rad of it, so that every goal has near views to compare with.
+fn views() -> (Vec<RgbImage>, Array2<f32>) {
+    let sim = SimRobot::new(SimConfig {
+        layout: "simple".into(),
+        camera: CameraConfig { width: 64, height: 64, ..Default::default() },
+        seed: 1,
+        ..SimConfig::default()
+    })
+    .unwrap();
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(7);
+    let (mut images, mut poses) = (Vec::new(), Vec::new());
+    while images.len() < 1200 {
+        let base = sim.random_free_pose(&mut rng, 0.3);
+        for k in 0..4 {
+            let p = if k == 0 {
+                base
+            } else {
+                Pose2::new(
+                    base.x + rng.random_range(-0.18..0.18),
+                    base.y + rng.random_range(-0.18..0.18),
+                    base.yaw + rng.random_range(-0.2..0.2),
+                )
+            };
+            images.push(sim.render(&p));
+            poses.extend([p.x as f32, p.y as f32, p.yaw as f32]);
+        }
+    }
+    let n = images.len();
+    (images, Array2::from_shape_vec((n, 3), poses).unwrap())
+}
+
+/// The probe's report for `encoder` centred on every 4th view.
+fn probe<E: Encoder + Clone>(encoder: E, images: &[RgbImage], poses: &Array2<f32>) -> AliasReport {
+    let fit: Vec<RgbImage> = images.iter().step_by(4).cloned().collect();
+    let mut enc = CenteredEncoder::fit(encoder, &fit).unwrap();
+    let emb = enc.encode(images).unwrap();
+    let all: Vec<usize> = (0..images.len()).collect();
+    alias_probe(emb.view(), poses.view(), &all, &AliasProbeConfig::default()).unwrap()
+}
+
+#[test]
+fn strip_histograms_alias_less_than_pixels_in_the_simulator() {
+    let (images, poses) = views();
+    let pixel =
+        probe(PixelEncoder::new(PixelEncoderConfig { width: 8, height: 8, color: true }).unwrap(), &images, &poses);
+    let hist = probe(HistogramEncoder::new(HistogramEncoderConfig::default()).unwrap(), &images, &poses);
+    assert!(pixel.near_pairs > 500, "{pixel:?}");
+    assert!(hist.far_match_rate < pixel.far_match_rate / 3.0, "histogram {hist:?}\npixel {pixel:?}");
+    assert!(hist.match_precision.unwrap() > pixel.match_precision.unwrap(), "histogram {hist:?}\npixel {pixel:?}");
+    assert!(hist.near_match_rate > pixel.near_match_rate, "histogram {hist:?}\npixel {pixel:?}");
+    // And both similarities fall with distance for views facing the same way.
+    for r in [&pixel, &hist] {
+        assert!(r.profile[0].mean_similarity > r.profile[4].mean_similarity + 0.2, "{:?}", r.profile);
+    }
+}
