@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use minav_core::RewardConfig;
 use minav_core::processed::ProcessedDataset;
-use minav_rl::train::{TrainConfig, list_checkpoints};
+use minav_rl::train::{TrainConfig, check_dataset, list_checkpoints};
 use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, select};
 
 #[derive(Parser, Debug)]
@@ -41,6 +41,8 @@ fn real_main(args: Args) -> Result<()> {
     }
     let data =
         ProcessedDataset::load(&args.data).with_context(|| format!("loading the dataset {}", args.data.display()))?;
+    check_dataset(&args.run, &data)
+        .with_context(|| format!("--data {} with --run {}", args.data.display(), args.run.display()))?;
     let checkpoints: Vec<PathBuf> = list_checkpoints(&args.run)?.into_iter().map(|c| c.1).collect();
     if checkpoints.is_empty() {
         bail!("{}: no checkpoints (checkpoints/step-N/agent.json) to rank", args.run.display());

@@ -776,15 +776,32 @@ pub mod stages {
         if encoder.identity() != meta.encoder || encoder.dim() != meta.dim {
             bail!(
                 "{} was encoded by {} (d = {}), but the encoder options give {} (d = {}); pass the \
-                 options the dataset was processed with",
+                 options the dataset was processed with{}",
                 processed.display(),
                 meta.encoder,
                 meta.dim,
                 encoder.identity(),
-                encoder.dim()
+                encoder.dim(),
+                encoder_flags(&meta.encoder).map_or(String::new(), |f| format!(" ({f})"))
             );
         }
         Ok((encoder, meta))
+    }
+
+    /// The command-line options that rebuild a weight-free encoder from a dataset's encoder
+    /// identity (`pixel-8x8-rgb`, `hist-4x16x3`, or either inside a fitted identity such as
+    /// `centered-<hash>-hist-4x16x3`); `None` for the others, which need their weights named.
+    pub fn encoder_flags(identity: &str) -> Option<String> {
+        let base = identity
+            .rsplit_once("-pixel-")
+            .map(|(_, b)| format!("pixel-{b}"))
+            .or_else(|| identity.rsplit_once("-hist-").map(|(_, b)| format!("hist-{b}")));
+        let base = base.as_deref().unwrap_or(identity);
+        if let Some((w, h)) = base.strip_prefix("pixel-").and_then(|g| g.strip_suffix("-rgb")?.split_once('x')) {
+            // The identity says WIDTHxHEIGHT, the option HEIGHTxWIDTH.
+            return Some(format!("--encoder pixel --pixel-grid {h}x{w}"));
+        }
+        base.strip_prefix("hist-").map(|bins| format!("--encoder histogram --histogram {bins}"))
     }
 
     /// The simulated world (layout, seed) to evaluate a dataset's policies in: `layout` and
@@ -941,6 +958,7 @@ mod tests {
             stages::dataset_encoder(&encoder_args(&["--pixel-grid", "16x16"]), dir.path()).err().unwrap()
         );
         assert!(e.contains("pixel-8x8-rgb") && e.contains("pixel-16x16-rgb") && e.contains("d = 768"), "{e}");
+        assert!(e.contains("(--encoder pixel --pixel-grid 8x8)"), "the hint names the flags: {e}");
         // A saved mean centres the encoder; one of the wrong length is refused.
         let mean = ndarray::Array1::<f32>::from_elem(192, 0.01);
         {
@@ -952,6 +970,16 @@ mod tests {
             stages::dataset_encoder(&encoder_args(&["--pixel-grid", "8x8"]), dir.path()).err().unwrap()
         );
         assert!(e.contains("centered-"), "the identity now names the centring, so the plain one mismatches: {e}");
+        assert_eq!(
+            stages::encoder_flags("centered-4f41-hist-4x16x3").as_deref(),
+            Some("--encoder histogram --histogram 4x16x3")
+        );
+        assert_eq!(
+            stages::encoder_flags("whitened32-a4ba-pixel-8x8-rgb").as_deref(),
+            Some("--encoder pixel --pixel-grid 8x8")
+        );
+        assert_eq!(stages::encoder_flags("pixel-16x4-rgb").as_deref(), Some("--encoder pixel --pixel-grid 4x16"));
+        assert_eq!(stages::encoder_flags("dinov3-vits16"), None);
         let e = format!(
             "{:#}",
             stages::load_centered(

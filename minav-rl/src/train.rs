@@ -210,6 +210,40 @@ impl DatasetStamp {
     }
 }
 
+/// The file in a run directory that records its dataset ([`DatasetStamp`]).
+pub const DATASET_STAMP: &str = "dataset.json";
+
+/// Checks that `data` is the dataset the run directory `run` was trained on, when the run says
+/// (its [`DATASET_STAMP`]; a run without one, new or from before it existed, passes), and
+/// returns `data`'s stamp. `train` checks it before resuming; a stage that reads a run's
+/// checkpoints with a dataset (FQE's `select`) checks it too.
+///
+/// # Errors
+///
+/// [`Error::InvalidConfig`] naming the stamp file and both datasets when they differ;
+/// [`Error::Io`] or [`Error::Json`] for a stamp that cannot be read.
+pub fn check_dataset(run: &Path, data: &ProcessedDataset) -> Result<DatasetStamp> {
+    let stamp = DatasetStamp::of(data);
+    let stamp_path = run.join(DATASET_STAMP);
+    if stamp_path.exists() {
+        let text = std::fs::read(&stamp_path).map_err(|e| Error::io(&stamp_path, e))?;
+        let old: DatasetStamp =
+            serde_json::from_slice(&text).map_err(|source| Error::Json { path: stamp_path.clone(), source })?;
+        if old != stamp {
+            return Err(Error::config(
+                "dataset",
+                stamp_path.display().to_string(),
+                format!(
+                    "the run directory was trained on another dataset ({} frames, d = {}, fingerprint {}; this one: {} \
+                     frames, d = {}, fingerprint {}); use that dataset, or a new directory",
+                    old.frames, old.dim, old.fingerprint, stamp.frames, stamp.dim, stamp.fingerprint
+                ),
+            ));
+        }
+    }
+    Ok(stamp)
+}
+
 /// Trains the configured agent (TD3+BC by default, or GCIVL) on `data` into the run directory
 /// `run`: `metrics.jsonl`, `checkpoints/step-N/`, `train.json` (the config), `dataset.json`
 /// ([`DatasetStamp`]) and, at the end, `plots/<metric>.png` of every curve in the log. If `run`
@@ -250,24 +284,8 @@ pub fn train(
             ));
         }
     }
-    let stamp = DatasetStamp::of(data);
-    let stamp_path = run.join("dataset.json");
-    if stamp_path.exists() {
-        let text = std::fs::read(&stamp_path).map_err(|e| Error::io(&stamp_path, e))?;
-        let old: DatasetStamp =
-            serde_json::from_slice(&text).map_err(|source| Error::Json { path: stamp_path.clone(), source })?;
-        if old != stamp {
-            return Err(Error::config(
-                "dataset",
-                stamp_path.display().to_string(),
-                format!(
-                    "the run directory was trained on another dataset ({} frames, d = {}, fingerprint {}; this one: {} \
-                     frames, d = {}, fingerprint {}); use a new directory",
-                    old.frames, old.dim, old.fingerprint, stamp.frames, stamp.dim, stamp.fingerprint
-                ),
-            ));
-        }
-    }
+    let stamp = check_dataset(run, data)?;
+    let stamp_path = run.join(DATASET_STAMP);
     let mut text =
         serde_json::to_vec_pretty(config).map_err(|source| Error::Json { path: cfg_path.clone(), source })?;
     text.push(b'\n');

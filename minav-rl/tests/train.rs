@@ -74,6 +74,10 @@ fn another_dataset_in_the_same_run_directory_is_refused() {
     let err = train(&other, run.path(), &cfg(30), &mut |_| ControlFlow::Continue(())).unwrap_err().to_string();
     assert!(err.contains("another dataset") && err.contains("dataset.json"), "{err}");
     assert_eq!(list_checkpoints(run.path()).unwrap().last().unwrap().0, 20, "nothing was trained on it");
+    // The check the stages that read a run with a dataset (FQE's select) make.
+    assert_eq!(minav_rl::train::check_dataset(run.path(), &data).unwrap(), stamp);
+    let err = minav_rl::train::check_dataset(run.path(), &other).unwrap_err().to_string();
+    assert!(err.contains("another dataset") && err.contains(&stamp.fingerprint), "{err}");
     // A run from before the stamp existed resumes and is stamped.
     std::fs::remove_file(run.path().join("dataset.json")).unwrap();
     let s = train(&data, run.path(), &cfg(30), &mut |_| ControlFlow::Continue(())).unwrap();
