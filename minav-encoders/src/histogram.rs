@@ -150,11 +150,7 @@ impl Encoder for HistogramEncoder {
     }
 
     fn encode(&mut self, images: &[RgbImage]) -> Result<Array2<f32>> {
-        let mut out = Array2::zeros((images.len(), self.dim()));
-        for (img, mut row) in images.iter().zip(out.rows_mut()) {
-            self.embed(img, row.as_slice_mut().expect("standard layout"));
-        }
-        Ok(out)
+        Ok(crate::embed_each(images, self.dim(), |img, row| self.embed(img, row)))
     }
 
     fn preferred_batch_size(&self) -> usize {

@@ -60,6 +60,19 @@ pub use pixel::{PixelEncoder, PixelEncoderConfig};
 pub use preprocess::{PreprocessConfig, Preprocessor};
 pub use whitened::{WhitenedEncoder, WhiteningConfig, whitening};
 
+/// One row per image, each written by `embed` (the per-image encoders' batch loop).
+fn embed_each(
+    images: &[minav_core::RgbImage],
+    dim: usize,
+    embed: impl Fn(&minav_core::RgbImage, &mut [f32]),
+) -> ndarray::Array2<f32> {
+    let mut out = ndarray::Array2::zeros((images.len(), dim));
+    for (img, mut row) in images.iter().zip(out.rows_mut()) {
+        embed(img, row.as_slice_mut().expect("standard layout"));
+    }
+    out
+}
+
 /// SHA-256 of `bytes`, lowercase hex: how the encoders name their weights in `identity()`.
 /// Scales every row of `e` to unit L2 norm in place (all-zero rows stay zero).
 pub(crate) fn normalize_rows(e: &mut ndarray::Array2<f32>) {

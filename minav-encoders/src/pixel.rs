@@ -89,12 +89,7 @@ impl Encoder for PixelEncoder {
     }
 
     fn encode(&mut self, images: &[RgbImage]) -> Result<Array2<f32>> {
-        let d = self.dim();
-        let mut out = Array2::zeros((images.len(), d));
-        for (img, mut row) in images.iter().zip(out.rows_mut()) {
-            self.embed(img, row.as_slice_mut().expect("standard layout"));
-        }
-        Ok(out)
+        Ok(crate::embed_each(images, self.dim(), |img, row| self.embed(img, row)))
     }
 
     fn preferred_batch_size(&self) -> usize {
