@@ -118,6 +118,11 @@ struct OracleConfig {
     /// `slide_distance_m` at the stop distance plus 5 cm: the sliding reference's rule, from the
     /// robot's own LiDAR scan).
     slide_policies: bool,
+    /// Also drive the three references with arrival declared by the quickstart's own image
+    /// features (its processed dataset's weight-free encoder, in the world and at the camera
+    /// size it was recorded with) instead of pose features: how far the features alone, as an
+    /// arrival test, limit success when the driving is perfect.
+    image_arrival: bool,
 }
 
 impl Default for OracleConfig {
@@ -139,6 +144,7 @@ impl Default for OracleConfig {
             decision_every: 1,
             eval_noise: Vec::new(),
             slide_policies: false,
+            image_arrival: false,
         }
     }
 }
@@ -181,6 +187,43 @@ impl Features {
 
     fn dim(&self) -> usize {
         2 * self.k.len() + 2 + if self.position_inputs { 2 } else { 0 }
+    }
+}
+
+/// The world and encoder of the quickstart's image features, for references whose arrival is
+/// declared on them.
+struct ImageWorld {
+    sim: SimConfig,
+    encoder: std::cell::RefCell<Box<dyn Encoder>>,
+    identity: String,
+}
+
+impl ImageWorld {
+    /// The weight-free encoder `processed` was made with (and its fit), in the world its
+    /// recording was made in, at the quickstart's camera.
+    fn of(processed: &std::path::Path, meta: &minav_core::processed::ProcessedMeta, layout: &str) -> Result<Self> {
+        use minav_examples::stages;
+        let flags = stages::encoder_flags(&meta.encoder).with_context(|| {
+            format!("image_arrival: {} was made by {}, not a weight-free encoder", processed.display(), meta.encoder)
+        })?;
+        #[derive(Parser)]
+        struct Flags {
+            #[command(flatten)]
+            encoder: minav_examples::EncoderArgs,
+        }
+        let args = Flags::try_parse_from(std::iter::once("pose_oracle").chain(flags.split_whitespace()))?.encoder;
+        let (encoder, _) = stages::dataset_encoder(&args, processed)?;
+        let camera = meta.config.get("quickstart").and_then(|q| q.get("camera")).with_context(|| {
+            format!("image_arrival: {}'s meta.json names no quickstart camera", processed.display())
+        })?;
+        let camera: minav_robots::sim::CameraConfig = serde_json::from_value(camera.clone())?;
+        let (layout, seed) = stages::sim_world(meta, Some(layout), None)?;
+        let identity = encoder.identity();
+        Ok(Self {
+            sim: SimConfig { layout, camera, seed, ..SimConfig::default() },
+            encoder: std::cell::RefCell::new(encoder),
+            identity,
+        })
     }
 }
 
@@ -259,6 +302,7 @@ fn real_main(args: Args) -> Result<()> {
     // 1. The quickstart's dataset with pose features for embeddings.
     let source = args.quickstart.join("processed");
     let mut ds = ProcessedDataset::load(&source)?;
+    let image_world = if cfg.image_arrival { Some(ImageWorld::of(&source, &ds.meta, &args.layout)?) } else { None };
     let poses = ds.poses.clone().with_context(|| format!("{} has no poses.npy", source.display()))?;
     let n = ds.len();
     let dim = features.dim();
@@ -324,20 +368,36 @@ fn real_main(args: Args) -> Result<()> {
     // The sliding reference steers off obstacles nearer than this (where an episode that times
     // out counts as blocked).
     let blocked_at = f64::from(cfg.eval.safety.stop_distance_m) + minav_robots::sim::eval::BLOCKED_MARGIN_M;
-    let drive_with = |agent: &dyn OfflineAgent, every: usize, sigma: f64, safety: SafetyConfig| -> Result<Driven> {
+    // Arrival is declared on pose features, or with `images` on the quickstart's image features.
+    let drive_in = |agent: &dyn OfflineAgent,
+                    every: usize,
+                    sigma: f64,
+                    safety: SafetyConfig,
+                    images: Option<&ImageWorld>|
+     -> Result<Driven> {
         let mut out = Driven::default();
         for (e, (pair, &near)) in pairs.iter().zip(&near_wall).enumerate() {
             let held = Held::new(agent, every, dim, sigma, cfg.train.seed ^ (e as u64 + 1));
             let agent: &dyn OfflineAgent = if every > 1 || sigma > 0.0 { &held } else { agent };
             pose_cell.set(pair.start);
             goal_cell.set(pair.goal);
-            let mut encoder = PoseEncoder { pose: pose_cell.clone(), features: features.clone() };
-            let mut s = SimRobot::new(sim_config.clone())?;
+            let mut s = SimRobot::new(images.map_or_else(|| sim_config.clone(), |w| w.sim.clone()))?;
             s.set_pose(pair.start)?;
+            let goal_view = images.map(|_| s.render(&pair.goal));
             let mut robot =
                 PoseRobot { inner: SafetyLayer::new(s, safety)?, pose: pose_cell.clone(), trail: Vec::new() };
-            let goal = pose_features(&pair.goal, &features);
-            let episode = navigate(&mut robot, &mut encoder, agent, &goal, &cfg.eval.navigate)?;
+            let episode = match (images, goal_view) {
+                (Some(w), Some(view)) => {
+                    let mut encoder = w.encoder.borrow_mut();
+                    let goal = minav_core::loops::encode_goal(&mut **encoder, &view)?;
+                    navigate(&mut robot, &mut **encoder, agent, &goal, &cfg.eval.navigate)?
+                }
+                _ => {
+                    let mut encoder = PoseEncoder { pose: pose_cell.clone(), features: features.clone() };
+                    let goal = pose_features(&pair.goal, &features);
+                    navigate(&mut robot, &mut encoder, agent, &goal, &cfg.eval.navigate)?
+                }
+            };
             let end = robot.inner.inner().true_pose();
             let d = end.distance(&pair.goal);
             let success = episode.declared_arrival && d <= cfg.eval.success_radius_m;
@@ -348,9 +408,14 @@ fn real_main(args: Args) -> Result<()> {
             out.endings.push(ending);
             if !episode.declared_arrival {
                 out.final_distance_m += d;
+            } else if !success {
+                out.false_arrival_m.push(d);
             }
         }
         Ok(out)
+    };
+    let drive_with = |agent: &dyn OfflineAgent, every: usize, sigma: f64, safety: SafetyConfig| {
+        drive_in(agent, every, sigma, safety, None)
     };
     // The references decide every step, with no noise, behind the configured layer.
     let drive = |agent: &dyn OfflineAgent| drive_with(agent, 1, 0.0, cfg.eval.safety);
@@ -390,6 +455,27 @@ fn real_main(args: Args) -> Result<()> {
             r.failed_near_wall,
             r.failure_line(),
         );
+    }
+    let mut image_references = serde_json::Map::new();
+    if let Some(w) = &image_world {
+        let references = [
+            ("straight", "straight at the goal", reference(None, None)),
+            ("planned", "along the shortest path", reference(Some([&wide, &sim]), None)),
+            (
+                "sliding",
+                "along the shortest path, sliding off walls",
+                reference(Some([&wide, &sim]), Some((&sim, blocked_at))),
+            ),
+        ];
+        for (key, what, r) in references {
+            let d = drive_in(&r, 1, 0.0, cfg.eval.safety, Some(w))?;
+            println!(
+                "reference {what}, arrival declared on the image features ({}): {}",
+                w.identity,
+                d.line(pairs.len())
+            );
+            image_references.insert(key.into(), d.json(e));
+        }
     }
     let mut rows = Vec::new();
     for (steps, dir) in list_checkpoints(&run)? {
@@ -466,6 +552,7 @@ fn real_main(args: Args) -> Result<()> {
             "straight_reference": greedy.json(e),
             "planned_reference": planned.json(e),
             "sliding_reference": sliding.json(e),
+            "image_arrival_references": image_world.as_ref().map(|_| image_references),
         }),
     )?;
     println!("{}", args.out.join("report.json").display());
@@ -597,6 +684,8 @@ struct Driven {
     endings: Vec<Ending>,
     /// Sum over the episodes that timed out of the final distance to the goal.
     final_distance_m: f64,
+    /// The distance to the goal where each false arrival was declared, metres.
+    false_arrival_m: Vec<f64>,
 }
 
 impl Driven {
@@ -619,6 +708,7 @@ impl Driven {
             "ended_closer": self.closer as f64 / episodes,
             "failed_near_a_wall": self.failed_near_wall,
             "failures": self.failures_json(),
+            "false_arrival_distances_m": self.false_arrival_m,
         })
     }
 
@@ -633,11 +723,13 @@ impl Driven {
         })
     }
 
-    /// Success, false arrivals, episodes that ended closer and the timeouts, as one line.
+    /// Success, false arrivals (and how many of them within 1 m of the goal), episodes that
+    /// ended closer and the timeouts, as one line.
     fn line(&self, episodes: usize) -> String {
         let e = episodes as f64;
+        let within_1m = self.false_arrival_m.iter().filter(|&&d| d <= 1.0).count();
         format!(
-            "success {:.0}%, false arrivals {:.0}%, ended closer {}/{episodes}; {}",
+            "success {:.0}%, false arrivals {:.0}% ({within_1m} within 1 m), ended closer {}/{episodes}; {}",
             100.0 * self.success() as f64 / e,
             100.0 * self.false_arrivals() as f64 / e,
             self.closer,
