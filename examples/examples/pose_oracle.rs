@@ -200,7 +200,8 @@ struct ImageWorld {
 
 impl ImageWorld {
     /// The weight-free encoder `processed` was made with (and its fit), in the world its
-    /// recording was made in, at the quickstart's camera.
+    /// recording was made in, at the quickstart's camera (or the recording's frame size, with
+    /// the default field of view).
     fn of(processed: &std::path::Path, meta: &minav_core::processed::ProcessedMeta, layout: &str) -> Result<Self> {
         use minav_examples::stages;
         let flags = stages::encoder_flags(&meta.encoder).with_context(|| {
@@ -213,10 +214,18 @@ impl ImageWorld {
         }
         let args = Flags::try_parse_from(std::iter::once("pose_oracle").chain(flags.split_whitespace()))?.encoder;
         let (encoder, _) = stages::dataset_encoder(&args, processed)?;
-        let camera = meta.config.get("quickstart").and_then(|q| q.get("camera")).with_context(|| {
-            format!("image_arrival: {}'s meta.json names no quickstart camera", processed.display())
-        })?;
-        let camera: minav_robots::sim::CameraConfig = serde_json::from_value(camera.clone())?;
+        // The quickstart's camera, or one of the recording's frame size.
+        let camera = match meta.config.get("quickstart").and_then(|q| q.get("camera")) {
+            Some(c) => serde_json::from_value(c.clone())?,
+            None => {
+                let recording = meta.source.get("recording").and_then(serde_json::Value::as_str).with_context(|| {
+                    format!("image_arrival: {}'s meta.json names neither a camera nor its recording", processed.display())
+                })?;
+                let summary = minav_core::recording::RecordingReader::open(std::path::Path::new(recording))?.summary()?;
+                let (width, height) = summary.frame_size.with_context(|| format!("{recording} holds no frames"))?;
+                minav_robots::sim::CameraConfig { width, height, ..Default::default() }
+            }
+        };
         let (layout, seed) = stages::sim_world(meta, Some(layout), None)?;
         let identity = encoder.identity();
         Ok(Self {

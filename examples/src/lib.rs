@@ -284,6 +284,10 @@ pub struct EncoderArgs {
     /// bins of each strip's colour histogram (`minav_encoders::HistogramEncoder`).
     #[arg(long, default_value = "4x16x3")]
     pub histogram: String,
+    /// Histogram encoder: bands by distance from the image's middle row, each with its own
+    /// histograms (1: none).
+    #[arg(long, default_value_t = 1)]
+    pub histogram_bands: u32,
 }
 
 /// Which trained policy to run, and the dataset whose encoder it was trained on: the options
@@ -361,7 +365,12 @@ pub fn parse_histogram(text: &str) -> anyhow::Result<minav_encoders::HistogramEn
     let v: Vec<u32> = text.to_ascii_lowercase().split('x').filter_map(|s| s.trim().parse().ok()).collect();
     match v.as_slice() {
         [strips, hue_bins, value_bins] if text.split(['x', 'X']).count() == 3 && v.iter().all(|&n| n > 0) => {
-            Ok(minav_encoders::HistogramEncoderConfig { strips: *strips, hue_bins: *hue_bins, value_bins: *value_bins })
+            Ok(minav_encoders::HistogramEncoderConfig {
+                strips: *strips,
+                hue_bins: *hue_bins,
+                value_bins: *value_bins,
+                ..Default::default()
+            })
         }
         _ => anyhow::bail!("--histogram {text}: expected STRIPSxHUESxVALUES, e.g. 4x16x3"),
     }
@@ -410,7 +419,13 @@ impl EncoderArgs {
                 let (height, width) = parse_size(&self.pixel_grid).context("--pixel-grid")?;
                 (Box::new(PixelEncoder::new(PixelEncoderConfig { width, height, color: true })?), false)
             }
-            "histogram" => (Box::new(minav_encoders::HistogramEncoder::new(parse_histogram(&self.histogram)?)?), false),
+            "histogram" => {
+                let config = minav_encoders::HistogramEncoderConfig {
+                    bands: self.histogram_bands,
+                    ..parse_histogram(&self.histogram)?
+                };
+                (Box::new(minav_encoders::HistogramEncoder::new(config)?), false)
+            }
             "dinov3" => {
                 let (config, weights) = match (&self.dinov3_dir, &self.dinov3_config, &self.dinov3_weights) {
                     (Some(dir), None, None) => (dir.join("config.json"), dir.join("model.safetensors")),
@@ -445,6 +460,7 @@ impl EncoderArgs {
             "dinov3_weights": self.dinov3_weights, "onnx_model": self.onnx_model,
             "onnx_patches_output": self.onnx_patches_output, "size": self.size, "device": self.device,
             "batch": self.batch, "pixel_grid": self.pixel_grid, "histogram": self.histogram,
+            "histogram_bands": self.histogram_bands,
         })
     }
 }
@@ -801,7 +817,11 @@ pub mod stages {
             // The identity says WIDTHxHEIGHT, the option HEIGHTxWIDTH.
             return Some(format!("--encoder pixel --pixel-grid {h}x{w}"));
         }
-        base.strip_prefix("hist-").map(|bins| format!("--encoder histogram --histogram {bins}"))
+        let bins = base.strip_prefix("hist-")?;
+        Some(match bins.split_once("-b") {
+            Some((bins, bands)) => format!("--encoder histogram --histogram {bins} --histogram-bands {bands}"),
+            None => format!("--encoder histogram --histogram {bins}"),
+        })
     }
 
     /// The simulated world (layout, seed) to evaluate a dataset's policies in: `layout` and
@@ -980,6 +1000,10 @@ mod tests {
         );
         assert_eq!(stages::encoder_flags("pixel-16x4-rgb").as_deref(), Some("--encoder pixel --pixel-grid 4x16"));
         assert_eq!(stages::encoder_flags("dinov3-vits16"), None);
+        assert_eq!(
+            stages::encoder_flags("centered-4f41-hist-4x16x3-b2").as_deref(),
+            Some("--encoder histogram --histogram 4x16x3 --histogram-bands 2")
+        );
         let e = format!(
             "{:#}",
             stages::load_centered(
@@ -1069,6 +1093,9 @@ mod tests {
         assert!(e.contains("hue_bins"), "{e}");
         let (enc, patches) = encoder_args(&["--encoder", "histogram", "--histogram", "2X8x1"]).build().unwrap();
         assert_eq!((enc.identity(), enc.dim(), patches), ("hist-2x8x1".to_string(), 16, false));
+        let args = ["--encoder", "histogram", "--histogram", "2x8x1", "--histogram-bands", "3"];
+        let (enc, _) = encoder_args(&args).build().unwrap();
+        assert_eq!((enc.identity(), enc.dim()), ("hist-2x8x1-b3".to_string(), 48));
     }
 
     #[test]

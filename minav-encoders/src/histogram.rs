@@ -12,13 +12,18 @@ use minav_core::{Encoder, Error, Result, RgbImage};
 use ndarray::Array2;
 use serde::{Deserialize, Serialize};
 
-/// Configuration of [`HistogramEncoder`]; the embedding has `strips x hue_bins x value_bins`
-/// entries.
+/// Configuration of [`HistogramEncoder`]; the embedding has `strips x bands x hue_bins x
+/// value_bins` entries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HistogramEncoderConfig {
     /// Vertical strips across the image, each with its own histogram. Default 4.
     pub strips: u32,
+    /// Bands by distance from the image's middle row (inner rows to outer rows), each with its
+    /// own histogram per strip. With a level camera at half the walls' height the middle row
+    /// is the horizon, and a wall's colour reaches the outer bands only when the wall is near,
+    /// so bands tell how far the walls in view are. Default 1 (no bands).
+    pub bands: u32,
     /// Hue bins around the colour circle. Default 16.
     pub hue_bins: u32,
     /// Brightness (HSV value) bins. Default 3.
@@ -27,7 +32,7 @@ pub struct HistogramEncoderConfig {
 
 impl Default for HistogramEncoderConfig {
     fn default() -> Self {
-        Self { strips: 4, hue_bins: 16, value_bins: 3 }
+        Self { strips: 4, bands: 1, hue_bins: 16, value_bins: 3 }
     }
 }
 
@@ -52,12 +57,15 @@ impl HistogramEncoder {
     ///
     /// # Errors
     ///
-    /// [`Error::InvalidConfig`] naming a field outside `1..=64` (`value_bins`, `strips`) or
-    /// `1..=256` (`hue_bins`).
+    /// [`Error::InvalidConfig`] naming a field outside `1..=64` (`strips`, `bands`,
+    /// `value_bins`) or `1..=256` (`hue_bins`).
     pub fn new(config: HistogramEncoderConfig) -> Result<Self> {
-        for (field, v, max) in
-            [("strips", config.strips, 64), ("hue_bins", config.hue_bins, 256), ("value_bins", config.value_bins, 64)]
-        {
+        for (field, v, max) in [
+            ("strips", config.strips, 64),
+            ("bands", config.bands, 64),
+            ("hue_bins", config.hue_bins, 256),
+            ("value_bins", config.value_bins, 64),
+        ] {
             if v == 0 || v > max {
                 return Err(Error::config(field, v, format!("must be in 1..={max}")));
             }
@@ -72,14 +80,18 @@ impl HistogramEncoder {
 
     /// The embedding of one image into `out` (of length [`Encoder::dim`]).
     pub fn embed(&self, image: &RgbImage, out: &mut [f32]) {
-        let (strips, hues, values) =
-            (self.config.strips as usize, self.config.hue_bins as usize, self.config.value_bins as usize);
+        let c = &self.config;
+        let (strips, bands, hues, values) =
+            (c.strips as usize, c.bands as usize, c.hue_bins as usize, c.value_bins as usize);
         let (w, h) = (image.width() as usize, image.height() as usize);
         let px = image.as_bytes();
-        let mut hist = vec![0.0f64; strips * hues * values];
-        for x in 0..w {
-            let ((s0, s1), fs) = soft_bin((x as f64 + 0.5) / w as f64 * strips as f64 - 0.5, strips, false);
-            for y in 0..h {
+        let mut hist = vec![0.0f64; strips * bands * hues * values];
+        for y in 0..h {
+            // 0 at the middle row, 1 at the top and bottom edges.
+            let outer = ((y as f64 + 0.5) - h as f64 / 2.0).abs() / (h as f64 / 2.0);
+            let ((b0, b1), fb) = soft_bin(outer * bands as f64 - 0.5, bands, false);
+            for x in 0..w {
+                let ((s0, s1), fs) = soft_bin((x as f64 + 0.5) / w as f64 * strips as f64 - 0.5, strips, false);
                 let p = &px[(y * w + x) * 3..(y * w + x) * 3 + 3];
                 let (hue, sat, val) = hsv(p);
                 if sat == 0.0 {
@@ -88,8 +100,10 @@ impl HistogramEncoder {
                 let ((h0, h1), fh) = soft_bin(hue * hues as f64 - 0.5, hues, true);
                 let v = ((val * values as f64) as usize).min(values - 1);
                 for (s, ws) in [(s0, 1.0 - fs), (s1, fs)] {
-                    for (hb, wh) in [(h0, 1.0 - fh), (h1, fh)] {
-                        hist[(s * hues + hb) * values + v] += sat * ws * wh;
+                    for (b, wb) in [(b0, 1.0 - fb), (b1, fb)] {
+                        for (hb, wh) in [(h0, 1.0 - fh), (h1, fh)] {
+                            hist[((s * bands + b) * hues + hb) * values + v] += sat * ws * wb * wh;
+                        }
                     }
                 }
             }
@@ -142,11 +156,15 @@ fn hsv(p: &[u8]) -> (f64, f64, f64) {
 
 impl Encoder for HistogramEncoder {
     fn dim(&self) -> usize {
-        (self.config.strips * self.config.hue_bins * self.config.value_bins) as usize
+        let c = &self.config;
+        (c.strips * c.bands * c.hue_bins * c.value_bins) as usize
     }
 
+    /// `hist-STRIPSxHUESxVALUES`, with `-bBANDS` appended when there is more than one band.
     fn identity(&self) -> String {
-        format!("hist-{}x{}x{}", self.config.strips, self.config.hue_bins, self.config.value_bins)
+        let c = &self.config;
+        let bands = if c.bands > 1 { format!("-b{}", c.bands) } else { String::new() };
+        format!("hist-{}x{}x{}{bands}", c.strips, c.hue_bins, c.value_bins)
     }
 
     fn encode(&mut self, images: &[RgbImage]) -> Result<Array2<f32>> {
@@ -189,6 +207,7 @@ mod tests {
             HistogramEncoderConfig { strips: 0, ..Default::default() },
             HistogramEncoderConfig { hue_bins: 257, ..Default::default() },
             HistogramEncoderConfig { value_bins: 0, ..Default::default() },
+            HistogramEncoderConfig { bands: 0, ..Default::default() },
         ] {
             assert!(matches!(HistogramEncoder::new(bad), Err(Error::InvalidConfig { .. })), "{bad:?}");
         }
@@ -196,7 +215,7 @@ mod tests {
 
     #[test]
     fn greys_map_to_zero_and_colours_to_their_hue_bins() {
-        let cfg = HistogramEncoderConfig { strips: 1, hue_bins: 6, value_bins: 1 };
+        let cfg = HistogramEncoderConfig { strips: 1, bands: 1, hue_bins: 6, value_bins: 1 };
         let mut enc = HistogramEncoder::new(cfg).unwrap();
         assert!(encode(&mut enc, &RgbImage::filled(8, 8, [120, 120, 120]).unwrap()).iter().all(|&v| v == 0.0));
         // Pure red has hue 0, half-way between the centres of bins 5 (hue 11/12) and 0 (1/12).
@@ -211,7 +230,7 @@ mod tests {
 
     #[test]
     fn strips_say_where_a_colour_is() {
-        let cfg = HistogramEncoderConfig { strips: 2, hue_bins: 6, value_bins: 1 };
+        let cfg = HistogramEncoderConfig { strips: 2, bands: 1, hue_bins: 6, value_bins: 1 };
         let mut enc = HistogramEncoder::new(cfg).unwrap();
         // Red on the left half, grey on the right: all weight in the left strip's bins ...
         let data: Vec<u8> = (0..16 * 4).flat_map(|i| if i % 16 < 8 { [255, 0, 0] } else { [100, 100, 100] }).collect();
@@ -223,6 +242,26 @@ mod tests {
             (0..16 * 4).flat_map(|i| if i % 16 >= 8 { [255, 0, 0] } else { [100, 100, 100] }).collect();
         let right = encode(&mut enc, &RgbImage::new(16, 4, mirrored).unwrap());
         assert!((right[6..].iter().map(|v| v * v).sum::<f32>() - in_left).abs() < 1e-6, "{right:?}");
+    }
+
+    #[test]
+    fn bands_say_how_far_from_the_middle_row_a_colour_is() {
+        let cfg = HistogramEncoderConfig { strips: 1, bands: 2, hue_bins: 6, value_bins: 1 };
+        let mut enc = HistogramEncoder::new(cfg).unwrap();
+        assert_eq!((enc.dim(), enc.identity()), (12, "hist-1x6x1-b2".to_string()));
+        // A red strip around the middle row (a far wall) against red from top to bottom (a near one).
+        let band = |rows: std::ops::Range<u32>| -> RgbImage {
+            let data =
+                (0..16 * 16).flat_map(|i| if rows.contains(&(i / 16)) { [255, 0, 0] } else { [90, 90, 90] }).collect();
+            RgbImage::new(16, 16, data).unwrap()
+        };
+        let (far, near) = (encode(&mut enc, &band(6..10)), encode(&mut enc, &band(0..16)));
+        let inner = |e: &[f32]| e[..6].iter().map(|v| v * v).sum::<f32>();
+        assert!(inner(&far) > 0.95 && inner(&near) < 0.7, "far {far:?} near {near:?}");
+        assert!(cosine(&far, &near) < 0.9);
+        // One band is the plain histogram, whose far and near views are the same.
+        let mut plain = HistogramEncoder::new(HistogramEncoderConfig { bands: 1, ..cfg }).unwrap();
+        assert!(cosine(&encode(&mut plain, &band(6..10)), &encode(&mut plain, &band(0..16))) > 0.999);
     }
 
     #[test]
@@ -249,9 +288,9 @@ mod tests {
             (w, h, data) in (1u32..12, 1u32..12).prop_flat_map(|(w, h)| {
                 (Just(w), Just(h), proptest::collection::vec(any::<u8>(), (w * h * 3) as usize))
             }),
-            strips in 1u32..5, hue_bins in 1u32..20, value_bins in 1u32..4,
+            strips in 1u32..5, bands in 1u32..4, hue_bins in 1u32..20, value_bins in 1u32..4,
         ) {
-            let mut enc = HistogramEncoder::new(HistogramEncoderConfig { strips, hue_bins, value_bins }).unwrap();
+            let mut enc = HistogramEncoder::new(HistogramEncoderConfig { strips, bands, hue_bins, value_bins }).unwrap();
             let coloured = data.chunks(3).any(|p| p[0] != p[1] || p[1] != p[2]);
             let e = encode(&mut enc, &RgbImage::new(w, h, data).unwrap());
             prop_assert!(e.iter().all(|v| v.is_finite() && *v >= 0.0));
