@@ -39,7 +39,8 @@ struct Args {
     /// Episodes (overrides the config file).
     #[arg(long)]
     episodes: Option<u32>,
-    /// Seed of the start/goal pairs (overrides the config file).
+    /// Seed of the start/goal pairs (overrides the config file). Default: the world's seed, as
+    /// the quickstart's pairs.
     #[arg(long)]
     seed: Option<u64>,
     /// A TOML file with EvalConfig fields.
@@ -55,7 +56,12 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let mut config: EvalConfig = minav_examples::load_config(args.config.as_deref())?;
+    let Policy { checkpoint, agent, mut encoder, meta } = args.policy.load(&args.encoder)?;
+    let (layout, world_seed) = stages::sim_world(&meta, args.layout.as_deref(), args.world_seed)?;
+    // The pairs' seed defaults to the world's, as in the quickstart (one seed for everything),
+    // so that evaluating a quickstart's checkpoint drives the quickstart's pairs.
+    let defaults = EvalConfig { seed: world_seed, ..EvalConfig::default() };
+    let mut config: EvalConfig = minav_examples::load_config_over(defaults, args.config.as_deref())?;
     if let Some(e) = args.episodes {
         config.episodes = e;
     }
@@ -63,13 +69,11 @@ fn real_main(args: Args) -> Result<()> {
         config.seed = s;
     }
     config.validate()?;
-    let Policy { checkpoint, agent, mut encoder, meta } = args.policy.load(&args.encoder)?;
     let (height, width) = match &args.camera {
         Some(text) => minav_examples::parse_size(text).context("--camera")?,
         None => recorded_frame_size(&meta)?,
     };
     let camera = CameraConfig { width, height, ..CameraConfig::default() };
-    let (layout, world_seed) = stages::sim_world(&meta, args.layout.as_deref(), args.world_seed)?;
     let sim_config = SimConfig { layout: layout.clone(), camera, seed: world_seed, ..SimConfig::default() };
     let sim = SimRobot::new(sim_config.clone())?;
     let pairs = sample_pairs(&sim, &config)?;

@@ -218,10 +218,15 @@ impl ImageWorld {
         let camera = match meta.config.get("quickstart").and_then(|q| q.get("camera")) {
             Some(c) => serde_json::from_value(c.clone())?,
             None => {
-                let recording = meta.source.get("recording").and_then(serde_json::Value::as_str).with_context(|| {
-                    format!("image_arrival: {}'s meta.json names neither a camera nor its recording", processed.display())
-                })?;
-                let summary = minav_core::recording::RecordingReader::open(std::path::Path::new(recording))?.summary()?;
+                let recording =
+                    meta.source.get("recording").and_then(serde_json::Value::as_str).with_context(|| {
+                        format!(
+                            "image_arrival: {}'s meta.json names neither a camera nor its recording",
+                            processed.display()
+                        )
+                    })?;
+                let summary =
+                    minav_core::recording::RecordingReader::open(std::path::Path::new(recording))?.summary()?;
                 let (width, height) = summary.frame_size.with_context(|| format!("{recording} holds no frames"))?;
                 minav_robots::sim::CameraConfig { width, height, ..Default::default() }
             }
