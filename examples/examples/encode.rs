@@ -63,7 +63,7 @@ fn real_main(args: Args) -> Result<()> {
     }
     // The same construction as the pipeline stages (`process`), from this example's flags.
     let encoder_args = minav_examples::EncoderArgs {
-        encoder: if args.onnx.is_some() { "onnx" } else { "dinov3" }.into(),
+        encoder: Some(if args.onnx.is_some() { "onnx" } else { "dinov3" }.into()),
         dinov3_dir: None,
         dinov3_config: args.config.clone(),
         dinov3_weights: args.weights.clone(),

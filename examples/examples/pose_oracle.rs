@@ -204,15 +204,9 @@ impl ImageWorld {
     /// the default field of view).
     fn of(processed: &std::path::Path, meta: &minav_core::processed::ProcessedMeta, layout: &str) -> Result<Self> {
         use minav_examples::stages;
-        let flags = stages::encoder_flags(&meta.encoder).with_context(|| {
+        let args = minav_examples::EncoderArgs::for_identity(&meta.encoder)?.with_context(|| {
             format!("image_arrival: {} was made by {}, not a weight-free encoder", processed.display(), meta.encoder)
         })?;
-        #[derive(Parser)]
-        struct Flags {
-            #[command(flatten)]
-            encoder: minav_examples::EncoderArgs,
-        }
-        let args = Flags::try_parse_from(std::iter::once("pose_oracle").chain(flags.split_whitespace()))?.encoder;
         let (encoder, _) = stages::dataset_encoder(&args, processed)?;
         // The quickstart's camera, or one of the recording's frame size.
         let camera = match meta.config.get("quickstart").and_then(|q| q.get("camera")) {

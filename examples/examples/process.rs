@@ -71,7 +71,7 @@ fn real_main(args: Args) -> Result<()> {
     let threshold = GoalFilterConfig { threshold: args.ssd_threshold };
     let filter: Box<dyn GoalFilter> = match (args.goal_filter.as_str(), has_patches) {
         ("auto", true) | ("patch", true) => Box::new(PatchGoalFilter::new(threshold)?),
-        ("patch", false) => bail!("--goal-filter patch: encoder {} gives no patch tokens", args.encoder.encoder),
+        ("patch", false) => bail!("--goal-filter patch: encoder {} gives no patch tokens", args.encoder.name()),
         ("auto", false) | ("pixel", _) => Box::new(PixelGoalFilter::new(threshold)?),
         (other, _) => bail!("--goal-filter {other}: expected auto, pixel or patch"),
     };

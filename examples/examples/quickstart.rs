@@ -97,12 +97,15 @@ impl Default for QuickstartConfig {
             noise: NoiseKind::PinkUniform,
             steps_per_episode: 2048,
             camera: CameraConfig { width: 64, height: 64, ..CameraConfig::default() },
-            encoder: SimEncoder::Pixel,
+            // Strip colour histograms whitened onto 64 components: of the weight-free features
+            // measured (docs/results.md, "Features that tell places apart"), the fewest views
+            // far from a goal that match it, at a dimension that trains as fast as the pixels'.
+            encoder: SimEncoder::Histogram,
             pixel: PixelEncoderConfig { width: 8, height: 8, color: true },
             histogram: HistogramEncoderConfig::default(),
             fit_frames: 2000,
             whiten: true,
-            whitening: WhiteningConfig::default(),
+            whitening: WhiteningConfig { components: 64, ..WhiteningConfig::default() },
             process: ProcessConfig::default(),
             train: TrainConfig {
                 steps: 20_000,

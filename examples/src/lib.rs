@@ -247,10 +247,12 @@ fn open_v4l2(device: &str, _: u32, _: u32) -> anyhow::Result<Box<dyn minav_robot
 /// The encoder options shared by the stages that turn images into embeddings.
 #[derive(clap::Args, Debug, Clone)]
 pub struct EncoderArgs {
-    /// The encoder: pixel or histogram (weight-free), dinov3 (needs --dinov3-config and
-    /// --dinov3-weights, or --dinov3-dir) or onnx (needs --onnx-model).
-    #[arg(long, default_value = "pixel")]
-    pub encoder: String,
+    /// The encoder: histogram or pixel (weight-free), dinov3 (needs --dinov3-config and
+    /// --dinov3-weights, or --dinov3-dir) or onnx (needs --onnx-model). Default: histogram;
+    /// the stages that read a processed dataset's encoder (navigate, evaluate) default to the
+    /// dataset's own when it is weight-free.
+    #[arg(long)]
+    pub encoder: Option<String>,
     /// DINOv3: a Hugging Face snapshot directory holding config.json and model.safetensors.
     #[arg(long)]
     pub dinov3_dir: Option<std::path::PathBuf>,
@@ -276,8 +278,7 @@ pub struct EncoderArgs {
     /// Images per forward pass (dinov3, onnx).
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
-    /// Pixel encoder: the grid HEIGHTxWIDTH each image is averaged down to (8x8, the
-    /// quickstart's, by default).
+    /// Pixel encoder: the grid HEIGHTxWIDTH each image is averaged down to.
     #[arg(long, default_value = "8x8")]
     pub pixel_grid: String,
     /// Histogram encoder: STRIPSxHUESxVALUES, the vertical strips and the hue and brightness
@@ -404,6 +405,31 @@ impl Default for EncoderArgs {
 }
 
 impl EncoderArgs {
+    /// The encoder used when `--encoder` is not given.
+    pub const DEFAULT_ENCODER: &'static str = "histogram";
+
+    /// The chosen encoder's name (`--encoder`, else [`Self::DEFAULT_ENCODER`]).
+    pub fn name(&self) -> &str {
+        self.encoder.as_deref().unwrap_or(Self::DEFAULT_ENCODER)
+    }
+
+    /// The options that rebuild the weight-free encoder a dataset's encoder identity names
+    /// ([`stages::encoder_flags`]), or `None` for an encoder that needs its weights named.
+    ///
+    /// # Errors
+    ///
+    /// If the identity's flags do not parse (a malformed identity).
+    pub fn for_identity(identity: &str) -> anyhow::Result<Option<Self>> {
+        let Some(flags) = stages::encoder_flags(identity) else { return Ok(None) };
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            encoder: EncoderArgs,
+        }
+        let cli = <Cli as clap::Parser>::try_parse_from(std::iter::once("minav").chain(flags.split_whitespace()))?;
+        Ok(Some(cli.encoder))
+    }
+
     /// Builds the chosen encoder; the second value says whether it gives patch tokens.
     ///
     /// # Errors
@@ -414,7 +440,7 @@ impl EncoderArgs {
         use minav_encoders::{Dinov3Encoder, Dinov3Options, PixelEncoder, PixelEncoderConfig, PreprocessConfig};
         let (height, width) = parse_size(&self.size).context("--size")?;
         let preprocess = PreprocessConfig { height, width, ..Default::default() };
-        Ok(match self.encoder.as_str() {
+        Ok(match self.name() {
             "pixel" => {
                 let (height, width) = parse_size(&self.pixel_grid).context("--pixel-grid")?;
                 (Box::new(PixelEncoder::new(PixelEncoderConfig { width, height, color: true })?), false)
@@ -456,7 +482,7 @@ impl EncoderArgs {
     /// The settings as JSON, for a stage's `meta.json`.
     pub fn to_json(&self) -> serde_json::Value {
         serde_json::json!({
-            "encoder": self.encoder, "dinov3_dir": self.dinov3_dir, "dinov3_config": self.dinov3_config,
+            "encoder": self.name(), "dinov3_dir": self.dinov3_dir, "dinov3_config": self.dinov3_config,
             "dinov3_weights": self.dinov3_weights, "onnx_model": self.onnx_model,
             "onnx_patches_output": self.onnx_patches_output, "size": self.size, "device": self.device,
             "batch": self.batch, "pixel_grid": self.pixel_grid, "histogram": self.histogram,
@@ -773,9 +799,11 @@ pub mod stages {
             .with_context(|| format!("{}: not a processed dataset's meta.json", path.display()))
     }
 
-    /// The encoder a processed dataset was made with: built from `args`, with the dataset's saved
-    /// fit (`encoder_mean.npy`, and `encoder_projection.npy` when whitened) when it has one, and checked against the identity and
-    /// dimension the dataset records, so a policy never sees embeddings of another encoder.
+    /// The encoder a processed dataset was made with: built from `args` (or, when `args` names
+    /// no encoder, from the dataset's own identity if that encoder needs no weights), with the
+    /// dataset's saved fit (`encoder_mean.npy`, and `encoder_projection.npy` when whitened)
+    /// when it has one, and checked against the identity and dimension the dataset records, so
+    /// a policy never sees embeddings of another encoder.
     ///
     /// # Errors
     ///
@@ -785,7 +813,12 @@ pub mod stages {
         processed: &Path,
     ) -> Result<(Box<dyn Encoder>, minav_core::processed::ProcessedMeta)> {
         let meta = processed_meta(processed)?;
-        let (mut encoder, _) = args.build()?;
+        // No --encoder given: the dataset's own, if it needs no weights.
+        let inferred = match args.encoder {
+            None => crate::EncoderArgs::for_identity(&meta.encoder)?,
+            Some(_) => None,
+        };
+        let (mut encoder, _) = inferred.as_ref().unwrap_or(args).build()?;
         if processed.join(ENCODER_MEAN).exists() {
             encoder = load_fitted(encoder, processed)?;
         }
@@ -968,17 +1001,36 @@ mod tests {
     #[test]
     fn the_dataset_encoder_must_be_the_one_the_dataset_was_made_with() {
         let dir = tempfile::tempdir().unwrap();
-        let (enc, _) = encoder_args(&[]).build().unwrap();
+        let (enc, _) = encoder_args(&["--encoder", "pixel"]).build().unwrap();
         fake_dataset(dir.path(), &enc.identity(), enc.dim());
-        let (got, meta) = stages::dataset_encoder(&encoder_args(&["--pixel-grid", "8x8"]), dir.path()).unwrap();
+        let (got, meta) =
+            stages::dataset_encoder(&encoder_args(&["--encoder", "pixel", "--pixel-grid", "8x8"]), dir.path()).unwrap();
         assert_eq!((got.identity(), got.dim()), (meta.encoder.clone(), 192));
         // Another grid: a clear error naming both encoders.
         let e = format!(
             "{:#}",
-            stages::dataset_encoder(&encoder_args(&["--pixel-grid", "16x16"]), dir.path()).err().unwrap()
+            stages::dataset_encoder(&encoder_args(&["--encoder", "pixel", "--pixel-grid", "16x16"]), dir.path())
+                .err()
+                .unwrap()
         );
         assert!(e.contains("pixel-8x8-rgb") && e.contains("pixel-16x16-rgb") && e.contains("d = 768"), "{e}");
         assert!(e.contains("(--encoder pixel --pixel-grid 8x8)"), "the hint names the flags: {e}");
+        // No --encoder: the dataset's own weight-free encoder.
+        let (got, _) = stages::dataset_encoder(&encoder_args(&[]), dir.path()).unwrap();
+        assert_eq!(got.identity(), "pixel-8x8-rgb");
+        let other = tempfile::tempdir().unwrap();
+        fake_dataset(other.path(), "hist-2x8x1-b2", 32);
+        let (got, _) = stages::dataset_encoder(&encoder_args(&[]), other.path()).unwrap();
+        assert_eq!((got.identity(), got.dim()), ("hist-2x8x1-b2".to_string(), 32));
+        let e = format!(
+            "{:#}",
+            stages::dataset_encoder(&encoder_args(&["--encoder", "pixel"]), other.path()).err().unwrap()
+        );
+        assert!(e.contains("(--encoder histogram --histogram 2x8x1 --histogram-bands 2)"), "{e}");
+        // One that needs weights is not guessed: the default encoder mismatches, by name.
+        fake_dataset(other.path(), "dinov3-vits16", 384);
+        let e = format!("{:#}", stages::dataset_encoder(&encoder_args(&[]), other.path()).err().unwrap());
+        assert!(e.contains("dinov3-vits16") && e.contains("hist-4x16x3"), "{e}");
         // A saved mean centres the encoder; one of the wrong length is refused.
         let mean = ndarray::Array1::<f32>::from_elem(192, 0.01);
         {
@@ -987,7 +1039,9 @@ mod tests {
         }
         let e = format!(
             "{:#}",
-            stages::dataset_encoder(&encoder_args(&["--pixel-grid", "8x8"]), dir.path()).err().unwrap()
+            stages::dataset_encoder(&encoder_args(&["--encoder", "pixel", "--pixel-grid", "8x8"]), dir.path())
+                .err()
+                .unwrap()
         );
         assert!(e.contains("centered-"), "the identity now names the centring, so the plain one mismatches: {e}");
         assert_eq!(
@@ -1007,7 +1061,7 @@ mod tests {
         let e = format!(
             "{:#}",
             stages::load_centered(
-                encoder_args(&["--pixel-grid", "16x16"]).build().unwrap().0,
+                encoder_args(&["--encoder", "pixel", "--pixel-grid", "16x16"]).build().unwrap().0,
                 &dir.path().join(stages::ENCODER_MEAN),
             )
             .err()
@@ -1040,7 +1094,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (rec, processed) = (dir.path().join("rec"), dir.path().join("processed"));
         tiny_recording(&rec);
-        let pixels = || encoder_args(&["--pixel-grid", "8x8"]).build().unwrap().0;
+        let pixels = || encoder_args(&["--encoder", "pixel", "--pixel-grid", "8x8"]).build().unwrap().0;
         let whiten = Some(minav_encoders::WhiteningConfig { components: 16, eps_rel: 0.1 });
         let fitted = stages::fitted_encoder(pixels(), &rec, &processed, 50, whiten).unwrap();
         assert_eq!(fitted.dim(), 16);
@@ -1078,7 +1132,7 @@ mod tests {
         std::fs::write(dir.path().join("ranking.json"), b"{ not json").unwrap();
         let e = format!("{:#}", stages::best_checkpoint(dir.path()).unwrap_err());
         assert!(e.contains("not a ranking"), "{e}");
-        let e = format!("{:#}", encoder_args(&["--pixel-grid", "8"]).build().err().unwrap());
+        let e = format!("{:#}", encoder_args(&["--encoder", "pixel", "--pixel-grid", "8"]).build().err().unwrap());
         assert!(e.contains("--pixel-grid") && e.contains("HEIGHTxWIDTH"), "{e}");
         let e = format!("{:#}", encoder_args(&["--encoder", "dinov3"]).build().err().unwrap());
         assert!(e.contains("--dinov3-config"), "{e}");
