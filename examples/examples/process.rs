@@ -33,8 +33,8 @@ struct Args {
     goal_filter: String,
     /// Fit the encoder to up to this many evenly spaced frames of the recording: subtract their
     /// mean embedding and L2-normalise again (`minav_encoders::CenteredEncoder`), saved as
-    /// `encoder_mean.npy` beside the dataset; 0 turns it off. Recommended for the pixel encoder,
-    /// whose raw embeddings are all alike.
+    /// `encoder_mean.npy` beside the dataset; 0 turns it off. Recommended for the weight-free
+    /// encoders (histogram, pixel), whose raw embeddings are all alike.
     #[arg(long, alias = "center-frames", default_value_t = 0)]
     fit_frames: usize,
     /// With --fit-frames: also PCA-whiten onto this many components (the embedding dimension
@@ -62,6 +62,13 @@ fn main() {
 
 fn real_main(args: Args) -> Result<()> {
     let (encoder, has_patches) = args.encoder.build()?;
+    if args.fit_frames == 0 && matches!(args.encoder.name(), "histogram" | "pixel") {
+        eprintln!(
+            "note: raw {} embeddings of far-apart views are alike (`inspect --alias` measures it); \
+             --fit-frames 2000 centres them, and --whiten 64 whitens them as the quickstart does",
+            args.encoder.name()
+        );
+    }
     let whiten = args.whiten.map(|components| WhiteningConfig { components, ..WhiteningConfig::default() });
     let mut encoder = if args.fit_frames > 0 {
         stages::fitted_encoder(encoder, &args.recording, &args.out, args.fit_frames, whiten)?
