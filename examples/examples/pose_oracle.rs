@@ -67,6 +67,11 @@ struct Args {
     /// A TOML file with any fields of the oracle config.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Instead: probe every checkpoint of this run, trained on the quickstart's own (image)
+    /// dataset, with the same value and actor-direction probes on that dataset's embeddings
+    /// (poses from the dataset), print them and write `probe.json` into `--out`.
+    #[arg(long)]
+    probe_run: Option<PathBuf>,
 }
 
 /// Pose features: `frequencies` random 2-D frequencies k ~ N(0, sigma^2 I) (rad/m), seeded, give
@@ -310,6 +315,9 @@ fn real_main(args: Args) -> Result<()> {
     // 1. The quickstart's dataset with pose features for embeddings.
     let source = args.quickstart.join("processed");
     let mut ds = ProcessedDataset::load(&source)?;
+    if let Some(run) = &args.probe_run {
+        return probe_image_run(&ds, run, &args.out, cfg.probes);
+    }
     let image_world = if cfg.image_arrival { Some(ImageWorld::of(&source, &ds.meta, &args.layout)?) } else { None };
     let poses = ds.poses.clone().with_context(|| format!("{} has no poses.npy", source.display()))?;
     let n = ds.len();
@@ -564,6 +572,44 @@ fn real_main(args: Args) -> Result<()> {
         }),
     )?;
     println!("{}", args.out.join("report.json").display());
+    Ok(())
+}
+
+/// [`probe`] on every checkpoint of `run`, trained on `ds` itself (image embeddings), with the
+/// run's own hindsight and reward settings.
+fn probe_image_run(ds: &ProcessedDataset, run: &std::path::Path, out: &std::path::Path, n: usize) -> Result<()> {
+    minav_rl::train::check_dataset(run, ds).with_context(|| format!("--probe-run {}", run.display()))?;
+    let path = run.join("train.json");
+    let train_cfg: TrainConfig =
+        serde_json::from_slice(&std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?)?;
+    let poses = ds.poses.clone().context("the dataset has no poses")?;
+    let pose = |i: usize| pose_at(&poses, i);
+    let sampler = HindsightGoalSampler::new(train_cfg.hindsight)?;
+    let batches = BatchSampler::new(ds, &sampler, train_cfg.reward)?;
+    let mut rows = Vec::new();
+    for (steps, dir) in list_checkpoints(run)? {
+        let p = match train_cfg.algorithm {
+            minav_rl::Algorithm::Td3bc => {
+                let a = minav_rl::checkpoint::load(&dir, None)?;
+                let value = |s: &Array2<f32>, g: &Array2<f32>| a.q_of_policy(s.view(), g.view());
+                probe(&a, &value, Some(&a), &batches, &pose, n, train_cfg.seed)?
+            }
+            minav_rl::Algorithm::Gcivl => {
+                let a = minav_rl::checkpoint::load_gcivl(&dir, None)?;
+                let value = |s: &Array2<f32>, g: &Array2<f32>| a.value(s.view(), g.view());
+                probe(&a, &value, None, &batches, &pose, n, train_cfg.seed)?
+            }
+        };
+        let round = |v: &[f64], k: f64| v.iter().map(|x| (x * k).round() / k).collect::<Vec<_>>();
+        println!(
+            "step {steps}: value per metre {:?}; actor cos {:?}",
+            round(&p.q_by_metre, 1000.0),
+            round(&p.actor_cos_by_metre, 100.0)
+        );
+        rows.push(serde_json::json!({"checkpoint": dir, "policy_steps": steps, "probe": p}));
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    minav_examples::stages::write_json(&out.join("probe.json"), &serde_json::json!({"run": run, "checkpoints": rows}))?;
     Ok(())
 }
 
