@@ -16,7 +16,7 @@ use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use clap::Parser;
-use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe};
+use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe_dataset};
 use minav_core::processed::{PROCESSED_SCHEMA, ProcessedDataset};
 use minav_core::recording::{RECORDING_SCHEMA, RecordingReader};
 use serde_json::json;
@@ -145,16 +145,14 @@ fn processed(args: &Args) -> Result<serde_json::Value> {
 }
 
 fn alias(args: &Args, ds: &ProcessedDataset) -> Result<AliasReport> {
-    let Some(poses) = &ds.poses else {
+    if ds.poses.is_none() {
         bail!(
             "--alias: {} has no poses.npy (only a recording with poses, such as the simulator's, can be probed)",
             args.path.display()
         );
-    };
+    }
     let config = AliasProbeConfig { goals: args.alias_goals, threshold: args.threshold, ..AliasProbeConfig::default() };
-    let goals: Vec<usize> = (0..ds.len()).filter(|&i| ds.valid_goal[i]).collect();
-    let r = alias_probe(ds.embeddings.view(), poses.view(), &goals, &config)
-        .map_err(|e| anyhow::anyhow!("--alias on {}: {e}", args.path.display()))?;
+    let r = alias_probe_dataset(ds, &config).map_err(|e| anyhow::anyhow!("--alias on {}: {e}", args.path.display()))?;
     if !args.json {
         println!(
             "  aliasing at similarity >= {} ({} goals x {} frames, seed {}):",

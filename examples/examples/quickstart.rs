@@ -20,7 +20,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe};
+use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe_dataset};
 use minav_core::process::{ProcessConfig, process_recording};
 use minav_core::processed::ProcessedDataset;
 use minav_core::{Encoder, GoalFilterConfig, PixelGoalFilter};
@@ -194,7 +194,8 @@ fn real_main(args: Args) -> Result<()> {
     )?;
     bar.finish();
     println!("processed: {} frames, d = {}, encoder {}", ds.len(), ds.dim(), ds.meta.encoder);
-    let aliasing = probe_features(&ds, cfg.eval.navigate.reward.delta_done)?;
+    let probe_config = AliasProbeConfig { threshold: cfg.eval.navigate.reward.delta_done, ..Default::default() };
+    let aliasing = probe_features(&ds, &probe_config)?;
     timings.insert("process_s".into(), t.elapsed().as_secs_f64().into());
 
     // 3. Train.
@@ -296,12 +297,12 @@ fn real_main(args: Args) -> Result<()> {
         aliasing.goals,
         aliasing.frames,
         100.0 * aliasing.near_match_rate,
-        AliasProbeConfig::default().near_m,
-        AliasProbeConfig::default().near_rad,
+        probe_config.near_m,
+        probe_config.near_rad,
         100.0 * aliasing.far_match_rate,
-        AliasProbeConfig::default().far_m,
+        probe_config.far_m,
         100.0 * aliasing.match_precision.unwrap_or(0.0),
-        AliasProbeConfig::default().near_m,
+        probe_config.near_m,
     ));
     md.push_str(&format!(
         "\nFQE's Spearman rank correlation with true success: {}\n",
@@ -329,21 +330,19 @@ fn real_main(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// The features' aliasing at the arrival threshold (the recording's poses say where each frame
-/// was), printed and returned for the report.
-fn probe_features(ds: &ProcessedDataset, threshold: f32) -> Result<AliasReport> {
-    let poses = ds.poses.as_ref().context("the simulator's processed dataset has no poses")?;
-    let goals: Vec<usize> = (0..ds.len()).filter(|&i| ds.valid_goal[i]).collect();
-    let r =
-        alias_probe(ds.embeddings.view(), poses.view(), &goals, &AliasProbeConfig { threshold, ..Default::default() })?;
+/// The features' aliasing (the recording's poses say where each frame was), printed and
+/// returned for the report.
+fn probe_features(ds: &ProcessedDataset, config: &AliasProbeConfig) -> Result<AliasReport> {
+    let r = alias_probe_dataset(ds, config)?;
     println!(
-        "features at similarity >= {threshold}: {:.1}% of views near a goal match it, {:.3}% of views over {} m away do \
+        "features at similarity >= {}: {:.1}% of views near a goal match it, {:.3}% of views over {} m away do \
          ({:.1}% of matches are within {} m)",
+        config.threshold,
         100.0 * r.near_match_rate,
         100.0 * r.far_match_rate,
-        AliasProbeConfig::default().far_m,
+        config.far_m,
         100.0 * r.match_precision.unwrap_or(0.0),
-        AliasProbeConfig::default().near_m
+        config.near_m
     );
     Ok(r)
 }

@@ -11,13 +11,15 @@
 //! The probe compares single frames; the arrival test averages the cosine over the frame stack,
 //! which for a robot at rest is the same number.
 
-use ndarray::{Array2, ArrayView2};
+use ndarray::ArrayView2;
 use rand::SeedableRng;
 use rand::rngs::ChaCha8Rng;
 use rand::seq::index::sample;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::processed::ProcessedDataset;
+use crate::reward::cosine;
 use crate::types::wrap_angle;
 
 /// What [`alias_probe`] counts, and where.
@@ -171,7 +173,8 @@ pub fn alias_probe(
             return Err(Error::NonFinite { what: what.into(), index });
         }
     }
-    let unit = unit_rows(embeddings);
+    let rows = embeddings.as_standard_layout();
+    let row = |i: usize| rows.row(i).to_slice().expect("standard layout");
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let mut goals: Vec<usize> = sample(&mut rng, candidates.len(), config.goals.min(candidates.len()))
         .into_iter()
@@ -184,12 +187,14 @@ pub fn alias_probe(
     let (mut near_pairs, mut near_hits, mut far_pairs, mut far_hits) = (0u64, 0u64, 0u64, 0u64);
     let (mut hits, mut hits_near, mut aliased) = (0u64, 0u64, 0usize);
     for &g in &goals {
-        let goal = unit.row(g);
+        let goal = row(g);
         let (gx, gy, gyaw) = (f64::from(poses[[g, 0]]), f64::from(poses[[g, 1]]), f64::from(poses[[g, 2]]));
         let mut goal_aliased = false;
         for i in (0..n).filter(|&i| i != g) {
-            let s = goal.iter().zip(unit.row(i)).map(|(a, b)| f64::from(*a) * f64::from(*b)).sum::<f64>();
-            let hit = s >= f64::from(config.threshold);
+            // The arrival test's own similarity, compared as it compares it.
+            let similarity = cosine(goal, row(i));
+            let hit = similarity >= config.threshold;
+            let s = f64::from(similarity);
             let dist = (f64::from(poses[[i, 0]]) - gx).hypot(f64::from(poses[[i, 1]]) - gy);
             let turn = wrap_angle(f64::from(poses[[i, 2]]) - gyaw).abs();
             if hit {
@@ -237,15 +242,15 @@ pub fn alias_probe(
     })
 }
 
-/// Each row scaled to unit length (a zero row stays zero, so its cosine with anything is 0, as
-/// in [`crate::reward::cosine`]).
-fn unit_rows(rows: ArrayView2<'_, f32>) -> Array2<f32> {
-    let mut out = rows.to_owned();
-    for mut row in out.rows_mut() {
-        let norm = row.iter().map(|v| f64::from(*v) * f64::from(*v)).sum::<f64>().sqrt();
-        if norm > 0.0 {
-            row.mapv_inplace(|v| (f64::from(v) / norm) as f32);
-        }
-    }
-    out
+/// [`alias_probe`] on a processed dataset: its embeddings against its recorded poses, with goal
+/// frames drawn from its valid goals.
+///
+/// # Errors
+///
+/// [`Error::Shape`] naming `poses.npy` when the dataset has no poses, and [`alias_probe`]'s
+/// errors.
+pub fn alias_probe_dataset(ds: &ProcessedDataset, config: &AliasProbeConfig) -> Result<AliasReport> {
+    let poses = ds.poses.as_ref().ok_or_else(|| Error::shape("alias probe poses.npy", "recorded poses", "none"))?;
+    let goals: Vec<usize> = (0..ds.len()).filter(|&i| ds.valid_goal[i]).collect();
+    alias_probe(ds.embeddings.view(), poses.view(), &goals, config)
 }
