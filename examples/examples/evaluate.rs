@@ -12,7 +12,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Parser;
 use minav_examples::{EncoderArgs, Policy, PolicyArgs, stages};
 use minav_robots::sim::eval::{EvalConfig, evaluate, sample_pairs};
@@ -71,7 +71,7 @@ fn real_main(args: Args) -> Result<()> {
     config.validate()?;
     let (height, width) = match &args.camera {
         Some(text) => minav_examples::parse_size(text).context("--camera")?,
-        None => recorded_frame_size(&meta)?,
+        None => stages::recorded_frame_size(&meta).context("pass --camera HEIGHTxWIDTH")?,
     };
     let camera = CameraConfig { width, height, ..CameraConfig::default() };
     let sim_config = SimConfig { layout: layout.clone(), camera, seed: world_seed, ..SimConfig::default() };
@@ -106,15 +106,4 @@ fn real_main(args: Args) -> Result<()> {
     );
     println!("  {}", summary.timeouts);
     Ok(())
-}
-
-/// The frame size of the recording the dataset came from, as (height, width).
-fn recorded_frame_size(meta: &minav_core::processed::ProcessedMeta) -> Result<(u32, u32)> {
-    let rec = meta.source.get("recording").and_then(|v| v.as_str()).map(PathBuf::from);
-    let size =
-        rec.as_deref().and_then(|r| minav_core::recording::RecordingReader::open(r).ok()?.summary().ok()?.frame_size);
-    match size {
-        Some((w, h)) => Ok((h, w)),
-        None => bail!("cannot find the dataset's recording to read its frame size; pass --camera HEIGHTxWIDTH"),
-    }
 }

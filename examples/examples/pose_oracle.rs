@@ -217,16 +217,8 @@ impl ImageWorld {
         let camera = match meta.config.get("quickstart").and_then(|q| q.get("camera")) {
             Some(c) => serde_json::from_value(c.clone())?,
             None => {
-                let recording =
-                    meta.source.get("recording").and_then(serde_json::Value::as_str).with_context(|| {
-                        format!(
-                            "image_arrival: {}'s meta.json names neither a camera nor its recording",
-                            processed.display()
-                        )
-                    })?;
-                let summary =
-                    minav_core::recording::RecordingReader::open(std::path::Path::new(recording))?.summary()?;
-                let (width, height) = summary.frame_size.with_context(|| format!("{recording} holds no frames"))?;
+                let (height, width) = stages::recorded_frame_size(meta)
+                    .with_context(|| format!("image_arrival: {}'s meta.json names no camera", processed.display()))?;
                 minav_robots::sim::CameraConfig { width, height, ..Default::default() }
             }
         };
@@ -496,26 +488,11 @@ fn real_main(args: Args) -> Result<()> {
     let mut rows = Vec::new();
     for (steps, dir) in list_checkpoints(&run)? {
         // Each checkpoint is read once.
-        let loaded = match cfg.train.algorithm {
-            minav_rl::Algorithm::Td3bc => Loaded::Td3bc(minav_rl::checkpoint::load(&dir, None)?),
-            minav_rl::Algorithm::Gcivl => Loaded::Gcivl(minav_rl::checkpoint::load_gcivl(&dir, None)?),
-        };
-        let agent: &dyn OfflineAgent = match &loaded {
-            Loaded::Td3bc(a) => a,
-            Loaded::Gcivl(a) => a,
-        };
+        let loaded = Loaded::load(&dir, cfg.train.algorithm)?;
+        let agent = loaded.agent();
         let driven = drive_with(agent, every, 0.0, cfg.eval.safety)?;
         let (success, false_arrivals, closer) = (driven.success(), driven.false_arrivals(), driven.closer);
-        let probe = match &loaded {
-            Loaded::Td3bc(a) => {
-                let value = |s: &Array2<f32>, g: &Array2<f32>| a.q_of_policy(s.view(), g.view());
-                probe(a, &value, Some(a), &batches, &pose, cfg.probes, cfg.train.seed)?
-            }
-            Loaded::Gcivl(a) => {
-                let value = |s: &Array2<f32>, g: &Array2<f32>| a.value(s.view(), g.view());
-                probe(a, &value, None, &batches, &pose, cfg.probes, cfg.train.seed)?
-            }
-        };
+        let probe = loaded.probe(&batches, &pose, cfg.probes, cfg.train.seed)?;
         let q_choice = if cfg.q_choice {
             let (critic, normalizer) = match &loaded {
                 Loaded::Td3bc(a) => (a.state().critic1.clone(), a.normalizer().clone()),
@@ -588,18 +565,7 @@ fn probe_image_run(ds: &ProcessedDataset, run: &std::path::Path, out: &std::path
     let batches = BatchSampler::new(ds, &sampler, train_cfg.reward)?;
     let mut rows = Vec::new();
     for (steps, dir) in list_checkpoints(run)? {
-        let p = match train_cfg.algorithm {
-            minav_rl::Algorithm::Td3bc => {
-                let a = minav_rl::checkpoint::load(&dir, None)?;
-                let value = |s: &Array2<f32>, g: &Array2<f32>| a.q_of_policy(s.view(), g.view());
-                probe(&a, &value, Some(&a), &batches, &pose, n, train_cfg.seed)?
-            }
-            minav_rl::Algorithm::Gcivl => {
-                let a = minav_rl::checkpoint::load_gcivl(&dir, None)?;
-                let value = |s: &Array2<f32>, g: &Array2<f32>| a.value(s.view(), g.view());
-                probe(&a, &value, None, &batches, &pose, n, train_cfg.seed)?
-            }
-        };
+        let p = Loaded::load(&dir, train_cfg.algorithm)?.probe(&batches, &pose, n, train_cfg.seed)?;
         let round = |v: &[f64], k: f64| v.iter().map(|x| (x * k).round() / k).collect::<Vec<_>>();
         println!(
             "step {steps}: value per metre {:?}; actor cos {:?}",
@@ -725,6 +691,38 @@ impl OfflineAgent for Held<'_> {
 enum Loaded {
     Td3bc(Td3Bc),
     Gcivl(Gcivl),
+}
+
+impl Loaded {
+    /// The checkpoint in `dir`, of the agent `algorithm` trains.
+    fn load(dir: &std::path::Path, algorithm: minav_rl::Algorithm) -> Result<Self> {
+        Ok(match algorithm {
+            minav_rl::Algorithm::Td3bc => Self::Td3bc(minav_rl::checkpoint::load(dir, None)?),
+            minav_rl::Algorithm::Gcivl => Self::Gcivl(minav_rl::checkpoint::load_gcivl(dir, None)?),
+        })
+    }
+
+    fn agent(&self) -> &dyn OfflineAgent {
+        match self {
+            Self::Td3bc(a) => a,
+            Self::Gcivl(a) => a,
+        }
+    }
+
+    /// [`probe`] with the agent's own value: Q of its policy (TD3+BC, whose critic also ranks
+    /// headings) or V (GCIVL).
+    fn probe(&self, batches: &BatchSampler, pose: &dyn Fn(usize) -> Pose2, n: usize, seed: u64) -> Result<Probe> {
+        match self {
+            Self::Td3bc(a) => {
+                let value = |s: &Array2<f32>, g: &Array2<f32>| a.q_of_policy(s.view(), g.view());
+                probe(a, &value, Some(a), batches, pose, n, seed)
+            }
+            Self::Gcivl(a) => {
+                let value = |s: &Array2<f32>, g: &Array2<f32>| a.value(s.view(), g.view());
+                probe(a, &value, None, batches, pose, n, seed)
+            }
+        }
+    }
 }
 
 /// Episode counts of one policy on the pairs.

@@ -393,14 +393,9 @@ pub fn parse_pose(text: &str) -> anyhow::Result<minav_core::Pose2> {
 }
 
 impl Default for EncoderArgs {
-    /// Every option at its command-line default: the pixel encoder at 8x8.
+    /// Every option at its command-line default (no `--encoder`: [`EncoderArgs::DEFAULT_ENCODER`]).
     fn default() -> Self {
-        #[derive(clap::Parser)]
-        struct Cli {
-            #[command(flatten)]
-            encoder: EncoderArgs,
-        }
-        <Cli as clap::Parser>::parse_from(["minav"]).encoder
+        EncoderArgs::parse_flags(&[]).expect("the defaults parse")
     }
 }
 
@@ -421,13 +416,18 @@ impl EncoderArgs {
     /// If the identity's flags do not parse (a malformed identity).
     pub fn for_identity(identity: &str) -> anyhow::Result<Option<Self>> {
         let Some(flags) = stages::encoder_flags(identity) else { return Ok(None) };
+        Ok(Some(Self::parse_flags(&flags.split_whitespace().collect::<Vec<_>>())?))
+    }
+
+    /// The options these command-line flags give (every other option at its default).
+    fn parse_flags(flags: &[&str]) -> Result<Self, clap::Error> {
         #[derive(clap::Parser)]
         struct Cli {
             #[command(flatten)]
             encoder: EncoderArgs,
         }
-        let cli = <Cli as clap::Parser>::try_parse_from(std::iter::once("minav").chain(flags.split_whitespace()))?;
-        Ok(Some(cli.encoder))
+        let cli = <Cli as clap::Parser>::try_parse_from(std::iter::once("minav").chain(flags.iter().copied()))?;
+        Ok(cli.encoder)
     }
 
     /// Builds the chosen encoder; the second value says whether it gives patch tokens.
@@ -837,6 +837,23 @@ pub mod stages {
         Ok((encoder, meta))
     }
 
+    /// The frame size of the recording a dataset came from (its meta's `source.recording`), as
+    /// (height, width).
+    ///
+    /// # Errors
+    ///
+    /// If the meta names no recording, or it cannot be read or holds no frames.
+    pub fn recorded_frame_size(meta: &minav_core::processed::ProcessedMeta) -> Result<(u32, u32)> {
+        let rec = meta.source.get("recording").and_then(|v| v.as_str()).map(std::path::PathBuf::from);
+        let size = rec
+            .as_deref()
+            .and_then(|r| minav_core::recording::RecordingReader::open(r).ok()?.summary().ok()?.frame_size);
+        match size {
+            Some((w, h)) => Ok((h, w)),
+            None => bail!("cannot find the dataset's recording to read its frame size"),
+        }
+    }
+
     /// The command-line options that rebuild a weight-free encoder from a dataset's encoder
     /// identity (`pixel-8x8-rgb`, `hist-4x16x3`, or either inside a fitted identity such as
     /// `centered-<hash>-hist-4x16x3`); `None` for the others, which need their weights named.
@@ -947,15 +964,8 @@ mod tests {
         f
     }
 
-    #[derive(clap::Parser)]
-    struct Cli {
-        #[command(flatten)]
-        encoder: EncoderArgs,
-    }
-
     fn encoder_args(args: &[&str]) -> EncoderArgs {
-        use clap::Parser;
-        Cli::parse_from(std::iter::once("t").chain(args.iter().copied())).encoder
+        EncoderArgs::parse_flags(args).unwrap()
     }
 
     /// A processed dataset's meta.json (no arrays: the helpers read only the meta).
