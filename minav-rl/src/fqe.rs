@@ -364,10 +364,7 @@ pub fn select(
     ranked.sort_by(|a, b| b.score.total_cmp(&a.score));
     let ranking = Ranking { schema: "minav.ranking".into(), config: *config, ranking: ranked };
     if let Some(path) = out {
-        let mut text =
-            serde_json::to_vec_pretty(&ranking).map_err(|source| Error::Json { path: path.to_owned(), source })?;
-        text.push(b'\n');
-        std::fs::write(path, text).map_err(|e| Error::io(path, e))?;
+        crate::train::write_json(path, &ranking)?;
     }
     Ok(ranking)
 }

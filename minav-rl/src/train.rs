@@ -210,6 +210,19 @@ impl DatasetStamp {
     }
 }
 
+/// Reads a JSON file of the run directory, naming it in errors.
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    serde_json::from_slice(&text).map_err(|source| Error::Json { path: path.to_owned(), source })
+}
+
+/// Writes `value` as pretty JSON and a newline, naming the file in errors.
+pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let mut text = serde_json::to_vec_pretty(value).map_err(|source| Error::Json { path: path.to_owned(), source })?;
+    text.push(b'\n');
+    std::fs::write(path, text).map_err(|e| Error::io(path, e))
+}
+
 /// The file in a run directory that records its dataset ([`DatasetStamp`]).
 pub const DATASET_STAMP: &str = "dataset.json";
 
@@ -226,9 +239,7 @@ pub fn check_dataset(run: &Path, data: &ProcessedDataset) -> Result<DatasetStamp
     let stamp = DatasetStamp::of(data);
     let stamp_path = run.join(DATASET_STAMP);
     if stamp_path.exists() {
-        let text = std::fs::read(&stamp_path).map_err(|e| Error::io(&stamp_path, e))?;
-        let old: DatasetStamp =
-            serde_json::from_slice(&text).map_err(|source| Error::Json { path: stamp_path.clone(), source })?;
+        let old: DatasetStamp = read_json(&stamp_path)?;
         if old != stamp {
             return Err(Error::config(
                 "dataset",
@@ -266,9 +277,7 @@ pub fn train(
     std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
     let cfg_path = run.join("train.json");
     if cfg_path.exists() {
-        let text = std::fs::read(&cfg_path).map_err(|e| Error::io(&cfg_path, e))?;
-        let old: TrainConfig =
-            serde_json::from_slice(&text).map_err(|source| Error::Json { path: cfg_path.clone(), source })?;
+        let old: TrainConfig = read_json(&cfg_path)?;
         let comparable = |c: &TrainConfig| TrainConfig {
             steps: 0,
             agent: Td3BcConfig { threads: 0, ..c.agent },
@@ -285,15 +294,8 @@ pub fn train(
         }
     }
     let stamp = check_dataset(run, data)?;
-    let stamp_path = run.join(DATASET_STAMP);
-    let mut text =
-        serde_json::to_vec_pretty(config).map_err(|source| Error::Json { path: cfg_path.clone(), source })?;
-    text.push(b'\n');
-    std::fs::write(&cfg_path, text).map_err(|e| Error::io(&cfg_path, e))?;
-    let mut text =
-        serde_json::to_vec_pretty(&stamp).map_err(|source| Error::Json { path: stamp_path.clone(), source })?;
-    text.push(b'\n');
-    std::fs::write(&stamp_path, text).map_err(|e| Error::io(&stamp_path, e))?;
+    write_json(&cfg_path, config)?;
+    write_json(&run.join(DATASET_STAMP), &stamp)?;
 
     let sampler = HindsightGoalSampler::new(config.hindsight)?;
     let batches = BatchSampler::new(data, &sampler, config.reward)?;
