@@ -86,6 +86,7 @@ pub mod clock;
 pub mod device;
 pub mod encoder;
 pub mod error;
+pub mod files;
 pub mod frame_stack;
 pub mod goal;
 pub mod loops;

@@ -112,14 +112,11 @@ fn encode_chunk(
     Ok((emb, ssd))
 }
 
+/// Writes `a` as `.npy` to `path` atomically (serialised in memory, then [`write_atomic`](crate::files::write_atomic)).
 fn write_npy_atomic<A: ndarray_npy::WriteNpyExt>(path: &Path, a: &A) -> Result<()> {
-    let tmp = path.with_extension("npy.tmp");
-    let f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    let mut w = std::io::BufWriter::new(f);
-    a.write_npy(&mut w).map_err(|e| Error::Io { path: tmp.clone(), source: std::io::Error::other(e) })?;
-    let f = w.into_inner().map_err(|e| Error::io(&tmp, e.into_error()))?;
-    f.sync_all().map_err(|e| Error::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    let mut bytes = Vec::new();
+    a.write_npy(&mut bytes).map_err(|e| Error::Io { path: path.to_owned(), source: std::io::Error::other(e) })?;
+    crate::files::write_atomic(path, &bytes)
 }
 
 fn read_chunk(partial: &Path, k: usize, rows: usize, d: usize) -> Option<(Array2<f32>, Array1<f32>)> {

@@ -26,8 +26,8 @@ use ndarray_npy::{ViewNpyExt, WriteNpyExt};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::files::{read_json, write_json};
 use crate::goal::DatasetIndex;
-use crate::recording::{read_json, write_json};
 
 /// The `schema` string of a processed dataset's `meta.json`.
 pub const PROCESSED_SCHEMA: &str = "minav.processed";

@@ -26,6 +26,7 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::files::{read_json, write_json};
 use crate::types::{Action, Pose2, RgbImage, VelocityLimits};
 
 /// The `schema` string of a recording's `meta.json`.
@@ -104,22 +105,6 @@ impl RecordingMeta {
         }
         Ok(meta)
     }
-}
-
-/// Reads a JSON file into `T`, naming the file in errors.
-pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
-    let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
-    serde_json::from_slice(&bytes).map_err(|source| Error::Json { path: path.to_owned(), source })
-}
-
-/// Writes `value` as pretty JSON to `path` atomically (a temporary file, fsync, rename).
-pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let mut bytes = serde_json::to_vec_pretty(value).map_err(|source| Error::Json { path: path.to_owned(), source })?;
-    bytes.push(b'\n');
-    let tmp = path.with_extension("json.tmp");
-    let mut f = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    f.write_all(&bytes).and_then(|()| f.sync_all()).map_err(|e| Error::io(&tmp, e))?;
-    fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
 }
 
 /// How an episode ended at a record.

@@ -11,6 +11,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use minav_core::files::{write_atomic, write_json};
 use minav_core::{Error, OfflineAgent, Result};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
@@ -59,14 +60,6 @@ fn tensors(agent: &Td3Bc) -> Vec<(String, Vec<f32>, Vec<usize>)> {
     named_tensors(agent.state().nets(), opts(agent), agent.normalizer())
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    use std::io::Write;
-    let tmp = path.with_extension("tmp");
-    let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    f.write_all(bytes).and_then(|()| f.sync_all()).map_err(|e| Error::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
-}
-
 /// Writes named f32 tensors to `dir/model.safetensors` and `meta` to `dir/agent.json`
 /// (`dir` created if missing; each file written atomically).
 fn write_checkpoint(dir: &Path, all: Vec<(String, Vec<f32>, Vec<usize>)>, meta: &impl Serialize) -> Result<()> {
@@ -81,10 +74,7 @@ fn write_checkpoint(dir: &Path, all: Vec<(String, Vec<f32>, Vec<usize>)>, meta: 
     let data = safetensors::tensor::serialize(views, None)
         .map_err(|e| Error::Io { path: model.clone(), source: std::io::Error::other(e) })?;
     write_atomic(&model, &data)?;
-    let json_path = dir.join("agent.json");
-    let mut text = serde_json::to_vec_pretty(meta).map_err(|source| Error::Json { path: json_path.clone(), source })?;
-    text.push(b'\n');
-    write_atomic(&json_path, &text)
+    write_json(&dir.join("agent.json"), meta)
 }
 
 /// The `schema` field of `dir/agent.json`.

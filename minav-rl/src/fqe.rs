@@ -364,7 +364,7 @@ pub fn select(
     ranked.sort_by(|a, b| b.score.total_cmp(&a.score));
     let ranking = Ranking { schema: "minav.ranking".into(), config: *config, ranking: ranked };
     if let Some(path) = out {
-        crate::train::write_json(path, &ranking)?;
+        minav_core::files::write_json(path, &ranking)?;
     }
     Ok(ranking)
 }

@@ -10,6 +10,7 @@ use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use minav_core::files::{read_json, write_json};
 use minav_core::processed::ProcessedDataset;
 use minav_core::{ComputeDevice, Error, OfflineAgent, Result, RewardConfig};
 use rand::SeedableRng;
@@ -208,19 +209,6 @@ impl DatasetStamp {
         }
         Self { frames: data.len(), dim: data.dim(), fingerprint: format!("{h:016x}") }
     }
-}
-
-/// Reads a JSON file of the run directory, naming it in errors.
-fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
-    let text = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    serde_json::from_slice(&text).map_err(|source| Error::Json { path: path.to_owned(), source })
-}
-
-/// Writes `value` as pretty JSON and a newline, naming the file in errors.
-pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let mut text = serde_json::to_vec_pretty(value).map_err(|source| Error::Json { path: path.to_owned(), source })?;
-    text.push(b'\n');
-    std::fs::write(path, text).map_err(|e| Error::io(path, e))
 }
 
 /// The file in a run directory that records its dataset ([`DatasetStamp`]).

@@ -1,0 +1,101 @@
+//! Small file helpers every crate's formats share: an atomic write (temporary file, fsync,
+//! rename), and pretty JSON read and written through it, each naming the file in its errors.
+
+use std::fs::{self, File};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+use crate::error::{Error, Result};
+
+/// The temporary file [`write_atomic`] writes before renaming: `path` with `.tmp` appended
+/// (`agent.json` -> `agent.json.tmp`), beside it so that the rename stays on one file system.
+fn temporary(path: &Path) -> PathBuf {
+    let mut name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+    name.push(".tmp");
+    path.with_file_name(name)
+}
+
+/// Writes `bytes` to `path` atomically: a reader sees the old file or the whole new one, never
+/// a part (a temporary file beside it, fsync, rename).
+///
+/// # Errors
+///
+/// [`Error::Io`] naming the temporary file or `path`.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = temporary(path);
+    let mut f = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    f.write_all(bytes).and_then(|()| f.sync_all()).map_err(|e| Error::io(&tmp, e))?;
+    fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// Reads a JSON file into `T`.
+///
+/// # Errors
+///
+/// [`Error::Io`] if it cannot be read, [`Error::Json`] if it does not parse as `T`, both naming
+/// `path`.
+pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
+    let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
+    serde_json::from_slice(&bytes).map_err(|source| Error::Json { path: path.to_owned(), source })
+}
+
+/// Writes `value` to `path` as pretty JSON and a newline, atomically ([`write_atomic`]).
+///
+/// # Errors
+///
+/// [`Error::Json`] if `value` does not serialise, [`Error::Io`] if the file cannot be written.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let mut bytes = serde_json::to_vec_pretty(value).map_err(|source| Error::Json { path: path.to_owned(), source })?;
+    bytes.push(b'\n');
+    write_atomic(path, &bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, PartialEq, Serialize, serde::Deserialize)]
+    struct Meta {
+        name: String,
+        steps: u64,
+    }
+
+    #[test]
+    fn json_round_trips_and_leaves_no_temporary_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("meta.json");
+        let meta = Meta { name: "run".into(), steps: 7 };
+        write_json(&path, &meta).unwrap();
+        assert_eq!(read_json::<Meta>(&path).unwrap(), meta);
+        let text = fs::read_to_string(&path).unwrap();
+        assert!(text.starts_with("{\n") && text.ends_with("}\n"), "{text:?}");
+        // Overwriting replaces the whole file.
+        write_json(&path, &Meta { name: "r".into(), steps: 8 }).unwrap();
+        assert_eq!(read_json::<Meta>(&path).unwrap().steps, 8);
+        let names: Vec<_> = fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, ["meta.json"]);
+    }
+
+    #[test]
+    fn errors_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("broken.json");
+        fs::write(&path, b"{\"name\": \"run\", \"steps\": ").unwrap();
+        let e = read_json::<Meta>(&path).unwrap_err();
+        assert!(matches!(e, Error::Json { .. }) && e.to_string().contains("broken.json"), "{e}");
+        let missing = dir.path().join("missing.json");
+        let e = read_json::<Meta>(&missing).unwrap_err();
+        assert!(matches!(e, Error::Io { .. }) && e.to_string().contains("missing.json"), "{e}");
+        let e = write_json(&dir.path().join("no-such-dir").join("m.json"), &1).unwrap_err();
+        assert!(e.to_string().contains("m.json.tmp"), "{e}");
+    }
+
+    #[test]
+    fn the_temporary_file_keeps_the_whole_name() {
+        assert_eq!(temporary(Path::new("/a/model.safetensors")), Path::new("/a/model.safetensors.tmp"));
+        assert_eq!(temporary(Path::new("agent.json")), Path::new("agent.json.tmp"));
+    }
+}
