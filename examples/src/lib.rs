@@ -505,14 +505,13 @@ pub mod stages {
     /// The file a fitted encoder mean is kept in, inside the processed dataset.
     pub const ENCODER_MEAN: &str = "encoder_mean.npy";
 
-    /// Writes `value` as pretty JSON.
+    /// Writes `value` as pretty JSON, atomically (`minav_core::files::write_json`).
     ///
     /// # Errors
     ///
-    /// If the file cannot be written.
+    /// If the file cannot be written (the error names it).
     pub fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
-        let text = serde_json::to_string_pretty(value)?;
-        std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
+        Ok(minav_core::files::write_json(path, value)?)
     }
 
     /// The SHA-256 of a file, hex.
