@@ -254,8 +254,12 @@ proptest! {
         let n = wall_deg.to_radians();
         let toward = vx * f64::from(n.cos()) + vy * f64::from(n.sin());
         if d < slide.slide_distance_m {
-            // Never within the sector at the wall's nearest point (cos 60 degrees = 0.5).
-            prop_assert!(toward <= 0.5 * vx.hypot(vy) + 1e-6, "closing at {toward} from {a:?} to {out:?}");
+            // Never within the sector at the wall's nearest point (60 degrees), as the layer sees
+            // that point: at the scan's nearest ray, up to half an increment (0.5 degrees) from
+            // the wall's true normal, so the bound is cos(59.5 degrees).
+            let half_ray = f64::from(scan.angle_increment_rad) / 2.0;
+            let sector = (60f64.to_radians() - half_ray).cos();
+            prop_assert!(toward <= sector * vx.hypot(vy) + 1e-6, "closing at {toward} from {a:?} to {out:?}");
         }
         if d < slide.stop_distance_m {
             // The plain stop's guarantee holds for the slid command too.
