@@ -65,3 +65,28 @@ fn strip_histograms_alias_less_than_pixels_in_the_simulator() {
         assert!(r.profile[0].mean_similarity > r.profile[4].mean_similarity + 0.2, "{:?}", r.profile);
     }
 }
+
+/// Finer strips locate each colour's bearing more finely, so a view 0.5 to 1 m short of a goal,
+/// facing the same way, matches it less often: the early arrivals that cap a perfect planner's
+/// success on image features (docs/results.md, "More strips").
+#[test]
+fn more_strips_tell_nearby_views_apart() {
+    let (images, poses) = views();
+    let strips = |n| {
+        probe(
+            HistogramEncoder::new(HistogramEncoderConfig { strips: n, ..Default::default() }).unwrap(),
+            &images,
+            &poses,
+        )
+    };
+    let (four, sixteen) = (strips(4), strips(16));
+    let short = |r: &AliasReport| {
+        let bin = &r.profile[1];
+        assert_eq!((bin.from_m, bin.to_m), (0.5, 1.0));
+        assert!(bin.pairs > 1000, "{bin:?}");
+        bin.match_rate
+    };
+    assert!(short(&sixteen) < short(&four) / 2.0, "16 strips {sixteen:?}\n4 strips {four:?}");
+    assert!(sixteen.match_precision.unwrap() > four.match_precision.unwrap(), "16 {sixteen:?}\n4 {four:?}");
+    assert!(sixteen.far_match_rate <= four.far_match_rate, "16 {sixteen:?}\n4 {four:?}");
+}
