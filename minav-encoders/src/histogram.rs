@@ -17,7 +17,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HistogramEncoderConfig {
-    /// Vertical strips across the image, each with its own histogram. Default 4.
+    /// Vertical strips across the image, each with its own histogram. Default 4. More strips
+    /// place each colour's bearing more finely: with 16, views 0.5 to 1 m short of a goal and
+    /// facing the same way match it about a quarter as often, which lifts what arrival on these
+    /// features allows a perfect planner from 72% to 80% in the simulator (docs/results.md,
+    /// "More strips"); policies learned on them measured no better, so the default stays.
     pub strips: u32,
     /// Bands by distance from the image's middle row (inner rows to outer rows), each with its
     /// own histogram per strip. With a level camera at half the walls' height the middle row
