@@ -556,11 +556,9 @@ fn real_main(args: Args) -> Result<()> {
 /// run's own hindsight and reward settings.
 fn probe_image_run(ds: &ProcessedDataset, run: &std::path::Path, out: &std::path::Path, n: usize) -> Result<()> {
     minav_rl::train::check_dataset(run, ds).with_context(|| format!("--probe-run {}", run.display()))?;
-    let path = run.join("train.json");
-    let train_cfg: TrainConfig =
-        serde_json::from_slice(&std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?)?;
-    let poses = ds.poses.clone().context("the dataset has no poses")?;
-    let pose = |i: usize| pose_at(&poses, i);
+    let train_cfg = minav_rl::train::run_config(run)?;
+    let poses = ds.poses.as_ref().context("the dataset has no poses")?;
+    let pose = |i: usize| pose_at(poses, i);
     let sampler = HindsightGoalSampler::new(train_cfg.hindsight)?;
     let batches = BatchSampler::new(ds, &sampler, train_cfg.reward)?;
     let mut rows = Vec::new();

@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use minav_core::RewardConfig;
 use minav_core::processed::ProcessedDataset;
-use minav_rl::train::{TrainConfig, check_dataset, list_checkpoints};
+use minav_rl::train::{check_dataset, list_checkpoints};
 use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, select};
 
 #[derive(Parser, Debug)]
@@ -47,10 +47,7 @@ fn real_main(args: Args) -> Result<()> {
     if checkpoints.is_empty() {
         bail!("{}: no checkpoints (checkpoints/step-N/agent.json) to rank", args.run.display());
     }
-    let train_cfg: TrainConfig = serde_json::from_slice(
-        &std::fs::read(args.run.join("train.json"))
-            .with_context(|| format!("reading {}/train.json", args.run.display()))?,
-    )?;
+    let train_cfg = minav_rl::train::run_config(&args.run)?;
     let sampler = HindsightGoalSampler::new(train_cfg.hindsight)?;
     let reward: RewardConfig = train_cfg.reward;
     let batches = BatchSampler::new(&data, &sampler, reward)?;

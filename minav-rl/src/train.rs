@@ -211,6 +211,19 @@ impl DatasetStamp {
     }
 }
 
+/// The file in a run directory that holds the config it was trained with ([`TrainConfig`]).
+pub const TRAIN_CONFIG: &str = "train.json";
+
+/// The config the run directory `run` was trained with (its [`TRAIN_CONFIG`]), for a stage
+/// that reads a run's checkpoints with the run's own hindsight and reward settings.
+///
+/// # Errors
+///
+/// [`Error::Io`] or [`Error::Json`] naming the file.
+pub fn run_config(run: &Path) -> Result<TrainConfig> {
+    read_json(&run.join(TRAIN_CONFIG))
+}
+
 /// The file in a run directory that records its dataset ([`DatasetStamp`]).
 pub const DATASET_STAMP: &str = "dataset.json";
 
@@ -244,7 +257,7 @@ pub fn check_dataset(run: &Path, data: &ProcessedDataset) -> Result<DatasetStamp
 }
 
 /// Trains the configured agent (TD3+BC by default, or GCIVL) on `data` into the run directory
-/// `run`: `metrics.jsonl`, `checkpoints/step-N/`, `train.json` (the config), `dataset.json`
+/// `run`: `metrics.jsonl`, `checkpoints/step-N/`, `train.json` ([`TRAIN_CONFIG`]), `dataset.json`
 /// ([`DatasetStamp`]) and, at the end, `plots/<metric>.png` of every curve in the log. If `run`
 /// holds checkpoints, training resumes from the last one (the config and the dataset must
 /// match; a run from before `dataset.json` existed is resumed and stamped). `progress` is called every `log_every` steps;
@@ -263,9 +276,9 @@ pub fn train(
 ) -> Result<TrainSummary> {
     config.validate()?;
     std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
-    let cfg_path = run.join("train.json");
+    let cfg_path = run.join(TRAIN_CONFIG);
     if cfg_path.exists() {
-        let old: TrainConfig = read_json(&cfg_path)?;
+        let old = run_config(run)?;
         let comparable = |c: &TrainConfig| TrainConfig {
             steps: 0,
             agent: Td3BcConfig { threads: 0, ..c.agent },

@@ -49,6 +49,11 @@ fn stop_and_resume_equals_one_run() {
     assert_eq!(a.state(), b.state(), "resumed training matches one uninterrupted run bit for bit");
     assert_eq!(a.steps(), 30);
 
+    // The run says what it was trained with (the stages that read its checkpoints use it).
+    assert_eq!(minav_rl::train::run_config(split.path()).unwrap(), cfg(30));
+    let err = minav_rl::train::run_config(&split.path().join("missing")).unwrap_err().to_string();
+    assert!(err.contains("train.json"), "{err}");
+
     // Another config in the same directory is refused.
     let other = TrainConfig { seed: 4, ..cfg(30) };
     let err = train(&data, split.path(), &other, &mut |_| ControlFlow::Continue(())).unwrap_err().to_string();
