@@ -8,7 +8,7 @@
 //! ```
 //!
 //! It reads the quickstart's processed dataset (for its actions, episodes and recorded poses),
-//! replaces every embedding with pose features ([`pose_features`]: random Fourier features of
+//! replaces every embedding with pose features ([`PoseFeatures`]: random Fourier features of
 //! the position plus the heading, so that cos >= 0.8 means about 0.3 m and a similar heading),
 //! trains on them with the quickstart's training config (TD3+BC, or GCIVL with `[train]
 //! algorithm = "gcivl"`), drives three reference controllers that know the true poses
@@ -43,7 +43,9 @@ use minav_core::loops::navigate;
 use minav_core::processed::ProcessedDataset;
 use minav_core::{Action, Encoder, Observation, OfflineAgent, Pose2, RgbImage, Robot, VelocityLimits};
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
-use minav_rl::{BatchSampler, Gcivl, GcivlConfig, HindsightGoalSampler, Td3Bc, Td3BcConfig};
+use minav_rl::{
+    BatchSampler, Gcivl, GcivlConfig, HindsightGoalSampler, PoseFeatureConfig, PoseFeatures, Td3Bc, Td3BcConfig,
+};
 use minav_robots::safety::{SafetyConfig, SafetyLayer};
 use minav_robots::sim::eval::{Ending, EvalConfig, Timeouts, ending, sample_pairs};
 use minav_robots::sim::{SimConfig, SimRobot};
@@ -74,33 +76,11 @@ struct Args {
     probe_run: Option<PathBuf>,
 }
 
-/// Pose features: `frequencies` random 2-D frequencies k ~ N(0, sigma^2 I) (rad/m), seeded, give
-/// cos(k . p) and sin(k . p) scaled so the position part has norm 1; the heading adds
-/// sqrt(heading_weight) (cos yaw, sin yaw). The cosine of two such vectors is about
-/// (exp(-sigma^2 |dp|^2 / 2) + w cos(dyaw)) / (1 + w). With `position_inputs`, x and y are
-/// appended at a scale (1e-4) too small to change any cosine; the agent's per-dimension
-/// normaliser makes them unit-variance inputs, so the networks see the position linearly.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct FeatureConfig {
-    frequencies: usize,
-    sigma_rad_per_m: f64,
-    heading_weight: f64,
-    position_inputs: bool,
-    seed: u64,
-}
-
-impl Default for FeatureConfig {
-    fn default() -> Self {
-        // sigma 2.2 rad/m: the position part's cosine falls to 0.8 at 0.3 m.
-        Self { frequencies: 16, sigma_rad_per_m: 2.2, heading_weight: 0.5, position_inputs: false, seed: 0 }
-    }
-}
-
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 struct OracleConfig {
-    features: FeatureConfig,
+    /// The pose features ([`PoseFeatureConfig`]).
+    features: PoseFeatureConfig,
     train: TrainConfig,
     eval: EvalConfig,
     /// Dataset states probed per checkpoint.
@@ -133,7 +113,7 @@ struct OracleConfig {
 impl Default for OracleConfig {
     fn default() -> Self {
         Self {
-            features: FeatureConfig::default(),
+            features: PoseFeatureConfig::default(),
             // The quickstart's training, with four checkpoints.
             train: TrainConfig {
                 steps: 20_000,
@@ -151,47 +131,6 @@ impl Default for OracleConfig {
             slide_policies: false,
             image_arrival: false,
         }
-    }
-}
-
-/// The frequencies of [`FeatureConfig`].
-fn frequencies(c: &FeatureConfig) -> Vec<(f64, f64)> {
-    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(c.seed);
-    let mut n = || -> f64 { StandardNormal.sample(&mut rng) };
-    (0..c.frequencies).map(|_| (c.sigma_rad_per_m * n(), c.sigma_rad_per_m * n())).collect()
-}
-
-/// The pose features of `p` (length 2 x frequencies + 2, plus 2 with position inputs).
-fn pose_features(p: &Pose2, f: &Features) -> Vec<f32> {
-    let (k, heading_weight) = (&f.k, f.heading_weight);
-    let scale = 1.0 / (k.len() as f64).sqrt();
-    let mut v = Vec::with_capacity(2 * k.len() + 2);
-    for (kx, ky) in k {
-        let phase = kx * p.x + ky * p.y;
-        v.extend([(scale * phase.cos()) as f32, (scale * phase.sin()) as f32]);
-    }
-    v.extend([(heading_weight.sqrt() * p.yaw.cos()) as f32, (heading_weight.sqrt() * p.yaw.sin()) as f32]);
-    if f.position_inputs {
-        v.extend([(1e-4 * p.x) as f32, (1e-4 * p.y) as f32]);
-    }
-    v
-}
-
-/// The drawn frequencies and the other settings of [`FeatureConfig`].
-#[derive(Debug, Clone)]
-struct Features {
-    k: Vec<(f64, f64)>,
-    heading_weight: f64,
-    position_inputs: bool,
-}
-
-impl Features {
-    fn new(c: &FeatureConfig) -> Self {
-        Self { k: frequencies(c), heading_weight: c.heading_weight, position_inputs: c.position_inputs }
-    }
-
-    fn dim(&self) -> usize {
-        2 * self.k.len() + 2 + if self.position_inputs { 2 } else { 0 }
     }
 }
 
@@ -235,7 +174,7 @@ impl ImageWorld {
 /// An encoder that ignores the image and returns the features of the pose its robot last saw.
 struct PoseEncoder {
     pose: Rc<Cell<Pose2>>,
-    features: Features,
+    features: PoseFeatures,
 }
 
 impl Encoder for PoseEncoder {
@@ -246,7 +185,7 @@ impl Encoder for PoseEncoder {
         "pose-oracle".into()
     }
     fn encode(&mut self, images: &[RgbImage]) -> minav_core::Result<Array2<f32>> {
-        let f = pose_features(&self.pose.get(), &self.features);
+        let f = self.features.of(&self.pose.get());
         Ok(Array2::from_shape_fn((images.len(), f.len()), |(_, j)| f[j]))
     }
 }
@@ -298,10 +237,7 @@ fn real_main(args: Args) -> Result<()> {
     let cfg: OracleConfig = minav_examples::load_config(args.config.as_deref())?;
     cfg.train.validate()?;
     cfg.eval.validate()?;
-    if cfg.features.frequencies == 0 || !(cfg.features.sigma_rad_per_m > 0.0 && cfg.features.heading_weight >= 0.0) {
-        bail!("features: need frequencies >= 1, sigma_rad_per_m > 0 and heading_weight >= 0");
-    }
-    let features = Features::new(&cfg.features);
+    let features = PoseFeatures::new(&cfg.features).context("[features]")?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
 
     // 1. The quickstart's dataset with pose features for embeddings.
@@ -314,8 +250,7 @@ fn real_main(args: Args) -> Result<()> {
     let poses = ds.poses.clone().with_context(|| format!("{} has no poses.npy", source.display()))?;
     let n = ds.len();
     let dim = features.dim();
-    let rows: Vec<Vec<f32>> = (0..n).map(|i| pose_features(&pose_at(&poses, i), &features)).collect();
-    ds.embeddings = Array2::from_shape_fn((n, dim), |(i, j)| rows[i][j]);
+    ds.embeddings = features.embed(poses.view())?;
     if cfg.commanded_actions {
         let recording = args.quickstart.join("recording");
         let mut commanded = Vec::with_capacity(3 * n);
@@ -333,10 +268,10 @@ fn real_main(args: Args) -> Result<()> {
     ds.meta.dim = dim;
     ds.meta.encoder = format!(
         "pose-oracle-{}x{}-w{}{}",
-        features.k.len(),
+        cfg.features.frequencies,
         cfg.features.sigma_rad_per_m,
-        features.heading_weight,
-        if features.position_inputs { "-xy" } else { "" }
+        cfg.features.heading_weight,
+        if cfg.features.position_inputs { "-xy" } else { "" }
     );
     ds.meta.ssd_threshold = 0.0;
     if cfg.decision_every == 0 {
@@ -402,7 +337,7 @@ fn real_main(args: Args) -> Result<()> {
                 }
                 _ => {
                     let mut encoder = PoseEncoder { pose: pose_cell.clone(), features: features.clone() };
-                    let goal = pose_features(&pair.goal, &features);
+                    let goal = features.of(&pair.goal);
                     navigate(&mut robot, &mut encoder, agent, &goal, &cfg.eval.navigate)?
                 }
             };
@@ -492,7 +427,7 @@ fn real_main(args: Args) -> Result<()> {
         let agent = loaded.agent();
         let driven = drive_with(agent, every, 0.0, cfg.eval.safety)?;
         let (success, false_arrivals, closer) = (driven.success(), driven.false_arrivals(), driven.closer);
-        let probe = loaded.probe(&batches, &pose, cfg.probes, cfg.train.seed)?;
+        let probe = loaded.probe(&batches, None, &pose, cfg.probes, cfg.train.seed)?;
         let q_choice = if cfg.q_choice {
             let (critic, normalizer) = match &loaded {
                 Loaded::Td3bc(a) => (a.state().critic1.clone(), a.normalizer().clone()),
@@ -561,9 +496,13 @@ fn probe_image_run(ds: &ProcessedDataset, run: &std::path::Path, out: &std::path
     let pose = |i: usize| pose_at(poses, i);
     let sampler = HindsightGoalSampler::new(train_cfg.hindsight)?;
     let batches = BatchSampler::new(ds, &sampler, train_cfg.reward)?;
+    // A run with a privileged pose critic: its values are probed on the same frames' features.
+    let critic_data = train_cfg.pose_critic.map(|p| minav_rl::train::pose_dataset(ds, &p)).transpose()?;
+    let critic_batches = critic_data.as_ref().map(|d| BatchSampler::new(d, &sampler, train_cfg.reward)).transpose()?;
     let mut rows = Vec::new();
     for (steps, dir) in list_checkpoints(run)? {
-        let p = Loaded::load(&dir, train_cfg.algorithm)?.probe(&batches, &pose, n, train_cfg.seed)?;
+        let loaded = Loaded::load(&dir, train_cfg.algorithm)?;
+        let p = loaded.probe(&batches, critic_batches.as_ref(), &pose, n, train_cfg.seed)?;
         let round = |v: &[f64], k: f64| v.iter().map(|x| (x * k).round() / k).collect::<Vec<_>>();
         println!(
             "step {steps}: value per metre {:?}; actor cos {:?}",
@@ -708,15 +647,22 @@ impl Loaded {
     }
 
     /// [`probe`] with the agent's own value: Q of its policy (TD3+BC, whose critic also ranks
-    /// headings) or V (GCIVL).
-    fn probe(&self, batches: &BatchSampler, pose: &dyn Fn(usize) -> Pose2, n: usize, seed: u64) -> Result<Probe> {
+    /// headings) or V (GCIVL; a privileged critic's on the same frames of `critic_batches`).
+    fn probe(
+        &self,
+        batches: &BatchSampler,
+        critic_batches: Option<&BatchSampler>,
+        pose: &dyn Fn(usize) -> Pose2,
+        n: usize,
+        seed: u64,
+    ) -> Result<Probe> {
         match self {
             Self::Td3bc(a) => {
-                let value = |s: &Array2<f32>, g: &Array2<f32>| a.q_of_policy(s.view(), g.view());
+                let value = value_at(batches, |s, g| a.q_of_policy(s, g));
                 probe(a, &value, Some(a), batches, pose, n, seed)
             }
             Self::Gcivl(a) => {
-                let value = |s: &Array2<f32>, g: &Array2<f32>| a.value(s.view(), g.view());
+                let value = value_at(critic_batches.unwrap_or(batches), |s, g| a.value(s, g));
                 probe(a, &value, None, batches, pose, n, seed)
             }
         }
@@ -942,7 +888,21 @@ struct Probe {
     critic_spread_by_metre: Option<Vec<f64>>,
 }
 
-type ValueFn<'a> = dyn Fn(&Array2<f32>, &Array2<f32>) -> minav_core::Result<Vec<f32>> + 'a;
+/// The probed value of the state at transition `i` for the goal at frame `j`.
+type ValueFn<'a> = dyn Fn(usize, usize) -> minav_core::Result<f32> + 'a;
+
+/// The agent's value function `f(states, goals)` as a [`ValueFn`] on the frames of `batches`.
+fn value_at<'a>(
+    batches: &'a BatchSampler<'a>,
+    f: impl Fn(ndarray::ArrayView2<'_, f32>, ndarray::ArrayView2<'_, f32>) -> minav_core::Result<Vec<f32>> + 'a,
+) -> impl Fn(usize, usize) -> minav_core::Result<f32> + 'a {
+    move |i, j| {
+        let state = batches.state(i);
+        let s = ndarray::ArrayView2::from_shape((1, state.len()), &state).expect("one row");
+        let g = batches.data().embeddings.slice(ndarray::s![j..j + 1, ..]);
+        Ok(f(s, g)?[0])
+    }
+}
 
 fn probe(
     agent: &dyn OfflineAgent,
@@ -971,9 +931,7 @@ fn probe(
         let a = agent.act(&state, &goal)?;
         let (vx, vy) = (f64::from(a.vx()), f64::from(a.vy()));
         let norm = vx.hypot(vy).max(1e-9);
-        let st = Array2::from_shape_vec((1, state.len()), state.clone())?;
-        let gg = Array2::from_shape_vec((1, goal.len()), goal.clone())?;
-        let q = value(&st, &gg)?[0];
+        let q = value(i, j)?;
         let row = &mut acc[bin];
         row[0] += f64::from(q);
         row[1] += (vx * heading.cos() + vy * heading.sin()) / norm;

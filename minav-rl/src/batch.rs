@@ -116,8 +116,14 @@ impl<'a> BatchSampler<'a> {
     ///
     /// As [`batch_for`](Self::batch_for).
     pub fn sample(&self, size: usize, rng: &mut dyn Rng) -> Result<Batch> {
-        let picks: Vec<usize> =
-            (0..size).map(|_| self.transitions[rng.random_range(0..self.transitions.len())]).collect();
+        let picks = self.draw(size, rng);
         self.batch_for(&picks, rng)
+    }
+
+    /// `size` uniformly drawn transitions: [`sample`](Self::sample)'s first draws. (Two
+    /// samplers over datasets with the same episodes, goal flags and actions give the same
+    /// transitions and goals from the same RNG state, whatever their embeddings.)
+    pub fn draw(&self, size: usize, rng: &mut dyn Rng) -> Vec<usize> {
+        (0..size).map(|_| self.transitions[rng.random_range(0..self.transitions.len())]).collect()
     }
 }

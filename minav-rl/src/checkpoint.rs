@@ -277,6 +277,10 @@ pub struct GcivlMeta {
     pub library_version: String,
     /// Embedding dimension d.
     pub dim: usize,
+    /// The privileged critic's input dimension, if its values learn on other inputs than the
+    /// actor's ([`Gcivl::with_privileged_critic`]; its normaliser is `critic_normalizer.*`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub critic_dim: Option<usize>,
     /// The agent's configuration.
     pub config: GcivlConfig,
     /// Updates applied.
@@ -286,8 +290,9 @@ pub struct GcivlMeta {
 }
 
 /// Writes a [`Gcivl`] agent into `dir`: `model.safetensors` with `actor.*`, `value1.*`,
-/// `value2.*`, `value1_target.*`, `value2_target.*` (and `critic.*` with DDPG+BC), Adam moments and the normaliser, in the
-/// same PyTorch layout as TD3+BC's, and `agent.json` ([`GcivlMeta`]).
+/// `value2.*`, `value1_target.*`, `value2_target.*` (and `critic.*` with DDPG+BC), Adam moments
+/// and the normaliser (and a privileged critic's `critic_normalizer.*`), in the same PyTorch
+/// layout as TD3+BC's, and `agent.json` ([`GcivlMeta`]).
 ///
 /// # Errors
 ///
@@ -299,12 +304,27 @@ pub fn save_gcivl(agent: &Gcivl, dir: &Path) -> Result<()> {
         version: AGENT_VERSION,
         library_version: env!("CARGO_PKG_VERSION").into(),
         dim: agent.dim(),
+        critic_dim: agent.critic_normalizer().map(Normalizer::dim),
         config: *agent.config(),
         total_it: s.total_it,
         adam_steps: s.opts().iter().map(|(_, o, _)| o.step).collect(),
     };
-    write_checkpoint(dir, named_tensors(s.nets(), s.opts(), agent.normalizer()), &meta)
+    write_checkpoint(dir, gcivl_tensors(agent), &meta)
 }
+
+/// Every tensor of a GCIVL checkpoint.
+fn gcivl_tensors(agent: &Gcivl) -> Vec<(String, Vec<f32>, Vec<usize>)> {
+    let s = agent.state();
+    let mut all = named_tensors(s.nets(), s.opts(), agent.normalizer());
+    if let Some(n) = agent.critic_normalizer() {
+        all.push((CRITIC_NORMALIZER_MEAN.into(), n.mean.clone(), vec![n.dim()]));
+        all.push((CRITIC_NORMALIZER_STD.into(), n.std.clone(), vec![n.dim()]));
+    }
+    all
+}
+
+const CRITIC_NORMALIZER_MEAN: &str = "critic_normalizer.mean";
+const CRITIC_NORMALIZER_STD: &str = "critic_normalizer.std";
 
 /// Reads a checkpoint written by [`save_gcivl`]; errors as [`load`].
 ///
@@ -317,9 +337,12 @@ pub fn load_gcivl(dir: &Path, threads: Option<usize>) -> Result<Gcivl> {
     if let Some(t) = threads {
         config.threads = t;
     }
-    let fresh = Gcivl::new(config, Normalizer::identity(meta.dim))?;
+    let fresh = match meta.critic_dim {
+        None => Gcivl::new(config, Normalizer::identity(meta.dim))?,
+        Some(p) => Gcivl::with_privileged_critic(config, Normalizer::identity(meta.dim), Normalizer::identity(p))?,
+    };
     let s = fresh.state();
-    let values = read_tensors(dir, &named_tensors(s.nets(), s.opts(), fresh.normalizer()), "GCIVL")?;
+    let values = read_tensors(dir, &gcivl_tensors(&fresh), "GCIVL")?;
     let mut state = s.clone();
     if meta.adam_steps.len() != state.opts().len() {
         return Err(Error::shape(
@@ -333,7 +356,11 @@ pub fn load_gcivl(dir: &Path, threads: Option<usize>) -> Result<Gcivl> {
         restore_opt(&values, prefix, opt, net, step);
     }
     state.total_it = meta.total_it;
-    Ok(Gcivl::from_parts(config, normalizer_of(&values), state))
+    let critic_normalizer = meta.critic_dim.map(|_| Normalizer {
+        mean: values[CRITIC_NORMALIZER_MEAN].clone(),
+        std: values[CRITIC_NORMALIZER_STD].clone(),
+    });
+    Ok(Gcivl::from_parts(config, normalizer_of(&values), critic_normalizer, state))
 }
 
 /// Reads any checkpoint this crate writes (TD3+BC or GCIVL, told apart by `agent.json`'s

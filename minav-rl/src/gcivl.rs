@@ -236,13 +236,20 @@ impl GcivlState {
 
 #[derive(Debug, Clone, Default)]
 struct Workspace {
+    /// The actor's state and goal.
     s: Vec<f32>,
+    ga: Vec<f32>,
+    /// The values' inputs: s, s', the critic goal and the actor goal, in the critic's space (the
+    /// actor's own with a symmetric critic).
+    cs: Vec<f32>,
     s2: Vec<f32>,
     gc: Vec<f32>,
-    ga: Vec<f32>,
+    cga: Vec<f32>,
     /// `[[s2, gc]; [s, gc]]`: the target networks' inputs, 2B rows.
     x_target: Vec<f32>,
-    /// `[s, ga]`, the actor's input; with AWR followed by `[s2, ga]` (the advantage's inputs).
+    /// `[s, ga]`, the actor's input.
+    x_actor: Vec<f32>,
+    /// With AWR, `[[s, ga]; [s2, ga]]` in the critic's space (the advantage's inputs).
     x_adv: Vec<f32>,
     a: Vec<f32>,
     y1: Vec<f32>,
@@ -271,6 +278,8 @@ struct Workspace {
 pub struct Gcivl {
     config: GcivlConfig,
     normalizer: Normalizer,
+    /// The privileged critic's own normaliser (and so its input dimension), if any.
+    critic_normalizer: Option<Normalizer>,
     state: GcivlState,
     par: Par,
     ws: Workspace,
@@ -303,6 +312,27 @@ fn value_step(
     (loss, mean_v)
 }
 
+/// `a`'s values, normalised, into `out`.
+fn normalized(normalizer: &Normalizer, a: &Array2<f32>, out: &mut Vec<f32>) {
+    out.clear();
+    out.extend(a.iter().copied());
+    normalizer.apply(out);
+}
+
+/// Checks a batch for an agent on embeddings of dimension `d`.
+fn check_batch(what: &str, batch: &Batch, d: usize) -> Result<()> {
+    batch.validate()?;
+    let sd = STACK_LEN * d;
+    if batch.goal_dim() != d || batch.state_dim() != sd {
+        return Err(Error::shape(
+            what,
+            format!("states of {sd} and goals of {d} values"),
+            format!("{} and {}", batch.state_dim(), batch.goal_dim()),
+        ));
+    }
+    Ok(())
+}
+
 impl Gcivl {
     /// A fresh agent for embeddings of dimension `normalizer.dim()`, weights seeded by
     /// `config.seed`, initialised like PyTorch.
@@ -311,18 +341,43 @@ impl Gcivl {
     ///
     /// As [`GcivlConfig::validate`]; [`Error::Shape`] for an empty normaliser.
     pub fn new(config: GcivlConfig, normalizer: Normalizer) -> Result<Self> {
+        Self::build(config, normalizer, None)
+    }
+
+    /// A fresh agent with a privileged critic (asymmetric actor-critic, Pinto et al. 2018): the
+    /// value networks and DDPG+BC's critic see states and goals in another space than the
+    /// actor's, of dimension `critic_normalizer.dim()` (e.g. [`PoseFeatures`](crate::PoseFeatures)
+    /// of the recorded poses), while the actor, the only network used to act, sees the
+    /// embeddings (`normalizer.dim()`). Train it with [`step_privileged`](Self::step_privileged).
+    ///
+    /// # Errors
+    ///
+    /// As [`new`](Self::new), and [`Error::Shape`] for an empty critic normaliser.
+    pub fn with_privileged_critic(
+        config: GcivlConfig,
+        normalizer: Normalizer,
+        critic_normalizer: Normalizer,
+    ) -> Result<Self> {
+        if critic_normalizer.dim() == 0 {
+            return Err(Error::shape("critic normaliser dimension", "> 0", 0));
+        }
+        Self::build(config, normalizer, Some(critic_normalizer))
+    }
+
+    fn build(config: GcivlConfig, normalizer: Normalizer, critic_normalizer: Option<Normalizer>) -> Result<Self> {
         config.validate()?;
         let d = normalizer.dim();
         if d == 0 {
             return Err(Error::shape("normaliser dimension", "> 0", 0));
         }
+        let p = critic_normalizer.as_ref().map_or(d, Normalizer::dim);
         let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(config.seed);
         let h = config.hidden;
         let actor = Mlp::new(&[5 * d, h, h, 3], Output::Tanh, &mut rng);
-        let value1 = Mlp::new(&[5 * d, h, h, h, 1], Output::Identity, &mut rng);
-        let value2 = Mlp::new(&[5 * d, h, h, h, 1], Output::Identity, &mut rng);
+        let value1 = Mlp::new(&[5 * p, h, h, h, 1], Output::Identity, &mut rng);
+        let value2 = Mlp::new(&[5 * p, h, h, h, 1], Output::Identity, &mut rng);
         let critic = (config.extraction == Extraction::DdpgBc).then(|| {
-            let q = Mlp::new(&[5 * d + 3, h, h, h, 1], Output::Identity, &mut rng);
+            let q = Mlp::new(&[5 * p + 3, h, h, h, 1], Output::Identity, &mut rng);
             let opt = Adam::new(&q, config.value_optim);
             (q, opt)
         });
@@ -338,11 +393,16 @@ impl Gcivl {
             value2,
             total_it: 0,
         };
-        Ok(Self::from_parts(config, normalizer, state))
+        Ok(Self::from_parts(config, normalizer, critic_normalizer, state))
     }
 
-    pub(crate) fn from_parts(config: GcivlConfig, normalizer: Normalizer, state: GcivlState) -> Self {
-        Self { par: config.par(), config, normalizer, state, ws: Workspace::default() }
+    pub(crate) fn from_parts(
+        config: GcivlConfig,
+        normalizer: Normalizer,
+        critic_normalizer: Option<Normalizer>,
+        state: GcivlState,
+    ) -> Self {
+        Self { par: config.par(), config, normalizer, critic_normalizer, state, ws: Workspace::default() }
     }
 
     /// The configuration.
@@ -365,19 +425,27 @@ impl Gcivl {
         &mut self.state
     }
 
-    /// The embedding dimension d.
+    /// The privileged critic's normaliser, if the values learn on other inputs than the actor's.
+    pub fn critic_normalizer(&self) -> Option<&Normalizer> {
+        self.critic_normalizer.as_ref()
+    }
+
+    /// The embedding dimension d (the actor's inputs).
     pub fn dim(&self) -> usize {
         self.normalizer.dim()
     }
 
-    fn normalized(&self, a: &Array2<f32>, out: &mut Vec<f32>) {
-        out.clear();
-        out.extend(a.iter().copied());
-        self.normalizer.apply(out);
+    /// The dimension of the values' inputs: the privileged critic's, else [`dim`](Self::dim).
+    pub fn critic_dim(&self) -> usize {
+        self.critic_normalizer.as_ref().map_or(self.dim(), Normalizer::dim)
     }
 
-    fn check_pair(&self, what: &str, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Result<()> {
-        let (b, d) = (states.nrows(), self.dim());
+    fn value_normalizer(&self) -> &Normalizer {
+        self.critic_normalizer.as_ref().unwrap_or(&self.normalizer)
+    }
+
+    fn check_pair(&self, what: &str, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>, d: usize) -> Result<()> {
+        let b = states.nrows();
         if states.ncols() != STACK_LEN * d || goals.dim() != (b, d) {
             return Err(Error::shape(
                 what,
@@ -394,24 +462,25 @@ impl Gcivl {
         Ok(())
     }
 
-    fn input(&self, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Vec<f32> {
+    fn input(normalizer: &Normalizer, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Vec<f32> {
         let b = states.nrows();
-        let d = self.dim();
+        let d = normalizer.dim();
         let (mut s, mut g) = (flat(&states.to_owned()), flat(&goals.to_owned()));
-        self.normalizer.apply(&mut s);
-        self.normalizer.apply(&mut g);
+        normalizer.apply(&mut s);
+        normalizer.apply(&mut g);
         concat_rows(&[(&s, STACK_LEN * d), (&g, d)], b)
     }
 
-    /// V(s, g), the mean of the two online value networks, for a batch.
+    /// V(s, g), the mean of the two online value networks, for a batch (in the critic's space:
+    /// of dimension [`critic_dim`](Self::critic_dim)).
     ///
     /// # Errors
     ///
     /// [`Error::Shape`] for inputs of the wrong sizes, [`Error::NonFinite`](minav_core::Error)
     /// for NaN or infinite inputs.
     pub fn value(&self, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Result<Vec<f32>> {
-        self.check_pair("Gcivl::value inputs", states, goals)?;
-        let (b, x) = (states.nrows(), self.input(states, goals));
+        self.check_pair("Gcivl::value inputs", states, goals, self.critic_dim())?;
+        let (b, x) = (states.nrows(), Self::input(self.value_normalizer(), states, goals));
         let v1 = self.state.value1.infer(&x, b, self.par);
         let v2 = self.state.value2.infer(&x, b, self.par);
         Ok(v1.iter().zip(&v2).map(|(a, b)| 0.5 * (a + b)).collect())
@@ -421,39 +490,78 @@ impl Gcivl {
     ///
     /// # Errors
     ///
-    /// [`Error::Shape`] for a batch of the wrong dimensions.
+    /// [`Error::Shape`] for a batch of the wrong dimensions; [`Error::InvalidConfig`] for an
+    /// agent with a privileged critic (it needs [`step_privileged`](Self::step_privileged)).
     pub fn step(&mut self, batch: &Batch) -> Result<Metrics> {
-        batch.validate()?;
-        let d = self.dim();
-        let sd = STACK_LEN * d;
-        if batch.goal_dim() != d || batch.state_dim() != sd {
-            return Err(Error::shape(
-                "Gcivl batch",
-                format!("states of {sd} and goals of {d} values"),
-                format!("{} and {}", batch.state_dim(), batch.goal_dim()),
+        if self.critic_normalizer.is_some() {
+            return Err(Error::config(
+                "critic",
+                "privileged",
+                "this agent's values learn on other inputs than its actor's: update it with \
+                 Gcivl::step_privileged (or train::train with `pose_critic`)",
             ));
         }
+        check_batch("Gcivl batch", batch, self.dim())?;
+        self.update(batch, batch)
+    }
+
+    /// One update of an agent made by [`with_privileged_critic`](Self::with_privileged_critic):
+    /// the actor learns on `batch` (its states, actor goals and actions), the values and the
+    /// critic on `critic_batch`, the same transitions and goals in the critic's space (its
+    /// states, next states, goals, actor goals, rewards and terminations).
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] for batches of the wrong dimensions or sizes, or whose actions differ
+    /// (they are not the same transitions); [`Error::InvalidConfig`] for an agent without a
+    /// privileged critic.
+    pub fn step_privileged(&mut self, batch: &Batch, critic_batch: &Batch) -> Result<Metrics> {
+        if self.critic_normalizer.is_none() {
+            return Err(Error::config(
+                "critic",
+                "symmetric",
+                "this agent has no privileged critic: update it with Gcivl::step",
+            ));
+        }
+        check_batch("Gcivl batch", batch, self.dim())?;
+        check_batch("Gcivl critic batch", critic_batch, self.critic_dim())?;
+        if critic_batch.len() != batch.len() || critic_batch.actions != batch.actions {
+            return Err(Error::shape(
+                "Gcivl critic batch",
+                format!("the batch's {} transitions and actions", batch.len()),
+                format!("{} transitions, other actions", critic_batch.len()),
+            ));
+        }
+        self.update(batch, critic_batch)
+    }
+
+    fn update(&mut self, batch: &Batch, critic_batch: &Batch) -> Result<Metrics> {
+        let (d, p) = (self.dim(), self.critic_dim());
+        let (sd, sp) = (STACK_LEN * d, STACK_LEN * p);
         let (b, c, par) = (batch.len(), self.config, self.par);
         let twin = !matches!(par, Par::Seq);
         let inner = if twin { Par::Seq } else { par };
         let mut ws = std::mem::take(&mut self.ws);
-        self.normalized(&batch.states, &mut ws.s);
-        self.normalized(&batch.next_states, &mut ws.s2);
-        self.normalized(&batch.goals, &mut ws.gc);
-        self.normalized(&batch.actor_goals, &mut ws.ga);
+        normalized(&self.normalizer, &batch.states, &mut ws.s);
+        normalized(&self.normalizer, &batch.actor_goals, &mut ws.ga);
+        let vn = self.critic_normalizer.as_ref().unwrap_or(&self.normalizer);
+        normalized(vn, &critic_batch.states, &mut ws.cs);
+        normalized(vn, &critic_batch.next_states, &mut ws.s2);
+        normalized(vn, &critic_batch.goals, &mut ws.gc);
+        normalized(vn, &critic_batch.actor_goals, &mut ws.cga);
         let st = &mut self.state;
 
         // Targets at s' and s (one 2B-row pass per target network). The second half, [s, gc],
         // is also the online values' input.
-        concat_rows_into(&mut ws.x_target, &[(&ws.s2, sd), (&ws.gc, d)], b);
-        concat_rows_append(&mut ws.x_target, &[(&ws.s, sd), (&ws.gc, d)], b);
+        concat_rows_into(&mut ws.x_target, &[(&ws.s2, sp), (&ws.gc, p)], b);
+        concat_rows_append(&mut ws.x_target, &[(&ws.cs, sp), (&ws.gc, p)], b);
         {
             let (x, c1, c2) = (&ws.x_target, &mut ws.cache_t1, &mut ws.cache_t2);
             let (n1, n2) = (&st.value1_target, &st.value2_target);
             both(twin, || n1.forward(x, 2 * b, c1, inner), || n2.forward(x, 2 * b, c2, inner));
         }
         let (t1, t2) = (ws.cache_t1.output(), ws.cache_t2.output());
-        let (r, term) = (&batch.rewards, &batch.terminated);
+        let (r, term) = (&critic_batch.rewards, &critic_batch.terminated);
         let target = |i: usize, v: f32| td_target(r[i], term[i], c.gamma, v, c.target_range);
         ws.y1.clear();
         ws.y1.extend((0..b).map(|i| target(i, t1[i])));
@@ -469,13 +577,13 @@ impl Gcivl {
         ws.yq.clear();
         ws.yq.extend((0..b).map(|i| target(i, c.twin_target.combine(t1[i], t2[i]))));
 
-        // The actor's input [s, ga]; for AWR, followed by [s2, ga]: the advantage V(s', g) -
-        // V(s, g) comes from the online networks before this update (OGBench differentiates both
-        // losses at the same parameters).
-        let rows = b * (sd + d);
-        concat_rows_into(&mut ws.x_adv, &[(&ws.s, sd), (&ws.ga, d)], b);
+        // The actor's input [s, ga]; for AWR, the advantage V(s', g) - V(s, g) at [s, ga] and
+        // [s2, ga] in the critic's space comes from the online networks before this update
+        // (OGBench differentiates both losses at the same parameters).
+        concat_rows_into(&mut ws.x_actor, &[(&ws.s, sd), (&ws.ga, d)], b);
         let awr = if c.extraction == Extraction::Awr {
-            concat_rows_append(&mut ws.x_adv, &[(&ws.s2, sd), (&ws.ga, d)], b);
+            concat_rows_into(&mut ws.x_adv, &[(&ws.cs, sp), (&ws.cga, p)], b);
+            concat_rows_append(&mut ws.x_adv, &[(&ws.s2, sp), (&ws.cga, p)], b);
             let (x, c1, c2) = (&ws.x_adv, &mut ws.cache_v1, &mut ws.cache_v2);
             let (n1, n2) = (&st.value1, &st.value2);
             both(twin, || n1.forward(x, 2 * b, c1, inner), || n2.forward(x, 2 * b, c2, inner));
@@ -489,7 +597,7 @@ impl Gcivl {
         };
 
         // Values: expectile regression.
-        let (xv, y1, y2, w) = (&ws.x_target[rows..], &ws.y1, &ws.y2, &ws.w);
+        let (xv, y1, y2, w) = (&ws.x_target[b * (sp + p)..], &ws.y1, &ws.y2, &ws.w);
         let (n1, o1, c1, g1, d1) = (&mut st.value1, &mut st.value1_opt, &mut ws.cache_v1, &mut ws.grad_v1, &mut ws.dv1);
         let (n2, o2, c2, g2, d2) = (&mut st.value2, &mut st.value2_opt, &mut ws.cache_v2, &mut ws.grad_v2, &mut ws.dv2);
         let ((loss1, mean_v), (loss2, _)) = both(
@@ -500,7 +608,7 @@ impl Gcivl {
 
         let mut metrics = Metrics::new();
         let mean = |v: &[f32]| v.iter().map(|&x| f64::from(x)).sum::<f64>() / v.len() as f64;
-        st.actor.forward(&ws.x_adv[..rows], b, &mut ws.cache_actor, par);
+        st.actor.forward(&ws.x_actor, b, &mut ws.cache_actor, par);
         ws.a.clear();
         ws.a.extend(batch.actions.iter().copied());
         let actions = &ws.a[..];
@@ -520,11 +628,11 @@ impl Gcivl {
             }
             (None, Some((q, q_opt))) => {
                 // The critic on the data's actions, then DDPG+BC through it.
-                concat_rows_into(&mut ws.x_q, &[(&ws.s, sd), (&ws.gc, d), (actions, 3)], b);
+                concat_rows_into(&mut ws.x_q, &[(&ws.cs, sp), (&ws.gc, p), (actions, 3)], b);
                 let (loss, mean_q) =
                     critic_step(q, q_opt, &mut ws.cache_q, &mut ws.grad_q, &mut ws.dq, &ws.x_q, &ws.yq, b, par);
                 let pi = ws.cache_actor.output();
-                concat_rows_into(&mut ws.x_q, &[(&ws.s, sd), (&ws.ga, d), (pi, 3)], b);
+                concat_rows_into(&mut ws.x_q, &[(&ws.cs, sp), (&ws.cga, p), (pi, 3)], b);
                 q.forward(&ws.x_q, b, &mut ws.cache_q, par);
                 let qpi = ws.cache_q.output();
                 let lambda =
@@ -533,7 +641,7 @@ impl Gcivl {
                 ws.dq.clear();
                 ws.dq.resize(b, -lambda / b as f32);
                 let dq_dpi = q
-                    .backward_cols(&mut ws.cache_q, &ws.dq, None, Some(sd + d..sd + d + 3), par)
+                    .backward_cols(&mut ws.cache_q, &ws.dq, None, Some(sp + p..sp + p + 3), par)
                     .expect("input gradient requested");
                 let pi = ws.cache_actor.output();
                 ws.dpi.clear();
@@ -563,7 +671,7 @@ impl Gcivl {
         metrics.insert("value_loss".into(), loss1 + loss2);
         metrics.insert("mean_v".into(), mean_v);
         metrics.insert("target_v".into(), mean(&ws.y1));
-        metrics.insert("reward".into(), batch.rewards.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64);
+        metrics.insert("reward".into(), critic_batch.rewards.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64);
         self.ws = ws;
         Ok(metrics)
     }
@@ -589,10 +697,10 @@ impl OfflineAgent for Gcivl {
     }
 
     fn act_batch(&self, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Result<Array2<f32>> {
-        self.check_pair("Gcivl::act_batch inputs", states, goals)?;
+        self.check_pair("Gcivl::act_batch inputs", states, goals, self.dim())?;
         let b = states.nrows();
         let par = if b == 1 { Par::Seq } else { self.par };
-        let out = self.state.actor.infer(&self.input(states, goals), b, par);
+        let out = self.state.actor.infer(&Self::input(&self.normalizer, states, goals), b, par);
         Ok(Array2::from_shape_vec((b, 3), out.into_iter().map(|v| v.clamp(-1.0, 1.0)).collect()).expect("3 per row"))
     }
 
@@ -603,6 +711,15 @@ impl OfflineAgent for Gcivl {
     fn load(&mut self, dir: &Path) -> Result<()> {
         let loaded = crate::checkpoint::load_gcivl(dir, Some(self.config.threads))?;
         crate::checkpoint::check_fits(dir, (self.dim(), self.config.hidden), (loaded.dim(), loaded.config.hidden))?;
+        if loaded.critic_normalizer.as_ref().map(Normalizer::dim)
+            != self.critic_normalizer.as_ref().map(Normalizer::dim)
+        {
+            return Err(Error::shape(
+                format!("checkpoint {} critic", dir.display()),
+                format!("{:?}", self.critic_normalizer.as_ref().map(Normalizer::dim)),
+                format!("{:?}", loaded.critic_normalizer.as_ref().map(Normalizer::dim)),
+            ));
+        }
         *self = loaded;
         Ok(())
     }

@@ -2,8 +2,10 @@
 //!
 //! The learning half of minav: hindsight goal relabelling ([`HindsightGoalSampler`]), batch
 //! assembly from a processed dataset ([`BatchSampler`]), goal-conditioned TD3+BC ([`Td3Bc`]) and
-//! implicit V-learning ([`Gcivl`]), their checkpoints in PyTorch layout ([`checkpoint`]), the
-//! training loop ([`train()`]), and fitted Q-evaluation with checkpoint selection ([`fqe`]).
+//! implicit V-learning ([`Gcivl`], optionally with a privileged critic that learns on
+//! [`PoseFeatures`] of the recorded poses while the actor sees images), their checkpoints in
+//! PyTorch layout ([`checkpoint`]), the training loop ([`train()`]), and fitted Q-evaluation with
+//! checkpoint selection ([`fqe`]).
 //!
 //! The networks are small MLPs with hand-written gradients on faer matrix products ([`nn`]):
 //! the method's actor and critics are three- and four-layer ReLU MLPs, for which a direct
@@ -46,6 +48,7 @@ pub mod gcivl;
 pub mod nn;
 pub mod normalizer;
 pub mod plot;
+pub mod pose_features;
 pub mod sampler;
 pub mod td3bc;
 #[doc(hidden)]
@@ -57,6 +60,7 @@ pub use burn_agent::{BurnTd3Bc, burn_device};
 pub use fqe::{EvalPairs, Fqe, FqeConfig, Ranking, select};
 pub use gcivl::{Extraction, Gcivl, GcivlConfig};
 pub use normalizer::Normalizer;
+pub use pose_features::{PoseFeatureConfig, PoseFeatures};
 pub use sampler::{FutureOffset, GoalMixture, HindsightConfig, HindsightGoalSampler};
 pub use td3bc::{Td3Bc, Td3BcConfig, TwinTarget};
 pub use train::{Algorithm, TrainConfig, train};

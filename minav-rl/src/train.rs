@@ -12,14 +12,15 @@ use std::time::Instant;
 
 use minav_core::files::{read_json, write_json};
 use minav_core::processed::ProcessedDataset;
-use minav_core::{ComputeDevice, Error, OfflineAgent, Result, RewardConfig};
-use rand::SeedableRng;
+use minav_core::{ComputeDevice, Error, Metrics, OfflineAgent, Result, RewardConfig};
+use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::batch::BatchSampler;
 use crate::burn_agent::{BurnTd3Bc, burn_device};
 use crate::gcivl::{Gcivl, GcivlConfig};
 use crate::normalizer::Normalizer;
+use crate::pose_features::{PoseFeatureConfig, PoseFeatures};
 use crate::sampler::{HindsightConfig, HindsightGoalSampler};
 use crate::td3bc::{Td3Bc, Td3BcConfig};
 
@@ -63,6 +64,14 @@ pub struct TrainConfig {
     pub agent: Td3BcConfig,
     /// The GCIVL agent (used when `algorithm` is `gcivl`).
     pub gcivl: GcivlConfig,
+    /// A privileged critic (GCIVL only): when set, GCIVL's values and critic learn on
+    /// [`PoseFeatures`] of the dataset's recorded poses (`poses.npy`) with these settings, rewards
+    /// and terminations included (arrival where the pose features' cosine reaches the reward's
+    /// `delta_done`), while the actor, the only network used to act, still sees the embeddings.
+    /// Deployment needs no poses. In TOML, an empty `[train.pose_critic]` table selects the
+    /// defaults. Default: none (the values see the embeddings).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pose_critic: Option<PoseFeatureConfig>,
     /// The goal relabelling.
     pub hindsight: HindsightConfig,
     /// The sparse reward.
@@ -84,6 +93,7 @@ impl Default for TrainConfig {
             algorithm: Algorithm::Td3bc,
             agent: Td3BcConfig::default(),
             gcivl: GcivlConfig::default(),
+            pose_critic: None,
             hindsight: HindsightConfig::default(),
             reward: RewardConfig::default(),
             device: ComputeDevice::Cpu,
@@ -112,6 +122,16 @@ impl TrainConfig {
         self.gcivl.validate()?;
         if self.algorithm == Algorithm::Gcivl && self.device != ComputeDevice::Cpu {
             return Err(Error::config("device", self.device, "GCIVL runs on the `cpu` (faer) path only"));
+        }
+        if let Some(pose) = &self.pose_critic {
+            if self.algorithm != Algorithm::Gcivl {
+                return Err(Error::config(
+                    "pose_critic",
+                    "set",
+                    "a privileged pose critic needs `algorithm = \"gcivl\"`",
+                ));
+            }
+            pose.validate()?;
         }
         self.hindsight.validate()?;
         self.reward.validate()
@@ -275,6 +295,7 @@ pub fn train(
     progress: &mut dyn FnMut(&TrainProgress) -> ControlFlow<()>,
 ) -> Result<TrainSummary> {
     config.validate()?;
+    let critic_data = config.pose_critic.map(|pose| pose_dataset(data, &pose)).transpose()?;
     std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
     let cfg_path = run.join(TRAIN_CONFIG);
     if cfg_path.exists() {
@@ -300,6 +321,7 @@ pub fn train(
 
     let sampler = HindsightGoalSampler::new(config.hindsight)?;
     let batches = BatchSampler::new(data, &sampler, config.reward)?;
+    let critic_batches = critic_data.as_ref().map(|cd| BatchSampler::new(cd, &sampler, config.reward)).transpose()?;
     let last = list_checkpoints(run)?.last().map(|(_, dir)| dir.clone());
     let fits = |dim: usize| {
         if dim == data.dim() {
@@ -308,25 +330,42 @@ pub fn train(
             Err(Error::shape("dataset embeddings vs the run's checkpoint", dim, data.dim()))
         }
     };
-    let mut agent: Box<dyn OfflineAgent> = match config.algorithm {
+    let mut agent = match config.algorithm {
         Algorithm::Td3bc => {
             let agent = match &last {
                 Some(dir) => crate::checkpoint::load(dir, Some(config.agent.threads))?,
                 None => Td3Bc::new(config.agent, Normalizer::fit(data.embeddings.view())?)?,
             };
             fits(agent.dim())?;
-            match burn_device(config.device)? {
+            Learner::Plain(match burn_device(config.device)? {
                 None => Box::new(agent),
                 Some(device) => Box::new(BurnTd3Bc::from_cpu(&agent, &device)),
-            }
+            })
         }
         Algorithm::Gcivl => {
-            let agent = match &last {
-                Some(dir) => crate::checkpoint::load_gcivl(dir, Some(config.gcivl.threads))?,
-                None => Gcivl::new(config.gcivl, Normalizer::fit(data.embeddings.view())?)?,
+            let agent = match (&last, &critic_data) {
+                (Some(dir), _) => crate::checkpoint::load_gcivl(dir, Some(config.gcivl.threads))?,
+                (None, None) => Gcivl::new(config.gcivl, Normalizer::fit(data.embeddings.view())?)?,
+                (None, Some(cd)) => Gcivl::with_privileged_critic(
+                    config.gcivl,
+                    Normalizer::fit(data.embeddings.view())?,
+                    Normalizer::fit(cd.embeddings.view())?,
+                )?,
             };
             fits(agent.dim())?;
-            Box::new(agent)
+            let (ours, theirs) =
+                (critic_data.as_ref().map(ProcessedDataset::dim), agent.critic_normalizer().map(Normalizer::dim));
+            if ours != theirs {
+                return Err(Error::shape(
+                    "the run's checkpoint's critic inputs vs `pose_critic`",
+                    format!("{ours:?}"),
+                    format!("{theirs:?}"),
+                ));
+            }
+            match critic_batches {
+                None => Learner::Plain(Box::new(agent)),
+                Some(critic) => Learner::Privileged(Box::new(agent), critic),
+            }
         }
     };
     let resumed_from = agent.steps();
@@ -350,8 +389,7 @@ pub fn train(
     while agent.steps() < config.steps {
         let step = agent.steps();
         let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(step_seed(config.seed, step));
-        let batch = batches.sample(config.batch_size, &mut rng)?;
-        let metrics = agent.update(&batch, &mut rng)?;
+        let metrics = agent.update(&batches, config.batch_size, &mut rng)?;
         let done = agent.steps();
         if done.is_multiple_of(config.log_every) || done == config.steps {
             let rate = (done - resumed_from) as f64 / started.elapsed().as_secs_f64().max(1e-9);
@@ -365,12 +403,12 @@ pub fn train(
             let p = TrainProgress { step: done, total: config.steps, steps_per_s: rate, metrics };
             if progress(&p).is_break() {
                 summary.stopped_early = done < config.steps;
-                save(&*agent, &mut summary)?;
+                save(agent.agent(), &mut summary)?;
                 break;
             }
         }
         if done.is_multiple_of(config.checkpoint_every) || done == config.steps {
-            save(&*agent, &mut summary)?;
+            save(agent.agent(), &mut summary)?;
         }
     }
     log.sync_data().map_err(|e| Error::io(&log_path, e))?;
@@ -378,4 +416,76 @@ pub fn train(
     summary.plots = crate::plot::write_curves(run)?;
     summary.steps = agent.steps();
     Ok(summary)
+}
+
+/// What [`train`] updates: any agent on the dataset's batches, or GCIVL with a privileged critic
+/// and its batch sampler over the critic's dataset.
+enum Learner<'a> {
+    Plain(Box<dyn OfflineAgent>),
+    Privileged(Box<Gcivl>, BatchSampler<'a>),
+}
+
+impl Learner<'_> {
+    fn agent(&self) -> &dyn OfflineAgent {
+        match self {
+            Learner::Plain(agent) => &**agent,
+            Learner::Privileged(agent, _) => &**agent,
+        }
+    }
+
+    fn steps(&self) -> u64 {
+        self.agent().steps()
+    }
+
+    /// One update on `size` transitions drawn from `rng`; the privileged critic's batch holds
+    /// the same transitions and goals (both drawn from one seed taken from `rng`).
+    fn update(&mut self, batches: &BatchSampler<'_>, size: usize, rng: &mut rand::rngs::ChaCha8Rng) -> Result<Metrics> {
+        match self {
+            Learner::Plain(agent) => {
+                let batch = batches.sample(size, rng)?;
+                agent.update(&batch, rng)
+            }
+            Learner::Privileged(agent, critic) => {
+                let picks = batches.draw(size, rng);
+                let goal_seed: u64 = rng.random();
+                let goal_rng = || rand::rngs::ChaCha8Rng::seed_from_u64(goal_seed);
+                let batch = batches.batch_for(&picks, &mut goal_rng())?;
+                let critic_batch = critic.batch_for(&picks, &mut goal_rng())?;
+                agent.step_privileged(&batch, &critic_batch)
+            }
+        }
+    }
+}
+
+/// `data` with [`PoseFeatures`] of its recorded poses for embeddings (the privileged critic's
+/// dataset: the same episodes, actions and goal flags).
+///
+/// # Errors
+///
+/// [`Error::Inconsistent`] for a dataset without poses; [`PoseFeatures::embed`]'s errors.
+pub fn pose_dataset(data: &ProcessedDataset, pose: &PoseFeatureConfig) -> Result<ProcessedDataset> {
+    let poses = data.poses.as_ref().ok_or_else(|| Error::Inconsistent {
+        path: "<dataset>".into(),
+        field: "poses".into(),
+        reason: "a privileged pose critic (`pose_critic`) needs the recorded poses (poses.npy), which this \
+                 dataset lacks"
+            .into(),
+    })?;
+    let features = PoseFeatures::new(pose)?;
+    let embeddings = features.embed(poses.view())?;
+    let mut meta = data.meta.clone();
+    meta.dim = features.dim();
+    meta.encoder = format!("pose-features({})", meta.encoder);
+    Ok(ProcessedDataset {
+        embeddings,
+        actions: data.actions.clone(),
+        episode_starts: data.episode_starts.clone(),
+        terminals: data.terminals.clone(),
+        truncations: data.truncations.clone(),
+        ssd: data.ssd.clone(),
+        valid_goal: data.valid_goal.clone(),
+        timestamps: data.timestamps.clone(),
+        poses: data.poses.clone(),
+        meta,
+    })
 }

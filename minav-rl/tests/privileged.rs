@@ -1,0 +1,203 @@
+//! GCIVL with a privileged critic: with the actor's own inputs it is GCIVL bit for bit; it
+//! refuses mismatched batches; its actor learns a task through values it never shares inputs
+//! with; and the training loop's `pose_critic` trains, stops, resumes and reloads it exactly.
+
+use std::ops::ControlFlow;
+
+use minav_core::{Batch, OfflineAgent, RewardConfig};
+use minav_rl::testing_data::{line_dataset, line_reach};
+use minav_rl::train::{Algorithm, TrainConfig, checkpoint_dir, pose_dataset, train};
+use minav_rl::{
+    BatchSampler, Extraction, Gcivl, GcivlConfig, HindsightConfig, HindsightGoalSampler, Normalizer, PoseFeatureConfig,
+};
+use rand::SeedableRng;
+
+fn rng(seed: u64) -> rand::rngs::ChaCha8Rng {
+    rand::rngs::ChaCha8Rng::seed_from_u64(seed)
+}
+
+fn config(extraction: Extraction) -> GcivlConfig {
+    GcivlConfig { hidden: 16, seed: 4, threads: 1, extraction, alpha: 30.0, ..GcivlConfig::default() }
+}
+
+/// Batches of the line dataset's transitions, and the same transitions and goals on pose
+/// features.
+fn batches(d: usize, pose: &PoseFeatureConfig, steps: usize) -> (Normalizer, Normalizer, Vec<(Batch, Batch)>) {
+    let data = line_dataset(4, 30, d);
+    let poses = pose_dataset(&data, pose).unwrap();
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let (a, b) = (
+        BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap(),
+        BatchSampler::new(&poses, &sampler, RewardConfig::default()).unwrap(),
+    );
+    let mut r = rng(1);
+    let out = (0..steps)
+        .map(|k| {
+            let picks = a.draw(32, &mut r);
+            (a.batch_for(&picks, &mut rng(k as u64)).unwrap(), b.batch_for(&picks, &mut rng(k as u64)).unwrap())
+        })
+        .collect();
+    (Normalizer::fit(data.embeddings.view()).unwrap(), Normalizer::fit(poses.embeddings.view()).unwrap(), out)
+}
+
+#[test]
+fn with_the_actors_own_inputs_it_is_gcivl() {
+    let (n, _, pairs) = batches(6, &PoseFeatureConfig::default(), 8);
+    for extraction in [Extraction::Awr, Extraction::DdpgBc] {
+        let mut plain = Gcivl::new(config(extraction), n.clone()).unwrap();
+        let mut privileged = Gcivl::with_privileged_critic(config(extraction), n.clone(), n.clone()).unwrap();
+        for (batch, _) in &pairs {
+            let a = plain.step(batch).unwrap();
+            let b = privileged.step_privileged(batch, batch).unwrap();
+            assert_eq!(a, b, "{extraction:?}: metrics");
+        }
+        assert_eq!(plain.state(), privileged.state(), "{extraction:?}: every network and optimiser, bit for bit");
+    }
+}
+
+#[test]
+fn mismatched_batches_and_calls_are_refused() {
+    let pose = PoseFeatureConfig::default();
+    let (n, p, pairs) = batches(6, &pose, 1);
+    let (batch, critic) = &pairs[0];
+    let mut agent = Gcivl::with_privileged_critic(config(Extraction::DdpgBc), n.clone(), p.clone()).unwrap();
+    assert_eq!((agent.dim(), agent.critic_dim()), (6, 34));
+
+    let err = agent.step(batch).unwrap_err().to_string();
+    assert!(err.contains("step_privileged"), "{err}");
+    let err = agent.step_privileged(critic, batch).unwrap_err().to_string();
+    assert!(err.contains("Gcivl batch") && err.contains("24"), "{err}");
+    let err = agent.step_privileged(batch, batch).unwrap_err().to_string();
+    assert!(err.contains("Gcivl critic batch") && err.contains("136"), "{err}");
+    let mut other = critic.clone();
+    other.actions[[3, 0]] = -other.actions[[3, 0]] + 0.5;
+    let err = agent.step_privileged(batch, &other).unwrap_err().to_string();
+    assert!(err.contains("same") || err.contains("other actions"), "{err}");
+    let before = agent.state().clone();
+    assert_eq!(agent.state(), &before, "no refused call changed the agent");
+
+    let mut plain = Gcivl::new(config(Extraction::Awr), n).unwrap();
+    let err = plain.step_privileged(batch, critic).unwrap_err().to_string();
+    assert!(err.contains("no privileged critic"), "{err}");
+
+    // It acts on the embeddings; its values take the critic's inputs.
+    agent.step_privileged(batch, critic).unwrap();
+    let a = agent.act_batch(batch.states.view(), batch.goals.view()).unwrap();
+    assert_eq!(a.dim(), (32, 3));
+    assert_eq!(agent.value(critic.states.view(), critic.goals.view()).unwrap().len(), 32);
+    assert!(agent.value(batch.states.view(), batch.goals.view()).is_err(), "values need the critic's inputs");
+}
+
+/// The actor learns the line task through a critic on pose features alone: it reaches far goals
+/// (given as embeddings, arrival declared on embeddings) far more often than a random policy.
+#[test]
+fn the_actor_learns_through_a_critic_on_poses() {
+    let d = 8;
+    let data = line_dataset(60, 80, d);
+    // Integer positions 0..11 on the line: at sigma 2.2 rad/m neighbours' cosine is about 0.4,
+    // so arrival on the pose features means the goal's own point.
+    let pose = PoseFeatureConfig { frequencies: 64, ..PoseFeatureConfig::default() };
+    let poses = pose_dataset(&data, &pose).unwrap();
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let a = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
+    let b = BatchSampler::new(&poses, &sampler, RewardConfig::default()).unwrap();
+    let cfg = GcivlConfig {
+        hidden: 64,
+        seed: 5,
+        threads: 1,
+        extraction: Extraction::DdpgBc,
+        alpha: 30.0,
+        ..GcivlConfig::default()
+    };
+    let mut agent = Gcivl::with_privileged_critic(
+        cfg,
+        Normalizer::fit(data.embeddings.view()).unwrap(),
+        Normalizer::fit(poses.embeddings.view()).unwrap(),
+    )
+    .unwrap();
+    let mut r = rng(6);
+    for k in 0..3000u64 {
+        let picks = a.draw(128, &mut r);
+        let (x, y) = (a.batch_for(&picks, &mut rng(k)).unwrap(), b.batch_for(&picks, &mut rng(k)).unwrap());
+        agent.step_privileged(&x, &y).unwrap();
+    }
+    let (trained, random) = line_reach(&agent, d);
+    println!("GCIVL with a pose critic on the line: trained {trained}/60, random {random}/60");
+    assert!(trained >= 40 && trained >= 3 * random.max(1), "trained {trained}/60, random {random}/60");
+}
+
+fn train_config(steps: u64) -> TrainConfig {
+    TrainConfig {
+        steps,
+        batch_size: 32,
+        checkpoint_every: 10,
+        log_every: 5,
+        seed: 3,
+        algorithm: Algorithm::Gcivl,
+        gcivl: config(Extraction::DdpgBc),
+        pose_critic: Some(PoseFeatureConfig::default()),
+        ..TrainConfig::default()
+    }
+}
+
+#[test]
+fn the_training_loop_trains_resumes_and_reloads_a_pose_critic() {
+    let data = line_dataset(4, 30, 6);
+    let straight = tempfile::tempdir().unwrap();
+    train(&data, straight.path(), &train_config(30), &mut |_| ControlFlow::Continue(())).unwrap();
+    let split = tempfile::tempdir().unwrap();
+    train(&data, split.path(), &train_config(30), &mut |p| {
+        if p.step >= 15 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+    })
+    .unwrap();
+    let s = train(&data, split.path(), &train_config(30), &mut |_| ControlFlow::Continue(())).unwrap();
+    assert_eq!((s.resumed_from, s.steps), (15, 30));
+    let a = minav_rl::checkpoint::load_gcivl(&checkpoint_dir(straight.path(), 30), None).unwrap();
+    let b = minav_rl::checkpoint::load_gcivl(&checkpoint_dir(split.path(), 30), None).unwrap();
+    assert_eq!(a.state(), b.state(), "resumed training matches one uninterrupted run bit for bit");
+    assert_eq!((a.critic_dim(), a.critic_normalizer()), (34, b.critic_normalizer()));
+    assert!(a.critic_normalizer().is_some());
+
+    // Deployment loads it as any agent and acts on embeddings alone.
+    let any = minav_rl::checkpoint::load_agent(&checkpoint_dir(straight.path(), 30), None).unwrap();
+    let (state, goal) = (vec![0.3f32; 24], vec![0.1f32; 6]);
+    assert_eq!(any.act(&state, &goal).unwrap(), a.act(&state, &goal).unwrap());
+
+    // The values learnt on poses differ from a run without the pose critic.
+    let symmetric = tempfile::tempdir().unwrap();
+    let cfg = TrainConfig { pose_critic: None, ..train_config(30) };
+    train(&data, symmetric.path(), &cfg, &mut |_| ControlFlow::Continue(())).unwrap();
+    let c = minav_rl::checkpoint::load_gcivl(&checkpoint_dir(symmetric.path(), 30), None).unwrap();
+    assert!(c.critic_normalizer().is_none());
+    assert_ne!(c.state().actor, a.state().actor);
+
+    // A plain run directory is not resumed with a pose critic (nor the other way).
+    let err =
+        train(&data, symmetric.path(), &train_config(40), &mut |_| ControlFlow::Continue(())).unwrap_err().to_string();
+    assert!(err.contains("another config"), "{err}");
+}
+
+#[test]
+fn a_pose_critic_needs_gcivl_and_poses() {
+    let mut data = line_dataset(2, 10, 4);
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = TrainConfig { algorithm: Algorithm::Td3bc, ..train_config(5) };
+    let err = train(&data, dir.path(), &cfg, &mut |_| ControlFlow::Continue(())).unwrap_err().to_string();
+    assert!(err.contains("pose_critic") && err.contains("gcivl"), "{err}");
+    let bad = TrainConfig {
+        pose_critic: Some(PoseFeatureConfig { frequencies: 0, ..PoseFeatureConfig::default() }),
+        ..train_config(5)
+    };
+    let err = train(&data, dir.path(), &bad, &mut |_| ControlFlow::Continue(())).unwrap_err().to_string();
+    assert!(err.contains("frequencies"), "{err}");
+    data.poses = None;
+    let err = train(&data, dir.path(), &train_config(5), &mut |_| ControlFlow::Continue(())).unwrap_err().to_string();
+    assert!(err.contains("poses"), "{err}");
+
+    // In TOML an empty table selects the defaults.
+    let cfg: TrainConfig = toml::from_str("algorithm = \"gcivl\"\n[pose_critic]\n").unwrap();
+    assert_eq!(cfg.pose_critic, Some(PoseFeatureConfig::default()));
+    let err = toml::from_str::<TrainConfig>("[pose_critic]\nsigma = 1.0\n").unwrap_err().to_string();
+    assert!(err.contains("sigma"), "{err}");
+    assert!(!dir.path().join("train.json").exists(), "a refused run writes nothing");
+}
