@@ -20,6 +20,12 @@
 //!     `r + gamma (1 - terminated) c(V'_1(s', g), V'_2(s', g))`, and TD3+BC's actor loss on it,
 //!     `-lambda mean Q(s, pi(s, g), g) + mean (pi - a)^2` with `lambda = alpha / mean |Q|`.
 //!
+//! With a privileged critic ([`Gcivl::with_privileged_critic`], [`Gcivl::step_privileged`]) the
+//! value networks and the critic take their states, goals, rewards and terminations from a
+//! second batch of the same transitions in another space (the recorded poses' features at
+//! training time), and DDPG+BC's actor, fed the embeddings, follows that critic's action
+//! gradient; AWR's advantage comes from those values likewise.
+//!
 //! OGBench's reward is -1 per step and 0 at the goal; minav's is 1 at the goal and 0 before, so
 //! that values lie in [0, 1] and one step of progress is worth about `1 - gamma` of value. AWR's
 //! advantage is therefore divided by `1 - gamma` before the temperature applies, and `beta`
@@ -544,7 +550,7 @@ impl Gcivl {
         let mut ws = std::mem::take(&mut self.ws);
         normalized(&self.normalizer, &batch.states, &mut ws.s);
         normalized(&self.normalizer, &batch.actor_goals, &mut ws.ga);
-        let vn = self.critic_normalizer.as_ref().unwrap_or(&self.normalizer);
+        let vn = self.value_normalizer();
         normalized(vn, &critic_batch.states, &mut ws.cs);
         normalized(vn, &critic_batch.next_states, &mut ws.s2);
         normalized(vn, &critic_batch.goals, &mut ws.gc);
