@@ -116,16 +116,25 @@ fn cfg_with(steps: u64, extraction: Extraction) -> TrainConfig {
 
 #[test]
 fn training_stops_resumes_and_reloads_exactly() {
-    for (extraction, keys) in [
-        (Extraction::Awr, ["value_loss", "mean_v", "actor_loss", "actor_weight", "bc_mse"]),
-        (Extraction::DdpgBc, ["value_loss", "mean_v", "actor_loss", "critic_loss", "lambda"]),
+    let pose = |steps| TrainConfig {
+        pose_critic: Some(minav_rl::PoseFeatureConfig::default()),
+        ..cfg_with(steps, Extraction::DdpgBc)
+    };
+    for (cfg, keys) in [
+        (
+            &(|steps| cfg_with(steps, Extraction::Awr)) as &dyn Fn(u64) -> TrainConfig,
+            ["value_loss", "mean_v", "actor_loss", "actor_weight", "bc_mse"],
+        ),
+        (&|steps| cfg_with(steps, Extraction::DdpgBc), ["value_loss", "mean_v", "actor_loss", "critic_loss", "lambda"]),
+        // With a privileged critic on the line's poses (its own test: tests/privileged.rs).
+        (&pose, ["value_loss", "mean_v", "actor_loss", "critic_loss", "lambda"]),
     ] {
-        stop_resume_reload(extraction, keys);
+        stop_resume_reload(cfg, keys);
     }
 }
 
-fn stop_resume_reload(extraction: Extraction, keys: [&str; 5]) {
-    let cfg = |steps| cfg_with(steps, extraction);
+fn stop_resume_reload(cfg: &dyn Fn(u64) -> TrainConfig, keys: [&str; 5]) {
+    let extraction = cfg(0).gcivl.extraction;
     let data = line_dataset(4, 30, 6);
     let straight = tempfile::tempdir().unwrap();
     train(&data, straight.path(), &cfg(30), &mut |_| ControlFlow::Continue(())).unwrap();
@@ -145,6 +154,8 @@ fn stop_resume_reload(extraction: Extraction, keys: [&str; 5]) {
     let b = minav_rl::checkpoint::load_gcivl(&checkpoint_dir(split.path(), 30), None).unwrap();
     assert_eq!(a.state(), b.state(), "{extraction:?}: resumed training matches one uninterrupted run bit for bit");
     assert_eq!(a.normalizer(), b.normalizer());
+    assert_eq!(a.critic_normalizer(), b.critic_normalizer());
+    assert_eq!(a.critic_normalizer().is_some(), cfg(0).pose_critic.is_some());
     assert_eq!(a.state().critic.is_some(), extraction == Extraction::DdpgBc);
 
     // Any checkpoint loads as an agent by its schema, and acts as the concrete type does.
@@ -155,9 +166,12 @@ fn stop_resume_reload(extraction: Extraction, keys: [&str; 5]) {
     assert_eq!(any.act(&state, &goal).unwrap(), a.act(&state, &goal).unwrap());
 
     // A TD3+BC run directory cannot be resumed as GCIVL (its config differs).
-    let err = train(&data, split.path(), &TrainConfig { algorithm: Algorithm::Td3bc, ..cfg(40) }, &mut |_| {
-        ControlFlow::Continue(())
-    })
+    let err = train(
+        &data,
+        split.path(),
+        &TrainConfig { algorithm: Algorithm::Td3bc, pose_critic: None, ..cfg(40) },
+        &mut |_| ControlFlow::Continue(()),
+    )
     .unwrap_err()
     .to_string();
     assert!(err.contains("another config"), "{err}");

@@ -1,6 +1,6 @@
 //! GCIVL with a privileged critic: with the actor's own inputs it is GCIVL bit for bit; it
 //! refuses mismatched batches; its actor learns a task through values it never shares inputs
-//! with; and the training loop's `pose_critic` trains, stops, resumes and reloads it exactly.
+//! with; and the training loop's `pose_critic` trains it and deployment reloads it.
 
 use std::ops::ControlFlow;
 
@@ -140,22 +140,14 @@ fn train_config(steps: u64) -> TrainConfig {
     }
 }
 
+/// (Stop and resume through `train` with a pose critic is tested with GCIVL's, tests/gcivl.rs.)
 #[test]
-fn the_training_loop_trains_resumes_and_reloads_a_pose_critic() {
+fn the_training_loop_trains_and_reloads_a_pose_critic() {
     let data = line_dataset(4, 30, 6);
     let straight = tempfile::tempdir().unwrap();
     train(&data, straight.path(), &train_config(30), &mut |_| ControlFlow::Continue(())).unwrap();
-    let split = tempfile::tempdir().unwrap();
-    train(&data, split.path(), &train_config(30), &mut |p| {
-        if p.step >= 15 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
-    })
-    .unwrap();
-    let s = train(&data, split.path(), &train_config(30), &mut |_| ControlFlow::Continue(())).unwrap();
-    assert_eq!((s.resumed_from, s.steps), (15, 30));
     let a = minav_rl::checkpoint::load_gcivl(&checkpoint_dir(straight.path(), 30), None).unwrap();
-    let b = minav_rl::checkpoint::load_gcivl(&checkpoint_dir(split.path(), 30), None).unwrap();
-    assert_eq!(a.state(), b.state(), "resumed training matches one uninterrupted run bit for bit");
-    assert_eq!((a.critic_dim(), a.critic_normalizer()), (34, b.critic_normalizer()));
+    assert_eq!((a.dim(), a.critic_dim()), (6, 34));
     assert!(a.critic_normalizer().is_some());
 
     // Deployment loads it as any agent and acts on embeddings alone.
