@@ -245,8 +245,8 @@ struct Workspace {
     /// The actor's state and goal.
     s: Vec<f32>,
     ga: Vec<f32>,
-    /// The values' inputs: s, s', the critic goal and the actor goal, in the critic's space (the
-    /// actor's own with a symmetric critic).
+    /// The values' inputs: s, s', the critic goal and the actor goal, in the critic's space
+    /// (`cs` and `cga` filled only for a privileged critic; otherwise `s` and `ga` serve).
     cs: Vec<f32>,
     s2: Vec<f32>,
     gc: Vec<f32>,
@@ -551,16 +551,21 @@ impl Gcivl {
         normalized(&self.normalizer, &batch.states, &mut ws.s);
         normalized(&self.normalizer, &batch.actor_goals, &mut ws.ga);
         let vn = self.value_normalizer();
-        normalized(vn, &critic_batch.states, &mut ws.cs);
         normalized(vn, &critic_batch.next_states, &mut ws.s2);
         normalized(vn, &critic_batch.goals, &mut ws.gc);
-        normalized(vn, &critic_batch.actor_goals, &mut ws.cga);
+        // The critic's s and actor goal: the actor's own unless the critic is privileged.
+        let privileged = self.critic_normalizer.is_some();
+        if privileged {
+            normalized(vn, &critic_batch.states, &mut ws.cs);
+            normalized(vn, &critic_batch.actor_goals, &mut ws.cga);
+        }
+        let (cs, cga) = if privileged { (&ws.cs, &ws.cga) } else { (&ws.s, &ws.ga) };
         let st = &mut self.state;
 
         // Targets at s' and s (one 2B-row pass per target network). The second half, [s, gc],
         // is also the online values' input.
         concat_rows_into(&mut ws.x_target, &[(&ws.s2, sp), (&ws.gc, p)], b);
-        concat_rows_append(&mut ws.x_target, &[(&ws.cs, sp), (&ws.gc, p)], b);
+        concat_rows_append(&mut ws.x_target, &[(cs, sp), (&ws.gc, p)], b);
         {
             let (x, c1, c2) = (&ws.x_target, &mut ws.cache_t1, &mut ws.cache_t2);
             let (n1, n2) = (&st.value1_target, &st.value2_target);
@@ -588,8 +593,8 @@ impl Gcivl {
         // (OGBench differentiates both losses at the same parameters).
         concat_rows_into(&mut ws.x_actor, &[(&ws.s, sd), (&ws.ga, d)], b);
         let awr = if c.extraction == Extraction::Awr {
-            concat_rows_into(&mut ws.x_adv, &[(&ws.cs, sp), (&ws.cga, p)], b);
-            concat_rows_append(&mut ws.x_adv, &[(&ws.s2, sp), (&ws.cga, p)], b);
+            concat_rows_into(&mut ws.x_adv, &[(cs, sp), (cga, p)], b);
+            concat_rows_append(&mut ws.x_adv, &[(&ws.s2, sp), (cga, p)], b);
             let (x, c1, c2) = (&ws.x_adv, &mut ws.cache_v1, &mut ws.cache_v2);
             let (n1, n2) = (&st.value1, &st.value2);
             both(twin, || n1.forward(x, 2 * b, c1, inner), || n2.forward(x, 2 * b, c2, inner));
@@ -634,11 +639,11 @@ impl Gcivl {
             }
             (None, Some((q, q_opt))) => {
                 // The critic on the data's actions, then DDPG+BC through it.
-                concat_rows_into(&mut ws.x_q, &[(&ws.cs, sp), (&ws.gc, p), (actions, 3)], b);
+                concat_rows_into(&mut ws.x_q, &[(cs, sp), (&ws.gc, p), (actions, 3)], b);
                 let (loss, mean_q) =
                     critic_step(q, q_opt, &mut ws.cache_q, &mut ws.grad_q, &mut ws.dq, &ws.x_q, &ws.yq, b, par);
                 let pi = ws.cache_actor.output();
-                concat_rows_into(&mut ws.x_q, &[(&ws.cs, sp), (&ws.cga, p), (pi, 3)], b);
+                concat_rows_into(&mut ws.x_q, &[(cs, sp), (cga, p), (pi, 3)], b);
                 q.forward(&ws.x_q, b, &mut ws.cache_q, par);
                 let qpi = ws.cache_q.output();
                 let lambda =
