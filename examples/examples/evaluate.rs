@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Parser;
 use minav_examples::{EncoderArgs, Policy, PolicyArgs, stages};
-use minav_robots::sim::eval::{EvalConfig, evaluate, sample_pairs};
+use minav_robots::sim::eval::{EvalConfig, evaluate_until, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 
 #[derive(Parser, Debug)]
@@ -56,7 +56,7 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let Policy { checkpoint, agent, mut encoder, meta } = args.policy.load(&args.encoder)?;
+    let Policy { checkpoint, agent, mut encoder, meta, arrival } = args.policy.load(&args.encoder)?;
     let (layout, world_seed) = stages::sim_world(&meta, args.layout.as_deref(), args.world_seed)?;
     // The pairs' seed defaults to the world's, as in the quickstart (one seed for everything),
     // so that evaluating a quickstart's checkpoint drives the quickstart's pairs.
@@ -79,16 +79,22 @@ fn real_main(args: Args) -> Result<()> {
     let pairs = sample_pairs(&sim, &config)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut bar = minav_examples::Progress::new("evaluate", pairs.len() as u64);
-    let episodes = evaluate(&sim_config, &pairs, &mut *encoder, &*agent, &config, &mut |i, _| bar.update(i as u64))?;
+    let test = minav_examples::arrival_test(arrival.as_ref().map(|a| &a.1), config.navigate.reward.delta_done);
+    let episodes =
+        evaluate_until(&sim_config, &pairs, &mut *encoder, &*agent, &*test, &config, &mut |i, _| bar.update(i as u64))?;
     bar.finish();
     let title = format!("minav evaluation: {} on layout {}", checkpoint.display(), sim.config().layout);
-    let extra = serde_json::json!({"checkpoint": checkpoint, "encoder": meta.encoder});
+    let extra = serde_json::json!({
+        "checkpoint": checkpoint, "encoder": meta.encoder, "arrival_test": test.describe(),
+        "arrival_head": arrival.as_ref().map(|a| &a.0),
+    });
     let summary = stages::write_eval_report(&args.out, &sim, &title, &episodes, &config, extra, "")?;
-    let inputs = [args.policy.data.join("meta.json"), checkpoint.join("agent.json")];
+    let mut inputs = vec![args.policy.data.join("meta.json"), checkpoint.join("agent.json")];
+    inputs.extend(arrival.as_ref().map(|a| a.0.join("model.safetensors")));
     let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).filter(|p| p.exists()).collect();
     let stage_config = serde_json::json!({
         "eval": config, "layout": layout, "world_seed": world_seed, "camera": [height, width], "encoder": args.encoder.to_json(),
-        "checkpoint": checkpoint,
+        "checkpoint": checkpoint, "arrival_head": arrival.as_ref().map(|a| &a.0), "arrival_test": test.describe(),
     });
     stages::write_meta(&args.out, "evaluate", &stage_config, &inputs)?;
     println!(
@@ -104,6 +110,6 @@ fn real_main(args: Args) -> Result<()> {
         summary.mean_time_s,
         summary.stl
     );
-    println!("  {}", summary.timeouts);
+    println!("  {}; arrival: {}", summary.timeouts, test.describe());
     Ok(())
 }

@@ -23,7 +23,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use minav_core::Robot;
-use minav_core::loops::{NavigateConfig, encode_goal, navigate};
+use minav_core::loops::{NavigateConfig, encode_goal, navigate_until};
 use minav_examples::{EncoderArgs, Policy, PolicyArgs};
 use minav_robots::safety::{SafetyConfig, SafetyLayer};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
@@ -67,7 +67,7 @@ fn real_main(args: Args) -> Result<()> {
     let config: NavigateConfig = minav_examples::load_config(args.config.as_deref())?;
     config.validate()?;
     let goal_image = minav_examples::read_image(&args.goal)?;
-    let Policy { checkpoint, agent, mut encoder, meta } = args.policy.load(&args.encoder)?;
+    let Policy { checkpoint, agent, mut encoder, meta, arrival } = args.policy.load(&args.encoder)?;
     let robot: Box<dyn Robot> = match args.robot.hardware()? {
         Some(robot) => robot,
         None => {
@@ -98,18 +98,20 @@ fn real_main(args: Args) -> Result<()> {
     let flag = stop.clone();
     minav_examples::on_ctrl_c(move || flag.store(true, Ordering::SeqCst));
     let mut robot = StopOnFlag { inner: robot, stop };
-    let outcome = navigate(&mut robot, &mut *encoder, &*agent, &goal, &config)?;
+    let test = minav_examples::arrival_test(arrival.as_ref().map(|a| &a.1), config.reward.delta_done);
+    let outcome = navigate_until(&mut robot, &mut *encoder, &*agent, &goal, &*test, &config)?;
     let text = serde_json::to_string_pretty(&serde_json::json!({
         "schema": "minav.navigate", "goal": args.goal, "checkpoint": checkpoint, "outcome": outcome,
+        "arrival_test": test.describe(), "arrival_head": arrival.as_ref().map(|a| &a.0),
     }))?;
     std::fs::write(&args.out, text + "\n").with_context(|| format!("writing {}", args.out.display()))?;
     println!(
-        "{} after {} steps ({:.1} s), final similarity {:.3} (threshold {}); wrote {}",
+        "{} after {} steps ({:.1} s), final similarity {:.3} (arrival: {}); wrote {}",
         if outcome.declared_arrival { "arrival declared" } else { "step limit reached" },
         outcome.steps,
         outcome.time_s,
         outcome.final_similarity,
-        config.reward.delta_done,
+        test.describe(),
         args.out.display()
     );
     if let Some(p) = outcome.path.last() {

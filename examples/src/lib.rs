@@ -304,6 +304,16 @@ pub struct PolicyArgs {
     /// One checkpoint directory (run/checkpoints/step-N).
     #[arg(long)]
     pub checkpoint: Option<std::path::PathBuf>,
+    /// A learned arrival test (from the `arrival` stage) that declares arrival instead of the
+    /// similarity threshold. Default: the run's `arrival/` when `--run` has one.
+    #[arg(long)]
+    pub arrival: Option<std::path::PathBuf>,
+    /// Declare arrival by the similarity threshold even when the run has an arrival head.
+    #[arg(long, conflicts_with = "arrival")]
+    pub no_arrival_head: bool,
+    /// The arrival head's probability threshold (default: the one it was trained with).
+    #[arg(long)]
+    pub arrival_threshold: Option<f32>,
 }
 
 /// A loaded policy with the encoder its dataset was made with.
@@ -316,6 +326,16 @@ pub struct Policy {
     pub encoder: Box<dyn minav_core::Encoder>,
     /// The dataset's meta.json.
     pub meta: minav_core::processed::ProcessedMeta,
+    /// The learned arrival test and its directory, if one is used.
+    pub arrival: Option<(std::path::PathBuf, minav_rl::ArrivalHead)>,
+}
+
+/// The arrival test: the learned `head` if there is one, else S >= `delta_done`.
+pub fn arrival_test(head: Option<&minav_rl::ArrivalHead>, delta_done: f32) -> Box<dyn minav_core::ArrivalTest + '_> {
+    match head {
+        Some(head) => Box::new(head),
+        None => Box::new(minav_core::SimilarityArrival { delta_done }),
+    }
 }
 
 impl PolicyArgs {
@@ -336,7 +356,23 @@ impl PolicyArgs {
         let (encoder, meta) = stages::dataset_encoder(encoder, &self.data)?;
         let agent = minav_rl::checkpoint::load_agent(&checkpoint, None)
             .with_context(|| format!("loading the checkpoint {}", checkpoint.display()))?;
-        Ok(Policy { checkpoint, agent, encoder, meta })
+        let arrival_dir = match (&self.arrival, &self.run) {
+            _ if self.no_arrival_head => None,
+            (Some(dir), _) => Some(dir.clone()),
+            (None, Some(run)) => Some(run.join("arrival")).filter(|d| d.join("arrival.json").exists()),
+            (None, None) => None,
+        };
+        let arrival = match arrival_dir {
+            Some(dir) => {
+                let head = stages::load_arrival(&dir, &meta, self.arrival_threshold)?;
+                Some((dir, head))
+            }
+            None if self.arrival_threshold.is_some() => {
+                anyhow::bail!("--arrival-threshold needs an arrival head (--arrival DIR, or a run with arrival/)")
+            }
+            None => None,
+        };
+        Ok(Policy { checkpoint, agent, encoder, meta, arrival })
     }
 }
 
@@ -597,6 +633,61 @@ pub mod stages {
         writer.finish()?;
         println!("collected {} steps in {} episodes into {}", s.steps, s.episodes, rec.display());
         Ok(())
+    }
+
+    /// Loads the arrival head in `dir`, checked against the dataset it will see (same encoder and
+    /// dimension), at `threshold` if given.
+    ///
+    /// # Errors
+    ///
+    /// If it cannot be read, was trained on another encoder's embeddings, or the threshold is
+    /// not in (0, 1).
+    pub fn load_arrival(
+        dir: &Path,
+        meta: &minav_core::processed::ProcessedMeta,
+        threshold: Option<f32>,
+    ) -> Result<minav_rl::ArrivalHead> {
+        let head =
+            minav_rl::ArrivalHead::load(dir).with_context(|| format!("loading the arrival head {}", dir.display()))?;
+        if head.meta().encoder != meta.encoder || head.dim() != meta.dim {
+            anyhow::bail!(
+                "the arrival head {} was trained on {} embeddings (d = {}), but the dataset is {} (d = {})",
+                dir.display(),
+                head.meta().encoder,
+                head.dim(),
+                meta.encoder,
+                meta.dim
+            );
+        }
+        Ok(match threshold {
+            Some(t) => head.with_threshold(t).context("--arrival-threshold")?,
+            None => head,
+        })
+    }
+
+    /// Trains an arrival head on `data` with a progress line, printing the loss and held-out
+    /// scores every quarter of the way.
+    ///
+    /// # Errors
+    ///
+    /// [`minav_rl::arrival::ArrivalHead::train`]'s errors (a dataset without poses, a bad
+    /// config).
+    pub fn train_arrival(
+        data: &minav_core::processed::ProcessedDataset,
+        config: &minav_rl::arrival::ArrivalHeadConfig,
+    ) -> Result<minav_rl::arrival::ArrivalHead> {
+        let mut bar = crate::Progress::new("arrival", config.steps);
+        let mut reports = 0u32;
+        let head = minav_rl::arrival::ArrivalHead::train(data, config, &mut |p| {
+            reports += 1;
+            if reports.is_multiple_of(5) || p.step == p.steps {
+                let held_out = p.validation.map_or_else(|| "no holdout".to_owned(), |v| format!("held out: {v}"));
+                eprintln!("\rarrival step {}: loss {:.4}, {held_out}", p.step, p.loss);
+            }
+            bar.update(p.step);
+        })?;
+        bar.finish();
+        Ok(head)
     }
 
     /// Writes an evaluation into `out`: `report.json` (schema, layout, success_rate,

@@ -82,6 +82,7 @@
 
 pub mod agent;
 pub mod aliasing;
+pub mod arrival;
 pub mod clock;
 pub mod device;
 pub mod encoder;
@@ -102,6 +103,7 @@ pub mod testing;
 pub mod types;
 
 pub use agent::{Batch, Metrics, OfflineAgent};
+pub use arrival::{ArrivalTest, SimilarityArrival};
 pub use device::ComputeDevice;
 pub use encoder::{Encoded, Encoder, GoalFilter, GoalFilterConfig, PatchGoalFilter, PixelGoalFilter};
 pub use error::{BoxError, Error, Result};

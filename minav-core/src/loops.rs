@@ -10,6 +10,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::OfflineAgent;
+use crate::arrival::{ArrivalTest, SimilarityArrival};
 use crate::encoder::Encoder;
 use crate::error::{Error, Result};
 use crate::frame_stack::{FrameStack, STACK_LEN};
@@ -222,7 +223,7 @@ impl NavigateConfig {
 /// How a navigation attempt ended.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NavigateOutcome {
-    /// The agent declared arrival: S(s_t, g) >= delta_done.
+    /// The arrival test said the robot is at the goal (the method's: S(s_t, g) >= delta_done).
     pub declared_arrival: bool,
     /// Actions taken.
     pub steps: u32,
@@ -252,7 +253,7 @@ pub fn encode_goal(encoder: &mut dyn Encoder, image: &RgbImage) -> Result<Vec<f3
 
 /// Drives towards the goal embedding `goal` with `agent`, until the agent's view matches the
 /// goal (S >= delta_done: it declares arrival) or `max_steps` actions have been taken. The robot
-/// is stopped on every exit.
+/// is stopped on every exit. [`navigate_until`] with another [`ArrivalTest`].
 ///
 /// # Errors
 ///
@@ -263,6 +264,24 @@ pub fn navigate(
     encoder: &mut dyn Encoder,
     agent: &dyn OfflineAgent,
     goal: &[f32],
+    config: &NavigateConfig,
+) -> Result<NavigateOutcome> {
+    let arrival = SimilarityArrival { delta_done: config.reward.delta_done };
+    navigate_until(robot, encoder, agent, goal, &arrival, config)
+}
+
+/// As [`navigate`], with arrival declared when `arrival` says so (checked at every observation,
+/// before acting); `config.reward.delta_done` is then unused.
+///
+/// # Errors
+///
+/// As [`navigate`], and any error of the arrival test.
+pub fn navigate_until(
+    robot: &mut dyn Robot,
+    encoder: &mut dyn Encoder,
+    agent: &dyn OfflineAgent,
+    goal: &[f32],
+    arrival: &dyn ArrivalTest,
     config: &NavigateConfig,
 ) -> Result<NavigateOutcome> {
     config.validate()?;
@@ -285,7 +304,7 @@ pub fn navigate(
             stack.push(&encode_goal(encoder, &obs.frame)?)?;
             let state = stack.state();
             let s = similarity(&state, goal)?;
-            let arrived = s >= config.reward.delta_done;
+            let arrived = arrival.arrived(&state, goal)?;
             if arrived || steps >= config.max_steps {
                 return Ok(NavigateOutcome {
                     declared_arrival: arrived,

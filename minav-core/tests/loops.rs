@@ -5,11 +5,11 @@ use std::ops::ControlFlow;
 use std::path::Path;
 
 use minav_core::clock::{Clock, ManualClock};
-use minav_core::loops::{CollectConfig, NavigateConfig, collect, encode_goal, navigate};
+use minav_core::loops::{CollectConfig, NavigateConfig, collect, encode_goal, navigate, navigate_until};
 use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
 use minav_core::{
-    Action, Batch, DatasetIndex, Encoder, Error, GoalRole, GoalSampler, Metrics, NoiseProcess, Observation,
-    OfflineAgent, Pose2, Result, RgbImage, Robot, VelocityLimits,
+    Action, ArrivalTest, Batch, DatasetIndex, Encoder, Error, GoalRole, GoalSampler, Metrics, NoiseProcess,
+    Observation, OfflineAgent, Pose2, Result, RgbImage, Robot, VelocityLimits,
 };
 use ndarray::Array2;
 use rand::{Rng, SeedableRng};
@@ -171,6 +171,61 @@ fn navigate_gives_up_at_the_step_limit() {
     let out = navigate(&mut robot, &mut encoder, &Constant(0.0), &goal, &cfg).unwrap();
     assert!(!out.declared_arrival);
     assert_eq!(out.steps, 25);
+    assert_eq!(robot.stops, 1);
+}
+
+/// Arrives once the newest frame's first component (cos of the position angle) is at most
+/// `below`, whatever the goal; fails at observation `fail_at` if set.
+struct ArriveBelow {
+    below: f32,
+    fail: bool,
+}
+
+impl ArrivalTest for ArriveBelow {
+    fn arrived(&self, state: &[f32], goal: &[f32]) -> Result<bool> {
+        if self.fail {
+            return Err(Error::plugin("the arrival test", "its model is gone"));
+        }
+        Ok(state[state.len() - goal.len()] <= self.below)
+    }
+    fn describe(&self) -> String {
+        format!("cos <= {}", self.below)
+    }
+}
+
+#[test]
+fn navigate_until_asks_the_given_arrival_test() {
+    let mut encoder = AngleEncoder { dim: 2 };
+    let goal = encode_goal(&mut encoder, &RgbImage::filled(4, 4, [20, 0, 0]).unwrap()).unwrap();
+    // The similarity test would stop near x = 20; this one waits until cos(0.15 x) <= 0, past
+    // x = 10.5 (the agent moves 2 per step from 0: six steps, at x = 12).
+    let mut robot = LineRobot::new(0.0);
+    let test = ArriveBelow { below: 0.0, fail: false };
+    let out =
+        navigate_until(&mut robot, &mut encoder, &Constant(1.0), &goal, &test, &NavigateConfig::default()).unwrap();
+    assert!(out.declared_arrival, "{out:?}");
+    assert_eq!(out.steps, 6, "{out:?}");
+    assert!((out.path.last().unwrap().x - 12.0).abs() < 1e-9, "{out:?}");
+    assert_eq!(robot.stops, 1);
+    // One that never arrives runs to the step limit, and the default test is the similarity's.
+    let mut robot = LineRobot::new(0.0);
+    let never = ArriveBelow { below: -2.0, fail: false };
+    let cfg = NavigateConfig { max_steps: 9, ..NavigateConfig::default() };
+    let out = navigate_until(&mut robot, &mut encoder, &Constant(1.0), &goal, &never, &cfg).unwrap();
+    assert!(!out.declared_arrival && out.steps == 9, "{out:?}");
+    let mut a = LineRobot::new(0.0);
+    let mut b = LineRobot::new(0.0);
+    let similarity = minav_core::SimilarityArrival { delta_done: 0.8 };
+    let by_default = navigate(&mut a, &mut encoder, &Constant(1.0), &goal, &NavigateConfig::default()).unwrap();
+    let explicit =
+        navigate_until(&mut b, &mut encoder, &Constant(1.0), &goal, &similarity, &NavigateConfig::default()).unwrap();
+    assert_eq!(by_default, explicit);
+    // A failing test ends the episode with its error, and the robot stopped.
+    let mut robot = LineRobot::new(0.0);
+    let broken = ArriveBelow { below: 0.0, fail: true };
+    let err = navigate_until(&mut robot, &mut encoder, &Constant(1.0), &goal, &broken, &NavigateConfig::default())
+        .unwrap_err();
+    assert!(err.to_string().contains("arrival test"), "{err}");
     assert_eq!(robot.stops, 1);
 }
 

@@ -63,6 +63,12 @@ fn tensors(agent: &Td3Bc) -> Vec<(String, Vec<f32>, Vec<usize>)> {
 /// Writes named f32 tensors to `dir/model.safetensors` and `meta` to `dir/agent.json`
 /// (`dir` created if missing; each file written atomically).
 fn write_checkpoint(dir: &Path, all: Vec<(String, Vec<f32>, Vec<usize>)>, meta: &impl Serialize) -> Result<()> {
+    write_tensors(dir, all)?;
+    write_json(&dir.join("agent.json"), meta)
+}
+
+/// Writes named f32 tensors to `dir/model.safetensors` atomically (`dir` created if missing).
+pub(crate) fn write_tensors(dir: &Path, all: Vec<(String, Vec<f32>, Vec<usize>)>) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let bytes: Vec<(String, Vec<u8>, Vec<usize>)> =
         all.into_iter().map(|(n, v, s)| (n, v.iter().flat_map(|x| x.to_le_bytes()).collect(), s)).collect();
@@ -73,8 +79,7 @@ fn write_checkpoint(dir: &Path, all: Vec<(String, Vec<f32>, Vec<usize>)>, meta: 
     let model = dir.join("model.safetensors");
     let data = safetensors::tensor::serialize(views, None)
         .map_err(|e| Error::Io { path: model.clone(), source: std::io::Error::other(e) })?;
-    write_atomic(&model, &data)?;
-    write_json(&dir.join("agent.json"), meta)
+    write_atomic(&model, &data)
 }
 
 /// The `schema` field of `dir/agent.json`.
@@ -111,7 +116,7 @@ fn read_meta<M: serde::de::DeserializeOwned>(
 
 /// Reads `dir/model.safetensors`, which must hold exactly the tensors `expected` (name, shape),
 /// f32 and finite. `what` names the checkpoint kind in errors.
-fn read_tensors(
+pub(crate) fn read_tensors(
     dir: &Path,
     expected: &[(String, Vec<f32>, Vec<usize>)],
     what: &str,

@@ -40,6 +40,7 @@
 //! Everything reports [`minav_core::Error`]; a checkpoint that does not fit names the tensor and
 //! both shapes.
 
+pub mod arrival;
 pub mod batch;
 pub mod burn_agent;
 pub mod checkpoint;
@@ -55,6 +56,7 @@ pub mod td3bc;
 pub mod testing_data;
 pub mod train;
 
+pub use arrival::{ArrivalHead, ArrivalHeadConfig};
 pub use batch::BatchSampler;
 pub use burn_agent::{BurnTd3Bc, burn_device};
 pub use fqe::{EvalPairs, Fqe, FqeConfig, Ranking, select};

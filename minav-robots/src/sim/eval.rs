@@ -3,9 +3,9 @@
 //! with ground truth the real robot lacks: whether an arrival was declared near the goal, and the
 //! shortest-path time for STL.
 
-use minav_core::loops::{NavigateConfig, encode_goal, navigate};
+use minav_core::loops::{NavigateConfig, encode_goal, navigate_until};
 use minav_core::metrics::{self, EpisodeOutcome};
-use minav_core::{Encoder, Error, OfflineAgent, Pose2, Result, RgbImage};
+use minav_core::{ArrivalTest, Encoder, Error, OfflineAgent, Pose2, Result, RgbImage, SimilarityArrival};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
@@ -321,6 +321,26 @@ pub fn evaluate(
     config: &EvalConfig,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Vec<EpisodeReport>> {
+    let arrival = SimilarityArrival { delta_done: config.navigate.reward.delta_done };
+    evaluate_until(sim_config, pairs, encoder, agent, &arrival, config, progress)
+}
+
+/// As [`evaluate`], with arrival declared by `arrival` instead of the similarity threshold
+/// (`config.navigate.reward.delta_done` is then unused; success still needs the arrival within
+/// `success_radius_m`).
+///
+/// # Errors
+///
+/// As [`evaluate`], and any error of the arrival test.
+pub fn evaluate_until(
+    sim_config: &SimConfig,
+    pairs: &[EvalPair],
+    encoder: &mut dyn Encoder,
+    agent: &dyn OfflineAgent,
+    arrival: &dyn ArrivalTest,
+    config: &EvalConfig,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Vec<EpisodeReport>> {
     config.validate()?;
     let mut episodes = Vec::with_capacity(pairs.len());
     for (i, pair) in pairs.iter().enumerate() {
@@ -330,7 +350,7 @@ pub fn evaluate(
         sim.set_pose(pair.start)?;
         let top_speed = sim.config().limits.top_speed_mps();
         let mut robot = SafetyLayer::new(sim, config.safety)?;
-        let out = navigate(&mut robot, encoder, agent, &goal, &config.navigate)?;
+        let out = navigate_until(&mut robot, encoder, agent, &goal, arrival, &config.navigate)?;
         let end = robot.inner().true_pose();
         let final_distance_m = end.distance(&pair.goal);
         let success = out.declared_arrival && final_distance_m <= config.success_radius_m;

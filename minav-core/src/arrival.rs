@@ -1,0 +1,80 @@
+//! When the robot has reached its goal.
+//!
+//! The method declares arrival when the state's similarity to the goal reaches `delta_done`
+//! ([`SimilarityArrival`], the default of [`crate::loops::navigate`]). Any other test (a learned
+//! classifier, a test that also asks for a LiDAR match, ...) implements [`ArrivalTest`] and is
+//! passed to [`crate::loops::navigate_until`].
+
+use crate::error::Result;
+use crate::reward::similarity;
+
+/// Decides, at every observation of the navigate loop, whether the robot is at its goal.
+pub trait ArrivalTest {
+    /// Whether `state` (the stacked embeddings, oldest first, `K * d` values) is at `goal`
+    /// (`d` values). Both are finite and of the encoder's dimension when the loop calls it.
+    ///
+    /// # Errors
+    ///
+    /// Any error of the test (a shape it cannot handle, a failed model).
+    fn arrived(&self, state: &[f32], goal: &[f32]) -> Result<bool>;
+
+    /// One line for reports, e.g. `similarity >= 0.8`.
+    fn describe(&self) -> String;
+}
+
+/// The method's test: S(s_t, g) >= `delta_done` ([`similarity`]: the mean cosine of the stacked
+/// frames with the goal).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimilarityArrival {
+    /// The threshold (0.8 given).
+    pub delta_done: f32,
+}
+
+impl ArrivalTest for SimilarityArrival {
+    fn arrived(&self, state: &[f32], goal: &[f32]) -> Result<bool> {
+        Ok(similarity(state, goal)? >= self.delta_done)
+    }
+
+    fn describe(&self) -> String {
+        format!("similarity >= {}", self.delta_done)
+    }
+}
+
+impl<T: ArrivalTest + ?Sized> ArrivalTest for &T {
+    fn arrived(&self, state: &[f32], goal: &[f32]) -> Result<bool> {
+        (**self).arrived(state, goal)
+    }
+
+    fn describe(&self) -> String {
+        (**self).describe()
+    }
+}
+
+impl<T: ArrivalTest + ?Sized> ArrivalTest for Box<T> {
+    fn arrived(&self, state: &[f32], goal: &[f32]) -> Result<bool> {
+        (**self).arrived(state, goal)
+    }
+
+    fn describe(&self) -> String {
+        (**self).describe()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn similarity_test_is_the_threshold_on_the_mean_cosine() {
+        let test = SimilarityArrival { delta_done: 0.8 };
+        let goal = [1.0, 0.0];
+        // Mean cosine of [1,0] and [0.6,0.8] with [1,0]: (1 + 0.6) / 2 = 0.8.
+        assert!(test.arrived(&[1.0, 0.0, 0.6, 0.8], &goal).unwrap());
+        assert!(!test.arrived(&[1.0, 0.0, 0.5, 0.866], &goal).unwrap());
+        assert!(test.arrived(&[1.0, 0.0, 1.0, 0.0], &goal).unwrap());
+        assert!(test.arrived(&[1.0, 0.0], &[1.0, 0.0, 0.0]).is_err());
+        assert_eq!(test.describe(), "similarity >= 0.8");
+        let boxed: Box<dyn ArrivalTest> = Box::new(test);
+        assert_eq!(boxed.describe(), "similarity >= 0.8");
+    }
+}
