@@ -39,7 +39,7 @@ use std::rc::Rc;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use minav_core::loops::navigate;
+use minav_core::loops::{navigate, navigate_until};
 use minav_core::processed::ProcessedDataset;
 use minav_core::{Action, Encoder, Observation, OfflineAgent, Pose2, RgbImage, Robot, VelocityLimits};
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
@@ -74,6 +74,16 @@ struct Args {
     /// (poses from the dataset), print them and write `probe.json` into `--out`.
     #[arg(long)]
     probe_run: Option<PathBuf>,
+    /// With `image_arrival`: the references declare arrival by this learned arrival head (from
+    /// the `arrival` stage, on the quickstart's dataset) instead of the image similarity.
+    #[arg(long)]
+    arrival: Option<PathBuf>,
+    /// The arrival head's probability threshold (default: its own).
+    #[arg(long, requires = "arrival")]
+    arrival_threshold: Option<f32>,
+    /// With `--arrival`: also require the image similarity to reach this.
+    #[arg(long, requires = "arrival")]
+    arrival_min_similarity: Option<f32>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -247,6 +257,15 @@ fn real_main(args: Args) -> Result<()> {
         return probe_image_run(&ds, run, &args.out, cfg.probes);
     }
     let image_world = if cfg.image_arrival { Some(ImageWorld::of(&source, &ds.meta, &args.layout)?) } else { None };
+    if args.arrival.is_some() && image_world.is_none() {
+        bail!("--arrival applies to the image-arrival references: set image_arrival = true in the config");
+    }
+    let head = match &args.arrival {
+        Some(dir) => Some(minav_examples::stages::load_arrival(dir, &ds.meta, args.arrival_threshold)?),
+        None => None,
+    };
+    let image_test =
+        minav_examples::arrival_test(head.as_ref(), args.arrival_min_similarity, cfg.eval.navigate.reward.delta_done);
     let poses = ds.poses.clone().with_context(|| format!("{} has no poses.npy", source.display()))?;
     let n = ds.len();
     let dim = features.dim();
@@ -333,7 +352,7 @@ fn real_main(args: Args) -> Result<()> {
                 (Some(w), Some(view)) => {
                     let mut encoder = w.encoder.borrow_mut();
                     let goal = minav_core::loops::encode_goal(&mut **encoder, &view)?;
-                    navigate(&mut robot, &mut **encoder, agent, &goal, &cfg.eval.navigate)?
+                    navigate_until(&mut robot, &mut **encoder, agent, &goal, &*image_test, &cfg.eval.navigate)?
                 }
                 _ => {
                     let mut encoder = PoseEncoder { pose: pose_cell.clone(), features: features.clone() };
@@ -413,8 +432,9 @@ fn real_main(args: Args) -> Result<()> {
         for (key, what, r) in references {
             let d = drive_in(&r, 1, 0.0, cfg.eval.safety, Some(w))?;
             println!(
-                "reference {what}, arrival declared on the image features ({}): {}",
+                "reference {what}, arrival declared on the image features ({}, {}): {}",
                 w.identity,
+                image_test.describe(),
                 d.line(pairs.len())
             );
             image_references.insert(key.into(), d.json(e));

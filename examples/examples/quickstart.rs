@@ -10,7 +10,9 @@
 //! Everything goes under `--out` (default `quickstart/`): `recording/`, `processed/`, `run/`
 //! (checkpoints, metrics, plots, `ranking.json`), `report.json`, `report.md`, `map.png` and
 //! `meta.json`. Running the same command again reuses every finished stage (and resumes an
-//! unfinished one). `--config FILE` reads any fields of [`QuickstartConfig`] from TOML.
+//! unfinished one). `--config FILE` reads any fields of [`QuickstartConfig`] from TOML; an
+//! `[arrival]` table also trains a learned arrival test on the recorded poses
+//! (`minav_rl::arrival`) into `run/arrival/` and declares arrival by it when evaluating.
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
@@ -27,9 +29,10 @@ use minav_core::{Encoder, GoalFilterConfig, PixelGoalFilter};
 use minav_encoders::{HistogramEncoderConfig, PixelEncoderConfig, WhiteningConfig};
 use minav_examples::stages;
 use minav_noise::NoiseKind;
+use minav_rl::arrival::{ArrivalHead, ArrivalHeadConfig};
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
-use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, Td3BcConfig, select};
-use minav_robots::sim::eval::{EvalConfig, EvalSummary, evaluate, sample_pairs};
+use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, Td3BcConfig, select_with_critic};
+use minav_robots::sim::eval::{EvalConfig, EvalSummary, evaluate_until, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 use serde::{Deserialize, Serialize};
 
@@ -86,6 +89,10 @@ struct QuickstartConfig {
     train: TrainConfig,
     fqe: FqeConfig,
     eval: EvalConfig,
+    /// A learned arrival test (`[arrival]`, `minav_rl::arrival::ArrivalHeadConfig`; an empty
+    /// table takes its defaults), trained on the recorded poses into `run/arrival/` and used in
+    /// place of the similarity threshold when evaluating. Default: none.
+    arrival: Option<ArrivalHeadConfig>,
 }
 
 impl Default for QuickstartConfig {
@@ -115,6 +122,7 @@ impl Default for QuickstartConfig {
             },
             fqe: FqeConfig { hidden: 256, steps: 2_000, ..FqeConfig::default() },
             eval: EvalConfig::default(),
+            arrival: None,
         }
     }
 }
@@ -151,6 +159,10 @@ fn real_main(args: Args) -> Result<()> {
     cfg.train.seed = cfg.seed;
     cfg.train.reward = cfg.eval.navigate.reward;
     cfg.eval.seed = cfg.seed;
+    if let Some(a) = &mut cfg.arrival {
+        a.seed = cfg.seed;
+        a.validate().context("[arrival]")?;
+    }
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let sim_config =
@@ -214,16 +226,44 @@ fn real_main(args: Args) -> Result<()> {
     println!("trained {} steps, {} checkpoints", summary.steps, summary.checkpoints.len());
     timings.insert("train_s".into(), t.elapsed().as_secs_f64().into());
 
+    // 3b. The learned arrival test, if asked for (reused when run/arrival holds one of this
+    //     config and encoder).
+    let head = match &cfg.arrival {
+        Some(a) => {
+            let t = Instant::now();
+            let dir = run.join("arrival");
+            let head = match ArrivalHead::load(&dir) {
+                Ok(h) if h.meta().config == *a && h.meta().encoder == ds.meta.encoder => h,
+                _ => {
+                    let h = stages::train_arrival(&ds, a)?;
+                    h.save(&dir)?;
+                    h
+                }
+            };
+            if let Some(v) = head.meta().validation {
+                println!("arrival head: held-out episodes at p >= {}: {v}", head.threshold());
+            }
+            timings.insert("arrival_s".into(), t.elapsed().as_secs_f64().into());
+            Some(head)
+        }
+        None => None,
+    };
+    let arrival = minav_examples::arrival_test(head.as_ref(), None, cfg.eval.navigate.reward.delta_done);
+
     // 4. Select with FQE.
     let t = Instant::now();
     let checkpoints: Vec<PathBuf> = list_checkpoints(&run)?.into_iter().map(|c| c.1).collect();
     let sampler = HindsightGoalSampler::new(cfg.train.hindsight)?;
     let batches = BatchSampler::new(&ds, &sampler, cfg.train.reward)?;
+    // A run whose critic learned on pose features is ranked by an FQE critic on them too.
+    let pose_ds = cfg.train.pose_critic.map(|pc| minav_rl::train::pose_dataset(&ds, &pc)).transpose()?;
+    let critic_batches = pose_ds.as_ref().map(|p| BatchSampler::new(p, &sampler, cfg.train.reward)).transpose()?;
     let mut bar = minav_examples::Progress::new("fqe", cfg.fqe.steps * checkpoints.len() as u64);
-    let ranking = select(
+    let ranking = select_with_critic(
         &checkpoints,
         &mut |d| minav_rl::checkpoint::load_agent(d, None),
         &batches,
+        critic_batches.as_ref(),
         &cfg.fqe,
         Some(&run.join("ranking.json")),
         &mut |k, s, _| bar.update(k as u64 * cfg.fqe.steps + s),
@@ -240,7 +280,7 @@ fn real_main(args: Args) -> Result<()> {
     let mut chosen = None;
     for (k, r) in ranking.ranking.iter().enumerate() {
         let agent = minav_rl::checkpoint::load_agent(&r.checkpoint, None)?;
-        let eps = evaluate(&sim_config, &pairs, &mut *encoder, &*agent, &cfg.eval, &mut |i, _| {
+        let eps = evaluate_until(&sim_config, &pairs, &mut *encoder, &*agent, &*arrival, &cfg.eval, &mut |i, _| {
             bar.update((k * pairs.len() + i) as u64);
         })?;
         let s = EvalSummary::of(&eps);
@@ -262,6 +302,11 @@ fn real_main(args: Args) -> Result<()> {
         "encoder": ds.meta.encoder,
         "checkpoint": ranking.ranking[0].checkpoint,
         "fqe_spearman": spearman,
+        "fqe_privileged_critic": ranking.privileged_critic,
+        "arrival_test": arrival.describe(),
+        "arrival_head": head.as_ref().map(|h| serde_json::json!({
+            "dir": run.join("arrival"), "validation": h.meta().validation,
+        })),
         "noise": cfg.noise.as_str(),
         "minutes": cfg.minutes,
         "coverage": coverage,
@@ -304,6 +349,7 @@ fn real_main(args: Args) -> Result<()> {
         100.0 * aliasing.match_precision.unwrap_or(0.0),
         probe_config.near_m,
     ));
+    md.push_str(&format!("\nArrival declared by: {}.\n", arrival.describe()));
     md.push_str(&format!(
         "\nFQE's Spearman rank correlation with true success: {}\n",
         spearman.map_or("undefined (constant scores or success)".into(), |v| format!("{v:.3}"))

@@ -3,6 +3,9 @@
 //! ```text
 //! cargo run --release -p minav-examples --example select -- --data processed/ --run run/ [--steps 20000]
 //! ```
+//!
+//! A run trained with a privileged pose critic (`[train.pose_critic]`) is ranked by FQE critics
+//! that learn on the same pose features (`minav_rl::select_with_critic`).
 
 use std::path::PathBuf;
 
@@ -11,7 +14,7 @@ use clap::Parser;
 use minav_core::RewardConfig;
 use minav_core::processed::ProcessedDataset;
 use minav_rl::train::{check_dataset, list_checkpoints};
-use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, select};
+use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, select_with_critic};
 
 #[derive(Parser, Debug)]
 #[command(about = "Rank checkpoints by fitted Q-evaluation")]
@@ -51,12 +54,19 @@ fn real_main(args: Args) -> Result<()> {
     let sampler = HindsightGoalSampler::new(train_cfg.hindsight)?;
     let reward: RewardConfig = train_cfg.reward;
     let batches = BatchSampler::new(&data, &sampler, reward)?;
+    // A run whose critic learned on pose features is ranked by an FQE critic on them too.
+    let pose_data = train_cfg.pose_critic.map(|pc| minav_rl::train::pose_dataset(&data, &pc)).transpose()?;
+    let critic_batches = pose_data.as_ref().map(|p| BatchSampler::new(p, &sampler, reward)).transpose()?;
+    if critic_batches.is_some() {
+        println!("the run's critic learned on pose features: FQE fits its Q on them too");
+    }
     let out = args.run.join("ranking.json");
     let mut bar = minav_examples::Progress::new("fqe", config.steps * checkpoints.len() as u64);
-    let ranking = select(
+    let ranking = select_with_critic(
         &checkpoints,
         &mut |dir| minav_rl::checkpoint::load_agent(dir, Some(config.threads)),
         &batches,
+        critic_batches.as_ref(),
         &config,
         Some(&out),
         &mut |k, t, _| bar.update(k as u64 * config.steps + t),

@@ -314,6 +314,9 @@ pub struct PolicyArgs {
     /// The arrival head's probability threshold (default: the one it was trained with).
     #[arg(long)]
     pub arrival_threshold: Option<f32>,
+    /// With an arrival head: also require the similarity to the goal to reach this.
+    #[arg(long)]
+    pub arrival_min_similarity: Option<f32>,
 }
 
 /// A loaded policy with the encoder its dataset was made with.
@@ -328,13 +331,22 @@ pub struct Policy {
     pub meta: minav_core::processed::ProcessedMeta,
     /// The learned arrival test and its directory, if one is used.
     pub arrival: Option<(std::path::PathBuf, minav_rl::ArrivalHead)>,
+    /// `--arrival-min-similarity`.
+    pub arrival_min_similarity: Option<f32>,
 }
 
-/// The arrival test: the learned `head` if there is one, else S >= `delta_done`.
-pub fn arrival_test(head: Option<&minav_rl::ArrivalHead>, delta_done: f32) -> Box<dyn minav_core::ArrivalTest + '_> {
-    match head {
-        Some(head) => Box::new(head),
-        None => Box::new(minav_core::SimilarityArrival { delta_done }),
+/// The arrival test: the learned `head` if there is one (and, with `min_similarity`, also
+/// S >= it), else S >= `delta_done`.
+pub fn arrival_test(
+    head: Option<&minav_rl::ArrivalHead>,
+    min_similarity: Option<f32>,
+    delta_done: f32,
+) -> Box<dyn minav_core::ArrivalTest + '_> {
+    use minav_core::SimilarityArrival;
+    match (head, min_similarity) {
+        (Some(head), Some(s)) => Box::new(minav_core::Both(head, SimilarityArrival { delta_done: s })),
+        (Some(head), None) => Box::new(head),
+        (None, _) => Box::new(SimilarityArrival { delta_done }),
     }
 }
 
@@ -367,12 +379,15 @@ impl PolicyArgs {
                 let head = stages::load_arrival(&dir, &meta, self.arrival_threshold)?;
                 Some((dir, head))
             }
-            None if self.arrival_threshold.is_some() => {
-                anyhow::bail!("--arrival-threshold needs an arrival head (--arrival DIR, or a run with arrival/)")
+            None if self.arrival_threshold.is_some() || self.arrival_min_similarity.is_some() => {
+                anyhow::bail!(
+                    "--arrival-threshold and --arrival-min-similarity need an arrival head (--arrival DIR, or a run \
+                     with arrival/)"
+                )
             }
             None => None,
         };
-        Ok(Policy { checkpoint, agent, encoder, meta, arrival })
+        Ok(Policy { checkpoint, agent, encoder, meta, arrival, arrival_min_similarity: self.arrival_min_similarity })
     }
 }
 

@@ -40,6 +40,21 @@ impl ArrivalTest for SimilarityArrival {
     }
 }
 
+/// Arrival when both tests say so (e.g. a learned head and a similarity floor); the second is
+/// asked only when the first agrees.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Both<A, B>(pub A, pub B);
+
+impl<A: ArrivalTest, B: ArrivalTest> ArrivalTest for Both<A, B> {
+    fn arrived(&self, state: &[f32], goal: &[f32]) -> Result<bool> {
+        Ok(self.0.arrived(state, goal)? && self.1.arrived(state, goal)?)
+    }
+
+    fn describe(&self) -> String {
+        format!("{} and {}", self.0.describe(), self.1.describe())
+    }
+}
+
 impl<T: ArrivalTest + ?Sized> ArrivalTest for &T {
     fn arrived(&self, state: &[f32], goal: &[f32]) -> Result<bool> {
         (**self).arrived(state, goal)
@@ -76,5 +91,9 @@ mod tests {
         assert_eq!(test.describe(), "similarity >= 0.8");
         let boxed: Box<dyn ArrivalTest> = Box::new(test);
         assert_eq!(boxed.describe(), "similarity >= 0.8");
+        let both = Both(SimilarityArrival { delta_done: 0.7 }, SimilarityArrival { delta_done: 0.9 });
+        assert!(!both.arrived(&[1.0, 0.0, 0.6, 0.8], &goal).unwrap(), "0.8 passes the first only");
+        assert!(both.arrived(&[1.0, 0.0, 1.0, 0.0], &goal).unwrap());
+        assert_eq!(both.describe(), "similarity >= 0.7 and similarity >= 0.9");
     }
 }

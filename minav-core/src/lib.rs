@@ -103,7 +103,7 @@ pub mod testing;
 pub mod types;
 
 pub use agent::{Batch, Metrics, OfflineAgent};
-pub use arrival::{ArrivalTest, SimilarityArrival};
+pub use arrival::{ArrivalTest, Both, SimilarityArrival};
 pub use device::ComputeDevice;
 pub use encoder::{Encoded, Encoder, GoalFilter, GoalFilterConfig, PatchGoalFilter, PixelGoalFilter};
 pub use error::{BoxError, Error, Result};

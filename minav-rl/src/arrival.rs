@@ -74,7 +74,9 @@ pub struct ArrivalHeadConfig {
     pub batch_size: usize,
     /// Adam (learning rate 3e-4 by default).
     pub optim: AdamConfig,
-    /// "Arrived" at or above this probability. Default 0.5.
+    /// "Arrived" at or above this probability. Default 0.95: a false arrival ends an episode,
+    /// and the navigate loop asks at every step, so the head must be sure (on 8 h of `simple`,
+    /// 0.5 let policies stop 1 to 2 m short in half of the episodes; docs/results.md).
     pub threshold: f32,
     /// Fraction of episodes held out to report precision and recall. Default 0.1 (0: none).
     pub holdout: f32,
@@ -98,7 +100,7 @@ impl Default for ArrivalHeadConfig {
             steps: 20_000,
             batch_size: 256,
             optim: AdamConfig::default(),
-            threshold: 0.5,
+            threshold: 0.95,
             holdout: 0.1,
             validation_pairs: 8_192,
             seed: 0,

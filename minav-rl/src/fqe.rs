@@ -234,12 +234,48 @@ impl Fqe {
         batches: &BatchSampler<'_>,
         progress: &mut dyn FnMut(u64, f64),
     ) -> Result<f64> {
+        self.fit_with_critic(policy, batches, None, progress)
+    }
+
+    /// As [`fit`](Self::fit), with the critic learning on `critic_batches` (the same dataset with
+    /// other embeddings, e.g. [`pose_dataset`](crate::train::pose_dataset)'s pose features, with
+    /// its rewards) when given: each step draws the same transitions and goals from both, the
+    /// policy acts on `batches`' states and goals (what it sees), and Q learns on the critic's.
+    /// This critic's normaliser must be of the critic dataset's dimension.
+    ///
+    /// # Errors
+    ///
+    /// As [`fit`](Self::fit), and [`Error::Shape`] if the two samplers' datasets differ in
+    /// length.
+    pub fn fit_with_critic(
+        &mut self,
+        policy: &dyn OfflineAgent,
+        batches: &BatchSampler<'_>,
+        critic_batches: Option<&BatchSampler<'_>>,
+        progress: &mut dyn FnMut(u64, f64),
+    ) -> Result<f64> {
+        if let Some(c) = critic_batches {
+            check_same_frames(batches, c)?;
+        }
         let mut last = f64::NAN;
         for t in 0..self.config.steps {
             let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(crate::train::step_seed(self.config.seed, t));
-            let batch = batches.sample(self.config.batch_size, &mut rng)?;
-            let next = policy.act_batch(batch.next_states.view(), batch.goals.view())?;
-            last = self.update_with(&batch, &flat(&next))?;
+            last = match critic_batches {
+                None => {
+                    let batch = batches.sample(self.config.batch_size, &mut rng)?;
+                    let next = policy.act_batch(batch.next_states.view(), batch.goals.view())?;
+                    self.update_with(&batch, &flat(&next))?
+                }
+                Some(critic) => {
+                    let picks = batches.draw(self.config.batch_size, &mut rng);
+                    let goal_seed: u64 = rng.random();
+                    let goal_rng = || rand::rngs::ChaCha8Rng::seed_from_u64(goal_seed);
+                    let batch = batches.batch_for(&picks, &mut goal_rng())?;
+                    let critic_batch = critic.batch_for(&picks, &mut goal_rng())?;
+                    let next = policy.act_batch(batch.next_states.view(), batch.goals.view())?;
+                    self.update_with(&critic_batch, &flat(&next))?
+                }
+            };
             if t % 100 == 0 {
                 progress(t, last);
             }
@@ -253,10 +289,43 @@ impl Fqe {
     ///
     /// The policy's errors.
     pub fn score(&self, policy: &dyn OfflineAgent, pairs: &EvalPairs) -> Result<f64> {
+        self.score_with_critic(policy, pairs, None)
+    }
+
+    /// As [`score`](Self::score), with Q evaluated at `critic_pairs` (the same pairs in the
+    /// critic's embeddings) when given, the policy acting on `pairs`.
+    ///
+    /// # Errors
+    ///
+    /// The policy's errors; [`Error::Shape`] if the two sets differ in size.
+    pub fn score_with_critic(
+        &self,
+        policy: &dyn OfflineAgent,
+        pairs: &EvalPairs,
+        critic_pairs: Option<&EvalPairs>,
+    ) -> Result<f64> {
         let a = policy.act_batch(pairs.states.view(), pairs.goals.view())?;
-        let q = self.q(&flat(&pairs.states), &flat(&pairs.goals), &flat(&a), pairs.states.nrows());
+        let at = critic_pairs.unwrap_or(pairs);
+        if at.states.nrows() != pairs.states.nrows() {
+            return Err(Error::shape("FQE critic pairs", pairs.states.nrows(), at.states.nrows()));
+        }
+        let q = self.q(&flat(&at.states), &flat(&at.goals), &flat(&a), at.states.nrows());
         Ok(q.iter().map(|&v| f64::from(v)).sum::<f64>() / q.len() as f64)
     }
+}
+
+/// Two samplers over the same frames (one with other embeddings) must agree on their length
+/// and episodes, or their draws would not be the same transitions.
+fn check_same_frames(a: &BatchSampler<'_>, b: &BatchSampler<'_>) -> Result<()> {
+    let (x, y) = (a.data(), b.data());
+    if x.embeddings.nrows() != y.embeddings.nrows() || x.episode_starts != y.episode_starts {
+        return Err(Error::shape(
+            "FQE critic dataset",
+            format!("{} frames in {} episodes", x.embeddings.nrows(), x.episode_starts.len()),
+            format!("{} frames in {} episodes", y.embeddings.nrows(), y.episode_starts.len()),
+        ));
+    }
+    Ok(())
 }
 
 /// A standard-layout array's values, borrowed when already contiguous.
@@ -330,6 +399,10 @@ pub struct Ranking {
     pub schema: String,
     /// The FQE configuration.
     pub config: FqeConfig,
+    /// The critic learned on other embeddings than the policies' (the pose features of a
+    /// privileged run; [`select_with_critic`]).
+    #[serde(default)]
+    pub privileged_critic: bool,
     /// Best first.
     pub ranking: Vec<Ranked>,
 }
@@ -349,20 +422,52 @@ pub fn select(
     out: Option<&Path>,
     progress: &mut dyn FnMut(usize, u64, f64),
 ) -> Result<Ranking> {
+    select_with_critic(checkpoints, load, batches, None, config, out, progress)
+}
+
+/// As [`select`], with every FQE critic learning on `critic_batches` when given (see
+/// [`Fqe::fit_with_critic`]): for policies trained with a privileged critic
+/// (`TrainConfig::pose_critic`), whose values were learned on pose features, FQE fits its Q on
+/// the same features, rewards and terminations, while the policies act on their own inputs.
+///
+/// # Errors
+///
+/// As [`select`], and [`Error::Shape`] if the critic's dataset has other frames.
+pub fn select_with_critic(
+    checkpoints: &[PathBuf],
+    load: &mut dyn FnMut(&Path) -> Result<Box<dyn OfflineAgent>>,
+    batches: &BatchSampler<'_>,
+    critic_batches: Option<&BatchSampler<'_>>,
+    config: &FqeConfig,
+    out: Option<&Path>,
+    progress: &mut dyn FnMut(usize, u64, f64),
+) -> Result<Ranking> {
     config.validate()?;
+    if let Some(c) = critic_batches {
+        check_same_frames(batches, c)?;
+    }
     let embeddings = &batches.data().embeddings;
-    let normalizer = &Normalizer::fit(embeddings.view())?;
     let pairs = EvalPairs::draw(batches, embeddings, config.eval_pairs, config.seed);
+    // The critic's side: its own normaliser and the same pairs in its embeddings (drawn with
+    // the same seed over the same episodes and goals, so the same frames).
+    let critic_pairs = critic_batches.map(|c| EvalPairs::draw(c, &c.data().embeddings, config.eval_pairs, config.seed));
+    let critic_embeddings = critic_batches.map_or(embeddings, |c| &c.data().embeddings);
+    let normalizer = &Normalizer::fit(critic_embeddings.view())?;
     let mut ranked = Vec::new();
     for (k, dir) in checkpoints.iter().enumerate() {
         let policy = load(dir)?;
         let mut fqe = Fqe::new(*config, normalizer.clone())?;
-        let final_loss = fqe.fit(&*policy, batches, &mut |t, l| progress(k, t, l))?;
-        let score = fqe.score(&*policy, &pairs)?;
+        let final_loss = fqe.fit_with_critic(&*policy, batches, critic_batches, &mut |t, l| progress(k, t, l))?;
+        let score = fqe.score_with_critic(&*policy, &pairs, critic_pairs.as_ref())?;
         ranked.push(Ranked { checkpoint: dir.clone(), policy_steps: policy.steps(), score, final_loss });
     }
     ranked.sort_by(|a, b| b.score.total_cmp(&a.score));
-    let ranking = Ranking { schema: "minav.ranking".into(), config: *config, ranking: ranked };
+    let ranking = Ranking {
+        schema: "minav.ranking".into(),
+        config: *config,
+        privileged_critic: critic_batches.is_some(),
+        ranking: ranked,
+    };
     if let Some(path) = out {
         minav_core::files::write_json(path, &ranking)?;
     }

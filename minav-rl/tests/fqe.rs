@@ -1,13 +1,15 @@
-//! Fitted Q-evaluation: the analytic value on a chain, the next-state rule (d3rlpy#93), and a
-//! good policy ranked above a bad one.
+//! Fitted Q-evaluation: the analytic value on a chain, the next-state rule (d3rlpy#93), a good
+//! policy ranked above a bad one, also with the critic on pose features.
 
 use std::cell::RefCell;
 use std::path::Path;
 
 use minav_core::{Action, Batch, Metrics, OfflineAgent, Result, RewardConfig};
 use minav_rl::testing_data::line_dataset;
+use minav_rl::train::pose_dataset;
 use minav_rl::{
-    BatchSampler, EvalPairs, Fqe, FqeConfig, HindsightConfig, HindsightGoalSampler, Normalizer, Td3Bc, Td3BcConfig,
+    BatchSampler, EvalPairs, Fqe, FqeConfig, HindsightConfig, HindsightGoalSampler, Normalizer, PoseFeatureConfig,
+    Td3Bc, Td3BcConfig, select, select_with_critic,
 };
 use ndarray::{Array1, Array2, ArrayView2};
 use rand::{Rng, SeedableRng};
@@ -140,13 +142,9 @@ impl OfflineAgent for Away {
     }
 }
 
-#[test]
-fn fqe_ranks_a_good_policy_above_a_bad_one() {
-    let d = 8;
-    let data = line_dataset(60, 80, d);
-    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
-    let batches = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
-    let normalizer = Normalizer::fit(data.embeddings.view()).unwrap();
+/// TD3+BC trained on the line dataset's batches (it moves towards goals), and FQE's settings for
+/// scoring it.
+fn good_line_policy(batches: &BatchSampler<'_>, normalizer: &Normalizer) -> (Td3Bc, FqeConfig) {
     let mut good = Td3Bc::new(
         Td3BcConfig { hidden: 64, threads: 1, seed: 5, alpha: 30.0, ..Td3BcConfig::default() },
         normalizer.clone(),
@@ -157,7 +155,6 @@ fn fqe_ranks_a_good_policy_above_a_bad_one() {
         let b = batches.sample(128, &mut r).unwrap();
         good.update(&b, &mut r).unwrap();
     }
-    let bad = Away(good.clone());
     let cfg = FqeConfig {
         hidden: 64,
         steps: 3000,
@@ -166,6 +163,18 @@ fn fqe_ranks_a_good_policy_above_a_bad_one() {
         optim: minav_rl::nn::AdamConfig { lr: 3e-4, ..Default::default() },
         ..FqeConfig::default()
     };
+    (good, cfg)
+}
+
+#[test]
+fn fqe_ranks_a_good_policy_above_a_bad_one() {
+    let d = 8;
+    let data = line_dataset(60, 80, d);
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let batches = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
+    let normalizer = Normalizer::fit(data.embeddings.view()).unwrap();
+    let (good, cfg) = good_line_policy(&batches, &normalizer);
+    let bad = Away(good.clone());
     let pairs = EvalPairs::draw(&batches, &data.embeddings, 128, 1);
     let score = |p: &dyn OfflineAgent| {
         let mut fqe = Fqe::new(cfg, normalizer.clone()).unwrap();
@@ -174,4 +183,57 @@ fn fqe_ranks_a_good_policy_above_a_bad_one() {
     };
     let (sg, sb) = (score(&good), score(&bad));
     assert!(sg > sb, "good {sg} should score above bad {sb}");
+}
+
+/// With a critic on pose features (a privileged run's), FQE still ranks the good policy above
+/// the bad one, the policy is asked about its own (image) next states, the ranking says so, and
+/// a critic dataset of other frames is refused.
+#[test]
+fn fqe_with_a_critic_on_pose_features() {
+    let d = 8;
+    let data = line_dataset(60, 80, d);
+    let poses = pose_dataset(&data, &PoseFeatureConfig::default()).unwrap();
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let batches = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
+    let critic = BatchSampler::new(&poses, &sampler, RewardConfig::default()).unwrap();
+    let normalizer = Normalizer::fit(data.embeddings.view()).unwrap();
+    let critic_normalizer = Normalizer::fit(poses.embeddings.view()).unwrap();
+    let (good, cfg) = good_line_policy(&batches, &normalizer);
+    let bad = Away(good.clone());
+    let pairs = EvalPairs::draw(&batches, &data.embeddings, 128, 1);
+    let critic_pairs = EvalPairs::draw(&critic, &poses.embeddings, 128, 1);
+    let score = |p: &dyn OfflineAgent| {
+        let mut fqe = Fqe::new(cfg, critic_normalizer.clone()).unwrap();
+        fqe.fit_with_critic(p, &batches, Some(&critic), &mut |_, _| {}).unwrap();
+        fqe.score_with_critic(p, &pairs, Some(&critic_pairs)).unwrap()
+    };
+    let (sg, sb) = (score(&good), score(&bad));
+    assert!(sg > sb, "good {sg} should score above bad {sb}");
+
+    let policy = Forward::default();
+    let mut fqe =
+        Fqe::new(FqeConfig { steps: 2, batch_size: 16, hidden: 8, threads: 1, ..cfg }, critic_normalizer.clone())
+            .unwrap();
+    fqe.fit_with_critic(&policy, &batches, Some(&critic), &mut |_, _| {}).unwrap();
+    let seen = policy.seen.borrow();
+    assert_eq!(seen.len(), 32);
+    assert!(seen.iter().all(|s| s.len() == 4 * d), "the policy sees its own embeddings, not the critic's");
+
+    let dir = tempfile::tempdir().unwrap();
+    let good_dir = dir.path().join("good");
+    good.save(&good_dir).unwrap();
+    let small = FqeConfig { steps: 20, batch_size: 16, hidden: 8, threads: 1, eval_pairs: 8, ..cfg };
+    let mut load = |p: &Path| minav_rl::checkpoint::load_agent(p, Some(1));
+    let ranking =
+        select_with_critic(&[good_dir.clone()], &mut load, &batches, Some(&critic), &small, None, &mut |_, _, _| {})
+            .unwrap();
+    assert!(ranking.privileged_critic);
+    assert!(
+        !select(&[good_dir.clone()], &mut load, &batches, &small, None, &mut |_, _, _| {}).unwrap().privileged_critic
+    );
+    let other = pose_dataset(&line_dataset(59, 80, d), &PoseFeatureConfig::default()).unwrap();
+    let other = BatchSampler::new(&other, &sampler, RewardConfig::default()).unwrap();
+    let err = select_with_critic(&[good_dir], &mut load, &batches, Some(&other), &small, None, &mut |_, _, _| {})
+        .unwrap_err();
+    assert!(err.to_string().contains("FQE critic dataset"), "{err}");
 }
