@@ -224,12 +224,21 @@ fn fqe_with_a_critic_on_pose_features() {
     good.save(&good_dir).unwrap();
     let small = FqeConfig { steps: 20, batch_size: 16, hidden: 8, threads: 1, eval_pairs: 8, ..cfg };
     let mut load = |p: &Path| minav_rl::checkpoint::load_agent(p, Some(1));
-    let ranking =
-        select_with_critic(&[good_dir.clone()], &mut load, &batches, Some(&critic), &small, None, &mut |_, _, _| {})
-            .unwrap();
+    let ranking = select_with_critic(
+        std::slice::from_ref(&good_dir),
+        &mut load,
+        &batches,
+        Some(&critic),
+        &small,
+        None,
+        &mut |_, _, _| {},
+    )
+    .unwrap();
     assert!(ranking.privileged_critic);
     assert!(
-        !select(&[good_dir.clone()], &mut load, &batches, &small, None, &mut |_, _, _| {}).unwrap().privileged_critic
+        !select(std::slice::from_ref(&good_dir), &mut load, &batches, &small, None, &mut |_, _, _| {})
+            .unwrap()
+            .privileged_critic
     );
     let other = pose_dataset(&line_dataset(59, 80, d), &PoseFeatureConfig::default()).unwrap();
     let other = BatchSampler::new(&other, &sampler, RewardConfig::default()).unwrap();
