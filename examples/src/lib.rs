@@ -706,7 +706,8 @@ pub mod stages {
     }
 
     /// Writes an evaluation into `out`: `report.json` (schema, layout, success_rate,
-    /// false_arrival_rate, mean_time_s, stl, eval, episodes, plus the keys of `extra`),
+    /// false_arrival_rate, mean_time_s, stl, eval, episodes, plus the keys of `extra`; its
+    /// `arrival_test`, if any, names the arrival test in `report.md`),
     /// `report.md` (the summary and per-episode tables, then `extra_md`) and `map.png`.
     ///
     /// # Errors
@@ -723,6 +724,15 @@ pub mod stages {
     ) -> Result<minav_robots::sim::eval::EvalSummary> {
         use minav_robots::sim::eval::{EvalSummary, render_map, report_markdown};
         let summary = EvalSummary::of(episodes);
+        // The arrival test, as the caller described it in `extra` (else the method's).
+        let arrival = extra.get("arrival_test").and_then(|v| v.as_str()).map_or_else(
+            || {
+                minav_core::ArrivalTest::describe(&minav_core::SimilarityArrival {
+                    delta_done: config.navigate.reward.delta_done,
+                })
+            },
+            str::to_owned,
+        );
         let mut report = serde_json::json!({
             "schema": "minav.report", "layout": sim.config().layout,
             "success_rate": summary.success_rate, "false_arrival_rate": summary.false_arrival_rate,
@@ -733,7 +743,7 @@ pub mod stages {
             map.extend(more);
         }
         write_json(&out.join("report.json"), &report)?;
-        let md = report_markdown(title, &summary, episodes, config) + extra_md;
+        let md = report_markdown(title, &summary, episodes, config, &arrival) + extra_md;
         let md_path = out.join("report.md");
         std::fs::write(&md_path, md).with_context(|| format!("writing {}", md_path.display()))?;
         crate::write_png(&out.join("map.png"), &render_map(sim, episodes, 40.0)?)?;

@@ -380,8 +380,15 @@ pub fn evaluate_until(
     Ok(episodes)
 }
 
-/// The evaluation as a Markdown report: the summary table, then one row per episode.
-pub fn report_markdown(title: &str, summary: &EvalSummary, episodes: &[EpisodeReport], config: &EvalConfig) -> String {
+/// The evaluation as a Markdown report: the summary table, then one row per episode. `arrival`
+/// describes the arrival test ([`ArrivalTest::describe`]).
+pub fn report_markdown(
+    title: &str,
+    summary: &EvalSummary,
+    episodes: &[EpisodeReport],
+    config: &EvalConfig,
+    arrival: &str,
+) -> String {
     use std::fmt::Write;
     let mut s = String::new();
     let _ = writeln!(s, "# {title}\n");
@@ -399,10 +406,9 @@ pub fn report_markdown(title: &str, summary: &EvalSummary, episodes: &[EpisodeRe
     let _ = writeln!(s, "Of the {} episodes, {}.\n", summary.episodes, summary.timeouts);
     let _ = writeln!(
         s,
-        "Success: arrival declared (S >= {}) within {} m of the goal. Time: steps / {} Hz, {} steps ({} s) \
+        "Success: arrival declared ({arrival}) within {} m of the goal. Time: steps / {} Hz, {} steps ({} s) \
          on failure. STL: (1/N) sum S_i T*_i / max(T_i, T*_i), T*_i = shortest path / top speed \
          (minav's definition).\n",
-        config.navigate.reward.delta_done,
         config.success_radius_m,
         config.navigate.action_rate_hz,
         config.navigate.max_steps,
@@ -625,8 +631,9 @@ mod tests {
             assert_eq!(eps[1].steps, 20);
             assert!((eps[1].outcome.time_s - 4.0).abs() < 1e-12, "capped at 20 steps / 5 Hz");
         }
-        let md = report_markdown("t", &summary, &eps, &cfg);
+        let md = report_markdown("t", &summary, &eps, &cfg, "similarity >= 0.8");
         assert_eq!(md.lines().filter(|l| l.starts_with("| 0 |") || l.starts_with("| 1 |")).count(), 2);
+        assert!(md.contains("arrival declared (similarity >= 0.8) within 0.5 m"), "{md}");
     }
 
     #[test]
