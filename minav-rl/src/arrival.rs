@@ -21,7 +21,7 @@
 //! # let data = minav_rl::testing_data::line_dataset(12, 40, 8);
 //! let config = ArrivalHeadConfig { steps: 200, hidden: 32, ..ArrivalHeadConfig::default() };
 //! let head = ArrivalHead::train(&data, &config, &mut |_| {})?;
-//! let state = [data.embeddings.row(3).to_vec(); 4].concat();
+//! let state = data.embeddings.row(3).to_vec().repeat(4); // standing still at frame 3
 //! let p = head.probability(&state, data.embeddings.row(3).as_slice().unwrap())?;
 //! assert!((0.0..=1.0).contains(&p));
 //! let _at_goal: bool = head.arrived(&state, data.embeddings.row(3).as_slice().unwrap())?;
