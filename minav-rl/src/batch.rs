@@ -4,7 +4,7 @@ use minav_core::frame_stack::stack_indices;
 use minav_core::processed::ProcessedDataset;
 use minav_core::{Batch, DatasetIndex, Error, GoalRole, GoalSampler, Result, RewardConfig, STACK_LEN};
 use ndarray::{Array1, Array2};
-use rand::{Rng, RngExt};
+use rand::{Rng, RngExt, SeedableRng};
 
 /// Draws batches of relabelled transitions from a dataset.
 ///
@@ -125,5 +125,20 @@ impl<'a> BatchSampler<'a> {
     /// transitions and goals from the same RNG state, whatever their embeddings.)
     pub fn draw(&self, size: usize, rng: &mut dyn Rng) -> Vec<usize> {
         (0..size).map(|_| self.transitions[rng.random_range(0..self.transitions.len())]).collect()
+    }
+
+    /// A batch of `size` drawn transitions and the batch of the same transitions and goals from
+    /// `other` (a sampler over the same frames with other embeddings, e.g. a privileged critic's
+    /// pose features): the transitions come from `rng`, the goals of both from one seed taken
+    /// from it.
+    ///
+    /// # Errors
+    ///
+    /// As [`batch_for`](Self::batch_for), for either sampler.
+    pub fn sample_paired(&self, other: &BatchSampler<'_>, size: usize, rng: &mut dyn Rng) -> Result<(Batch, Batch)> {
+        let picks = self.draw(size, rng);
+        let goal_seed: u64 = rng.random();
+        let goal_rng = || rand::rngs::ChaCha8Rng::seed_from_u64(goal_seed);
+        Ok((self.batch_for(&picks, &mut goal_rng())?, other.batch_for(&picks, &mut goal_rng())?))
     }
 }

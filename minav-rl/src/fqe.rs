@@ -267,11 +267,7 @@ impl Fqe {
                     self.update_with(&batch, &flat(&next))?
                 }
                 Some(critic) => {
-                    let picks = batches.draw(self.config.batch_size, &mut rng);
-                    let goal_seed: u64 = rng.random();
-                    let goal_rng = || rand::rngs::ChaCha8Rng::seed_from_u64(goal_seed);
-                    let batch = batches.batch_for(&picks, &mut goal_rng())?;
-                    let critic_batch = critic.batch_for(&picks, &mut goal_rng())?;
+                    let (batch, critic_batch) = batches.sample_paired(critic, self.config.batch_size, &mut rng)?;
                     let next = policy.act_batch(batch.next_states.view(), batch.goals.view())?;
                     self.update_with(&critic_batch, &flat(&next))?
                 }

@@ -13,7 +13,7 @@ use std::time::Instant;
 use minav_core::files::{read_json, write_json};
 use minav_core::processed::ProcessedDataset;
 use minav_core::{ComputeDevice, Error, Metrics, OfflineAgent, Result, RewardConfig};
-use rand::{RngExt, SeedableRng};
+use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::batch::BatchSampler;
@@ -446,11 +446,7 @@ impl Learner<'_> {
                 agent.update(&batch, rng)
             }
             Learner::Privileged(agent, critic) => {
-                let picks = batches.draw(size, rng);
-                let goal_seed: u64 = rng.random();
-                let goal_rng = || rand::rngs::ChaCha8Rng::seed_from_u64(goal_seed);
-                let batch = batches.batch_for(&picks, &mut goal_rng())?;
-                let critic_batch = critic.batch_for(&picks, &mut goal_rng())?;
+                let (batch, critic_batch) = batches.sample_paired(critic, size, rng)?;
                 agent.step_privileged(&batch, &critic_batch)
             }
         }
