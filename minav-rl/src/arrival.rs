@@ -41,7 +41,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{read_tensors, write_tensors};
+use crate::checkpoint::{named_tensors, normalizer_of, read_tensors, restore, write_tensors};
 use crate::nn::{Adam, AdamConfig, Cache, Mlp, Output};
 use crate::normalizer::Normalizer;
 use crate::td3bc::par_for;
@@ -319,7 +319,7 @@ struct PairSource<'a> {
     goals: Vec<usize>,
     cell_m: f32,
     grid: HashMap<(i32, i32), Vec<usize>>,
-    close: i32,
+    /// Cells (of `radius_m`) around the anchor's that hold every goal within `near_m`.
     near: i32,
 }
 
@@ -331,7 +331,7 @@ impl<'a> PairSource<'a> {
             grid.entry(Self::cell_of(poses, j, cell_m)).or_default().push(j);
         }
         let near = (config.near_m / cell_m).ceil() as i32;
-        Self { poses, anchors, goals, cell_m, grid, close: 1, near }
+        Self { poses, anchors, goals, cell_m, grid, near }
     }
 
     fn cell_of(poses: ArrayView2<'_, f32>, i: usize, cell_m: f32) -> (i32, i32) {
@@ -379,7 +379,8 @@ impl<'a> PairSource<'a> {
         let i = self.anchors[rng.random_range(0..self.anchors.len())];
         let u: f32 = rng.random();
         let j = if u < config.close_fraction {
-            self.around(i, self.close, config.radius_m, rng)
+            // The cells are radius_m wide: the neighbouring ones hold every goal within it.
+            self.around(i, 1, config.radius_m, rng)
         } else if u < config.close_fraction + config.near_fraction {
             self.around(i, self.near, config.near_m, rng)
         } else {
@@ -623,12 +624,7 @@ impl ArrivalHead {
     }
 
     fn tensors(&self) -> Vec<(String, Vec<f32>, Vec<usize>)> {
-        let mut out: Vec<(String, Vec<f32>, Vec<usize>)> =
-            self.net.named().into_iter().map(|(n, v, s)| (format!("head.{n}"), v.clone(), s)).collect();
-        let d = self.normalizer.dim();
-        out.push(("normalizer.mean".into(), self.normalizer.mean.clone(), vec![d]));
-        out.push(("normalizer.std".into(), self.normalizer.std.clone(), vec![d]));
-        out
+        named_tensors([("head", &self.net)], [], &self.normalizer)
     }
 
     /// Reads a head written by [`save`](Self::save).
@@ -660,15 +656,11 @@ impl ArrivalHead {
         }
         let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(0);
         let width = 4 * meta.dim + meta.stack_len;
-        let mut net = Mlp::new(&[width, meta.config.hidden, meta.config.hidden, 1], Output::Identity, &mut rng);
-        let mut head = Self { net: net.clone(), normalizer: Normalizer::identity(meta.dim), meta };
+        let net = Mlp::new(&[width, meta.config.hidden, meta.config.hidden, 1], Output::Identity, &mut rng);
+        let mut head = Self { net, normalizer: Normalizer::identity(meta.dim), meta };
         let values = read_tensors(dir, &head.tensors(), "arrival head")?;
-        let names: Vec<String> = net.named().into_iter().map(|(n, _, _)| n).collect();
-        for (p, name) in net.params_mut().into_iter().zip(names) {
-            *p = values[&format!("head.{name}")].clone();
-        }
-        head.net = net;
-        head.normalizer = Normalizer { mean: values["normalizer.mean"].clone(), std: values["normalizer.std"].clone() };
+        restore(&values, [("head", &mut head.net)]);
+        head.normalizer = normalizer_of(&values);
         if head.normalizer.std.iter().any(|&s| s <= 0.0) {
             return Err(Error::Corrupt {
                 path: dir.join("model.safetensors"),

@@ -162,7 +162,7 @@ pub(crate) fn read_tensors(
 }
 
 /// Every tensor of networks, their optimisers and a normaliser, in checkpoint naming.
-fn named_tensors<'a>(
+pub(crate) fn named_tensors<'a>(
     nets: impl IntoIterator<Item = (&'static str, &'a Mlp)>,
     opts: impl IntoIterator<Item = (&'static str, &'a Adam, &'a Mlp)>,
     n: &Normalizer,
@@ -185,7 +185,10 @@ fn named_tensors<'a>(
 }
 
 /// Copies loaded values into networks and optimisers named as by [`named_tensors`].
-fn restore<'a>(values: &BTreeMap<String, Vec<f32>>, nets: impl IntoIterator<Item = (&'static str, &'a mut Mlp)>) {
+pub(crate) fn restore<'a>(
+    values: &BTreeMap<String, Vec<f32>>,
+    nets: impl IntoIterator<Item = (&'static str, &'a mut Mlp)>,
+) {
     for (prefix, net) in nets {
         let names: Vec<String> = net.named().into_iter().map(|(n, _, _)| n).collect();
         for (p, name) in net.params_mut().into_iter().zip(names) {
@@ -202,7 +205,7 @@ fn restore_opt(values: &BTreeMap<String, Vec<f32>>, prefix: &str, opt: &mut Adam
     opt.step = step;
 }
 
-fn normalizer_of(values: &BTreeMap<String, Vec<f32>>) -> Normalizer {
+pub(crate) fn normalizer_of(values: &BTreeMap<String, Vec<f32>>) -> Normalizer {
     Normalizer { mean: values["normalizer.mean"].clone(), std: values["normalizer.std"].clone() }
 }
 
