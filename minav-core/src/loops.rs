@@ -303,14 +303,13 @@ pub fn navigate_until(
             }
             stack.push(&encode_goal(encoder, &obs.frame)?)?;
             let state = stack.state();
-            let s = similarity(&state, goal)?;
             let arrived = arrival.arrived(&state, goal)?;
             if arrived || steps >= config.max_steps {
                 return Ok(NavigateOutcome {
                     declared_arrival: arrived,
                     steps,
                     time_s: f64::from(steps) / config.action_rate_hz,
-                    final_similarity: s,
+                    final_similarity: similarity(&state, goal)?,
                     path,
                 });
             }
