@@ -99,6 +99,61 @@ pub struct GcivlConfig {
     pub threads: usize,
     /// Seed of the initial weights. Default 0.
     pub seed: u64,
+    /// A privileged teacher for DDPG+BC's actor ([`TeacherConfig`]); needs a privileged critic
+    /// ([`Gcivl::with_privileged_critic`]) and [`Extraction::DdpgBc`]. Default none. In TOML,
+    /// an empty `[train.gcivl.teacher]` table selects the defaults.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub teacher: Option<TeacherConfig>,
+}
+
+/// A teacher actor for an agent with a privileged critic ("learning by cheating", Chen et al.
+/// 2019, offline): a second actor that sees the critic's inputs (the recorded poses' features)
+/// and is fitted by DDPG+BC through the same critic, while the student, the actor on the
+/// embeddings that is deployed, regresses onto the teacher's actions as well as (or instead of)
+/// the data's and follows the critic's action gradient. Where the critic's space makes the task
+/// easy (the pose features tell every place apart), the teacher's action is a direct,
+/// goal-directed target for the student, where the data's own actions are exploration noise.
+///
+/// The student's loss is `-lambda_s mean Q(s_c, pi(s, g), g_c) + mean (pi - t)^2` with
+/// `t = (1 - blend) a + blend pi_T(s_c, g_c)` (`pi_T` before its own update, held constant) and
+/// `lambda_s = student_alpha / mean |Q|`; the teacher's is DDPG+BC's with the agent's `alpha`.
+/// Only the student is saved as the policy that acts; the teacher is kept in checkpoints (as
+/// `teacher.*`) so that training resumes exactly.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TeacherConfig {
+    /// The teacher's share of the student's regression target, in [0, 1]: 0 is DDPG+BC's own
+    /// target (the data's actions; the teacher then only trains), 1 the teacher's action alone.
+    /// Default 1.
+    pub blend: f32,
+    /// The student's RL weight alpha (as DDPG+BC's); 0 makes the student pure distillation of
+    /// the teacher. Default: the agent's `alpha`.
+    pub student_alpha: Option<f32>,
+}
+
+impl Default for TeacherConfig {
+    fn default() -> Self {
+        Self { blend: 1.0, student_alpha: None }
+    }
+}
+
+impl TeacherConfig {
+    /// Checks every field.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        if !(0.0..=1.0).contains(&self.blend) {
+            return Err(Error::config("teacher.blend", self.blend, "must be in [0, 1]"));
+        }
+        if let Some(a) = self.student_alpha
+            && !(a.is_finite() && a >= 0.0)
+        {
+            return Err(Error::config("teacher.student_alpha", a, "must be finite and >= 0"));
+        }
+        Ok(())
+    }
 }
 
 impl Default for GcivlConfig {
@@ -118,6 +173,7 @@ impl Default for GcivlConfig {
             value_optim: AdamConfig::default(),
             threads: 0,
             seed: 0,
+            teacher: None,
         }
     }
 }
@@ -145,6 +201,16 @@ impl GcivlConfig {
         check_target_range(self.target_range)?;
         check_adam("actor_optim", self.actor_optim)?;
         check_adam("value_optim", self.value_optim)?;
+        if let Some(t) = &self.teacher {
+            t.validate()?;
+            if self.extraction != Extraction::DdpgBc {
+                return Err(Error::config(
+                    "teacher",
+                    "set",
+                    "a teacher needs extraction = \"ddpg-bc\" (it learns through the critic Q)",
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -185,13 +251,15 @@ pub struct GcivlState {
     pub value2_opt: Adam,
     /// Q and its Adam ([`Extraction::DdpgBc`] only).
     pub critic: Option<(Mlp, Adam)>,
+    /// The teacher actor on the critic's inputs and its Adam ([`GcivlConfig::teacher`] only).
+    pub teacher: Option<(Mlp, Adam)>,
     /// Updates applied.
     pub total_it: u64,
 }
 
 impl GcivlState {
     /// The networks by their checkpoint prefixes (`actor`, `value1`, `value2`,
-    /// `value1_target`, `value2_target`, and `critic` with DDPG+BC).
+    /// `value1_target`, `value2_target`, `critic` with DDPG+BC, and `teacher` with one).
     pub fn nets(&self) -> Vec<(&'static str, &Mlp)> {
         let mut out = vec![
             ("actor", &self.actor),
@@ -201,6 +269,7 @@ impl GcivlState {
             ("value2_target", &self.value2_target),
         ];
         out.extend(self.critic.as_ref().map(|(q, _)| ("critic", q)));
+        out.extend(self.teacher.as_ref().map(|(t, _)| ("teacher", t)));
         out
     }
 
@@ -214,6 +283,7 @@ impl GcivlState {
             ("value2_target", &mut self.value2_target),
         ];
         out.extend(self.critic.as_mut().map(|(q, _)| ("critic", q)));
+        out.extend(self.teacher.as_mut().map(|(t, _)| ("teacher", t)));
         out
     }
 
@@ -225,6 +295,7 @@ impl GcivlState {
             ("value2", &self.value2_opt, &self.value2),
         ];
         out.extend(self.critic.as_ref().map(|(q, o)| ("critic", o, q)));
+        out.extend(self.teacher.as_ref().map(|(t, o)| ("teacher", o, t)));
         out
     }
 
@@ -236,6 +307,7 @@ impl GcivlState {
             ("value2", &mut self.value2_opt, &self.value2),
         ];
         out.extend(self.critic.as_mut().map(|(q, o)| ("critic", o, &*q)));
+        out.extend(self.teacher.as_mut().map(|(t, o)| ("teacher", o, &*t)));
         out
     }
 }
@@ -269,6 +341,13 @@ struct Workspace {
     dq: Vec<f32>,
     cache_q: Cache,
     grad_q: Option<MlpGrad>,
+    /// The teacher's input `[cs, cga]`, the student's regression target and the teacher's
+    /// output gradient (with a teacher only).
+    x_teacher: Vec<f32>,
+    bc_target: Vec<f32>,
+    dpt: Vec<f32>,
+    cache_teacher: Cache,
+    grad_teacher: Option<MlpGrad>,
     cache_t1: Cache,
     cache_t2: Cache,
     cache_v1: Cache,
@@ -316,6 +395,34 @@ fn value_step(
     net.backward(cache, dv, Some(&mut *grad), false, par);
     opt.step(net, grad);
     (loss, mean_v)
+}
+
+/// DDPG+BC's action gradient: Q at the rows of `x` (whose last 3 columns, from `a_col`, are the
+/// actions), then `d(-lambda mean Q)/da` with `lambda = alpha / mean |Q|` (0 when alpha is 0).
+/// Returns the gradient, `[B, 3]` row-major, lambda and mean Q.
+#[allow(clippy::too_many_arguments)]
+fn q_action_gradient<'c>(
+    q: &Mlp,
+    cache: &'c mut Cache,
+    dq: &mut Vec<f32>,
+    x: &[f32],
+    alpha: f32,
+    b: usize,
+    a_col: usize,
+    par: Par,
+) -> (&'c [f32], f32, f64) {
+    q.forward(x, b, cache, par);
+    let qpi = cache.output();
+    let mean_q = qpi.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
+    let lambda = if alpha == 0.0 {
+        0.0
+    } else {
+        (f64::from(alpha) / (qpi.iter().map(|v| f64::from(v.abs())).sum::<f64>() / b as f64)) as f32
+    };
+    dq.clear();
+    dq.resize(b, -lambda / b as f32);
+    let grad = q.backward_cols(cache, dq, None, Some(a_col..a_col + 3), par).expect("input gradient requested");
+    (grad, lambda, mean_q)
 }
 
 /// `a`'s values, normalised, into `out`.
@@ -372,6 +479,14 @@ impl Gcivl {
 
     fn build(config: GcivlConfig, normalizer: Normalizer, critic_normalizer: Option<Normalizer>) -> Result<Self> {
         config.validate()?;
+        if config.teacher.is_some() && critic_normalizer.is_none() {
+            return Err(Error::config(
+                "teacher",
+                "set",
+                "a teacher needs a privileged critic (Gcivl::with_privileged_critic; `[train.pose_critic]`): \
+                 on the actor's own inputs it would be a second copy of the actor",
+            ));
+        }
         let d = normalizer.dim();
         if d == 0 {
             return Err(Error::shape("normaliser dimension", "> 0", 0));
@@ -387,8 +502,15 @@ impl Gcivl {
             let opt = Adam::new(&q, config.value_optim);
             (q, opt)
         });
+        // Drawn after every other network, so that an agent without one starts the same.
+        let teacher = config.teacher.map(|_| {
+            let t = Mlp::new(&[5 * p, h, h, 3], Output::Tanh, &mut rng);
+            let opt = Adam::new(&t, config.actor_optim);
+            (t, opt)
+        });
         let state = GcivlState {
             critic,
+            teacher,
             actor_opt: Adam::new(&actor, config.actor_optim),
             value1_opt: Adam::new(&value1, config.value_optim),
             value2_opt: Adam::new(&value2, config.value_optim),
@@ -642,27 +764,49 @@ impl Gcivl {
                 concat_rows_into(&mut ws.x_q, &[(cs, sp), (&ws.gc, p), (actions, 3)], b);
                 let (loss, mean_q) =
                     critic_step(q, q_opt, &mut ws.cache_q, &mut ws.grad_q, &mut ws.dq, &ws.x_q, &ws.yq, b, par);
+                // With a teacher: its action (before its own DDPG+BC step) blends into the
+                // student's regression target.
+                let (target, alpha) = match (&mut st.teacher, c.teacher) {
+                    (Some((t, t_opt)), Some(tc)) => {
+                        concat_rows_into(&mut ws.x_teacher, &[(cs, sp), (cga, p)], b);
+                        t.forward(&ws.x_teacher, b, &mut ws.cache_teacher, par);
+                        let pt = ws.cache_teacher.output();
+                        ws.bc_target.clear();
+                        ws.bc_target.extend((0..b * 3).map(|k| (1.0 - tc.blend) * actions[k] + tc.blend * pt[k]));
+                        concat_rows_into(&mut ws.x_q, &[(cs, sp), (cga, p), (pt, 3)], b);
+                        let (dq_dpt, lambda_t, _) =
+                            q_action_gradient(q, &mut ws.cache_q, &mut ws.dq, &ws.x_q, c.alpha, b, sp + p, par);
+                        let pt = ws.cache_teacher.output();
+                        ws.dpt.clear();
+                        ws.dpt.extend((0..b * 3).map(|k| dq_dpt[k] + 2.0 * (pt[k] - actions[k]) / n));
+                        let bc_t =
+                            (0..b * 3).map(|k| f64::from(pt[k] - actions[k]).powi(2)).sum::<f64>() / f64::from(n);
+                        let grad = zeroed(&mut ws.grad_teacher, t);
+                        t.backward(&mut ws.cache_teacher, &ws.dpt, Some(&mut *grad), false, par);
+                        t_opt.step(t, grad);
+                        metrics.insert("teacher_bc_mse".into(), bc_t);
+                        metrics.insert("teacher_lambda".into(), f64::from(lambda_t));
+                        (&ws.bc_target[..], tc.student_alpha.unwrap_or(c.alpha))
+                    }
+                    _ => (actions, c.alpha),
+                };
                 let pi = ws.cache_actor.output();
                 concat_rows_into(&mut ws.x_q, &[(cs, sp), (cga, p), (pi, 3)], b);
-                q.forward(&ws.x_q, b, &mut ws.cache_q, par);
-                let qpi = ws.cache_q.output();
-                let lambda =
-                    (f64::from(c.alpha) / (qpi.iter().map(|v| f64::from(v.abs())).sum::<f64>() / b as f64)) as f32;
-                let mean_qpi = mean(qpi);
-                ws.dq.clear();
-                ws.dq.resize(b, -lambda / b as f32);
-                let dq_dpi = q
-                    .backward_cols(&mut ws.cache_q, &ws.dq, None, Some(sp + p..sp + p + 3), par)
-                    .expect("input gradient requested");
+                let (dq_dpi, lambda, mean_qpi) =
+                    q_action_gradient(q, &mut ws.cache_q, &mut ws.dq, &ws.x_q, alpha, b, sp + p, par);
                 let pi = ws.cache_actor.output();
                 ws.dpi.clear();
-                ws.dpi.extend((0..b * 3).map(|k| dq_dpi[k] + 2.0 * (pi[k] - actions[k]) / n));
-                let bc = (0..b * 3).map(|k| f64::from(pi[k] - actions[k]).powi(2)).sum::<f64>() / f64::from(n);
+                ws.dpi.extend((0..b * 3).map(|k| dq_dpi[k] + 2.0 * (pi[k] - target[k]) / n));
+                let mse = |t: &[f32]| (0..b * 3).map(|k| f64::from(pi[k] - t[k]).powi(2)).sum::<f64>() / f64::from(n);
+                let (bc, fit) = (mse(actions), mse(target));
                 metrics.insert("critic_loss".into(), loss);
                 metrics.insert("mean_q".into(), mean_q);
                 metrics.insert("lambda".into(), f64::from(lambda));
-                metrics.insert("actor_loss".into(), -f64::from(lambda) * mean_qpi + bc);
+                metrics.insert("actor_loss".into(), -f64::from(lambda) * mean_qpi + fit);
                 metrics.insert("bc_mse".into(), bc);
+                if st.teacher.is_some() {
+                    metrics.insert("distill_mse".into(), fit);
+                }
             }
             (None, None) => {
                 return Err(Error::config(

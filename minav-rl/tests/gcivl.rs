@@ -120,6 +120,11 @@ fn training_stops_resumes_and_reloads_exactly() {
         pose_critic: Some(minav_rl::PoseFeatureConfig::default()),
         ..cfg_with(steps, Extraction::DdpgBc)
     };
+    let teacher = |steps| {
+        let mut c = pose(steps);
+        c.gcivl.teacher = Some(minav_rl::TeacherConfig { blend: 0.5, student_alpha: Some(1.0) });
+        c
+    };
     for (cfg, keys) in [
         (
             &(|steps| cfg_with(steps, Extraction::Awr)) as &dyn Fn(u64) -> TrainConfig,
@@ -128,6 +133,8 @@ fn training_stops_resumes_and_reloads_exactly() {
         (&|steps| cfg_with(steps, Extraction::DdpgBc), ["value_loss", "mean_v", "actor_loss", "critic_loss", "lambda"]),
         // With a privileged critic on the line's poses (its own test: tests/privileged.rs).
         (&pose, ["value_loss", "mean_v", "actor_loss", "critic_loss", "lambda"]),
+        // And a teacher on those poses (tests/privileged.rs).
+        (&teacher, ["value_loss", "actor_loss", "teacher_bc_mse", "teacher_lambda", "distill_mse"]),
     ] {
         stop_resume_reload(cfg, keys);
     }
@@ -157,6 +164,7 @@ fn stop_resume_reload(cfg: &dyn Fn(u64) -> TrainConfig, keys: [&str; 5]) {
     assert_eq!(a.critic_normalizer(), b.critic_normalizer());
     assert_eq!(a.critic_normalizer().is_some(), cfg(0).pose_critic.is_some());
     assert_eq!(a.state().critic.is_some(), extraction == Extraction::DdpgBc);
+    assert_eq!(a.state().teacher.is_some(), cfg(0).gcivl.teacher.is_some());
 
     // Any checkpoint loads as an agent by its schema, and acts as the concrete type does.
     let any = minav_rl::checkpoint::load_agent(&checkpoint_dir(straight.path(), 30), None).unwrap();

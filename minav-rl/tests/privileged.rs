@@ -9,6 +9,7 @@ use minav_rl::testing_data::{line_dataset, line_reach};
 use minav_rl::train::{Algorithm, TrainConfig, checkpoint_dir, pose_dataset, train};
 use minav_rl::{
     BatchSampler, Extraction, Gcivl, GcivlConfig, HindsightConfig, HindsightGoalSampler, Normalizer, PoseFeatureConfig,
+    TeacherConfig,
 };
 use rand::SeedableRng;
 
@@ -192,4 +193,98 @@ fn a_pose_critic_needs_gcivl_and_poses() {
     let err = toml::from_str::<TrainConfig>("[pose_critic]\nsigma = 1.0\n").unwrap_err().to_string();
     assert!(err.contains("sigma"), "{err}");
     assert!(!dir.path().join("train.json").exists(), "a refused run writes nothing");
+}
+
+/// The line task, trained for `steps` updates of 128 through a critic on pose features; returns
+/// the agent and the log of its metrics.
+fn train_line(cfg: GcivlConfig, steps: u64) -> (Gcivl, Vec<minav_core::Metrics>) {
+    let d = 8;
+    let data = line_dataset(60, 80, d);
+    let pose = PoseFeatureConfig { frequencies: 64, ..PoseFeatureConfig::default() };
+    let poses = pose_dataset(&data, &pose).unwrap();
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let a = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
+    let b = BatchSampler::new(&poses, &sampler, RewardConfig::default()).unwrap();
+    let mut agent = Gcivl::with_privileged_critic(
+        cfg,
+        Normalizer::fit(data.embeddings.view()).unwrap(),
+        Normalizer::fit(poses.embeddings.view()).unwrap(),
+    )
+    .unwrap();
+    let mut r = rng(6);
+    let log = (0..steps)
+        .map(|_| {
+            let (x, y) = a.sample_paired(&b, 128, &mut r).unwrap();
+            agent.step_privileged(&x, &y).unwrap()
+        })
+        .collect();
+    (agent, log)
+}
+
+/// A student that never sees the critic's gradient (alpha 0) nor the data's actions (blend 1)
+/// learns the line task from the teacher on poses alone; the same student regressing onto the
+/// data's actions instead (blend 0) learns the noise and does not.
+#[test]
+fn a_student_learns_the_task_from_a_teacher_on_poses() {
+    let cfg = |blend| GcivlConfig {
+        hidden: 64,
+        seed: 5,
+        threads: 1,
+        extraction: Extraction::DdpgBc,
+        alpha: 30.0,
+        teacher: Some(TeacherConfig { blend, student_alpha: Some(0.0) }),
+        ..GcivlConfig::default()
+    };
+    let (student, log) = train_line(cfg(1.0), 3000);
+    let (cloner, _) = train_line(cfg(0.0), 3000);
+    let (taught, random) = line_reach(&student, 8);
+    let (cloned, _) = line_reach(&cloner, 8);
+    let mean = |part: &[minav_core::Metrics], key: &str| part.iter().map(|m| m[key]).sum::<f64>() / part.len() as f64;
+    let (early, late) = (mean(&log[..200], "distill_mse"), mean(&log[2800..], "distill_mse"));
+    println!("line: taught {taught}/60, cloning the data {cloned}/60, random {random}/60; distill mse {early:.4} -> {late:.4}");
+    assert!(log.iter().all(|m| m["lambda"] == 0.0 && m["teacher_lambda"] > 0.0), "the student's alpha is its own");
+    assert!(late < early, "the student follows its teacher: distill mse {early} -> {late}");
+    assert!(taught >= 40 && taught >= 3 * random.max(1), "taught {taught}/60, random {random}/60");
+    assert!(taught >= cloned + 15, "taught {taught}/60, cloning the data's actions {cloned}/60");
+}
+
+#[test]
+fn a_teacher_needs_a_pose_critic_and_ddpg_bc() {
+    let (n, p, pairs) = batches(6, &PoseFeatureConfig::default(), 2);
+    let with = |t: TeacherConfig| GcivlConfig { teacher: Some(t), ..config(Extraction::DdpgBc) };
+    let err = Gcivl::new(with(TeacherConfig::default()), n.clone()).unwrap_err().to_string();
+    assert!(err.contains("teacher") && err.contains("privileged critic"), "{err}");
+    let awr = GcivlConfig { extraction: Extraction::Awr, ..with(TeacherConfig::default()) };
+    let err = Gcivl::with_privileged_critic(awr, n.clone(), p.clone()).unwrap_err().to_string();
+    assert!(err.contains("teacher") && err.contains("ddpg-bc"), "{err}");
+    for (bad, field) in [
+        (TeacherConfig { blend: 1.5, ..TeacherConfig::default() }, "teacher.blend"),
+        (TeacherConfig { blend: f32::NAN, ..TeacherConfig::default() }, "teacher.blend"),
+        (TeacherConfig { student_alpha: Some(-1.0), ..TeacherConfig::default() }, "teacher.student_alpha"),
+        (TeacherConfig { student_alpha: Some(f32::INFINITY), ..TeacherConfig::default() }, "teacher.student_alpha"),
+    ] {
+        let err = Gcivl::with_privileged_critic(with(bad), n.clone(), p.clone()).unwrap_err().to_string();
+        assert!(err.contains(field), "{field}: {err}");
+    }
+
+    // Without a teacher nothing changes: the same networks are drawn, and blend 0 with the
+    // agent's own alpha trains the student exactly as DDPG+BC does (the teacher trains beside).
+    let mut plain = Gcivl::with_privileged_critic(config(Extraction::DdpgBc), n.clone(), p.clone()).unwrap();
+    let zero = TeacherConfig { blend: 0.0, student_alpha: None };
+    let mut taught = Gcivl::with_privileged_critic(with(zero), n.clone(), p.clone()).unwrap();
+    for (batch, critic) in &pairs {
+        let a = plain.step_privileged(batch, critic).unwrap();
+        let b = taught.step_privileged(batch, critic).unwrap();
+        assert_eq!(a["actor_loss"], b["actor_loss"]);
+    }
+    assert_eq!(plain.state().actor, taught.state().actor);
+    assert_eq!(plain.state().critic, taught.state().critic);
+    assert!(plain.state().teacher.is_none() && taught.state().teacher.is_some());
+
+    // In TOML an empty table selects the defaults; a config without one writes no key.
+    let cfg: GcivlConfig = toml::from_str("extraction = \"ddpg-bc\"\n[teacher]\n").unwrap();
+    assert_eq!(cfg.teacher, Some(TeacherConfig { blend: 1.0, student_alpha: None }));
+    let err = toml::from_str::<GcivlConfig>("[teacher]\nweight = 1.0\n").unwrap_err().to_string();
+    assert!(err.contains("weight"), "{err}");
+    assert!(!serde_json::to_string(&GcivlConfig::default()).unwrap().contains("teacher"));
 }
