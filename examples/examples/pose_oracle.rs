@@ -74,6 +74,12 @@ struct Args {
     /// (poses from the dataset), print them and write `probe.json` into `--out`.
     #[arg(long)]
     probe_run: Option<PathBuf>,
+    /// Instead of training: evaluate and probe the teachers of this run's checkpoints (a run
+    /// trained on the quickstart's images with `[train.pose_critic]` and
+    /// `[train.gcivl.teacher]`), acting on the run's own pose features, as the pose oracle's
+    /// policies do.
+    #[arg(long, conflicts_with = "probe_run")]
+    teacher_of: Option<PathBuf>,
     /// With `image_arrival`: the references declare arrival by this learned arrival head (from
     /// the `arrival` stage, on the quickstart's dataset) instead of the image similarity.
     #[arg(long)]
@@ -244,7 +250,15 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let cfg: OracleConfig = minav_examples::load_config(args.config.as_deref())?;
+    let mut cfg: OracleConfig = minav_examples::load_config(args.config.as_deref())?;
+    if let Some(run) = &args.teacher_of {
+        // The teachers act on the run's own pose features, with its hindsight and rewards.
+        let trained = minav_rl::train::run_config(run)?;
+        cfg.features = trained.pose_critic.with_context(|| {
+            format!("{}: --teacher-of needs a run trained with [train.pose_critic] and a teacher", run.display())
+        })?;
+        cfg.train = TrainConfig { pose_critic: None, ..trained };
+    }
     cfg.train.validate()?;
     cfg.eval.validate()?;
     let features = PoseFeatures::new(&cfg.features).context("[features]")?;
@@ -305,14 +319,20 @@ fn real_main(args: Args) -> Result<()> {
     let poses = ds.poses.clone().context("poses")?;
     let pose = |i: usize| pose_at(&poses, i);
 
-    // 2. Train.
-    let run = args.out.join("run");
-    let mut bar = minav_examples::Progress::new("train", cfg.train.steps);
-    train(&ds, &run, &cfg.train, &mut |p| {
-        bar.update(p.step);
-        std::ops::ControlFlow::Continue(())
-    })?;
-    bar.finish();
+    // 2. Train (unless the policies are another run's teachers).
+    let run = match &args.teacher_of {
+        Some(run) => run.clone(),
+        None => {
+            let run = args.out.join("run");
+            let mut bar = minav_examples::Progress::new("train", cfg.train.steps);
+            train(&ds, &run, &cfg.train, &mut |p| {
+                bar.update(p.step);
+                std::ops::ControlFlow::Continue(())
+            })?;
+            bar.finish();
+            run
+        }
+    };
 
     // 3. Evaluate and probe every checkpoint.
     // The camera is rendered but unused: keep it small. Seed 1 as in the quickstart.
@@ -443,7 +463,12 @@ fn real_main(args: Args) -> Result<()> {
     let mut rows = Vec::new();
     for (steps, dir) in list_checkpoints(&run)? {
         // Each checkpoint is read once.
-        let loaded = Loaded::load(&dir, cfg.train.algorithm)?;
+        let mut loaded = Loaded::load(&dir, cfg.train.algorithm)?;
+        if args.teacher_of.is_some() {
+            let Loaded::Gcivl(student) = &loaded else { bail!("{}: a teacher needs GCIVL", dir.display()) };
+            let teacher = student.teacher_agent().with_context(|| format!("{} has no teacher", dir.display()))?;
+            loaded = Loaded::Gcivl(teacher);
+        }
         let agent = loaded.agent();
         let driven = drive_with(agent, every, 0.0, cfg.eval.safety)?;
         let (success, false_arrivals, closer) = (driven.success(), driven.false_arrivals(), driven.closer);

@@ -558,6 +558,20 @@ impl Gcivl {
         self.critic_normalizer.as_ref()
     }
 
+    /// The teacher as an agent of its own, if this one has one ([`GcivlConfig::teacher`]): a
+    /// GCIVL agent on the critic's inputs (of dimension [`critic_dim`](Self::critic_dim), with
+    /// the critic's normaliser) whose actor is the teacher and whose values and critic are this
+    /// agent's. It acts on the privileged inputs (pose features), so it measures what the
+    /// student is taught; it does not deploy on images.
+    pub fn teacher_agent(&self) -> Option<Gcivl> {
+        let ((teacher, teacher_opt), critic_normalizer) =
+            (self.state.teacher.as_ref()?, self.critic_normalizer.as_ref()?);
+        let state =
+            GcivlState { actor: teacher.clone(), actor_opt: teacher_opt.clone(), teacher: None, ..self.state.clone() };
+        let config = GcivlConfig { teacher: None, ..self.config };
+        Some(Self::from_parts(config, critic_normalizer.clone(), None, state))
+    }
+
     /// The embedding dimension d (the actor's inputs).
     pub fn dim(&self) -> usize {
         self.normalizer.dim()

@@ -197,7 +197,8 @@ fn a_pose_critic_needs_gcivl_and_poses() {
 
 /// The line task, trained for `steps` updates of 128 through a critic on pose features; returns
 /// the agent and the log of its metrics.
-fn train_line(cfg: GcivlConfig, steps: u64) -> (Gcivl, Vec<minav_core::Metrics>) {
+/// Also returns a batch of 256 not trained on, and its twin on pose features.
+fn train_line(cfg: GcivlConfig, steps: u64) -> (Gcivl, Vec<minav_core::Metrics>, (Batch, Batch)) {
     let d = 8;
     let data = line_dataset(60, 80, d);
     let pose = PoseFeatureConfig { frequencies: 64, ..PoseFeatureConfig::default() };
@@ -218,7 +219,7 @@ fn train_line(cfg: GcivlConfig, steps: u64) -> (Gcivl, Vec<minav_core::Metrics>)
             agent.step_privileged(&x, &y).unwrap()
         })
         .collect();
-    (agent, log)
+    (agent, log, a.sample_paired(&b, 256, &mut rng(99)).unwrap())
 }
 
 /// A student that never sees the critic's gradient (alpha 0) nor the data's actions (blend 1)
@@ -235,17 +236,44 @@ fn a_student_learns_the_task_from_a_teacher_on_poses() {
         teacher: Some(TeacherConfig { blend, student_alpha: Some(0.0) }),
         ..GcivlConfig::default()
     };
-    let (student, log) = train_line(cfg(1.0), 3000);
-    let (cloner, _) = train_line(cfg(0.0), 3000);
+    let (student, log, (images, poses)) = train_line(cfg(1.0), 3000);
+    let (cloner, _, _) = train_line(cfg(0.0), 3000);
     let (taught, random) = line_reach(&student, 8);
     let (cloned, _) = line_reach(&cloner, 8);
     let mean = |part: &[minav_core::Metrics], key: &str| part.iter().map(|m| m[key]).sum::<f64>() / part.len() as f64;
     let (early, late) = (mean(&log[..200], "distill_mse"), mean(&log[2800..], "distill_mse"));
-    println!("line: taught {taught}/60, cloning the data {cloned}/60, random {random}/60; distill mse {early:.4} -> {late:.4}");
+    println!(
+        "line: taught {taught}/60, cloning the data {cloned}/60, random {random}/60; distill mse {early:.4} -> {late:.4}"
+    );
     assert!(log.iter().all(|m| m["lambda"] == 0.0 && m["teacher_lambda"] > 0.0), "the student's alpha is its own");
     assert!(late < early, "the student follows its teacher: distill mse {early} -> {late}");
     assert!(taught >= 40 && taught >= 3 * random.max(1), "taught {taught}/60, random {random}/60");
     assert!(taught >= cloned + 15, "taught {taught}/60, cloning the data's actions {cloned}/60");
+
+    // The teacher as an agent: it acts on the pose features, and the student on the images
+    // acts as it does (to within the distillation's error) on pairs it was not trained on.
+    let teacher = student.teacher_agent().expect("the student has a teacher");
+    assert_eq!(
+        (teacher.dim(), teacher.critic_dim(), teacher.critic_normalizer()),
+        (student.critic_dim(), student.critic_dim(), None)
+    );
+    assert!(teacher.state().teacher.is_none() && teacher.config().teacher.is_none());
+    let t = teacher.act_batch(poses.states.view(), poses.actor_goals.view()).unwrap();
+    let s = student.act_batch(images.states.view(), images.actor_goals.view()).unwrap();
+    let gap = (&t - &s).mapv(|v| f64::from(v * v)).mean().unwrap();
+    assert!(gap < 2.0 * late + 0.01, "student vs teacher on held-out pairs: mse {gap} (training {late})");
+    let spread = (&t - &images.actions).mapv(|v| f64::from(v * v)).mean().unwrap();
+    assert!(gap < spread / 4.0, "the teacher's actions are not the data's: {gap} vs {spread}");
+    assert!(
+        Gcivl::with_privileged_critic(
+            config(Extraction::DdpgBc),
+            student.normalizer().clone(),
+            teacher.normalizer().clone()
+        )
+        .unwrap()
+        .teacher_agent()
+        .is_none()
+    );
 }
 
 #[test]
