@@ -467,7 +467,7 @@ fn real_main(args: Args) -> Result<()> {
         if args.teacher_of.is_some() {
             let Loaded::Gcivl(student) = &loaded else { bail!("{}: a teacher needs GCIVL", dir.display()) };
             let teacher = student.teacher_agent().with_context(|| format!("{} has no teacher", dir.display()))?;
-            loaded = Loaded::Gcivl(teacher);
+            loaded = Loaded::Gcivl(Box::new(teacher));
         }
         let agent = loaded.agent();
         let driven = drive_with(agent, every, 0.0, cfg.eval.safety)?;
@@ -671,23 +671,23 @@ impl OfflineAgent for Held<'_> {
 
 /// A checkpoint read as its concrete agent (the probes need its networks).
 enum Loaded {
-    Td3bc(Td3Bc),
-    Gcivl(Gcivl),
+    Td3bc(Box<Td3Bc>),
+    Gcivl(Box<Gcivl>),
 }
 
 impl Loaded {
     /// The checkpoint in `dir`, of the agent `algorithm` trains.
     fn load(dir: &std::path::Path, algorithm: minav_rl::Algorithm) -> Result<Self> {
         Ok(match algorithm {
-            minav_rl::Algorithm::Td3bc => Self::Td3bc(minav_rl::checkpoint::load(dir, None)?),
-            minav_rl::Algorithm::Gcivl => Self::Gcivl(minav_rl::checkpoint::load_gcivl(dir, None)?),
+            minav_rl::Algorithm::Td3bc => Self::Td3bc(Box::new(minav_rl::checkpoint::load(dir, None)?)),
+            minav_rl::Algorithm::Gcivl => Self::Gcivl(Box::new(minav_rl::checkpoint::load_gcivl(dir, None)?)),
         })
     }
 
     fn agent(&self) -> &dyn OfflineAgent {
         match self {
-            Self::Td3bc(a) => a,
-            Self::Gcivl(a) => a,
+            Self::Td3bc(a) => a.as_ref(),
+            Self::Gcivl(a) => a.as_ref(),
         }
     }
 
@@ -704,11 +704,11 @@ impl Loaded {
         match self {
             Self::Td3bc(a) => {
                 let value = value_at(batches, |s, g| a.q_of_policy(s, g));
-                probe(a, &value, Some(a), batches, pose, n, seed)
+                probe(a.as_ref(), &value, Some(a.as_ref()), batches, pose, n, seed)
             }
             Self::Gcivl(a) => {
                 let value = value_at(critic_batches.unwrap_or(batches), |s, g| a.value(s, g));
-                probe(a, &value, None, batches, pose, n, seed)
+                probe(a.as_ref(), &value, None, batches, pose, n, seed)
             }
         }
     }
