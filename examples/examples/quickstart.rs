@@ -258,17 +258,30 @@ fn real_main(args: Args) -> Result<()> {
     // A run whose critic learned on pose features is ranked by an FQE critic on them too.
     let pose_ds = cfg.train.pose_critic.map(|pc| minav_rl::train::pose_dataset(&ds, &pc)).transpose()?;
     let critic_batches = pose_ds.as_ref().map(|p| BatchSampler::new(p, &sampler, cfg.train.reward)).transpose()?;
-    let mut bar = minav_examples::Progress::new("fqe", cfg.fqe.steps * checkpoints.len() as u64);
-    let ranking = select_with_critic(
-        &checkpoints,
-        &mut |d| minav_rl::checkpoint::load_agent(d, None),
-        &batches,
-        critic_batches.as_ref(),
-        &cfg.fqe,
-        Some(&run.join("ranking.json")),
-        &mut |k, s, _| bar.update(k as u64 * cfg.fqe.steps + s),
-    )?;
-    bar.finish();
+    // A ranking of these checkpoints with this FQE config is reused (FQE is seeded: it would
+    // give the same scores); any other, or an unreadable one, is fitted again and replaced.
+    let ranking_path = run.join("ranking.json");
+    let previous = minav_core::files::read_json::<minav_rl::Ranking>(&ranking_path).ok();
+    let ranking = match previous.filter(|r| r.ranks(&checkpoints, &cfg.fqe, critic_batches.is_some())) {
+        Some(r) => {
+            println!("select: reusing {} ({} checkpoints)", ranking_path.display(), r.ranking.len());
+            r
+        }
+        None => {
+            let mut bar = minav_examples::Progress::new("fqe", cfg.fqe.steps * checkpoints.len() as u64);
+            let ranking = select_with_critic(
+                &checkpoints,
+                &mut |d| minav_rl::checkpoint::load_agent(d, None),
+                &batches,
+                critic_batches.as_ref(),
+                &cfg.fqe,
+                Some(&ranking_path),
+                &mut |k, s, _| bar.update(k as u64 * cfg.fqe.steps + s),
+            )?;
+            bar.finish();
+            ranking
+        }
+    };
     timings.insert("select_s".into(), t.elapsed().as_secs_f64().into());
 
     // 5. Evaluate every checkpoint on the same pairs (the chosen one for the report, all of them

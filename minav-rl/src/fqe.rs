@@ -403,6 +403,20 @@ pub struct Ranking {
     pub ranking: Vec<Ranked>,
 }
 
+impl Ranking {
+    /// Whether this ranking was made with `config` for exactly these checkpoints (in any
+    /// order), with a privileged critic or without as asked. FQE is seeded and independent of
+    /// the thread count, so for the same run and dataset fitting it again gives the same
+    /// scores: a caller holding such a ranking may reuse it.
+    pub fn ranks(&self, checkpoints: &[PathBuf], config: &FqeConfig, privileged_critic: bool) -> bool {
+        let mut mine: Vec<&PathBuf> = self.ranking.iter().map(|r| &r.checkpoint).collect();
+        let mut asked: Vec<&PathBuf> = checkpoints.iter().collect();
+        mine.sort();
+        asked.sort();
+        self.config == *config && self.privileged_critic == privileged_critic && mine == asked
+    }
+}
+
 /// Fits FQE for each checkpoint (loaded by `load`), scores it on one shared set of evaluation
 /// pairs, ranks best first, and writes `ranking.json` to `out` if given. The critic's inputs are
 /// normalised with the dataset's statistics (the same ones the policies were trained with).

@@ -9,7 +9,7 @@ use minav_rl::testing_data::line_dataset;
 use minav_rl::train::pose_dataset;
 use minav_rl::{
     BatchSampler, EvalPairs, Fqe, FqeConfig, HindsightConfig, HindsightGoalSampler, Normalizer, PoseFeatureConfig,
-    Td3Bc, Td3BcConfig, select, select_with_critic,
+    Ranked, Ranking, Td3Bc, Td3BcConfig, select, select_with_critic,
 };
 use ndarray::{Array1, Array2, ArrayView2};
 use rand::{Rng, SeedableRng};
@@ -183,6 +183,28 @@ fn fqe_ranks_a_good_policy_above_a_bad_one() {
     };
     let (sg, sb) = (score(&good), score(&bad));
     assert!(sg > sb, "good {sg} should score above bad {sb}");
+}
+
+/// A ranking says which checkpoints and FQE config it ranks, so a caller can reuse it.
+#[test]
+fn a_ranking_knows_what_it_ranks() {
+    let (a, b) =
+        (std::path::PathBuf::from("run/checkpoints/step-1"), std::path::PathBuf::from("run/checkpoints/step-2"));
+    let config = FqeConfig::default();
+    let ranked =
+        |c: &std::path::PathBuf| Ranked { checkpoint: c.clone(), policy_steps: 1, score: 0.5, final_loss: 0.1 };
+    let ranking = Ranking {
+        schema: "minav.ranking".into(),
+        config,
+        privileged_critic: false,
+        ranking: vec![ranked(&b), ranked(&a)],
+    };
+    assert!(ranking.ranks(&[a.clone(), b.clone()], &config, false), "any order");
+    assert!(!ranking.ranks(&[a.clone()], &config, false), "a checkpoint fewer");
+    assert!(!ranking.ranks(&[a.clone(), b.clone(), "run/checkpoints/step-3".into()], &config, false), "one more");
+    assert!(!ranking.ranks(&[a.clone(), b.clone()], &config, true), "a privileged critic");
+    let other = FqeConfig { steps: config.steps + 1, ..config };
+    assert!(!ranking.ranks(&[a, b], &other, false), "another config");
 }
 
 /// With a critic on pose features (a privileged run's), FQE still ranks the good policy above
