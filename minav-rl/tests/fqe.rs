@@ -200,7 +200,7 @@ fn a_ranking_knows_what_it_ranks() {
         ranking: vec![ranked(&b), ranked(&a)],
     };
     assert!(ranking.ranks(&[a.clone(), b.clone()], &config, false), "any order");
-    assert!(!ranking.ranks(&[a.clone()], &config, false), "a checkpoint fewer");
+    assert!(!ranking.ranks(std::slice::from_ref(&a), &config, false), "a checkpoint fewer");
     assert!(!ranking.ranks(&[a.clone(), b.clone(), "run/checkpoints/step-3".into()], &config, false), "one more");
     assert!(!ranking.ranks(&[a.clone(), b.clone()], &config, true), "a privileged critic");
     let other = FqeConfig { steps: config.steps + 1, ..config };
