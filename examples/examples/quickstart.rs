@@ -157,6 +157,15 @@ fn real_main(args: Args) -> Result<()> {
         bail!("--minutes must be a positive number, got {}", cfg.minutes);
     }
     cfg.train.seed = cfg.seed;
+    // One threshold for the reward and the arrival test: `[eval.navigate.reward]` sets both.
+    if cfg.train.reward != minav_core::RewardConfig::default() && cfg.train.reward != cfg.eval.navigate.reward {
+        bail!(
+            "[train.reward] delta_done = {} differs from [eval.navigate.reward] delta_done = {}: the quickstart \
+             trains and evaluates with one threshold; set it in [eval.navigate.reward]",
+            cfg.train.reward.delta_done,
+            cfg.eval.navigate.reward.delta_done
+        );
+    }
     cfg.train.reward = cfg.eval.navigate.reward;
     cfg.eval.seed = cfg.seed;
     if let Some(a) = &mut cfg.arrival {
