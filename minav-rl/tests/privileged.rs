@@ -93,15 +93,6 @@ fn mismatched_batches_and_calls_are_refused() {
 /// (given as embeddings, arrival declared on embeddings) far more often than a random policy.
 #[test]
 fn the_actor_learns_through_a_critic_on_poses() {
-    let d = 8;
-    let data = line_dataset(60, 80, d);
-    // Integer positions 0..11 on the line: at sigma 2.2 rad/m neighbours' cosine is about 0.4,
-    // so arrival on the pose features means the goal's own point.
-    let pose = PoseFeatureConfig { frequencies: 64, ..PoseFeatureConfig::default() };
-    let poses = pose_dataset(&data, &pose).unwrap();
-    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
-    let a = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
-    let b = BatchSampler::new(&poses, &sampler, RewardConfig::default()).unwrap();
     let cfg = GcivlConfig {
         hidden: 64,
         seed: 5,
@@ -110,19 +101,8 @@ fn the_actor_learns_through_a_critic_on_poses() {
         alpha: 30.0,
         ..GcivlConfig::default()
     };
-    let mut agent = Gcivl::with_privileged_critic(
-        cfg,
-        Normalizer::fit(data.embeddings.view()).unwrap(),
-        Normalizer::fit(poses.embeddings.view()).unwrap(),
-    )
-    .unwrap();
-    let mut r = rng(6);
-    for k in 0..3000u64 {
-        let picks = a.draw(128, &mut r);
-        let (x, y) = (a.batch_for(&picks, &mut rng(k)).unwrap(), b.batch_for(&picks, &mut rng(k)).unwrap());
-        agent.step_privileged(&x, &y).unwrap();
-    }
-    let (trained, random) = line_reach(&agent, d);
+    let (agent, _, _) = train_line(cfg, 3000);
+    let (trained, random) = line_reach(&agent, 8);
     println!("GCIVL with a pose critic on the line: trained {trained}/60, random {random}/60");
     assert!(trained >= 40 && trained >= 3 * random.max(1), "trained {trained}/60, random {random}/60");
 }
@@ -201,6 +181,8 @@ fn a_pose_critic_needs_gcivl_and_poses() {
 fn train_line(cfg: GcivlConfig, steps: u64) -> (Gcivl, Vec<minav_core::Metrics>, (Batch, Batch)) {
     let d = 8;
     let data = line_dataset(60, 80, d);
+    // Integer positions 0..11 on the line: at sigma 2.2 rad/m neighbours' cosine is about 0.4,
+    // so arrival on the pose features means the goal's own point.
     let pose = PoseFeatureConfig { frequencies: 64, ..PoseFeatureConfig::default() };
     let poses = pose_dataset(&data, &pose).unwrap();
     let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
