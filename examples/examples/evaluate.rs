@@ -56,8 +56,7 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let Policy { checkpoint, agent, mut encoder, meta, arrival, arrival_min_similarity } =
-        args.policy.load(&args.encoder)?;
+    let Policy { checkpoint, agent, mut encoder, meta, arrival, arrival_with } = args.policy.load(&args.encoder)?;
     let (layout, world_seed) = stages::sim_world(&meta, args.layout.as_deref(), args.world_seed)?;
     // The pairs' seed defaults to the world's, as in the quickstart (one seed for everything),
     // so that evaluating a quickstart's checkpoint drives the quickstart's pairs.
@@ -80,11 +79,8 @@ fn real_main(args: Args) -> Result<()> {
     let pairs = sample_pairs(&sim, &config)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut bar = minav_examples::Progress::new("evaluate", pairs.len() as u64);
-    let test = minav_examples::arrival_test(
-        arrival.as_ref().map(|a| &a.1),
-        arrival_min_similarity,
-        config.navigate.reward.delta_done,
-    );
+    let test =
+        minav_examples::arrival_test(arrival.as_ref().map(|a| &a.1), arrival_with, config.navigate.reward.delta_done);
     let episodes =
         evaluate_until(&sim_config, &pairs, &mut *encoder, &*agent, &*test, &config, &mut |i, _| bar.update(i as u64))?;
     bar.finish();

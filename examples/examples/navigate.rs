@@ -67,8 +67,7 @@ fn real_main(args: Args) -> Result<()> {
     let config: NavigateConfig = minav_examples::load_config(args.config.as_deref())?;
     config.validate()?;
     let goal_image = minav_examples::read_image(&args.goal)?;
-    let Policy { checkpoint, agent, mut encoder, meta, arrival, arrival_min_similarity } =
-        args.policy.load(&args.encoder)?;
+    let Policy { checkpoint, agent, mut encoder, meta, arrival, arrival_with } = args.policy.load(&args.encoder)?;
     let robot: Box<dyn Robot> = match args.robot.hardware()? {
         Some(robot) => robot,
         None => {
@@ -99,8 +98,7 @@ fn real_main(args: Args) -> Result<()> {
     let flag = stop.clone();
     minav_examples::on_ctrl_c(move || flag.store(true, Ordering::SeqCst));
     let mut robot = StopOnFlag { inner: robot, stop };
-    let test =
-        minav_examples::arrival_test(arrival.as_ref().map(|a| &a.1), arrival_min_similarity, config.reward.delta_done);
+    let test = minav_examples::arrival_test(arrival.as_ref().map(|a| &a.1), arrival_with, config.reward.delta_done);
     let outcome = navigate_until(&mut robot, &mut *encoder, &*agent, &goal, &*test, &config)?;
     let text = serde_json::to_string_pretty(&serde_json::json!({
         "schema": "minav.navigate", "goal": args.goal, "checkpoint": checkpoint, "outcome": outcome,

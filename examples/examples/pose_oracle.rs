@@ -90,6 +90,10 @@ struct Args {
     /// With `--arrival`: also require the image similarity to reach this.
     #[arg(long, requires = "arrival")]
     arrival_min_similarity: Option<f32>,
+    /// With `--arrival`: declare arrival when the head fires or the image similarity reaches
+    /// the threshold (`delta_done`).
+    #[arg(long, requires = "arrival", conflicts_with = "arrival_min_similarity")]
+    arrival_or_similarity: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -278,8 +282,11 @@ fn real_main(args: Args) -> Result<()> {
         Some(dir) => Some(minav_examples::stages::load_arrival(dir, &ds.meta, args.arrival_threshold)?),
         None => None,
     };
-    let image_test =
-        minav_examples::arrival_test(head.as_ref(), args.arrival_min_similarity, cfg.eval.navigate.reward.delta_done);
+    let image_test = minav_examples::arrival_test(
+        head.as_ref(),
+        minav_examples::WithSimilarity::of(args.arrival_min_similarity, args.arrival_or_similarity),
+        cfg.eval.navigate.reward.delta_done,
+    );
     let poses = ds.poses.clone().with_context(|| format!("{} has no poses.npy", source.display()))?;
     let n = ds.len();
     let dim = features.dim();

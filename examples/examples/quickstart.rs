@@ -257,7 +257,11 @@ fn real_main(args: Args) -> Result<()> {
         }
         None => None,
     };
-    let arrival = minav_examples::arrival_test(head.as_ref(), None, cfg.eval.navigate.reward.delta_done);
+    let arrival = minav_examples::arrival_test(
+        head.as_ref(),
+        minav_examples::WithSimilarity::Alone,
+        cfg.eval.navigate.reward.delta_done,
+    );
 
     // 4. Select with FQE.
     let t = Instant::now();

@@ -317,6 +317,10 @@ pub struct PolicyArgs {
     /// With an arrival head: also require the similarity to the goal to reach this.
     #[arg(long)]
     pub arrival_min_similarity: Option<f32>,
+    /// With an arrival head: declare arrival when the head fires or the similarity reaches the
+    /// threshold (`delta_done`), whichever comes first.
+    #[arg(long, conflicts_with = "arrival_min_similarity")]
+    pub arrival_or_similarity: bool,
 }
 
 /// A loaded policy with the encoder its dataset was made with.
@@ -331,22 +335,50 @@ pub struct Policy {
     pub meta: minav_core::processed::ProcessedMeta,
     /// The learned arrival test and its directory, if one is used.
     pub arrival: Option<(std::path::PathBuf, minav_rl::ArrivalHead)>,
-    /// `--arrival-min-similarity`.
-    pub arrival_min_similarity: Option<f32>,
+    /// How the head combines with the similarity (`--arrival-min-similarity`,
+    /// `--arrival-or-similarity`).
+    pub arrival_with: WithSimilarity,
 }
 
-/// The arrival test: the learned `head` if there is one (and, with `min_similarity`, also
-/// S >= it), else S >= `delta_done`.
+/// How a learned arrival head combines with the similarity threshold.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum WithSimilarity {
+    /// The head alone.
+    #[default]
+    Alone,
+    /// The head, and S at least this.
+    AtLeast(f32),
+    /// The head, or S >= `delta_done`.
+    OrThreshold,
+}
+
+/// The arrival test: the learned `head` if there is one (combined with the similarity as
+/// `with` says), else S >= `delta_done`.
 pub fn arrival_test(
     head: Option<&minav_rl::ArrivalHead>,
-    min_similarity: Option<f32>,
+    with: WithSimilarity,
     delta_done: f32,
 ) -> Box<dyn minav_core::ArrivalTest + '_> {
     use minav_core::SimilarityArrival;
-    match (head, min_similarity) {
-        (Some(head), Some(s)) => Box::new(minav_core::Both(head, SimilarityArrival { delta_done: s })),
-        (Some(head), None) => Box::new(head),
-        (None, _) => Box::new(SimilarityArrival { delta_done }),
+    let threshold = SimilarityArrival { delta_done };
+    match (head, with) {
+        (Some(head), WithSimilarity::AtLeast(s)) => {
+            Box::new(minav_core::Both(head, SimilarityArrival { delta_done: s }))
+        }
+        (Some(head), WithSimilarity::OrThreshold) => Box::new(minav_core::Either(threshold, head)),
+        (Some(head), WithSimilarity::Alone) => Box::new(head),
+        (None, _) => Box::new(threshold),
+    }
+}
+
+impl WithSimilarity {
+    /// From `--arrival-min-similarity` and `--arrival-or-similarity` (which exclude each other).
+    pub fn of(min_similarity: Option<f32>, or_threshold: bool) -> Self {
+        match (min_similarity, or_threshold) {
+            (Some(s), _) => Self::AtLeast(s),
+            (None, true) => Self::OrThreshold,
+            (None, false) => Self::Alone,
+        }
     }
 }
 
@@ -379,15 +411,19 @@ impl PolicyArgs {
                 let head = stages::load_arrival(&dir, &meta, self.arrival_threshold)?;
                 Some((dir, head))
             }
-            None if self.arrival_threshold.is_some() || self.arrival_min_similarity.is_some() => {
+            None if self.arrival_threshold.is_some()
+                || self.arrival_min_similarity.is_some()
+                || self.arrival_or_similarity =>
+            {
                 anyhow::bail!(
-                    "--arrival-threshold and --arrival-min-similarity need an arrival head (--arrival DIR, or a run \
-                     with arrival/)"
+                    "--arrival-threshold, --arrival-min-similarity and --arrival-or-similarity need an arrival head \
+                     (--arrival DIR, or a run with arrival/)"
                 )
             }
             None => None,
         };
-        Ok(Policy { checkpoint, agent, encoder, meta, arrival, arrival_min_similarity: self.arrival_min_similarity })
+        let arrival_with = WithSimilarity::of(self.arrival_min_similarity, self.arrival_or_similarity);
+        Ok(Policy { checkpoint, agent, encoder, meta, arrival, arrival_with })
     }
 }
 

@@ -55,6 +55,21 @@ impl<A: ArrivalTest, B: ArrivalTest> ArrivalTest for Both<A, B> {
     }
 }
 
+/// Arrival when either test says so (e.g. a similarity threshold, or a learned head that also
+/// accepts views the threshold misses); the second is asked only when the first refuses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Either<A, B>(pub A, pub B);
+
+impl<A: ArrivalTest, B: ArrivalTest> ArrivalTest for Either<A, B> {
+    fn arrived(&self, state: &[f32], goal: &[f32]) -> Result<bool> {
+        Ok(self.0.arrived(state, goal)? || self.1.arrived(state, goal)?)
+    }
+
+    fn describe(&self) -> String {
+        format!("{} or {}", self.0.describe(), self.1.describe())
+    }
+}
+
 impl<T: ArrivalTest + ?Sized> ArrivalTest for &T {
     fn arrived(&self, state: &[f32], goal: &[f32]) -> Result<bool> {
         (**self).arrived(state, goal)
@@ -95,5 +110,9 @@ mod tests {
         assert!(!both.arrived(&[1.0, 0.0, 0.6, 0.8], &goal).unwrap(), "0.8 passes the first only");
         assert!(both.arrived(&[1.0, 0.0, 1.0, 0.0], &goal).unwrap());
         assert_eq!(both.describe(), "similarity >= 0.7 and similarity >= 0.9");
+        let either = Either(SimilarityArrival { delta_done: 0.9 }, SimilarityArrival { delta_done: 0.7 });
+        assert!(either.arrived(&[1.0, 0.0, 0.6, 0.8], &goal).unwrap(), "0.8 passes the second");
+        assert!(!either.arrived(&[0.0, 1.0, 0.0, 1.0], &goal).unwrap(), "0 passes neither");
+        assert_eq!(either.describe(), "similarity >= 0.9 or similarity >= 0.7");
     }
 }

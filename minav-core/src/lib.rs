@@ -105,7 +105,7 @@ pub mod testing;
 pub mod types;
 
 pub use agent::{Batch, Metrics, OfflineAgent};
-pub use arrival::{ArrivalTest, Both, SimilarityArrival};
+pub use arrival::{ArrivalTest, Both, Either, SimilarityArrival};
 pub use device::ComputeDevice;
 pub use encoder::{Encoded, Encoder, GoalFilter, GoalFilterConfig, PatchGoalFilter, PixelGoalFilter};
 pub use error::{BoxError, Error, Result};
