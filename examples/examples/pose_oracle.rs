@@ -550,7 +550,8 @@ fn probe_image_run(ds: &ProcessedDataset, run: &std::path::Path, out: &std::path
     let batches = BatchSampler::new(ds, &sampler, train_cfg.reward)?;
     // A run with a privileged pose critic: its values are probed on the same frames' features.
     let critic_data = train_cfg.pose_critic.map(|p| minav_rl::train::pose_dataset(ds, &p)).transpose()?;
-    let critic_batches = critic_data.as_ref().map(|d| BatchSampler::new(d, &sampler, train_cfg.reward)).transpose()?;
+    let critic_batches =
+        critic_data.as_ref().map(|d| minav_rl::train::critic_sampler(ds, d, &sampler, &train_cfg)).transpose()?;
     let mut rows = Vec::new();
     for (steps, dir) in list_checkpoints(run)? {
         let loaded = Loaded::load(&dir, train_cfg.algorithm)?;

@@ -270,7 +270,8 @@ fn real_main(args: Args) -> Result<()> {
     let batches = BatchSampler::new(&ds, &sampler, cfg.train.reward)?;
     // A run whose critic learned on pose features is ranked by an FQE critic on them too.
     let pose_ds = cfg.train.pose_critic.map(|pc| minav_rl::train::pose_dataset(&ds, &pc)).transpose()?;
-    let critic_batches = pose_ds.as_ref().map(|p| BatchSampler::new(p, &sampler, cfg.train.reward)).transpose()?;
+    let critic_batches =
+        pose_ds.as_ref().map(|p| minav_rl::train::critic_sampler(&ds, p, &sampler, &cfg.train)).transpose()?;
     // A ranking of these checkpoints with this FQE config is reused (FQE is seeded: it would
     // give the same scores); any other, or an unreadable one, is fitted again and replaced.
     let ranking_path = run.join("ranking.json");

@@ -56,7 +56,8 @@ fn real_main(args: Args) -> Result<()> {
     let batches = BatchSampler::new(&data, &sampler, reward)?;
     // A run whose critic learned on pose features is ranked by an FQE critic on them too.
     let pose_data = train_cfg.pose_critic.map(|pc| minav_rl::train::pose_dataset(&data, &pc)).transpose()?;
-    let critic_batches = pose_data.as_ref().map(|p| BatchSampler::new(p, &sampler, reward)).transpose()?;
+    let critic_batches =
+        pose_data.as_ref().map(|p| minav_rl::train::critic_sampler(&data, p, &sampler, &train_cfg)).transpose()?;
     if critic_batches.is_some() {
         println!("the run's critic learned on pose features: FQE fits its Q on them too");
     }

@@ -13,12 +13,15 @@ use rand::{Rng, RngExt, SeedableRng};
 /// boundary), a = the executed action at i, g = a critic goal and an actor goal from the
 /// [`GoalSampler`], r = R(s', g) and terminated = (r = 1) with [`RewardConfig`]. Time-limit
 /// truncations are never terminations: the last frame of an episode is simply not a transition.
+/// With [`rewarded_on`](Self::rewarded_on), `r` and `terminated` are judged on another dataset's
+/// embeddings of the same frames while the batch's states and goals stay this dataset's.
 pub struct BatchSampler<'a> {
     data: &'a ProcessedDataset,
     index: DatasetIndex,
     transitions: Vec<usize>,
     sampler: &'a dyn GoalSampler,
     reward: RewardConfig,
+    reward_data: Option<&'a ProcessedDataset>,
 }
 
 impl<'a> BatchSampler<'a> {
@@ -45,7 +48,28 @@ impl<'a> BatchSampler<'a> {
                 reason: "no frame is a valid goal".into(),
             });
         }
-        Ok(Self { data, index, transitions, sampler, reward })
+        Ok(Self { data, index, transitions, sampler, reward, reward_data: None })
+    }
+
+    /// This sampler with its rewards and terminations judged on `other`'s embeddings of the
+    /// same frames (`R(s', g)` of `other`'s stack at `i + 1` and `other`'s goal frame), e.g. a
+    /// privileged critic's pose features rewarded by the images' similarity, as the deployed
+    /// arrival test judges. The states, next states and goals stay this dataset's.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] unless `other` has the same frames in the same episodes.
+    pub fn rewarded_on(mut self, other: &'a ProcessedDataset) -> Result<Self> {
+        if other.embeddings.nrows() != self.data.embeddings.nrows() || other.episode_starts != self.data.episode_starts
+        {
+            return Err(Error::shape(
+                "the reward's dataset",
+                format!("{} frames in {} episodes", self.data.embeddings.nrows(), self.data.episode_starts.len()),
+                format!("{} frames in {} episodes", other.embeddings.nrows(), other.episode_starts.len()),
+            ));
+        }
+        self.reward_data = Some(other);
+        Ok(self)
     }
 
     /// The dataset.
@@ -65,12 +89,7 @@ impl<'a> BatchSampler<'a> {
 
     /// The flat stacked state at frame `t` (`STACK_LEN * d` values).
     pub fn state(&self, t: usize) -> Vec<f32> {
-        let start = self.index.episode_bounds(t).start;
-        let mut out = Vec::with_capacity(STACK_LEN * self.data.dim());
-        for k in stack_indices(t, start, STACK_LEN) {
-            out.extend(self.data.embeddings.row(k).iter());
-        }
-        out
+        stacked(self.data, &self.index, t)
     }
 
     /// The batch for the given transitions, with goals drawn from `rng`.
@@ -98,7 +117,13 @@ impl<'a> BatchSampler<'a> {
             let gc = self.sampler.sample_goal(i, GoalRole::Critic, &self.index, rng)?;
             let ga = self.sampler.sample_goal(i, GoalRole::Actor, &self.index, rng)?;
             let goal = self.data.embeddings.row(gc);
-            let (r, term) = self.reward.reward(&s2, goal.as_slice().expect("standard layout"))?;
+            let (r, term) = match self.reward_data {
+                None => self.reward.reward(&s2, goal.as_slice().expect("standard layout"))?,
+                Some(other) => self.reward.reward(
+                    &stacked(other, &self.index, i + 1),
+                    other.embeddings.row(gc).as_slice().expect("standard layout"),
+                )?,
+            };
             states.row_mut(row).assign(&ndarray::ArrayView1::from(&s));
             next_states.row_mut(row).assign(&ndarray::ArrayView1::from(&s2));
             goals.row_mut(row).assign(&goal);
@@ -141,4 +166,14 @@ impl<'a> BatchSampler<'a> {
         let goal_rng = || rand::rngs::ChaCha8Rng::seed_from_u64(goal_seed);
         Ok((self.batch_for(&picks, &mut goal_rng())?, other.batch_for(&picks, &mut goal_rng())?))
     }
+}
+
+/// The flat stacked state of `data` at frame `t` (`STACK_LEN * d` values) under `index`.
+fn stacked(data: &ProcessedDataset, index: &DatasetIndex, t: usize) -> Vec<f32> {
+    let start = index.episode_bounds(t).start;
+    let mut out = Vec::with_capacity(STACK_LEN * data.dim());
+    for k in stack_indices(t, start, STACK_LEN) {
+        out.extend(data.embeddings.row(k).iter());
+    }
+    out
 }

@@ -65,4 +65,4 @@ pub use normalizer::Normalizer;
 pub use pose_features::{PoseFeatureConfig, PoseFeatures};
 pub use sampler::{FutureOffset, GoalMixture, HindsightConfig, HindsightGoalSampler};
 pub use td3bc::{Td3Bc, Td3BcConfig, TwinTarget};
-pub use train::{Algorithm, TrainConfig, train};
+pub use train::{Algorithm, CriticReward, TrainConfig, train};

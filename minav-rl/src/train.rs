@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use minav_core::files::{read_json, write_json};
 use minav_core::processed::ProcessedDataset;
-use minav_core::{ComputeDevice, Error, Metrics, OfflineAgent, Result, RewardConfig};
+use minav_core::{ComputeDevice, Error, GoalSampler, Metrics, OfflineAgent, Result, RewardConfig};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
@@ -44,6 +44,26 @@ pub enum Algorithm {
     Gcivl,
 }
 
+/// What a privileged critic's rewards and terminations are judged on
+/// ([`TrainConfig::critic_reward`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CriticReward {
+    /// The pose features' cosine (`S(pose(s'), pose(g)) >= delta_done`). The default.
+    #[default]
+    Poses,
+    /// The embeddings' similarity of the same frames, the test a deployed policy's arrival
+    /// uses: the critic's inputs stay pose features, but its goal is reached where the view
+    /// matches, which asks for the goal's heading as well as its position.
+    Embeddings,
+}
+
+impl CriticReward {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
 /// What a training run does.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -72,6 +92,10 @@ pub struct TrainConfig {
     /// defaults. Default: none (the values see the embeddings).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub pose_critic: Option<PoseFeatureConfig>,
+    /// What the privileged critic's rewards and terminations are judged on (with
+    /// `pose_critic` only). Default [`CriticReward::Poses`] (left out of `train.json`).
+    #[serde(skip_serializing_if = "CriticReward::is_default")]
+    pub critic_reward: CriticReward,
     /// The goal relabelling.
     pub hindsight: HindsightConfig,
     /// The sparse reward.
@@ -94,6 +118,7 @@ impl Default for TrainConfig {
             agent: Td3BcConfig::default(),
             gcivl: GcivlConfig::default(),
             pose_critic: None,
+            critic_reward: CriticReward::Poses,
             hindsight: HindsightConfig::default(),
             reward: RewardConfig::default(),
             device: ComputeDevice::Cpu,
@@ -132,6 +157,12 @@ impl TrainConfig {
                 ));
             }
             pose.validate()?;
+        } else if self.critic_reward != CriticReward::Poses {
+            return Err(Error::config(
+                "critic_reward",
+                "embeddings",
+                "is the privileged critic's reward: it needs `[train.pose_critic]`",
+            ));
         }
         self.hindsight.validate()?;
         self.reward.validate()
@@ -321,7 +352,7 @@ pub fn train(
 
     let sampler = HindsightGoalSampler::new(config.hindsight)?;
     let batches = BatchSampler::new(data, &sampler, config.reward)?;
-    let critic_batches = critic_data.as_ref().map(|cd| BatchSampler::new(cd, &sampler, config.reward)).transpose()?;
+    let critic_batches = critic_data.as_ref().map(|cd| critic_sampler(data, cd, &sampler, config)).transpose()?;
     let last = list_checkpoints(run)?.last().map(|(_, dir)| dir.clone());
     let fits = |dim: usize| {
         if dim == data.dim() {
@@ -450,6 +481,26 @@ impl Learner<'_> {
                 agent.step_privileged(&batch, &critic_batch)
             }
         }
+    }
+}
+
+/// The privileged critic's batch sampler for a run trained with `config` on `data`: over
+/// `critic_data` (from [`pose_dataset`]), its rewards judged as `config.critic_reward` says.
+/// Training, FQE and diagnostics build it alike, so that each judges arrival as the run did.
+///
+/// # Errors
+///
+/// As [`BatchSampler::new`] and [`BatchSampler::rewarded_on`].
+pub fn critic_sampler<'a>(
+    data: &'a ProcessedDataset,
+    critic_data: &'a ProcessedDataset,
+    sampler: &'a dyn GoalSampler,
+    config: &TrainConfig,
+) -> Result<BatchSampler<'a>> {
+    let batches = BatchSampler::new(critic_data, sampler, config.reward)?;
+    match config.critic_reward {
+        CriticReward::Poses => Ok(batches),
+        CriticReward::Embeddings => batches.rewarded_on(data),
     }
 }
 

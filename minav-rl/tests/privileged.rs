@@ -6,7 +6,7 @@ use std::ops::ControlFlow;
 
 use minav_core::{Batch, OfflineAgent, RewardConfig};
 use minav_rl::testing_data::{line_dataset, line_reach};
-use minav_rl::train::{Algorithm, TrainConfig, checkpoint_dir, pose_dataset, train};
+use minav_rl::train::{Algorithm, CriticReward, TrainConfig, checkpoint_dir, critic_sampler, pose_dataset, train};
 use minav_rl::{
     BatchSampler, Extraction, Gcivl, GcivlConfig, HindsightConfig, HindsightGoalSampler, Normalizer, PoseFeatureConfig,
     TeacherConfig,
@@ -297,4 +297,68 @@ fn a_teacher_needs_a_pose_critic_and_ddpg_bc() {
     let err = toml::from_str::<GcivlConfig>("[teacher]\nweight = 1.0\n").unwrap_err().to_string();
     assert!(err.contains("weight"), "{err}");
     assert!(!serde_json::to_string(&GcivlConfig::default()).unwrap().contains("teacher"));
+}
+
+/// A critic sampler rewarded on the embeddings (`critic_reward = "embeddings"`) judges each
+/// transition's arrival exactly as the embeddings' own sampler does, on the same transitions
+/// and goals, while its states and goals stay the pose features; training wires it through.
+#[test]
+fn a_critic_rewarded_on_the_embeddings_judges_arrival_as_they_do() {
+    let data = line_dataset(4, 30, 6);
+    let judged_cfg = TrainConfig { critic_reward: CriticReward::Embeddings, ..train_config(20) };
+    let own_cfg = train_config(20);
+    let poses = pose_dataset(&data, &PoseFeatureConfig::default()).unwrap();
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let images = BatchSampler::new(&data, &sampler, judged_cfg.reward).unwrap();
+    let judged = critic_sampler(&data, &poses, &sampler, &judged_cfg).unwrap();
+    let own = critic_sampler(&data, &poses, &sampler, &own_cfg).unwrap();
+    let mut differ = 0;
+    for seed in 0..20 {
+        let (x, y) = images.sample_paired(&judged, 64, &mut rng(seed)).unwrap();
+        let (_, z) = images.sample_paired(&own, 64, &mut rng(seed)).unwrap();
+        assert_eq!((&y.rewards, &y.terminated), (&x.rewards, &x.terminated), "seed {seed}: the embeddings' verdicts");
+        assert_eq!((&y.states, &y.next_states, &y.goals), (&z.states, &z.next_states, &z.goals), "seed {seed}");
+        assert_eq!(y.actor_goals, z.actor_goals, "seed {seed}");
+        differ += y.rewards.iter().zip(&z.rewards).filter(|(a, b)| a != b).count();
+    }
+    assert!(differ > 0, "on this task the two judges disagree somewhere, so the test can tell them apart");
+
+    // Another dataset's frames cannot judge.
+    let other = line_dataset(3, 30, 6);
+    let err = BatchSampler::new(&poses, &sampler, judged_cfg.reward)
+        .unwrap()
+        .rewarded_on(&other)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(err.contains("reward's dataset"), "{err}");
+
+    // Through `train`: the logged reward rate is the embeddings', the weights differ, the
+    // choice is part of the run's config, and it needs a pose critic.
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let mut rates = (Vec::new(), Vec::new());
+    train(&data, a.path(), &judged_cfg, &mut |p| {
+        rates.0.push(p.metrics["reward"]);
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    train(&data, b.path(), &own_cfg, &mut |p| {
+        rates.1.push(p.metrics["reward"]);
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    assert_ne!(rates.0, rates.1);
+    let load = |dir: &std::path::Path| minav_rl::checkpoint::load_gcivl(&checkpoint_dir(dir, 20), None).unwrap();
+    assert_ne!(load(a.path()).state().critic, load(b.path()).state().critic);
+    let saved = std::fs::read_to_string(a.path().join("train.json")).unwrap();
+    assert!(saved.contains("\"critic_reward\": \"embeddings\""), "{saved}");
+    let plain = std::fs::read_to_string(b.path().join("train.json")).unwrap();
+    assert!(!plain.contains("critic_reward"), "the default leaves train.json as it was: {plain}");
+    let err = train(&data, a.path(), &train_config(30), &mut |_| ControlFlow::Continue(())).unwrap_err().to_string();
+    assert!(err.contains("another config"), "{err}");
+    let cfg: TrainConfig =
+        toml::from_str("algorithm = \"gcivl\"\ncritic_reward = \"embeddings\"\n[pose_critic]\n").unwrap();
+    assert_eq!(cfg.critic_reward, CriticReward::Embeddings);
+    let err = TrainConfig { pose_critic: None, ..judged_cfg }.validate().unwrap_err().to_string();
+    assert!(err.contains("critic_reward") && err.contains("pose_critic"), "{err}");
 }
