@@ -195,11 +195,99 @@ pub struct NavigateConfig {
     pub action_rate_hz: f64,
     /// The arrival threshold delta_done.
     pub reward: RewardConfig,
+    /// A finish near the goal: turn in place to match the view ([`TurnToMatch`]). Default:
+    /// none (the agent acts at every step). In TOML, an empty `[turn_to_match]` table selects
+    /// its defaults.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub turn_to_match: Option<TurnToMatch>,
 }
 
 impl Default for NavigateConfig {
     fn default() -> Self {
-        Self { max_steps: 300, action_rate_hz: 5.0, reward: RewardConfig::default() }
+        Self { max_steps: 300, action_rate_hz: 5.0, reward: RewardConfig::default(), turn_to_match: None }
+    }
+}
+
+/// A test-time finish for policies that reach the goal's place but not its view: once the latest
+/// frame's cosine with the goal reaches `near`, the robot stops translating and turns in place,
+/// climbing the cosine (it keeps its direction while the cosine rises and reverses, at half the
+/// rate, when it falls), until the arrival test accepts. A turn, once started, lasts until then
+/// or `max_steps`, and then hands back to the agent until the view has left `near` once, so a
+/// view that only looks like the goal's cannot hold the robot. The first turn goes the way the
+/// agent was turning.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TurnToMatch {
+    /// The latest frame's cosine with the goal at which the turn starts. Default 0.8.
+    pub near: f32,
+    /// The first turn's yaw command, normalised (`wz`, in (0, 1]). Default 0.25.
+    pub yaw_rate: f32,
+    /// The smallest yaw command the reversals halve it to. Default 0.05.
+    pub min_yaw_rate: f32,
+    /// Turning steps at most before handing back to the agent. Default 25 (5 s at 5 Hz).
+    pub max_steps: u32,
+}
+
+impl Default for TurnToMatch {
+    fn default() -> Self {
+        Self { near: 0.8, yaw_rate: 0.25, min_yaw_rate: 0.05, max_steps: 25 }
+    }
+}
+
+/// Where a [`TurnToMatch`] finish stands between two observations.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Finish {
+    /// The agent drives; `gave_up` after a turn that did not arrive, until the view leaves `near`.
+    Driving {
+        /// A turn ran out of steps and the view has stayed near since.
+        gave_up: bool,
+    },
+    /// Turning in place.
+    Turning {
+        /// The cosine this turn last saw.
+        cosine: f32,
+        /// The yaw command (its sign the direction).
+        wz: f32,
+        /// Turning steps so far.
+        steps: u32,
+    },
+}
+
+impl TurnToMatch {
+    /// Checks every field.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.near.is_finite() && self.near > -1.0 && self.near <= 1.0) {
+            return Err(Error::config("turn_to_match.near", self.near, "must be in (-1, 1]"));
+        }
+        if !(self.yaw_rate.is_finite() && self.yaw_rate > 0.0 && self.yaw_rate <= 1.0) {
+            return Err(Error::config("turn_to_match.yaw_rate", self.yaw_rate, "must be in (0, 1]"));
+        }
+        if !(self.min_yaw_rate.is_finite() && self.min_yaw_rate > 0.0 && self.min_yaw_rate <= self.yaw_rate) {
+            return Err(Error::config("turn_to_match.min_yaw_rate", self.min_yaw_rate, "must be in (0, yaw_rate]"));
+        }
+        if self.max_steps == 0 {
+            return Err(Error::config("turn_to_match.max_steps", self.max_steps, "must be >= 1"));
+        }
+        Ok(())
+    }
+
+    /// The finish's next phase, from the last one, the latest frame's cosine with the goal `c`
+    /// and the yaw the agent would command (`agent_wz`, which only sets the first turn's way).
+    pub fn next(&self, phase: Finish, c: f32, agent_wz: f32) -> Finish {
+        let near = c >= self.near;
+        match phase {
+            Finish::Driving { gave_up } if gave_up || !near => Finish::Driving { gave_up: gave_up && near },
+            Finish::Driving { .. } => Finish::Turning { cosine: c, wz: self.yaw_rate.copysign(agent_wz), steps: 1 },
+            Finish::Turning { steps, .. } if steps >= self.max_steps => Finish::Driving { gave_up: near },
+            Finish::Turning { cosine, wz, steps } => {
+                let wz = if c < cosine { -(wz * 0.5).abs().max(self.min_yaw_rate).copysign(wz) } else { wz };
+                Finish::Turning { cosine: c, wz, steps: steps + 1 }
+            }
+        }
     }
 }
 
@@ -215,6 +303,9 @@ impl NavigateConfig {
         }
         if !(self.action_rate_hz.is_finite() && self.action_rate_hz > 0.0) {
             return Err(Error::config("action_rate_hz", self.action_rate_hz, "must be finite and > 0"));
+        }
+        if let Some(t) = &self.turn_to_match {
+            t.validate()?;
         }
         self.reward.validate()
     }
@@ -271,7 +362,8 @@ pub fn navigate(
 }
 
 /// As [`navigate`], with arrival declared when `arrival` says so (checked at every observation,
-/// before acting); `config.reward.delta_done` is then unused.
+/// before acting); `config.reward.delta_done` is then unused. With `config.turn_to_match` the
+/// [`TurnToMatch`] finish replaces the agent's action while it turns.
 ///
 /// # Errors
 ///
@@ -296,6 +388,7 @@ pub fn navigate_until(
         let mut path = Vec::new();
         let mut t_next = robot.now_s();
         let mut steps = 0u32;
+        let mut finish = Finish::Driving { gave_up: false };
         loop {
             let obs = robot.observe()?;
             if let Some(p) = obs.pose {
@@ -313,7 +406,14 @@ pub fn navigate_until(
                     path,
                 });
             }
-            let action = agent.act(&state, goal)?;
+            let mut action = agent.act(&state, goal)?;
+            if let Some(turn) = &config.turn_to_match {
+                let latest = &state[state.len() - goal.len()..];
+                finish = turn.next(finish, crate::reward::cosine(latest, goal), action.wz());
+                if let Finish::Turning { wz, .. } = finish {
+                    action = Action::new(0.0, 0.0, wz)?;
+                }
+            }
             robot.command(action)?;
             steps += 1;
             t_next += period;

@@ -5,11 +5,13 @@ use std::ops::ControlFlow;
 use std::path::Path;
 
 use minav_core::clock::{Clock, ManualClock};
-use minav_core::loops::{CollectConfig, NavigateConfig, collect, encode_goal, navigate, navigate_until};
+use minav_core::loops::{
+    CollectConfig, Finish, NavigateConfig, TurnToMatch, collect, encode_goal, navigate, navigate_until,
+};
 use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
 use minav_core::{
     Action, ArrivalTest, Batch, DatasetIndex, Encoder, Error, GoalRole, GoalSampler, Metrics, NoiseProcess,
-    Observation, OfflineAgent, Pose2, Result, RgbImage, Robot, VelocityLimits,
+    Observation, OfflineAgent, Pose2, Result, RewardConfig, RgbImage, Robot, VelocityLimits,
 };
 use ndarray::Array2;
 use rand::{Rng, SeedableRng};
@@ -322,4 +324,138 @@ fn collect_stops_early_and_on_errors_keeping_what_was_written() {
         collect(&mut LineRobot::new(0.0), &mut Forward(3), &mut w, &bad, &mut rng, &mut |_| ControlFlow::Continue(()))
             .unwrap_err();
     assert!(err.to_string().contains("action_rate_hz"), "{err}");
+}
+
+/// A robot that stands where it is and sees its heading: the frame's red channel is
+/// `100 + yaw / 2 degrees` (the goal's view is red 100, yaw 0), or `fixed` whatever the yaw.
+/// `wz` turns it at 1 rad/s for 0.2 s per command; counts the commands that translate.
+struct TurnRobot {
+    yaw_deg: f64,
+    fixed: Option<u8>,
+    clock: ManualClock,
+    translating: u32,
+    commands: Vec<Action>,
+}
+
+impl TurnRobot {
+    fn new(yaw_deg: f64, fixed: Option<u8>) -> Self {
+        Self { yaw_deg, fixed, clock: ManualClock::new(0.0), translating: 0, commands: Vec::new() }
+    }
+}
+
+impl Robot for TurnRobot {
+    fn observe(&mut self) -> Result<Observation> {
+        let red = self.fixed.unwrap_or((100.0 + self.yaw_deg / 2.0).round().clamp(0.0, 255.0) as u8);
+        Ok(Observation {
+            timestamp_s: self.clock.now_s(),
+            frame: RgbImage::filled(4, 4, [red, 0, 0])?,
+            pose: Some(Pose2::new(0.0, 0.0, self.yaw_deg.to_radians())),
+            nearest_obstacle_m: Some(1.0),
+            scan: None,
+        })
+    }
+    fn command(&mut self, action: Action) -> Result<Action> {
+        self.yaw_deg += f64::from(action.wz()) * 0.2_f64.to_degrees();
+        self.translating += u32::from(action.vx() != 0.0 || action.vy() != 0.0);
+        self.commands.push(action);
+        Ok(action)
+    }
+    fn stop(&mut self) -> Result<()> {
+        Ok(())
+    }
+    fn limits(&self) -> VelocityLimits {
+        VelocityLimits::default()
+    }
+    fn now_s(&self) -> f64 {
+        self.clock.now_s()
+    }
+    fn wait_until(&mut self, t_s: f64) -> Result<()> {
+        self.clock.sleep_until(t_s);
+        Ok(())
+    }
+}
+
+/// At the goal's place, 8 degrees off its heading (cosine 0.83: near, not arrived), an agent
+/// that only drives forward never arrives; with the finish it turns in place onto the view,
+/// whichever way it first turns, and never translates meanwhile.
+#[test]
+fn turn_to_match_finds_the_goals_heading() {
+    let mut encoder = AngleEncoder { dim: 2 };
+    let goal = encode_goal(&mut encoder, &RgbImage::filled(4, 4, [100, 0, 0]).unwrap()).unwrap();
+    let strict = RewardConfig { delta_done: 0.9 };
+    let plain = NavigateConfig { max_steps: 60, reward: strict, ..NavigateConfig::default() };
+    let finishing = NavigateConfig { turn_to_match: Some(TurnToMatch::default()), ..plain };
+    let mut robot = TurnRobot::new(-8.0, None);
+    let out = navigate(&mut robot, &mut encoder, &Constant(1.0), &goal, &plain).unwrap();
+    assert!(!out.declared_arrival, "without the finish the view is never matched: {out:?}");
+    let mut steps = Vec::new();
+    for start in [-8.0, 8.0] {
+        // The agent's wz is 0, so the first turn is to positive yaw: right from -8, wrong from 8.
+        let mut robot = TurnRobot::new(start, None);
+        let out = navigate(&mut robot, &mut encoder, &Constant(1.0), &goal, &finishing).unwrap();
+        assert!(out.declared_arrival && out.final_similarity >= 0.9, "from {start} degrees: {out:?}");
+        assert!(robot.yaw_deg.abs() < 6.0, "from {start}: ends at {} degrees", robot.yaw_deg);
+        assert_eq!(robot.translating, 0, "from {start}: a turn in place");
+        steps.push(out.steps);
+    }
+    assert!(steps[0] < steps[1], "the wrong way first costs steps: {steps:?}");
+}
+
+/// A view that looks near the goal's whatever the heading (cosine 0.83 everywhere) holds the
+/// robot for `max_steps` turning steps, then the agent drives again and the turn does not
+/// restart while the view stays near.
+#[test]
+fn turn_to_match_gives_up_on_a_view_that_only_looks_near() {
+    let mut encoder = AngleEncoder { dim: 2 };
+    let goal = encode_goal(&mut encoder, &RgbImage::filled(4, 4, [100, 0, 0]).unwrap()).unwrap();
+    let turn = TurnToMatch { max_steps: 10, ..TurnToMatch::default() };
+    let strict = RewardConfig { delta_done: 0.9 };
+    let cfg = NavigateConfig { max_steps: 40, reward: strict, turn_to_match: Some(turn), ..NavigateConfig::default() };
+    let mut robot = TurnRobot::new(0.0, Some(104));
+    let out = navigate(&mut robot, &mut encoder, &Constant(1.0), &goal, &cfg).unwrap();
+    assert!(!out.declared_arrival && out.steps == 40, "{out:?}");
+    assert!(robot.commands[..10].iter().all(|a| a.vx() == 0.0 && a.wz() != 0.0), "{:?}", robot.commands);
+    assert!(robot.commands[10..].iter().all(|a| *a == Action::new(1.0, 0.0, 0.0).unwrap()), "{:?}", robot.commands);
+    let bad = NavigateConfig { turn_to_match: Some(TurnToMatch { min_yaw_rate: 0.5, ..turn }), ..cfg };
+    let err = navigate(&mut robot, &mut encoder, &Constant(1.0), &goal, &bad).unwrap_err().to_string();
+    assert!(err.contains("turn_to_match.min_yaw_rate"), "{err}");
+    let parsed: NavigateConfig = serde_json::from_str(r#"{"turn_to_match": {"near": 0.7}}"#).unwrap();
+    assert_eq!(parsed.turn_to_match, Some(TurnToMatch { near: 0.7, ..TurnToMatch::default() }));
+}
+
+proptest::proptest! {
+    /// Over any run of cosines: a turn starts only at `near`; its command stays within
+    /// [min_yaw_rate, yaw_rate] and reverses exactly when the cosine fell; no turn outlasts
+    /// `max_steps`; after a turn gives up none starts until the view has left `near`.
+    #[test]
+    fn the_finish_climbs_the_cosine_within_its_limits(
+        cosines in proptest::collection::vec(0.6f32..1.0, 1..80),
+        agent_wz in -1.0f32..1.0,
+    ) {
+        let turn = TurnToMatch { max_steps: 7, ..TurnToMatch::default() };
+        let mut phase = Finish::Driving { gave_up: false };
+        for &c in &cosines {
+            let next = turn.next(phase, c, agent_wz);
+            if c < turn.near && matches!(phase, Finish::Driving { .. }) {
+                proptest::prop_assert_eq!(next, Finish::Driving { gave_up: false });
+            }
+            match (phase, next) {
+                (_, Finish::Turning { wz, steps, .. }) => {
+                    proptest::prop_assert!(wz.abs() >= turn.min_yaw_rate && wz.abs() <= turn.yaw_rate);
+                    proptest::prop_assert!(steps >= 1 && steps <= turn.max_steps);
+                    if let Finish::Turning { cosine, wz: before, .. } = phase {
+                        proptest::prop_assert_eq!(wz.signum() != before.signum(), c < cosine);
+                    } else {
+                        proptest::prop_assert_eq!(phase, Finish::Driving { gave_up: false });
+                        proptest::prop_assert_eq!(wz, turn.yaw_rate.copysign(agent_wz));
+                    }
+                }
+                (Finish::Driving { gave_up: true }, Finish::Driving { gave_up }) => {
+                    proptest::prop_assert_eq!(gave_up, c >= turn.near);
+                }
+                _ => {}
+            }
+            phase = next;
+        }
+    }
 }
