@@ -208,8 +208,9 @@ impl Default for NavigateConfig {
     }
 }
 
-/// A test-time finish for policies that reach the goal's place but not its view: once the latest
-/// frame's cosine with the goal reaches `near`, the robot stops translating and turns in place,
+/// A test-time finish for policies that reach the goal's place but not its view and stop there:
+/// once the latest frame's cosine with the goal reaches `near` while the agent asks for a
+/// translation no faster than `slow`, the robot stops translating and turns in place,
 /// climbing the cosine (it keeps its direction while the cosine rises and reverses, at half the
 /// rate, when it falls), until the arrival test accepts. A turn, once started, lasts until then
 /// or `max_steps`, and then hands back to the agent until the view has left `near` once, so a
@@ -220,6 +221,10 @@ impl Default for NavigateConfig {
 pub struct TurnToMatch {
     /// The latest frame's cosine with the goal at which the turn starts. Default 0.8.
     pub near: f32,
+    /// The fastest translation the agent may ask for (`|(vx, vy)|`, normalised) when a turn
+    /// starts: a policy driving past a view like the goal's is left alone. Default 0.3 (use
+    /// above 1.42 to start regardless).
+    pub slow: f32,
     /// The first turn's yaw command, normalised (`wz`, in (0, 1]). Default 0.25.
     pub yaw_rate: f32,
     /// The smallest yaw command the reversals halve it to. Default 0.05.
@@ -230,7 +235,7 @@ pub struct TurnToMatch {
 
 impl Default for TurnToMatch {
     fn default() -> Self {
-        Self { near: 0.8, yaw_rate: 0.25, min_yaw_rate: 0.05, max_steps: 25 }
+        Self { near: 0.8, slow: 0.3, yaw_rate: 0.25, min_yaw_rate: 0.05, max_steps: 25 }
     }
 }
 
@@ -263,6 +268,9 @@ impl TurnToMatch {
         if !(self.near.is_finite() && self.near > -1.0 && self.near <= 1.0) {
             return Err(Error::config("turn_to_match.near", self.near, "must be in (-1, 1]"));
         }
+        if !(self.slow.is_finite() && self.slow >= 0.0) {
+            return Err(Error::config("turn_to_match.slow", self.slow, "must be finite and >= 0"));
+        }
         if !(self.yaw_rate.is_finite() && self.yaw_rate > 0.0 && self.yaw_rate <= 1.0) {
             return Err(Error::config("turn_to_match.yaw_rate", self.yaw_rate, "must be in (0, 1]"));
         }
@@ -276,12 +284,13 @@ impl TurnToMatch {
     }
 
     /// The finish's next phase, from the last one, the latest frame's cosine with the goal `c`
-    /// and the yaw the agent would command (`agent_wz`, which only sets the first turn's way).
-    pub fn next(&self, phase: Finish, c: f32, agent_wz: f32) -> Finish {
+    /// and the action the agent would take (which decides whether a turn starts, and its way).
+    pub fn next(&self, phase: Finish, c: f32, agent: Action) -> Finish {
         let near = c >= self.near;
+        let slow = agent.vx().hypot(agent.vy()) <= self.slow;
         match phase {
-            Finish::Driving { gave_up } if gave_up || !near => Finish::Driving { gave_up: gave_up && near },
-            Finish::Driving { .. } => Finish::Turning { cosine: c, wz: self.yaw_rate.copysign(agent_wz), steps: 1 },
+            Finish::Driving { gave_up } if gave_up || !near || !slow => Finish::Driving { gave_up: gave_up && near },
+            Finish::Driving { .. } => Finish::Turning { cosine: c, wz: self.yaw_rate.copysign(agent.wz()), steps: 1 },
             Finish::Turning { steps, .. } if steps >= self.max_steps => Finish::Driving { gave_up: near },
             Finish::Turning { cosine, wz, steps } => {
                 let wz = if c < cosine { -(wz * 0.5).abs().max(self.min_yaw_rate).copysign(wz) } else { wz };
@@ -409,7 +418,7 @@ pub fn navigate_until(
             let mut action = agent.act(&state, goal)?;
             if let Some(turn) = &config.turn_to_match {
                 let latest = &state[state.len() - goal.len()..];
-                finish = turn.next(finish, crate::reward::cosine(latest, goal), action.wz());
+                finish = turn.next(finish, crate::reward::cosine(latest, goal), action);
                 if let Finish::Turning { wz, .. } = finish {
                     action = Action::new(0.0, 0.0, wz)?;
                 }

@@ -376,8 +376,9 @@ impl Robot for TurnRobot {
 }
 
 /// At the goal's place, 8 degrees off its heading (cosine 0.83: near, not arrived), an agent
-/// that only drives forward never arrives; with the finish it turns in place onto the view,
-/// whichever way it first turns, and never translates meanwhile.
+/// that only creeps forward never arrives; with the finish it turns in place onto the view,
+/// whichever way it first turns, and never translates meanwhile. An agent driving fast is left
+/// alone.
 #[test]
 fn turn_to_match_finds_the_goals_heading() {
     let mut encoder = AngleEncoder { dim: 2 };
@@ -385,14 +386,18 @@ fn turn_to_match_finds_the_goals_heading() {
     let strict = RewardConfig { delta_done: 0.9 };
     let plain = NavigateConfig { max_steps: 60, reward: strict, ..NavigateConfig::default() };
     let finishing = NavigateConfig { turn_to_match: Some(TurnToMatch::default()), ..plain };
+    let creeping = Constant(0.2);
     let mut robot = TurnRobot::new(-8.0, None);
-    let out = navigate(&mut robot, &mut encoder, &Constant(1.0), &goal, &plain).unwrap();
+    let out = navigate(&mut robot, &mut encoder, &creeping, &goal, &plain).unwrap();
     assert!(!out.declared_arrival, "without the finish the view is never matched: {out:?}");
+    let mut robot = TurnRobot::new(-8.0, None);
+    let out = navigate(&mut robot, &mut encoder, &Constant(1.0), &goal, &finishing).unwrap();
+    assert!(!out.declared_arrival && robot.translating == 60, "a fast agent drives on: {out:?}");
     let mut steps = Vec::new();
     for start in [-8.0, 8.0] {
         // The agent's wz is 0, so the first turn is to positive yaw: right from -8, wrong from 8.
         let mut robot = TurnRobot::new(start, None);
-        let out = navigate(&mut robot, &mut encoder, &Constant(1.0), &goal, &finishing).unwrap();
+        let out = navigate(&mut robot, &mut encoder, &creeping, &goal, &finishing).unwrap();
         assert!(out.declared_arrival && out.final_similarity >= 0.9, "from {start} degrees: {out:?}");
         assert!(robot.yaw_deg.abs() < 6.0, "from {start}: ends at {} degrees", robot.yaw_deg);
         assert_eq!(robot.translating, 0, "from {start}: a turn in place");
@@ -412,30 +417,34 @@ fn turn_to_match_gives_up_on_a_view_that_only_looks_near() {
     let strict = RewardConfig { delta_done: 0.9 };
     let cfg = NavigateConfig { max_steps: 40, reward: strict, turn_to_match: Some(turn), ..NavigateConfig::default() };
     let mut robot = TurnRobot::new(0.0, Some(104));
-    let out = navigate(&mut robot, &mut encoder, &Constant(1.0), &goal, &cfg).unwrap();
+    let out = navigate(&mut robot, &mut encoder, &Constant(0.2), &goal, &cfg).unwrap();
     assert!(!out.declared_arrival && out.steps == 40, "{out:?}");
     assert!(robot.commands[..10].iter().all(|a| a.vx() == 0.0 && a.wz() != 0.0), "{:?}", robot.commands);
-    assert!(robot.commands[10..].iter().all(|a| *a == Action::new(1.0, 0.0, 0.0).unwrap()), "{:?}", robot.commands);
+    assert!(robot.commands[10..].iter().all(|a| *a == Action::new(0.2, 0.0, 0.0).unwrap()), "{:?}", robot.commands);
     let bad = NavigateConfig { turn_to_match: Some(TurnToMatch { min_yaw_rate: 0.5, ..turn }), ..cfg };
-    let err = navigate(&mut robot, &mut encoder, &Constant(1.0), &goal, &bad).unwrap_err().to_string();
+    let err = navigate(&mut robot, &mut encoder, &Constant(0.2), &goal, &bad).unwrap_err().to_string();
     assert!(err.contains("turn_to_match.min_yaw_rate"), "{err}");
     let parsed: NavigateConfig = serde_json::from_str(r#"{"turn_to_match": {"near": 0.7}}"#).unwrap();
     assert_eq!(parsed.turn_to_match, Some(TurnToMatch { near: 0.7, ..TurnToMatch::default() }));
 }
 
 proptest::proptest! {
-    /// Over any run of cosines: a turn starts only at `near`; its command stays within
+    /// Over any run of cosines and agent actions: a turn starts only at `near` with a slow
+    /// agent; its command stays within
     /// [min_yaw_rate, yaw_rate] and reverses exactly when the cosine fell; no turn outlasts
     /// `max_steps`; after a turn gives up none starts until the view has left `near`.
     #[test]
     fn the_finish_climbs_the_cosine_within_its_limits(
-        cosines in proptest::collection::vec(0.6f32..1.0, 1..80),
-        agent_wz in -1.0f32..1.0,
+        steps in proptest::collection::vec((0.6f32..1.0, 0.0f32..0.6, -1.0f32..1.0), 1..80),
     ) {
         let turn = TurnToMatch { max_steps: 7, ..TurnToMatch::default() };
         let mut phase = Finish::Driving { gave_up: false };
-        for &c in &cosines {
-            let next = turn.next(phase, c, agent_wz);
+        for &(c, vx, agent_wz) in &steps {
+            let next = turn.next(phase, c, Action::new(vx, 0.0, agent_wz).unwrap());
+            if (c < turn.near || vx > turn.slow) && matches!(phase, Finish::Driving { .. }) {
+                let driving = matches!(next, Finish::Driving { .. });
+                proptest::prop_assert!(driving, "no turn starts here");
+            }
             if c < turn.near && matches!(phase, Finish::Driving { .. }) {
                 proptest::prop_assert_eq!(next, Finish::Driving { gave_up: false });
             }
