@@ -51,7 +51,8 @@ struct Args {
     /// Simulator: start pose x,y,yaw (metres, radians); the layout's start by default.
     #[arg(long)]
     start: Option<String>,
-    /// A TOML file with NavigateConfig fields (max_steps, action_rate_hz, [reward] delta_done).
+    /// A TOML file with NavigateConfig fields (max_steps, action_rate_hz, [reward] delta_done,
+    /// [turn_to_match] near, slow, yaw_rate, min_yaw_rate, max_steps).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Where the outcome goes (JSON).

@@ -93,6 +93,20 @@ mod tests {
         assert!(e.to_string().contains("m.json.tmp"), "{e}");
     }
 
+    proptest::proptest! {
+        /// Every finite f64 (an FQE score, a timing) reads back as the same bits, so a result
+        /// reused from disk reports exactly what was computed (serde_json's `float_roundtrip`).
+        #[test]
+        fn floats_read_back_bit_for_bit(bits in proptest::num::u64::ANY) {
+            let x = f64::from_bits(bits);
+            proptest::prop_assume!(x.is_finite());
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("x.json");
+            write_json(&path, &x).unwrap();
+            proptest::prop_assert_eq!(read_json::<f64>(&path).unwrap().to_bits(), bits);
+        }
+    }
+
     #[test]
     fn the_temporary_file_keeps_the_whole_name() {
         assert_eq!(temporary(Path::new("/a/model.safetensors")), Path::new("/a/model.safetensors.tmp"));
