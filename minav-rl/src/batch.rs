@@ -60,14 +60,7 @@ impl<'a> BatchSampler<'a> {
     ///
     /// [`Error::Shape`] unless `other` has the same frames in the same episodes.
     pub fn rewarded_on(mut self, other: &'a ProcessedDataset) -> Result<Self> {
-        if other.embeddings.nrows() != self.data.embeddings.nrows() || other.episode_starts != self.data.episode_starts
-        {
-            return Err(Error::shape(
-                "the reward's dataset",
-                format!("{} frames in {} episodes", self.data.embeddings.nrows(), self.data.episode_starts.len()),
-                format!("{} frames in {} episodes", other.embeddings.nrows(), other.episode_starts.len()),
-            ));
-        }
+        check_same_frames("the reward's dataset", self.data, other)?;
         self.reward_data = Some(other);
         Ok(self)
     }
@@ -166,6 +159,20 @@ impl<'a> BatchSampler<'a> {
         let goal_rng = || rand::rngs::ChaCha8Rng::seed_from_u64(goal_seed);
         Ok((self.batch_for(&picks, &mut goal_rng())?, other.batch_for(&picks, &mut goal_rng())?))
     }
+}
+
+/// [`Error::Shape`] naming `what` unless `other` holds as many frames as `data` in the same
+/// episodes (two embeddings of one recording, e.g. images and pose features): otherwise the
+/// same draws would not be the same transitions.
+pub(crate) fn check_same_frames(what: &str, data: &ProcessedDataset, other: &ProcessedDataset) -> Result<()> {
+    if other.embeddings.nrows() != data.embeddings.nrows() || other.episode_starts != data.episode_starts {
+        return Err(Error::shape(
+            what,
+            format!("{} frames in {} episodes", data.embeddings.nrows(), data.episode_starts.len()),
+            format!("{} frames in {} episodes", other.embeddings.nrows(), other.episode_starts.len()),
+        ));
+    }
+    Ok(())
 }
 
 /// The flat stacked state of `data` at frame `t` (`STACK_LEN * d` values) under `index`.

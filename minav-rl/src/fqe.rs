@@ -15,7 +15,7 @@ use ndarray::Array2;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use crate::batch::BatchSampler;
+use crate::batch::{BatchSampler, check_same_frames};
 use crate::nn::{Adam, AdamConfig, Cache, Mlp, MlpGrad, Output};
 use crate::normalizer::Normalizer;
 use crate::td3bc::{check_target_range, flat, par_for, td_target};
@@ -255,7 +255,7 @@ impl Fqe {
         progress: &mut dyn FnMut(u64, f64),
     ) -> Result<f64> {
         if let Some(c) = critic_batches {
-            check_same_frames(batches, c)?;
+            check_same_frames("FQE critic dataset", batches.data(), c.data())?;
         }
         let mut last = f64::NAN;
         for t in 0..self.config.steps {
@@ -308,20 +308,6 @@ impl Fqe {
         let q = self.q(&flat(&at.states), &flat(&at.goals), &flat(&a), at.states.nrows());
         Ok(q.iter().map(|&v| f64::from(v)).sum::<f64>() / q.len() as f64)
     }
-}
-
-/// Two samplers over the same frames (one with other embeddings) must agree on their length
-/// and episodes, or their draws would not be the same transitions.
-fn check_same_frames(a: &BatchSampler<'_>, b: &BatchSampler<'_>) -> Result<()> {
-    let (x, y) = (a.data(), b.data());
-    if x.embeddings.nrows() != y.embeddings.nrows() || x.episode_starts != y.episode_starts {
-        return Err(Error::shape(
-            "FQE critic dataset",
-            format!("{} frames in {} episodes", x.embeddings.nrows(), x.episode_starts.len()),
-            format!("{} frames in {} episodes", y.embeddings.nrows(), y.episode_starts.len()),
-        ));
-    }
-    Ok(())
 }
 
 /// A standard-layout array's values, borrowed when already contiguous.
@@ -454,7 +440,7 @@ pub fn select_with_critic(
 ) -> Result<Ranking> {
     config.validate()?;
     if let Some(c) = critic_batches {
-        check_same_frames(batches, c)?;
+        check_same_frames("FQE critic dataset", batches.data(), c.data())?;
     }
     let embeddings = &batches.data().embeddings;
     let pairs = EvalPairs::draw(batches, embeddings, config.eval_pairs, config.seed);
