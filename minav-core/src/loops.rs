@@ -200,11 +200,74 @@ pub struct NavigateConfig {
     /// its defaults.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub turn_to_match: Option<TurnToMatch>,
+    /// Arrival at the view's peak rather than at its first match ([`Peak`]). Default: none
+    /// (arrival is declared at the first observation the arrival test accepts). In TOML, an
+    /// empty `[peak]` table selects its defaults.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub peak: Option<Peak>,
 }
 
 impl Default for NavigateConfig {
     fn default() -> Self {
-        Self { max_steps: 300, action_rate_hz: 5.0, reward: RewardConfig::default(), turn_to_match: None }
+        Self { max_steps: 300, action_rate_hz: 5.0, reward: RewardConfig::default(), turn_to_match: None, peak: None }
+    }
+}
+
+/// Arrival at the peak of the view's similarity: once the arrival test accepts, the agent keeps
+/// driving while the similarity of the stacked frames with the goal keeps rising, and arrival is
+/// declared at the first observation where it does not (or after `max_steps` rising actions). A
+/// policy that approaches its goal from behind sees the view match a few decimetres short of it
+/// and would stop there; this lets it come the rest of the way. It never declares arrival where
+/// the plain test would not have declared it earlier on the same path: it only delays the stop.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Peak {
+    /// Actions at most after the test first accepts. Default 10 (2 s at 5 Hz); 0 is the plain
+    /// test.
+    pub max_steps: u32,
+}
+
+impl Default for Peak {
+    fn default() -> Self {
+        Self { max_steps: 10 }
+    }
+}
+
+/// Where a [`Peak`] arrival stands between two observations.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Approach {
+    /// The arrival test has not accepted yet.
+    Driving,
+    /// The test accepted; the similarity has risen since.
+    Rising {
+        /// The similarity at the last observation.
+        similarity: f32,
+        /// Actions taken since the test accepted.
+        steps: u32,
+    },
+    /// Arrival is declared.
+    Arrived,
+}
+
+impl Peak {
+    /// The next phase, from the last one, whether the arrival test accepts the latest
+    /// observation (asked only while [`Approach::Driving`]) and that observation's similarity
+    /// with the goal.
+    pub fn next(&self, phase: Approach, accepted: bool, similarity: f32) -> Approach {
+        match phase {
+            Approach::Driving if !accepted => Approach::Driving,
+            Approach::Driving if self.max_steps == 0 => Approach::Arrived,
+            Approach::Driving => Approach::Rising { similarity, steps: 0 },
+            Approach::Rising { similarity: last, steps } => {
+                let steps = steps + 1;
+                if similarity > last && steps < self.max_steps {
+                    Approach::Rising { similarity, steps }
+                } else {
+                    Approach::Arrived
+                }
+            }
+            Approach::Arrived => Approach::Arrived,
+        }
     }
 }
 
@@ -372,7 +435,9 @@ pub fn navigate(
 
 /// As [`navigate`], with arrival declared when `arrival` says so (checked at every observation,
 /// before acting); `config.reward.delta_done` is then unused. With `config.turn_to_match` the
-/// [`TurnToMatch`] finish replaces the agent's action while it turns.
+/// [`TurnToMatch`] finish replaces the agent's action while it turns; with `config.peak`
+/// arrival waits for the similarity's [`Peak`] once `arrival` has accepted (and the attempt
+/// counts as arrived if `max_steps` ends it in between).
 ///
 /// # Errors
 ///
@@ -398,6 +463,7 @@ pub fn navigate_until(
         let mut t_next = robot.now_s();
         let mut steps = 0u32;
         let mut finish = Finish::Driving { gave_up: false };
+        let mut approach = Approach::Driving;
         loop {
             let obs = robot.observe()?;
             if let Some(p) = obs.pose {
@@ -405,13 +471,19 @@ pub fn navigate_until(
             }
             stack.push(&encode_goal(encoder, &obs.frame)?)?;
             let state = stack.state();
-            let arrived = arrival.arrived(&state, goal)?;
-            if arrived || steps >= config.max_steps {
+            let s = similarity(&state, goal)?;
+            let accepted = approach == Approach::Driving && arrival.arrived(&state, goal)?;
+            approach = match &config.peak {
+                Some(peak) => peak.next(approach, accepted, s),
+                None if accepted => Approach::Arrived,
+                None => Approach::Driving,
+            };
+            if approach == Approach::Arrived || steps >= config.max_steps {
                 return Ok(NavigateOutcome {
-                    declared_arrival: arrived,
+                    declared_arrival: approach != Approach::Driving,
                     steps,
                     time_s: f64::from(steps) / config.action_rate_hz,
-                    final_similarity: similarity(&state, goal)?,
+                    final_similarity: s,
                     path,
                 });
             }

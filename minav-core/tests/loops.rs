@@ -6,7 +6,7 @@ use std::path::Path;
 
 use minav_core::clock::{Clock, ManualClock};
 use minav_core::loops::{
-    CollectConfig, Finish, NavigateConfig, TurnToMatch, collect, encode_goal, navigate, navigate_until,
+    Approach, CollectConfig, Finish, NavigateConfig, Peak, TurnToMatch, collect, encode_goal, navigate, navigate_until,
 };
 use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
 use minav_core::{
@@ -229,6 +229,51 @@ fn navigate_until_asks_the_given_arrival_test() {
         .unwrap_err();
     assert!(err.to_string().contains("arrival test"), "{err}");
     assert_eq!(robot.stops, 1);
+}
+
+#[test]
+fn peak_arrival_waits_for_the_views_best_match() {
+    let mut encoder = AngleEncoder { dim: 2 };
+    let goal = encode_goal(&mut encoder, &RgbImage::filled(4, 4, [21, 0, 0]).unwrap()).unwrap();
+    let mut drive = |cfg: &NavigateConfig| {
+        let mut robot = LineRobot::new(0.0);
+        let out = navigate(&mut robot, &mut encoder, &Constant(1.0), &goal, cfg).unwrap();
+        assert_eq!(robot.stops, 1);
+        out
+    };
+    // The goal at x = 21, and a lenient threshold that the view passes well short of it (x = 18).
+    let base = NavigateConfig { reward: RewardConfig { delta_done: 0.55 }, ..NavigateConfig::default() };
+    let plain = drive(&base);
+    let peak = drive(&NavigateConfig { peak: Some(Peak::default()), ..base });
+    // Moving 2 per step, the mean cosine of the four stacked frames is highest with them at
+    // 18..=24, around the goal, and falls at the next step: arrival is declared there, at 26.
+    assert!(plain.declared_arrival && peak.declared_arrival, "{plain:?} {peak:?}");
+    assert!((plain.path.last().unwrap().x - 18.0).abs() < 1e-9, "{plain:?}");
+    assert!((peak.path.last().unwrap().x - 26.0).abs() < 1e-9, "{peak:?}");
+    assert!(peak.steps > plain.steps);
+    assert_eq!(peak.path[..plain.path.len()], plain.path[..], "the same drive until the test accepts");
+    // The similarity rose at every step from the plain stop to the peak.
+    let sim = |x: f64| -> f32 {
+        let c = |x: f64| (0.15 * (x - 21.0)).cos() as f32;
+        (c(x) + c(x - 2.0) + c(x - 4.0) + c(x - 6.0)) / 4.0
+    };
+    let xs: Vec<f64> = peak.path[plain.path.len() - 1..].iter().map(|p| p.x).collect();
+    for w in xs.windows(2).take(xs.len() - 2) {
+        assert!(sim(w[1]) > sim(w[0]), "{xs:?}");
+    }
+    assert!(sim(26.0) < sim(24.0) && (peak.final_similarity - sim(26.0)).abs() < 1e-5, "{peak:?}");
+    // No rising actions is the plain test; a limit of one stops one action after it accepts.
+    assert_eq!(drive(&NavigateConfig { peak: Some(Peak { max_steps: 0 }), ..base }), plain);
+    let one = drive(&NavigateConfig { peak: Some(Peak { max_steps: 1 }), ..base });
+    assert!(one.declared_arrival && one.steps == plain.steps + 1, "{one:?}");
+    // The step limit falling while the view still rises counts as arrived: the test accepted.
+    let cut = NavigateConfig { max_steps: plain.steps + 1, peak: Some(Peak::default()), ..base };
+    let cut = drive(&cut);
+    assert!(cut.declared_arrival && cut.steps == plain.steps + 1, "{cut:?}");
+    // From TOML's shape (serde), and left out when unset.
+    let parsed: NavigateConfig = serde_json::from_str(r#"{"peak": {}}"#).unwrap();
+    assert_eq!(parsed.peak, Some(Peak::default()));
+    assert!(!serde_json::to_string(&NavigateConfig::default()).unwrap().contains("peak"));
 }
 
 #[test]
@@ -463,6 +508,43 @@ proptest::proptest! {
                     proptest::prop_assert_eq!(gave_up, c >= turn.near);
                 }
                 _ => {}
+            }
+            phase = next;
+        }
+    }
+
+    /// Over any run of test verdicts and similarities: arrival is declared only after the test
+    /// has accepted, at most `max_steps` observations later, and never while the similarity is
+    /// still rising within that limit; once declared it stays declared.
+    #[test]
+    fn peak_arrival_only_delays_the_tests_verdict(
+        max_steps in 0u32..6,
+        steps in proptest::collection::vec((proptest::bool::weighted(0.2), 0.0f32..1.0), 1..60),
+    ) {
+        let peak = Peak { max_steps };
+        let mut phase = Approach::Driving;
+        let mut accepted_at = None;
+        for (i, &(accepted, s)) in steps.iter().enumerate() {
+            let next = peak.next(phase, accepted, s);
+            if phase == Approach::Driving && accepted {
+                accepted_at = Some(i);
+            }
+            match (phase, next) {
+                (Approach::Arrived, n) => proptest::prop_assert_eq!(n, Approach::Arrived),
+                (Approach::Driving, Approach::Driving) => proptest::prop_assert!(!accepted),
+                (Approach::Driving, n) => {
+                    let expected = if max_steps == 0 { Approach::Arrived } else { Approach::Rising { similarity: s, steps: 0 } };
+                    proptest::prop_assert_eq!(n, expected);
+                }
+                (Approach::Rising { similarity, steps }, n) => {
+                    proptest::prop_assert_eq!(Some(i - steps as usize - 1), accepted_at);
+                    let rising = s > similarity && steps + 1 < max_steps;
+                    proptest::prop_assert_eq!(n == Approach::Arrived, !rising);
+                }
+            }
+            if next == Approach::Arrived && phase != Approach::Arrived {
+                let at = accepted_at.expect("arrival only after the test accepted");
+                proptest::prop_assert!(i - at <= max_steps as usize);
             }
             phase = next;
         }
