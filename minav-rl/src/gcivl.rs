@@ -70,6 +70,11 @@ pub enum Extraction {
 pub struct GcivlConfig {
     /// Hidden width of the actor (two hidden layers) and the value networks (three). Default 512.
     pub hidden: usize,
+    /// Hidden width of the actor alone (the network that acts), where it should differ from
+    /// `hidden`: an actor on image features beside values (and a teacher) on pose features has
+    /// the harder function to fit. Default: `hidden`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub actor_hidden: Option<usize>,
     /// Discount. Default 0.99.
     pub gamma: f32,
     /// Polyak rate of the target value networks, applied every update. Default 0.005.
@@ -160,6 +165,7 @@ impl Default for GcivlConfig {
     fn default() -> Self {
         Self {
             hidden: 512,
+            actor_hidden: None,
             gamma: 0.99,
             tau: 0.005,
             expectile: 0.9,
@@ -186,6 +192,9 @@ impl GcivlConfig {
     /// [`Error::InvalidConfig`] naming the first bad field.
     pub fn validate(&self) -> Result<()> {
         check_shared(self.hidden, self.gamma, self.tau)?;
+        if self.actor_hidden == Some(0) {
+            return Err(Error::config("actor_hidden", 0, "must be >= 1"));
+        }
         if !(self.expectile > 0.0 && self.expectile < 1.0) {
             return Err(Error::config("expectile", self.expectile, "must be in (0, 1)"));
         }
@@ -494,7 +503,8 @@ impl Gcivl {
         let p = critic_normalizer.as_ref().map_or(d, Normalizer::dim);
         let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(config.seed);
         let h = config.hidden;
-        let actor = Mlp::new(&[5 * d, h, h, 3], Output::Tanh, &mut rng);
+        let a = config.actor_hidden.unwrap_or(h);
+        let actor = Mlp::new(&[5 * d, a, a, 3], Output::Tanh, &mut rng);
         let value1 = Mlp::new(&[5 * p, h, h, h, 1], Output::Identity, &mut rng);
         let value2 = Mlp::new(&[5 * p, h, h, h, 1], Output::Identity, &mut rng);
         let critic = (config.extraction == Extraction::DdpgBc).then(|| {
@@ -568,7 +578,7 @@ impl Gcivl {
             (self.state.teacher.as_ref()?, self.critic_normalizer.as_ref()?);
         let state =
             GcivlState { actor: teacher.clone(), actor_opt: teacher_opt.clone(), teacher: None, ..self.state.clone() };
-        let config = GcivlConfig { teacher: None, ..self.config };
+        let config = GcivlConfig { teacher: None, actor_hidden: None, ..self.config };
         Some(Self::from_parts(config, critic_normalizer.clone(), None, state))
     }
 
@@ -880,6 +890,14 @@ impl OfflineAgent for Gcivl {
     fn load(&mut self, dir: &Path) -> Result<()> {
         let loaded = crate::checkpoint::load_gcivl(dir, Some(self.config.threads))?;
         crate::checkpoint::check_fits(dir, (self.dim(), self.config.hidden), (loaded.dim(), loaded.config.hidden))?;
+        let width = |c: &GcivlConfig| c.actor_hidden.unwrap_or(c.hidden);
+        if width(&self.config) != width(&loaded.config) {
+            return Err(Error::shape(
+                format!("checkpoint {} actor", dir.display()),
+                format!("actor_hidden = {}", width(&self.config)),
+                format!("actor_hidden = {}", width(&loaded.config)),
+            ));
+        }
         if loaded.critic_normalizer.as_ref().map(Normalizer::dim)
             != self.critic_normalizer.as_ref().map(Normalizer::dim)
         {

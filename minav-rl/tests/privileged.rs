@@ -258,6 +258,49 @@ fn a_student_learns_the_task_from_a_teacher_on_poses() {
     );
 }
 
+/// `actor_hidden` widens the acting network alone; the values and the teacher keep `hidden`,
+/// the agent trains, saves and reloads as it was, and so does its teacher.
+#[test]
+fn a_wider_actor_changes_the_actor_alone() {
+    let widths = |net: &minav_rl::nn::Mlp| net.layers.iter().map(|l| l.outputs).collect::<Vec<_>>();
+    let cfg =
+        GcivlConfig { actor_hidden: Some(24), teacher: Some(TeacherConfig::default()), ..config(Extraction::DdpgBc) };
+    let (agent, log, (images, poses)) = train_line(cfg, 20);
+    let s = agent.state();
+    assert_eq!(widths(&s.actor), [24, 24, 3]);
+    assert_eq!(widths(&s.teacher.as_ref().unwrap().0), [16, 16, 3]);
+    assert_eq!(widths(&s.value1), [16, 16, 16, 1]);
+    assert_eq!(widths(&s.critic.as_ref().unwrap().0), [16, 16, 16, 1]);
+    assert!(log.iter().all(|m| m.values().all(|v| v.is_finite())));
+    let dir = tempfile::tempdir().unwrap();
+    agent.save(dir.path()).unwrap();
+    let back = minav_rl::checkpoint::load_gcivl(dir.path(), None).unwrap();
+    assert_eq!((back.state(), back.config()), (agent.state(), agent.config()));
+    let acts = |a: &Gcivl| a.act_batch(images.states.view(), images.actor_goals.view()).unwrap();
+    assert_eq!(acts(&back), acts(&agent));
+    let teacher = agent.teacher_agent().unwrap();
+    assert_eq!((widths(&teacher.state().actor), teacher.config().actor_hidden), (vec![16, 16, 3], None));
+    let tdir = tempfile::tempdir().unwrap();
+    teacher.save(tdir.path()).unwrap();
+    let t = minav_rl::checkpoint::load_gcivl(tdir.path(), None).unwrap();
+    assert_eq!(
+        t.act_batch(poses.states.view(), poses.actor_goals.view()).unwrap(),
+        teacher.act_batch(poses.states.view(), poses.actor_goals.view()).unwrap()
+    );
+    // A checkpoint of another actor width is refused by an agent of this one.
+    let mut narrow = Gcivl::with_privileged_critic(
+        GcivlConfig { actor_hidden: None, ..cfg },
+        agent.normalizer().clone(),
+        agent.critic_normalizer().unwrap().clone(),
+    )
+    .unwrap();
+    let err = OfflineAgent::load(&mut narrow, dir.path()).unwrap_err().to_string();
+    assert!(err.contains("actor_hidden = 16") && err.contains("actor_hidden = 24"), "{err}");
+    let err = GcivlConfig { actor_hidden: Some(0), ..cfg }.validate().unwrap_err().to_string();
+    assert!(err.contains("actor_hidden"), "{err}");
+    assert!(!serde_json::to_string(&config(Extraction::DdpgBc)).unwrap().contains("actor_hidden"));
+}
+
 #[test]
 fn a_teacher_needs_a_pose_critic_and_ddpg_bc() {
     let (n, p, pairs) = batches(6, &PoseFeatureConfig::default(), 2);
