@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! cargo run --release -p minav-examples --example evaluate -- --data processed/ --run run/ \
-//!     --layout simple --episodes 50 --seed 1 --out eval/
+//!     --layout simple --episodes 200 --seed 1 --out eval/
 //! ```
 //!
 //! `--run` takes the best checkpoint of the run's `ranking.json` (from `select`); `--checkpoint`

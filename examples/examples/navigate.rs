@@ -52,7 +52,7 @@ struct Args {
     #[arg(long)]
     start: Option<String>,
     /// A TOML file with NavigateConfig fields (max_steps, action_rate_hz, [reward] delta_done,
-    /// [turn_to_match] near, slow, yaw_rate, min_yaw_rate, max_steps).
+    /// [turn_to_match] near, slow, yaw_rate, min_yaw_rate, max_steps; [peak] max_steps).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Where the outcome goes (JSON).

@@ -14,7 +14,8 @@
 //! algorithm = "gcivl"`), drives three reference controllers that know the true poses
 //! (straight at the goal, along the shortest path, and that path sliding off walls) to
 //! calibrate what the pairs allow, and then, for every checkpoint:
-//! - drives the simulator from the quickstart's 50 seeded start/goal pairs, the goal given as
+//! - drives the simulator from the quickstart's seeded start/goal pairs (200 by default; 50
+//!   before the fourteenth session, as in docs/results.md's earlier tables), the goal given as
 //!   its pose features and arrival declared at S >= delta_done as usual;
 //! - probes the critic and actor on dataset states with goals at known distances: the mean
 //!   Q(s, pi(s, g), g) (GCIVL: V(s, g)) per metre of distance, how well the actor's translation

@@ -16,7 +16,8 @@ use crate::safety::{SafetyConfig, SafetyLayer};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EvalConfig {
-    /// Episodes (start, goal pairs). Default 50.
+    /// Episodes (start, goal pairs). Default 200: a success rate near 35% then has a standard
+    /// error of about 3.4 points (50 pairs: 6.7, and one seed's 50 can be easier than most).
     pub episodes: u32,
     /// Seed of the pairs. Default 0.
     pub seed: u64,
@@ -39,7 +40,7 @@ pub struct EvalConfig {
 impl Default for EvalConfig {
     fn default() -> Self {
         Self {
-            episodes: 50,
+            episodes: 200,
             seed: 0,
             min_path_m: 1.0,
             max_path_m: 6.0,
