@@ -89,9 +89,8 @@ pub enum Error {
         /// The schema and version supported.
         expected: String,
     },
-    /// A JSON document could not be read or written. serde's reason (line and column) is the
-    /// error's [`source`](std::error::Error::source), as with [`Error::Io`], not repeated here.
-    #[error("JSON error in {}", path.display())]
+    /// A JSON document could not be read or written.
+    #[error("JSON error in {}: {source}", path.display())]
     Json {
         /// The file.
         path: PathBuf,

@@ -86,9 +86,6 @@ mod tests {
         fs::write(&path, b"{\"name\": \"run\", \"steps\": ").unwrap();
         let e = read_json::<Meta>(&path).unwrap_err();
         assert!(matches!(e, Error::Json { .. }) && e.to_string().contains("broken.json"), "{e}");
-        // serde's reason is the source, once: an error chain (anyhow's `{:#}`) prints it once.
-        let reason = std::error::Error::source(&e).expect("serde's error").to_string();
-        assert!(reason.contains("line 1") && !e.to_string().contains(&reason), "{e} / {reason}");
         let missing = dir.path().join("missing.json");
         let e = read_json::<Meta>(&missing).unwrap_err();
         assert!(matches!(e, Error::Io { .. }) && e.to_string().contains("missing.json"), "{e}");
