@@ -471,10 +471,9 @@ pub fn navigate_until(
             }
             stack.push(&encode_goal(encoder, &obs.frame)?)?;
             let state = stack.state();
-            let s = similarity(&state, goal)?;
             let accepted = approach == Approach::Driving && arrival.arrived(&state, goal)?;
             approach = match &config.peak {
-                Some(peak) => peak.next(approach, accepted, s),
+                Some(peak) => peak.next(approach, accepted, similarity(&state, goal)?),
                 None if accepted => Approach::Arrived,
                 None => Approach::Driving,
             };
@@ -483,7 +482,7 @@ pub fn navigate_until(
                     declared_arrival: approach != Approach::Driving,
                     steps,
                     time_s: f64::from(steps) / config.action_rate_hz,
-                    final_similarity: s,
+                    final_similarity: similarity(&state, goal)?,
                     path,
                 });
             }

@@ -185,6 +185,11 @@ impl Default for GcivlConfig {
 }
 
 impl GcivlConfig {
+    /// The actor's hidden width: `actor_hidden`, else `hidden`.
+    pub fn actor_width(&self) -> usize {
+        self.actor_hidden.unwrap_or(self.hidden)
+    }
+
     /// Checks every field.
     ///
     /// # Errors
@@ -503,7 +508,7 @@ impl Gcivl {
         let p = critic_normalizer.as_ref().map_or(d, Normalizer::dim);
         let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(config.seed);
         let h = config.hidden;
-        let a = config.actor_hidden.unwrap_or(h);
+        let a = config.actor_width();
         let actor = Mlp::new(&[5 * d, a, a, 3], Output::Tanh, &mut rng);
         let value1 = Mlp::new(&[5 * p, h, h, h, 1], Output::Identity, &mut rng);
         let value2 = Mlp::new(&[5 * p, h, h, h, 1], Output::Identity, &mut rng);
@@ -890,12 +895,11 @@ impl OfflineAgent for Gcivl {
     fn load(&mut self, dir: &Path) -> Result<()> {
         let loaded = crate::checkpoint::load_gcivl(dir, Some(self.config.threads))?;
         crate::checkpoint::check_fits(dir, (self.dim(), self.config.hidden), (loaded.dim(), loaded.config.hidden))?;
-        let width = |c: &GcivlConfig| c.actor_hidden.unwrap_or(c.hidden);
-        if width(&self.config) != width(&loaded.config) {
+        if self.config.actor_width() != loaded.config.actor_width() {
             return Err(Error::shape(
                 format!("checkpoint {} actor", dir.display()),
-                format!("actor_hidden = {}", width(&self.config)),
-                format!("actor_hidden = {}", width(&loaded.config)),
+                format!("actor_hidden = {}", self.config.actor_width()),
+                format!("actor_hidden = {}", loaded.config.actor_width()),
             ));
         }
         if loaded.critic_normalizer.as_ref().map(Normalizer::dim)
