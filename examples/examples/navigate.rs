@@ -52,7 +52,8 @@ struct Args {
     #[arg(long)]
     start: Option<String>,
     /// A TOML file with NavigateConfig fields (max_steps, action_rate_hz, [reward] delta_done,
-    /// [turn_to_match] near, slow, yaw_rate, min_yaw_rate, max_steps; [peak] max_steps).
+    /// [turn_to_match] near, slow, yaw_rate, min_yaw_rate, max_steps; [peak] max_steps;
+    /// [return_to_best] near, drop, tolerance_m, tolerance_rad, settle_steps, max_steps).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Where the outcome goes (JSON).

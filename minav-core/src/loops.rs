@@ -18,7 +18,7 @@ use crate::noise::NoiseProcess;
 use crate::recording::{EpisodeEnd, Frame, Record, RecordingWriter};
 use crate::reward::{RewardConfig, similarity};
 use crate::robot::Robot;
-use crate::types::{Action, Pose2, RgbImage};
+use crate::types::{Action, Pose2, RgbImage, VelocityLimits, wrap_angle};
 
 /// What the collect loop does.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -205,11 +205,23 @@ pub struct NavigateConfig {
     /// empty `[peak]` table selects its defaults.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub peak: Option<Peak>,
+    /// A finish for policies that pass their goal: drive back on odometry to the best view
+    /// seen ([`ReturnToBest`]). Default: none. In TOML, an empty `[return_to_best]` table
+    /// selects its defaults.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub return_to_best: Option<ReturnToBest>,
 }
 
 impl Default for NavigateConfig {
     fn default() -> Self {
-        Self { max_steps: 300, action_rate_hz: 5.0, reward: RewardConfig::default(), turn_to_match: None, peak: None }
+        Self {
+            max_steps: 300,
+            action_rate_hz: 5.0,
+            reward: RewardConfig::default(),
+            turn_to_match: None,
+            peak: None,
+            return_to_best: None,
+        }
     }
 }
 
@@ -363,6 +375,202 @@ impl TurnToMatch {
     }
 }
 
+/// A test-time finish for policies that find their goal's view and drive on past it: the robot
+/// remembers the odometry pose of the best view it has seen (the latest frame's cosine with the
+/// goal, once at least `near`), and when the cosine has fallen `drop` below that best, it stops
+/// following the agent, drives back to that pose on odometry ([`towards`]) and stands still
+/// there for `settle_steps` observations, so that the stacked frames are all that view and the
+/// arrival test judges it. Then the agent drives again; the robot returns again only to a
+/// better view. The test alone declares arrival: this finish only decides where the robot is
+/// when it looks.
+///
+/// It needs a robot that reports a pose ([`crate::Observation::pose`]); without one it never
+/// acts. Odometry drift over the metres since the best view is the only error it adds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReturnToBest {
+    /// The latest frame's cosine with the goal from which a view is remembered. Default 0.8.
+    pub near: f32,
+    /// How far the cosine must fall below the best view's before the robot returns. Default
+    /// 0.15.
+    pub drop: f32,
+    /// Distance from the remembered pose at which the return ends, metres. Default 0.03.
+    pub tolerance_m: f64,
+    /// Heading error at which the return ends, radians. Default 0.05 (about 3 degrees).
+    pub tolerance_rad: f64,
+    /// Observations standing still at the remembered pose. Default 4 (the frame stack's length).
+    pub settle_steps: u32,
+    /// Returning steps at most (5 Hz: 8 s by default); a return that takes longer gives up.
+    /// Default 40.
+    pub max_steps: u32,
+}
+
+impl Default for ReturnToBest {
+    fn default() -> Self {
+        Self {
+            near: 0.8,
+            drop: 0.15,
+            tolerance_m: 0.03,
+            tolerance_rad: 0.05,
+            settle_steps: STACK_LEN as u32,
+            max_steps: 40,
+        }
+    }
+}
+
+/// A view [`ReturnToBest`] remembers: its cosine with the goal and where it was seen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BestView {
+    /// The latest frame's cosine with the goal there.
+    pub cosine: f32,
+    /// The odometry pose it was seen from.
+    pub pose: Pose2,
+}
+
+/// Where a [`ReturnToBest`] finish stands between two observations.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Retrace {
+    /// The agent drives, with the best view so far; `tried` once the robot has returned to it.
+    Driving {
+        /// The best view seen at or above `near`.
+        best: Option<BestView>,
+        /// The robot has been back to `best` (it returns again only to a better one).
+        tried: bool,
+    },
+    /// Driving back to the best view.
+    Returning {
+        /// Where to.
+        best: BestView,
+        /// Returning steps so far.
+        steps: u32,
+    },
+    /// Standing still at the best view.
+    Settling {
+        /// The view.
+        best: BestView,
+        /// Observations so far.
+        steps: u32,
+    },
+}
+
+impl Retrace {
+    /// The state before the first observation.
+    pub const START: Retrace = Retrace::Driving { best: None, tried: false };
+}
+
+impl ReturnToBest {
+    /// Checks every field.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.near.is_finite() && self.near > -1.0 && self.near <= 1.0) {
+            return Err(Error::config("return_to_best.near", self.near, "must be in (-1, 1]"));
+        }
+        if !(self.drop.is_finite() && self.drop > 0.0) {
+            return Err(Error::config("return_to_best.drop", self.drop, "must be finite and > 0"));
+        }
+        for (field, v) in
+            [("return_to_best.tolerance_m", self.tolerance_m), ("return_to_best.tolerance_rad", self.tolerance_rad)]
+        {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::config(field, v, "must be finite and > 0"));
+            }
+        }
+        if self.max_steps == 0 {
+            return Err(Error::config("return_to_best.max_steps", self.max_steps, "must be >= 1"));
+        }
+        Ok(())
+    }
+
+    /// The next phase, from the last one, the latest frame's cosine with the goal `c` and the
+    /// pose it was seen from.
+    pub fn next(&self, phase: Retrace, c: f32, pose: Pose2) -> Retrace {
+        let better = |best: Option<BestView>| c >= self.near && best.is_none_or(|b| c > b.cosine);
+        let here = BestView { cosine: c, pose };
+        match phase {
+            Retrace::Driving { best, .. } if better(best) => Retrace::Driving { best: Some(here), tried: false },
+            Retrace::Driving { best: Some(best), tried: false } if c < best.cosine - self.drop => {
+                self.returning(best, pose, 0)
+            }
+            Retrace::Driving { .. } => phase,
+            // A better view on the way back is where to stand.
+            Retrace::Returning { best, .. } if better(Some(best)) => self.settling(here, 0),
+            Retrace::Returning { best, steps } if steps >= self.max_steps => {
+                Retrace::Driving { best: Some(best), tried: true }
+            }
+            Retrace::Returning { best, steps } => self.returning(best, pose, steps),
+            Retrace::Settling { best, steps } => self.settling(best, steps),
+        }
+    }
+
+    /// Returning to `best` from `pose` (`steps` so far), or settling there when within tolerance.
+    fn returning(&self, best: BestView, pose: Pose2, steps: u32) -> Retrace {
+        let rel = pose.inverse().compose(&best.pose);
+        if rel.x.hypot(rel.y) <= self.tolerance_m && rel.yaw.abs() <= self.tolerance_rad {
+            self.settling(best, 0)
+        } else {
+            Retrace::Returning { best, steps: steps + 1 }
+        }
+    }
+
+    /// One more observation standing at `best` (`steps` so far), then the agent again.
+    fn settling(&self, best: BestView, steps: u32) -> Retrace {
+        if steps < self.settle_steps {
+            Retrace::Settling { best, steps: steps + 1 }
+        } else {
+            Retrace::Driving { best: Some(best), tried: true }
+        }
+    }
+
+    /// The command the finish gives in `phase` at `pose` (`None`: the agent's), for a robot
+    /// with `limits` acting every `period_s` seconds.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidAction`] only for a non-finite pose.
+    pub fn command(
+        &self,
+        phase: &Retrace,
+        pose: &Pose2,
+        limits: &VelocityLimits,
+        period_s: f64,
+    ) -> Result<Option<Action>> {
+        match phase {
+            Retrace::Driving { .. } => Ok(None),
+            Retrace::Settling { .. } => Ok(Some(Action::ZERO)),
+            Retrace::Returning { best, .. } => Ok(Some(towards(pose, &best.pose, limits, period_s)?)),
+        }
+    }
+}
+
+/// A proportional command from `pose` towards `target`, closing half the remaining error per
+/// step (in the robot's frame, each axis limited to full speed). A robot that cannot strafe
+/// (`vy_mps == 0`) turns to face the target's position, drives to it, then turns to its heading.
+///
+/// # Errors
+///
+/// [`Error::InvalidAction`] only for non-finite poses.
+pub fn towards(pose: &Pose2, target: &Pose2, limits: &VelocityLimits, period_s: f64) -> Result<Action> {
+    let rel = pose.inverse().compose(target);
+    // The normalised command that closes `half` of an error `e` on an axis of top speed `top`.
+    let gain = |e: f64, top: f64| if top > 0.0 { (0.5 * e / (top * period_s)) as f32 } else { 0.0 };
+    if limits.vy_mps > 0.0 {
+        return Action::clamped(gain(rel.x, limits.vx_mps), gain(rel.y, limits.vy_mps), gain(rel.yaw, limits.wz_radps));
+    }
+    if rel.x.hypot(rel.y) < 0.02 {
+        return Action::clamped(0.0, 0.0, gain(rel.yaw, limits.wz_radps));
+    }
+    // Face the target's position forwards or backwards, whichever is nearer, then drive at it
+    // while steering onto it.
+    let bearing = rel.y.atan2(rel.x);
+    let face =
+        if bearing.abs() > std::f64::consts::FRAC_PI_2 { wrap_angle(bearing + std::f64::consts::PI) } else { bearing };
+    let drive = if face.abs() > 0.3 { 0.0 } else { gain(rel.x, limits.vx_mps) };
+    Action::clamped(drive, 0.0, gain(face, limits.wz_radps))
+}
+
 impl NavigateConfig {
     /// Checks every field.
     ///
@@ -378,6 +586,9 @@ impl NavigateConfig {
         }
         if let Some(t) = &self.turn_to_match {
             t.validate()?;
+        }
+        if let Some(r) = &self.return_to_best {
+            r.validate()?;
         }
         self.reward.validate()
     }
@@ -464,6 +675,8 @@ pub fn navigate_until(
         let mut steps = 0u32;
         let mut finish = Finish::Driving { gave_up: false };
         let mut approach = Approach::Driving;
+        let mut retrace = Retrace::START;
+        let limits = robot.limits();
         loop {
             let obs = robot.observe()?;
             if let Some(p) = obs.pose {
@@ -492,6 +705,13 @@ pub fn navigate_until(
                 finish = turn.next(finish, crate::reward::cosine(latest, goal), action);
                 if let Finish::Turning { wz, .. } = finish {
                     action = Action::new(0.0, 0.0, wz)?;
+                }
+            }
+            if let (Some(back), Some(pose)) = (&config.return_to_best, obs.pose) {
+                let latest = &state[state.len() - goal.len()..];
+                retrace = back.next(retrace, crate::reward::cosine(latest, goal), pose);
+                if let Some(a) = back.command(&retrace, &pose, &limits, period)? {
+                    action = a;
                 }
             }
             robot.command(action)?;

@@ -6,7 +6,8 @@ use std::path::Path;
 
 use minav_core::clock::{Clock, ManualClock};
 use minav_core::loops::{
-    Approach, CollectConfig, Finish, NavigateConfig, Peak, TurnToMatch, collect, encode_goal, navigate, navigate_until,
+    Approach, CollectConfig, Finish, NavigateConfig, Peak, Retrace, ReturnToBest, TurnToMatch, collect, encode_goal,
+    navigate, navigate_until, towards,
 };
 use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
 use minav_core::{
@@ -17,18 +18,20 @@ use ndarray::Array2;
 use rand::{Rng, SeedableRng};
 
 /// A robot on a line: the frame's red channel is its position (0..=255), commands move it by
-/// `vx * 2` per step. Counts stops, and fails `observe` at step `fail_at` if set.
+/// `vx * 2` per step (10 units/s at 5 Hz, its reported top speed; it cannot strafe or turn).
+/// Reports its pose unless `blind`. Counts stops, and fails `observe` at step `fail_at` if set.
 struct LineRobot {
     x: f64,
     clock: ManualClock,
     stops: u32,
     observed: u32,
     fail_at: Option<u32>,
+    blind: bool,
 }
 
 impl LineRobot {
     fn new(x: f64) -> Self {
-        Self { x, clock: ManualClock::new(0.0), stops: 0, observed: 0, fail_at: None }
+        Self { x, clock: ManualClock::new(0.0), stops: 0, observed: 0, fail_at: None, blind: false }
     }
 }
 
@@ -41,7 +44,7 @@ impl Robot for LineRobot {
         Ok(Observation {
             timestamp_s: self.clock.now_s(),
             frame: RgbImage::filled(4, 4, [self.x.round().clamp(0.0, 255.0) as u8, 0, 0])?,
-            pose: Some(Pose2::new(self.x, 0.0, 0.0)),
+            pose: (!self.blind).then(|| Pose2::new(self.x, 0.0, 0.0)),
             nearest_obstacle_m: Some(1.0),
             scan: None,
         })
@@ -55,7 +58,7 @@ impl Robot for LineRobot {
         Ok(())
     }
     fn limits(&self) -> VelocityLimits {
-        VelocityLimits::default()
+        VelocityLimits { vx_mps: 10.0, vy_mps: 0.0, wz_radps: 1.0 }
     }
     fn now_s(&self) -> f64 {
         self.clock.now_s()
@@ -143,7 +146,7 @@ fn every_trait_is_object_safe_and_boxes() {
         r.limits()
     }
     let mut by_ref = &mut boxed;
-    assert_eq!(takes_robot(&mut by_ref), VelocityLimits::default());
+    assert_eq!(takes_robot(&mut by_ref), LineRobot::new(0.0).limits());
 }
 
 #[test]
@@ -274,6 +277,59 @@ fn peak_arrival_waits_for_the_views_best_match() {
     let parsed: NavigateConfig = serde_json::from_str(r#"{"peak": {}}"#).unwrap();
     assert_eq!(parsed.peak, Some(Peak::default()));
     assert!(!serde_json::to_string(&NavigateConfig::default()).unwrap().contains("peak"));
+}
+
+#[test]
+fn the_return_goes_back_to_the_best_view_it_passed() {
+    let mut encoder = AngleEncoder { dim: 2 };
+    let at = |x: f32| vec![(0.15 * x).cos(), (0.15 * x).sin()];
+    let drive = |encoder: &mut AngleEncoder, goal: &[f32], cfg: &NavigateConfig, blind: bool| {
+        let mut robot = LineRobot::new(1.0);
+        robot.blind = blind;
+        let out = navigate(&mut robot, encoder, &Constant(1.0), goal, cfg).unwrap();
+        assert_eq!(robot.stops, 1);
+        (out, robot.x)
+    };
+    // Driving 2 per step from x = 1, the robot sees the goal's own view at x = 21, but its four
+    // stacked frames never all match it: a strict test never accepts.
+    let base = NavigateConfig { max_steps: 40, reward: RewardConfig { delta_done: 0.95 }, ..NavigateConfig::default() };
+    let (plain, _) = drive(&mut encoder, &at(21.0), &base, false);
+    assert!(!plain.declared_arrival && plain.steps == 40, "{plain:?}");
+    // With the return, it notices the view falling off (x = 25: cosine 0.83 < 1 - 0.15), drives
+    // back to x = 21 on odometry and stands there until the stack is that view.
+    let back = NavigateConfig { return_to_best: Some(ReturnToBest::default()), ..base };
+    let (out, x) = drive(&mut encoder, &at(21.0), &back, false);
+    assert!(out.declared_arrival && (x - 21.0).abs() < 0.5 && out.final_similarity >= 0.95, "{out:?}");
+    let xs: Vec<f64> = out.path.iter().map(|p| p.x).collect();
+    let turn = xs.windows(2).position(|w| w[1] < w[0]).unwrap();
+    assert_eq!(xs[turn], 25.0, "{xs:?}");
+    assert_eq!(out.path[..=turn], plain.path[..=turn], "the agent's drive until the view fell");
+    assert!(xs[turn..].windows(2).all(|w| w[1] <= w[0] && w[1] >= 21.0 - 1e-9), "straight back, no overshoot: {xs:?}");
+    // Without a pose there is nothing to go back to: the plain drive.
+    let (blind, _) = drive(&mut encoder, &at(21.0), &back, true);
+    assert_eq!((blind.declared_arrival, blind.steps), (false, 40));
+    // A best view that does not pass the test is returned to once: the agent drives on past it
+    // again and the robot does not come back for the same view.
+    // (The encoder's circle repeats every 42 units: 36 steps stay short of the goal's alias.)
+    let strict = NavigateConfig { max_steps: 36, reward: RewardConfig { delta_done: 0.999 }, ..back };
+    let (once, _) = drive(&mut encoder, &at(21.5), &strict, false);
+    let xs: Vec<f64> = once.path.iter().map(|p| p.x).collect();
+    let reversals = xs.windows(3).filter(|w| w[1] > w[0] && w[2] < w[1]).count();
+    assert!(!once.declared_arrival && once.steps == 36 && reversals == 1, "{xs:?}");
+    assert!(*xs.last().unwrap() > 27.5, "driving on after the return: {xs:?}");
+    // Bad fields are named; TOML's shape parses; unset stays out of the JSON.
+    for (bad, field) in [
+        (ReturnToBest { near: f32::NAN, ..ReturnToBest::default() }, "near"),
+        (ReturnToBest { drop: 0.0, ..ReturnToBest::default() }, "drop"),
+        (ReturnToBest { tolerance_m: -1.0, ..ReturnToBest::default() }, "tolerance_m"),
+        (ReturnToBest { max_steps: 0, ..ReturnToBest::default() }, "max_steps"),
+    ] {
+        let err = NavigateConfig { return_to_best: Some(bad), ..base }.validate().unwrap_err();
+        assert!(err.to_string().contains(field), "{err}");
+    }
+    let parsed: NavigateConfig = serde_json::from_str(r#"{"return_to_best": {"near": 0.7}}"#).unwrap();
+    assert_eq!(parsed.return_to_best, Some(ReturnToBest { near: 0.7, ..ReturnToBest::default() }));
+    assert!(!serde_json::to_string(&NavigateConfig::default()).unwrap().contains("return"));
 }
 
 #[test]
@@ -474,6 +530,64 @@ fn turn_to_match_gives_up_on_a_view_that_only_looks_near() {
 }
 
 proptest::proptest! {
+    /// From any pose within a few metres of a target, a robot that executes [`towards`]'s
+    /// commands exactly ends within 2 cm and 2 degrees of it in 40 steps, whether it can strafe
+    /// or not, and the command never exceeds full speed.
+    #[test]
+    fn towards_reaches_the_target(
+        (x, y, yaw, tyaw) in (-3.0f64..3.0, -3.0f64..3.0, -3.2f64..3.2, -3.2f64..3.2),
+        strafe in proptest::bool::ANY,
+    ) {
+        let limits = VelocityLimits { vx_mps: 0.5, vy_mps: if strafe { 0.5 } else { 0.0 }, wz_radps: 1.0 };
+        let target = Pose2::new(0.0, 0.0, tyaw);
+        let mut pose = Pose2::new(x, y, yaw);
+        let period = 0.2;
+        for _ in 0..(if strafe { 40 } else { 80 }) {
+            let a = towards(&pose, &target, &limits, period).unwrap();
+            let [vx, vy, wz] = a.to_velocity(&limits);
+            // Body-frame velocities integrated in small sub-steps.
+            for _ in 0..10 {
+                let dt = period / 10.0;
+                pose = pose.compose(&Pose2::new(vx * dt, vy * dt, wz * dt));
+            }
+        }
+        let rel = pose.inverse().compose(&target);
+        proptest::prop_assert!(rel.x.hypot(rel.y) < 0.02 && rel.yaw.abs() < 0.035, "{:?} from {:?}", rel, (x, y, yaw));
+    }
+
+    /// Over any run of cosines along a path: the finish takes over only after the cosine has
+    /// fallen `drop` below a view at or above `near` that it has not been back to, remembers
+    /// only views at or above `near`, each better than the last, and returns to each at most
+    /// once.
+    #[test]
+    fn the_return_starts_only_after_the_view_fell(
+        cosines in proptest::collection::vec(0.0f32..1.0, 1..120),
+    ) {
+        let back = ReturnToBest { max_steps: 5, ..ReturnToBest::default() };
+        let mut phase = Retrace::START;
+        let mut returned_to: Vec<f32> = Vec::new();
+        for (i, &c) in cosines.iter().enumerate() {
+            let pose = Pose2::new(i as f64, 0.0, 0.0);
+            let next = back.next(phase, c, pose);
+            match (phase, next) {
+                (Retrace::Driving { best, tried }, Retrace::Returning { best: to, .. }) => {
+                    proptest::prop_assert!(!tried && best == Some(to) && c < to.cosine - back.drop);
+                    proptest::prop_assert!(!returned_to.contains(&to.cosine), "twice to {}", to.cosine);
+                    returned_to.push(to.cosine);
+                }
+                (Retrace::Driving { best, .. }, Retrace::Driving { best: Some(now), tried }) if best != Some(now) => {
+                    proptest::prop_assert!(now.cosine >= back.near && now.cosine == c && !tried);
+                    proptest::prop_assert!(best.is_none_or(|b| c > b.cosine));
+                }
+                (Retrace::Driving { .. }, other) => {
+                    proptest::prop_assert!(matches!(other, Retrace::Driving { .. }), "{:?}", other);
+                }
+                _ => {}
+            }
+            phase = next;
+        }
+    }
+
     /// Over any run of cosines and agent actions: a turn starts only at `near` with a slow
     /// agent; its command stays within
     /// [min_yaw_rate, yaw_rate] and reverses exactly when the cosine fell; no turn outlasts
