@@ -89,14 +89,15 @@ pub enum Error {
         /// The schema and version supported.
         expected: String,
     },
-    /// A JSON document could not be read or written.
-    #[error("JSON error in {}: {source}", path.display())]
+    /// A JSON document could not be read or written. serde's reason (with its line and
+    /// column) is part of this message and, unlike [`Error::Io`]'s, not also reported as the
+    /// [`source`](std::error::Error::source), so an error-chain reporter shows it once.
+    #[error("JSON error in {}: {reason}", path.display())]
     Json {
         /// The file.
         path: PathBuf,
-        /// The underlying error.
-        #[source]
-        source: serde_json::Error,
+        /// What serde found wrong.
+        reason: serde_json::Error,
     },
     /// An image could not be encoded or decoded.
     #[error("image codec error: {0}")]

@@ -39,7 +39,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// `path`.
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
-    serde_json::from_slice(&bytes).map_err(|source| Error::Json { path: path.to_owned(), source })
+    serde_json::from_slice(&bytes).map_err(|reason| Error::Json { path: path.to_owned(), reason })
 }
 
 /// Writes `value` to `path` as pretty JSON and a newline, atomically ([`write_atomic`]).
@@ -48,7 +48,7 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
 ///
 /// [`Error::Json`] if `value` does not serialise, [`Error::Io`] if the file cannot be written.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let mut bytes = serde_json::to_vec_pretty(value).map_err(|source| Error::Json { path: path.to_owned(), source })?;
+    let mut bytes = serde_json::to_vec_pretty(value).map_err(|reason| Error::Json { path: path.to_owned(), reason })?;
     bytes.push(b'\n');
     write_atomic(path, &bytes)
 }
@@ -86,6 +86,9 @@ mod tests {
         fs::write(&path, b"{\"name\": \"run\", \"steps\": ").unwrap();
         let e = read_json::<Meta>(&path).unwrap_err();
         assert!(matches!(e, Error::Json { .. }) && e.to_string().contains("broken.json"), "{e}");
+        // serde's reason is in the message once, and not again as a source: a chain reporter
+        // (anyhow's `{:#}`) prints it once.
+        assert!(e.to_string().contains("EOF while parsing") && std::error::Error::source(&e).is_none(), "{e}");
         let missing = dir.path().join("missing.json");
         let e = read_json::<Meta>(&missing).unwrap_err();
         assert!(matches!(e, Error::Io { .. }) && e.to_string().contains("missing.json"), "{e}");

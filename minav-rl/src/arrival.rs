@@ -638,7 +638,7 @@ impl ArrivalHead {
         let path = dir.join("arrival.json");
         let text = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
         let value: serde_json::Value =
-            serde_json::from_slice(&text).map_err(|source| Error::Json { path: path.clone(), source })?;
+            serde_json::from_slice(&text).map_err(|reason| Error::Json { path: path.clone(), reason })?;
         let found = format!(
             "{} v{}",
             value.get("schema").and_then(|s| s.as_str()).unwrap_or("(none)"),
@@ -649,7 +649,7 @@ impl ArrivalHead {
             return Err(Error::Schema { path, found, expected });
         }
         let meta: ArrivalMeta =
-            serde_json::from_slice(&text).map_err(|source| Error::Json { path: path.clone(), source })?;
+            serde_json::from_slice(&text).map_err(|reason| Error::Json { path: path.clone(), reason })?;
         meta.config.validate()?;
         if meta.dim == 0 || meta.stack_len == 0 {
             return Err(Error::shape(format!("{} dim and stack_len", path.display()), ">= 1", "0"));

@@ -87,7 +87,7 @@ fn read_schema(dir: &Path) -> Result<(PathBuf, Vec<u8>, String)> {
     let json_path = dir.join("agent.json");
     let text = std::fs::read(&json_path).map_err(|e| Error::io(&json_path, e))?;
     let value: serde_json::Value =
-        serde_json::from_slice(&text).map_err(|source| Error::Json { path: json_path.clone(), source })?;
+        serde_json::from_slice(&text).map_err(|reason| Error::Json { path: json_path.clone(), reason })?;
     let schema = value.get("schema").and_then(|s| s.as_str()).unwrap_or("(none)").to_owned();
     Ok((json_path, text, schema))
 }
@@ -102,7 +102,7 @@ fn read_meta<M: serde::de::DeserializeOwned>(
     if found != schema {
         return Err(Error::Schema { path: json_path, found, expected: format!("{schema} v{AGENT_VERSION}") });
     }
-    let meta: M = serde_json::from_slice(&text).map_err(|source| Error::Json { path: json_path.clone(), source })?;
+    let meta: M = serde_json::from_slice(&text).map_err(|reason| Error::Json { path: json_path.clone(), reason })?;
     let (s, v) = version(&meta);
     if v != AGENT_VERSION {
         return Err(Error::Schema {

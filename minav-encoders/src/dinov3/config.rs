@@ -133,7 +133,7 @@ impl Dinov3Config {
     /// Parses `config.json` text; `origin` names it in errors.
     pub fn from_json_str(text: &str, origin: &Path) -> Result<Self> {
         let raw: RawConfig =
-            serde_json::from_str(text).map_err(|source| Error::Json { path: origin.to_path_buf(), source })?;
+            serde_json::from_str(text).map_err(|reason| Error::Json { path: origin.to_path_buf(), reason })?;
         if let Some(t) = raw.model_type.as_deref()
             && t != "dinov3_vit"
         {
