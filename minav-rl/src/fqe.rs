@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::batch::{BatchSampler, check_same_frames};
 use crate::nn::{Adam, AdamConfig, Cache, Mlp, MlpGrad, Output};
 use crate::normalizer::Normalizer;
-use crate::td3bc::{check_target_range, flat, par_for, td_target};
+use crate::td3bc::{check_adam, check_target_range, flat, par_for, td_target};
 
 /// FQE's hyperparameters; defaults from specs/method.md.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -85,10 +85,7 @@ impl FqeConfig {
         if self.target_update_interval == 0 {
             return Err(Error::config("target_update_interval", self.target_update_interval, "must be >= 1"));
         }
-        if !(self.optim.lr.is_finite() && self.optim.lr > 0.0) {
-            return Err(Error::config("optim.lr", self.optim.lr, "must be > 0"));
-        }
-        Ok(())
+        check_adam("optim", self.optim)
     }
 
     fn par(&self) -> Par {

@@ -268,3 +268,23 @@ fn fqe_with_a_critic_on_pose_features() {
         .unwrap_err();
     assert!(err.to_string().contains("FQE critic dataset"), "{err}");
 }
+
+#[test]
+fn fqe_config_names_its_bad_field() {
+    use minav_rl::nn::AdamConfig;
+    assert!(FqeConfig::default().validate().is_ok());
+    let adam = |optim: AdamConfig| FqeConfig { optim, ..FqeConfig::default() };
+    for (bad, field) in [
+        (FqeConfig { gamma: 1.0, ..FqeConfig::default() }, "gamma"),
+        (FqeConfig { hidden: 0, ..FqeConfig::default() }, "hidden"),
+        (FqeConfig { target_update_interval: 0, ..FqeConfig::default() }, "target_update_interval"),
+        (adam(AdamConfig { lr: 0.0, ..AdamConfig::default() }), "optim"),
+        // The optimiser's betas and eps are checked as the agents' are.
+        (adam(AdamConfig { beta1: 1.0, ..AdamConfig::default() }), "optim"),
+        (adam(AdamConfig { beta2: f32::NAN, ..AdamConfig::default() }), "optim"),
+        (adam(AdamConfig { eps: 0.0, ..AdamConfig::default() }), "optim"),
+    ] {
+        let err = bad.validate().unwrap_err();
+        assert!(matches!(err, minav_core::Error::InvalidConfig { .. }) && err.to_string().contains(field), "{err}");
+    }
+}
