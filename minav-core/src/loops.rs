@@ -554,7 +554,7 @@ impl ReturnToBest {
 /// [`Error::InvalidAction`] only for non-finite poses.
 pub fn towards(pose: &Pose2, target: &Pose2, limits: &VelocityLimits, period_s: f64) -> Result<Action> {
     let rel = pose.inverse().compose(target);
-    // The normalised command that closes `half` of an error `e` on an axis of top speed `top`.
+    // The normalised command that closes half of an error `e` on an axis of top speed `top`.
     let gain = |e: f64, top: f64| if top > 0.0 { (0.5 * e / (top * period_s)) as f32 } else { 0.0 };
     if limits.vy_mps > 0.0 {
         return Action::clamped(gain(rel.x, limits.vx_mps), gain(rel.y, limits.vy_mps), gain(rel.yaw, limits.wz_radps));
@@ -648,11 +648,14 @@ pub fn navigate(
 /// before acting); `config.reward.delta_done` is then unused. With `config.turn_to_match` the
 /// [`TurnToMatch`] finish replaces the agent's action while it turns; with `config.peak`
 /// arrival waits for the similarity's [`Peak`] once `arrival` has accepted (and the attempt
-/// counts as arrived if `max_steps` ends it in between).
+/// counts as arrived if `max_steps` ends it in between); with `config.return_to_best` the
+/// [`ReturnToBest`] finish replaces the agent's (and the turn's) action while it returns to a
+/// view or stands at it.
 ///
 /// # Errors
 ///
-/// As [`navigate`], and any error of the arrival test.
+/// As [`navigate`], any error of the arrival test, and [`Error::NonFinite`] for a robot pose
+/// that is not finite while `config.return_to_best` needs it.
 pub fn navigate_until(
     robot: &mut dyn Robot,
     encoder: &mut dyn Encoder,
@@ -708,6 +711,10 @@ pub fn navigate_until(
                 }
             }
             if let (Some(back), Some(pose)) = (&config.return_to_best, obs.pose) {
+                crate::error::ensure_finite(
+                    "the robot's pose (x, y, yaw)",
+                    &[pose.x as f32, pose.y as f32, pose.yaw as f32],
+                )?;
                 let latest = &state[state.len() - goal.len()..];
                 retrace = back.next(retrace, crate::reward::cosine(latest, goal), pose);
                 if let Some(a) = back.command(&retrace, &pose, &limits, period)? {

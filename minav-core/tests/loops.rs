@@ -317,6 +317,11 @@ fn the_return_goes_back_to_the_best_view_it_passed() {
     let reversals = xs.windows(3).filter(|w| w[1] > w[0] && w[2] < w[1]).count();
     assert!(!once.declared_arrival && once.steps == 36 && reversals == 1, "{xs:?}");
     assert!(*xs.last().unwrap() > 27.5, "driving on after the return: {xs:?}");
+    // A pose that is not finite is an error naming it, and the robot is stopped.
+    let mut lost = LineRobot::new(f64::NAN);
+    let err = navigate(&mut lost, &mut encoder, &Constant(1.0), &at(21.0), &back).unwrap_err();
+    assert!(matches!(err, Error::NonFinite { .. }) && err.to_string().contains("pose"), "{err}");
+    assert_eq!(lost.stops, 1);
     // Bad fields are named; TOML's shape parses; unset stays out of the JSON.
     for (bad, field) in [
         (ReturnToBest { near: f32::NAN, ..ReturnToBest::default() }, "near"),
