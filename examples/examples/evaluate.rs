@@ -36,6 +36,15 @@ struct Args {
     /// Camera size HEIGHTxWIDTH; by default the size of the dataset's recorded frames.
     #[arg(long)]
     camera: Option<String>,
+    /// Relative standard deviation of the simulated odometry's displacement per physics step
+    /// (`SimConfig::odometry_drift`): what a finish that drives on odometry
+    /// (`[navigate.return_to_best]`) meets on a robot. Default 0 (odometry is the truth).
+    #[arg(long, default_value_t = 0.0)]
+    odometry_drift: f64,
+    /// Relative standard deviation of the executed velocity per physics step
+    /// (`SimConfig::actuation_noise`). Default 0.
+    #[arg(long, default_value_t = 0.0)]
+    actuation_noise: f64,
     /// Episodes (overrides the config file).
     #[arg(long)]
     episodes: Option<u32>,
@@ -74,7 +83,14 @@ fn real_main(args: Args) -> Result<()> {
         None => stages::recorded_frame_size(&meta).context("pass --camera HEIGHTxWIDTH")?,
     };
     let camera = CameraConfig { width, height, ..CameraConfig::default() };
-    let sim_config = SimConfig { layout: layout.clone(), camera, seed: world_seed, ..SimConfig::default() };
+    let sim_config = SimConfig {
+        layout: layout.clone(),
+        camera,
+        seed: world_seed,
+        odometry_drift: args.odometry_drift,
+        actuation_noise: args.actuation_noise,
+        ..SimConfig::default()
+    };
     let sim = SimRobot::new(sim_config.clone())?;
     let pairs = sample_pairs(&sim, &config)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
@@ -95,6 +111,7 @@ fn real_main(args: Args) -> Result<()> {
     let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).filter(|p| p.exists()).collect();
     let stage_config = serde_json::json!({
         "eval": config, "layout": layout, "world_seed": world_seed, "camera": [height, width], "encoder": args.encoder.to_json(),
+        "odometry_drift": args.odometry_drift, "actuation_noise": args.actuation_noise,
         "checkpoint": checkpoint, "arrival_head": arrival.as_ref().map(|a| &a.0), "arrival_test": test.describe(),
     });
     stages::write_meta(&args.out, "evaluate", &stage_config, &inputs)?;

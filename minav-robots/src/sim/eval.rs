@@ -5,7 +5,10 @@
 
 use minav_core::loops::{NavigateConfig, encode_goal, navigate_until};
 use minav_core::metrics::{self, EpisodeOutcome};
-use minav_core::{ArrivalTest, Encoder, Error, OfflineAgent, Pose2, Result, RgbImage, SimilarityArrival};
+use minav_core::{
+    Action, ArrivalTest, Encoder, Error, Observation, OfflineAgent, Pose2, Result, RgbImage, Robot, SimilarityArrival,
+    VelocityLimits,
+};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
@@ -306,6 +309,46 @@ impl EvalSummary {
     }
 }
 
+/// The simulated robot behind its safety layer, keeping the ground-truth pose at every
+/// observation: the robot's own observations carry its odometry, which drifts from the truth
+/// when `SimConfig::odometry_drift` is set, and a report's path is the truth.
+struct TrueTrail {
+    robot: SafetyLayer<SimRobot>,
+    trail: Vec<Pose2>,
+}
+
+impl Robot for TrueTrail {
+    fn observe(&mut self) -> Result<Observation> {
+        let obs = self.robot.observe()?;
+        self.trail.push(self.robot.inner().true_pose());
+        Ok(obs)
+    }
+    fn command(&mut self, action: Action) -> Result<Action> {
+        self.robot.command(action)
+    }
+    fn stop(&mut self) -> Result<()> {
+        self.robot.stop()
+    }
+    fn limits(&self) -> VelocityLimits {
+        self.robot.limits()
+    }
+    fn start(&mut self) -> Result<()> {
+        self.robot.start()
+    }
+    fn shutdown(&mut self) -> Result<()> {
+        self.robot.shutdown()
+    }
+    fn now_s(&self) -> f64 {
+        self.robot.now_s()
+    }
+    fn wait_until(&mut self, t_s: f64) -> Result<()> {
+        self.robot.wait_until(t_s)
+    }
+    fn name(&self) -> String {
+        self.robot.name()
+    }
+}
+
 /// Runs `agent` from each pair's start to its goal photo, in a fresh simulator built from
 /// `sim_config` behind a [`SafetyLayer`], encoding frames and goal with `encoder`.
 /// `progress(done, total)` is called after each episode.
@@ -350,8 +393,9 @@ pub fn evaluate_until(
         let goal = encode_goal(encoder, &goal_image)?;
         sim.set_pose(pair.start)?;
         let top_speed = sim.config().limits.top_speed_mps();
-        let mut robot = SafetyLayer::new(sim, config.safety)?;
+        let mut robot = TrueTrail { robot: SafetyLayer::new(sim, config.safety)?, trail: Vec::new() };
         let out = navigate_until(&mut robot, encoder, agent, &goal, arrival, &config.navigate)?;
+        let TrueTrail { robot, trail } = robot;
         let end = robot.inner().true_pose();
         let final_distance_m = end.distance(&pair.goal);
         let success = out.declared_arrival && final_distance_m <= config.success_radius_m;
@@ -374,7 +418,7 @@ pub fn evaluate_until(
             steps: out.steps,
             final_distance_m,
             final_similarity: out.final_similarity,
-            path: out.path,
+            path: trail,
         });
         progress(i + 1, pairs.len());
     }
@@ -595,6 +639,30 @@ mod tests {
             assert!((1.5..=3.0).contains(&p.shortest_path_m));
             assert_eq!(s.shortest_path_m(&p.start, &p.goal), Some(p.shortest_path_m));
         }
+    }
+
+    #[test]
+    fn the_reported_path_is_the_truth_when_odometry_drifts() {
+        let s = SimRobot::new(sim()).unwrap();
+        let pairs = sample_pairs(&s, &EvalConfig { episodes: 2, ..EvalConfig::default() }).unwrap();
+        // A test no view passes here, so that each robot drives its 30 steps.
+        let navigate = NavigateConfig {
+            max_steps: 30,
+            reward: minav_core::RewardConfig { delta_done: 1.0 },
+            ..NavigateConfig::default()
+        };
+        let cfg = EvalConfig { navigate, ..EvalConfig::default() };
+        let drifting = SimConfig { odometry_drift: 0.3, ..sim() };
+        let eps = evaluate(&drifting, &pairs, &mut Tiny, &Forward, &cfg, &mut |_, _| {}).unwrap();
+        let exact = evaluate(&sim(), &pairs, &mut Tiny, &Forward, &cfg, &mut |_, _| {}).unwrap();
+        for ((e, x), p) in eps.iter().zip(&exact).zip(&pairs) {
+            // Images and the safety layer do not see odometry: the same drive, the same truth.
+            assert_eq!(e.path, x.path);
+            assert_eq!(e.path[0], p.start);
+            assert!((e.path.last().unwrap().distance(&p.goal) - e.final_distance_m).abs() < 1e-12);
+        }
+        let moved = |e: &EpisodeReport| e.path.iter().zip(&e.path[1..]).any(|(a, b)| a.distance(b) > 1e-3);
+        assert!(eps.iter().any(moved), "a robot that moved, so that odometry could drift");
     }
 
     #[test]
