@@ -385,7 +385,9 @@ impl TurnToMatch {
 /// when it looks.
 ///
 /// It needs a robot that reports a pose ([`crate::Observation::pose`]); without one it never
-/// acts. Odometry drift over the metres since the best view is the only error it adds.
+/// acts. Odometry drift over the metres since the best view is the only error it adds. It
+/// drives straight back, not along the path it came, so a best view behind a corner is reached
+/// only as far as the robot's safety layer lets it, and the return gives up after `max_steps`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReturnToBest {
