@@ -42,13 +42,13 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use minav_core::loops::{navigate, navigate_until};
 use minav_core::processed::ProcessedDataset;
-use minav_core::{Action, Encoder, Observation, OfflineAgent, Pose2, RgbImage, Robot, VelocityLimits};
+use minav_core::{Action, Encoder, OfflineAgent, Pose2, RgbImage, Robot, VelocityLimits};
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
 use minav_rl::{
     BatchSampler, Gcivl, GcivlConfig, HindsightGoalSampler, PoseFeatureConfig, PoseFeatures, Td3Bc, Td3BcConfig,
 };
 use minav_robots::safety::{SafetyConfig, SafetyLayer};
-use minav_robots::sim::eval::{Ending, EvalConfig, Timeouts, ending, sample_pairs};
+use minav_robots::sim::eval::{Ending, EvalConfig, Timeouts, TrueTrail, ending, sample_pairs};
 use minav_robots::sim::{SimConfig, SimRobot};
 use ndarray::{Array1, Array2};
 use rand::SeedableRng;
@@ -211,45 +211,6 @@ impl Encoder for PoseEncoder {
     }
 }
 
-/// The simulator behind its safety layer, publishing the true pose at every observation and
-/// keeping them all in `trail`.
-struct PoseRobot {
-    inner: SafetyLayer<SimRobot>,
-    pose: Rc<Cell<Pose2>>,
-    trail: Vec<Pose2>,
-}
-
-impl Robot for PoseRobot {
-    fn observe(&mut self) -> minav_core::Result<Observation> {
-        let obs = self.inner.observe()?;
-        let pose = self.inner.inner().true_pose();
-        self.pose.set(pose);
-        self.trail.push(pose);
-        Ok(obs)
-    }
-    fn command(&mut self, action: Action) -> minav_core::Result<Action> {
-        self.inner.command(action)
-    }
-    fn stop(&mut self) -> minav_core::Result<()> {
-        self.inner.stop()
-    }
-    fn limits(&self) -> VelocityLimits {
-        self.inner.limits()
-    }
-    fn start(&mut self) -> minav_core::Result<()> {
-        self.inner.start()
-    }
-    fn shutdown(&mut self) -> minav_core::Result<()> {
-        self.inner.shutdown()
-    }
-    fn now_s(&self) -> f64 {
-        self.inner.now_s()
-    }
-    fn wait_until(&mut self, t_s: f64) -> minav_core::Result<()> {
-        self.inner.wait_until(t_s)
-    }
-}
-
 fn main() {
     minav_examples::run(|| real_main(Args::parse()));
 }
@@ -374,8 +335,7 @@ fn real_main(args: Args) -> Result<()> {
             let mut s = SimRobot::new(images.map_or_else(|| sim_config.clone(), |w| w.sim.clone()))?;
             s.set_pose(pair.start)?;
             let goal_view = images.map(|_| s.render(&pair.goal));
-            let mut robot =
-                PoseRobot { inner: SafetyLayer::new(s, safety)?, pose: pose_cell.clone(), trail: Vec::new() };
+            let mut robot = TrueTrail::new(SafetyLayer::new(s, safety)?).publishing(pose_cell.clone());
             let episode = match (images, goal_view) {
                 (Some(w), Some(view)) => {
                     let mut encoder = w.encoder.borrow_mut();
@@ -388,13 +348,13 @@ fn real_main(args: Args) -> Result<()> {
                     navigate(&mut robot, &mut encoder, agent, &goal, &cfg.eval.navigate)?
                 }
             };
-            let end = robot.inner.inner().true_pose();
+            let end = robot.inner().inner().true_pose();
             let d = end.distance(&pair.goal);
             let success = episode.declared_arrival && d <= cfg.eval.success_radius_m;
             out.closer += usize::from(d < pair.start.distance(&pair.goal));
             out.failed_near_wall += usize::from(near && !success);
             let clearance = f64::from(sim.scan_at(&end).nearest());
-            let ending = ending(success, episode.declared_arrival, &robot.trail, &pair.goal, clearance, &cfg.eval);
+            let ending = ending(success, episode.declared_arrival, robot.trail(), &pair.goal, clearance, &cfg.eval);
             out.endings.push(ending);
             if !episode.declared_arrival {
                 out.final_distance_m += d;

@@ -705,22 +705,24 @@ pub fn navigate_until(
                 });
             }
             let mut action = agent.act(&state, goal)?;
-            if let Some(turn) = &config.turn_to_match {
-                let latest = &state[state.len() - goal.len()..];
-                finish = turn.next(finish, crate::reward::cosine(latest, goal), action);
-                if let Finish::Turning { wz, .. } = finish {
-                    action = Action::new(0.0, 0.0, wz)?;
+            if config.turn_to_match.is_some() || config.return_to_best.is_some() {
+                // The finishes follow the latest frame alone.
+                let c = crate::reward::cosine(&state[state.len() - goal.len()..], goal);
+                if let Some(turn) = &config.turn_to_match {
+                    finish = turn.next(finish, c, action);
+                    if let Finish::Turning { wz, .. } = finish {
+                        action = Action::new(0.0, 0.0, wz)?;
+                    }
                 }
-            }
-            if let (Some(back), Some(pose)) = (&config.return_to_best, obs.pose) {
-                crate::error::ensure_finite(
-                    "the robot's pose (x, y, yaw)",
-                    &[pose.x as f32, pose.y as f32, pose.yaw as f32],
-                )?;
-                let latest = &state[state.len() - goal.len()..];
-                retrace = back.next(retrace, crate::reward::cosine(latest, goal), pose);
-                if let Some(a) = back.command(&retrace, &pose, &limits, period)? {
-                    action = a;
+                if let (Some(back), Some(pose)) = (&config.return_to_best, obs.pose) {
+                    crate::error::ensure_finite(
+                        "the robot's pose (x, y, yaw)",
+                        &[pose.x as f32, pose.y as f32, pose.yaw as f32],
+                    )?;
+                    retrace = back.next(retrace, c, pose);
+                    if let Some(a) = back.command(&retrace, &pose, &limits, period)? {
+                        action = a;
+                    }
                 }
             }
             robot.command(action)?;

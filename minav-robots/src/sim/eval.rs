@@ -3,6 +3,9 @@
 //! with ground truth the real robot lacks: whether an arrival was declared near the goal, and the
 //! shortest-path time for STL.
 
+use std::cell::Cell;
+use std::rc::Rc;
+
 use minav_core::loops::{NavigateConfig, encode_goal, navigate_until};
 use minav_core::metrics::{self, EpisodeOutcome};
 use minav_core::{
@@ -310,17 +313,52 @@ impl EvalSummary {
 }
 
 /// The simulated robot behind its safety layer, keeping the ground-truth pose at every
-/// observation: the robot's own observations carry its odometry, which drifts from the truth
-/// when `SimConfig::odometry_drift` is set, and a report's path is the truth.
-struct TrueTrail {
+/// observation (and, with [`TrueTrail::publishing`], setting it in a shared cell as it goes):
+/// the robot's own observations carry its odometry, which drifts from the truth when
+/// `SimConfig::odometry_drift` is set, while a report's path is the truth and a diagnostic
+/// (the pose oracle) may act on it.
+pub struct TrueTrail {
     robot: SafetyLayer<SimRobot>,
     trail: Vec<Pose2>,
+    publish: Option<Rc<Cell<Pose2>>>,
+}
+
+impl TrueTrail {
+    /// `robot`, with an empty trail.
+    pub fn new(robot: SafetyLayer<SimRobot>) -> Self {
+        Self { robot, trail: Vec::new(), publish: None }
+    }
+
+    /// Also sets the true pose in `cell` at every observation, for an encoder or agent that
+    /// reads it.
+    pub fn publishing(self, cell: Rc<Cell<Pose2>>) -> Self {
+        Self { publish: Some(cell), ..self }
+    }
+
+    /// The robot behind its safety layer.
+    pub fn inner(&self) -> &SafetyLayer<SimRobot> {
+        &self.robot
+    }
+
+    /// The true pose at every observation so far.
+    pub fn trail(&self) -> &[Pose2] {
+        &self.trail
+    }
+
+    /// The robot and the trail.
+    pub fn into_parts(self) -> (SafetyLayer<SimRobot>, Vec<Pose2>) {
+        (self.robot, self.trail)
+    }
 }
 
 impl Robot for TrueTrail {
     fn observe(&mut self) -> Result<Observation> {
         let obs = self.robot.observe()?;
-        self.trail.push(self.robot.inner().true_pose());
+        let pose = self.robot.inner().true_pose();
+        if let Some(cell) = &self.publish {
+            cell.set(pose);
+        }
+        self.trail.push(pose);
         Ok(obs)
     }
     fn command(&mut self, action: Action) -> Result<Action> {
@@ -393,9 +431,9 @@ pub fn evaluate_until(
         let goal = encode_goal(encoder, &goal_image)?;
         sim.set_pose(pair.start)?;
         let top_speed = sim.config().limits.top_speed_mps();
-        let mut robot = TrueTrail { robot: SafetyLayer::new(sim, config.safety)?, trail: Vec::new() };
+        let mut robot = TrueTrail::new(SafetyLayer::new(sim, config.safety)?);
         let out = navigate_until(&mut robot, encoder, agent, &goal, arrival, &config.navigate)?;
-        let TrueTrail { robot, trail } = robot;
+        let (robot, trail) = robot.into_parts();
         let end = robot.inner().true_pose();
         let final_distance_m = end.distance(&pair.goal);
         let success = out.declared_arrival && final_distance_m <= config.success_radius_m;
