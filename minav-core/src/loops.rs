@@ -210,6 +210,10 @@ pub struct NavigateConfig {
     /// selects its defaults.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub return_to_best: Option<ReturnToBest>,
+    /// A recovery for a robot that has stopped moving short of its goal: back off and turn
+    /// ([`Unstick`]). Default: none. In TOML, an empty `[unstick]` table selects its defaults.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub unstick: Option<Unstick>,
 }
 
 impl Default for NavigateConfig {
@@ -221,6 +225,7 @@ impl Default for NavigateConfig {
             turn_to_match: None,
             peak: None,
             return_to_best: None,
+            unstick: None,
         }
     }
 }
@@ -547,6 +552,129 @@ impl ReturnToBest {
     }
 }
 
+/// A recovery for a robot that has stopped moving: a deterministic policy facing a wall sees
+/// the same frames, asks for the same action, is held by the safety layer, and stays there for
+/// the rest of the attempt. Once the robot has stayed within `still_m` and `still_rad` of one
+/// pose for `window` observations without the arrival test accepting, the robot backs off for
+/// `back_steps` actions and turns in place for `turn_steps` (counter-clockwise the first time,
+/// then the other way each time after), and the agent drives again from the new view. Like
+/// [`ReturnToBest`] it follows the robot's odometry ([`crate::Observation::pose`]) and never
+/// acts without it. It watches the robot, not who drives it: a turn finish that has stopped
+/// turning, or a return held at a wall, is recovered from too ([`ReturnToBest`]'s settling,
+/// shorter than the window, is not). A recovery replaces whatever the agent and the other
+/// finishes ask for until it is done; it never declares arrival.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Unstick {
+    /// Observations within `still_m` and `still_rad` of one pose that count as stuck. Default
+    /// 10 (2 s at 5 Hz: longer than [`ReturnToBest`]'s settling).
+    pub window: u32,
+    /// Metres. Default 0.05.
+    pub still_m: f64,
+    /// Radians. Default 0.1.
+    pub still_rad: f64,
+    /// Actions backing off. Default 3.
+    pub back_steps: u32,
+    /// The backing off's speed, normalised (`-vx`, in [0, 1]). Default 0.5.
+    pub reverse: f32,
+    /// Actions turning in place after backing off. Default 8 (1.6 rad at 1 rad/s and 5 Hz).
+    pub turn_steps: u32,
+    /// The turn's yaw command, normalised (in (0, 1]). Default 1.
+    pub yaw_rate: f32,
+}
+
+impl Default for Unstick {
+    fn default() -> Self {
+        Self { window: 10, still_m: 0.05, still_rad: 0.1, back_steps: 3, reverse: 0.5, turn_steps: 8, yaw_rate: 1.0 }
+    }
+}
+
+/// Where an [`Unstick`] recovery stands between two observations.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Recovery {
+    /// The agent drives; the robot has stayed near `anchor` for `still` observations.
+    Watching {
+        /// The pose the robot has not left, from the first observation after a move.
+        anchor: Option<Pose2>,
+        /// Observations near it so far.
+        still: u32,
+        /// Recoveries so far (their parity sets the next turn's way).
+        done: u32,
+    },
+    /// Backing off, then turning: `step` actions into recovery number `done + 1`.
+    Recovering {
+        /// Recovery actions taken so far.
+        step: u32,
+        /// Recoveries before this one.
+        done: u32,
+    },
+}
+
+impl Recovery {
+    /// Before the first observation.
+    pub const START: Self = Self::Watching { anchor: None, still: 0, done: 0 };
+}
+
+impl Unstick {
+    /// Checks every field.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        if self.window == 0 {
+            return Err(Error::config("unstick.window", self.window, "must be >= 1"));
+        }
+        for (field, v) in [("unstick.still_m", self.still_m), ("unstick.still_rad", self.still_rad)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::config(field, v, "must be finite and > 0"));
+            }
+        }
+        if !(self.reverse.is_finite() && (0.0..=1.0).contains(&self.reverse)) {
+            return Err(Error::config("unstick.reverse", self.reverse, "must be in [0, 1]"));
+        }
+        if !(self.yaw_rate.is_finite() && self.yaw_rate > 0.0 && self.yaw_rate <= 1.0) {
+            return Err(Error::config("unstick.yaw_rate", self.yaw_rate, "must be in (0, 1]"));
+        }
+        if self.back_steps.saturating_add(self.turn_steps) == 0 {
+            return Err(Error::config("unstick.turn_steps", self.turn_steps, "back_steps + turn_steps must be >= 1"));
+        }
+        Ok(())
+    }
+
+    /// The next phase, from the last one and the pose of this observation.
+    pub fn next(&self, phase: Recovery, pose: Pose2) -> Recovery {
+        match phase {
+            Recovery::Watching { anchor: Some(anchor), still, done } => {
+                let rel = anchor.inverse().compose(&pose);
+                if rel.x.hypot(rel.y) > self.still_m || rel.yaw.abs() > self.still_rad {
+                    Recovery::Watching { anchor: Some(pose), still: 0, done }
+                } else if still + 1 >= self.window {
+                    Recovery::Recovering { step: 0, done }
+                } else {
+                    Recovery::Watching { anchor: Some(anchor), still: still + 1, done }
+                }
+            }
+            Recovery::Watching { anchor: None, done, .. } => Recovery::Watching { anchor: Some(pose), still: 0, done },
+            Recovery::Recovering { step, done } if step + 1 >= self.back_steps.saturating_add(self.turn_steps) => {
+                Recovery::Watching { anchor: Some(pose), still: 0, done: done + 1 }
+            }
+            Recovery::Recovering { step, done } => Recovery::Recovering { step: step + 1, done },
+        }
+    }
+
+    /// The command in `phase` (`None`: the agent's, or another finish's).
+    pub fn command(&self, phase: &Recovery) -> Option<Action> {
+        let Recovery::Recovering { step, done } = *phase else { return None };
+        let action = if step < self.back_steps {
+            Action::clamped(-self.reverse, 0.0, 0.0)
+        } else {
+            Action::clamped(0.0, 0.0, if done % 2 == 0 { self.yaw_rate } else { -self.yaw_rate })
+        };
+        Some(action.expect("validated: finite and within [-1, 1]"))
+    }
+}
+
 /// A proportional command from `pose` towards `target`, closing half the remaining error per
 /// step (in the robot's frame, each axis limited to full speed). A robot that cannot strafe
 /// (`vy_mps == 0`) turns to face the target's position, drives to it, then turns to its heading.
@@ -591,6 +719,9 @@ impl NavigateConfig {
         }
         if let Some(r) = &self.return_to_best {
             r.validate()?;
+        }
+        if let Some(u) = &self.unstick {
+            u.validate()?;
         }
         self.reward.validate()
     }
@@ -652,12 +783,13 @@ pub fn navigate(
 /// arrival waits for the similarity's [`Peak`] once `arrival` has accepted (and the attempt
 /// counts as arrived if `max_steps` ends it in between); with `config.return_to_best` the
 /// [`ReturnToBest`] finish replaces the agent's (and the turn's) action while it returns to a
-/// view or stands at it.
+/// view or stands at it; with `config.unstick` the [`Unstick`] recovery replaces all of them
+/// while it backs off and turns.
 ///
 /// # Errors
 ///
 /// As [`navigate`], any error of the arrival test, and [`Error::NonFinite`] for a robot pose
-/// that is not finite while `config.return_to_best` needs it.
+/// that is not finite while `config.return_to_best` or `config.unstick` needs it.
 pub fn navigate_until(
     robot: &mut dyn Robot,
     encoder: &mut dyn Encoder,
@@ -681,6 +813,7 @@ pub fn navigate_until(
         let mut finish = Finish::Driving { gave_up: false };
         let mut approach = Approach::Driving;
         let mut retrace = Retrace::START;
+        let mut recovery = Recovery::START;
         let limits = robot.limits();
         loop {
             let obs = robot.observe()?;
@@ -705,6 +838,16 @@ pub fn navigate_until(
                 });
             }
             let mut action = agent.act(&state, goal)?;
+            let pose = match obs.pose {
+                Some(p) if config.return_to_best.is_some() || config.unstick.is_some() => {
+                    crate::error::ensure_finite(
+                        "the robot's pose (x, y, yaw)",
+                        &[p.x as f32, p.y as f32, p.yaw as f32],
+                    )?;
+                    Some(p)
+                }
+                _ => None,
+            };
             if config.turn_to_match.is_some() || config.return_to_best.is_some() {
                 // The finishes follow the latest frame alone.
                 let c = crate::reward::cosine(&state[state.len() - goal.len()..], goal);
@@ -714,15 +857,17 @@ pub fn navigate_until(
                         action = Action::new(0.0, 0.0, wz)?;
                     }
                 }
-                if let (Some(back), Some(pose)) = (&config.return_to_best, obs.pose) {
-                    crate::error::ensure_finite(
-                        "the robot's pose (x, y, yaw)",
-                        &[pose.x as f32, pose.y as f32, pose.yaw as f32],
-                    )?;
+                if let (Some(back), Some(pose)) = (&config.return_to_best, pose) {
                     retrace = back.next(retrace, c, pose);
                     if let Some(a) = back.command(&retrace, &pose, &limits, period)? {
                         action = a;
                     }
+                }
+            }
+            if let (Some(unstick), Some(pose)) = (&config.unstick, pose) {
+                recovery = unstick.next(recovery, pose);
+                if let Some(a) = unstick.command(&recovery) {
+                    action = a;
                 }
             }
             robot.command(action)?;

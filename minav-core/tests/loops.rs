@@ -6,8 +6,8 @@ use std::path::Path;
 
 use minav_core::clock::{Clock, ManualClock};
 use minav_core::loops::{
-    Approach, CollectConfig, Finish, NavigateConfig, Peak, Retrace, ReturnToBest, TurnToMatch, collect, encode_goal,
-    navigate, navigate_until, towards,
+    Approach, CollectConfig, Finish, NavigateConfig, Peak, Recovery, Retrace, ReturnToBest, TurnToMatch, Unstick,
+    collect, encode_goal, navigate, navigate_until, towards,
 };
 use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
 use minav_core::{
@@ -534,7 +534,197 @@ fn turn_to_match_gives_up_on_a_view_that_only_looks_near() {
     assert_eq!(parsed.turn_to_match, Some(TurnToMatch { near: 0.7, ..TurnToMatch::default() }));
 }
 
+/// A unicycle in a box (`x <= x_max`, `y <= y_max`): what would leave it is held at the wall,
+/// as a safety layer holds a robot. Its frame's red channel is `100 + 10 y` (so views tell only
+/// how far it has come along y); it records every command, and reports its pose unless `blind`.
+struct BoxRobot {
+    pose: Pose2,
+    x_max: f64,
+    y_max: f64,
+    clock: ManualClock,
+    commands: Vec<Action>,
+    blind: bool,
+}
+
+impl BoxRobot {
+    fn new(x_max: f64, y_max: f64) -> Self {
+        Self {
+            pose: Pose2::new(1.0, 0.0, 0.0),
+            x_max,
+            y_max,
+            clock: ManualClock::new(0.0),
+            commands: Vec::new(),
+            blind: false,
+        }
+    }
+}
+
+impl Robot for BoxRobot {
+    fn observe(&mut self) -> Result<Observation> {
+        let red = (100.0 + 10.0 * self.pose.y).round().clamp(0.0, 255.0) as u8;
+        Ok(Observation {
+            timestamp_s: self.clock.now_s(),
+            frame: RgbImage::filled(4, 4, [red, 0, 0])?,
+            pose: (!self.blind).then_some(self.pose),
+            nearest_obstacle_m: Some(1.0),
+            scan: None,
+        })
+    }
+    fn command(&mut self, action: Action) -> Result<Action> {
+        self.commands.push(action);
+        let [vx, _, wz] = action.to_velocity(&self.limits());
+        let moved = self.pose.compose(&Pose2::new(vx * 0.2, 0.0, wz * 0.2));
+        self.pose = Pose2::new(moved.x.min(self.x_max), moved.y.min(self.y_max), moved.yaw);
+        Ok(action)
+    }
+    fn stop(&mut self) -> Result<()> {
+        Ok(())
+    }
+    fn limits(&self) -> VelocityLimits {
+        VelocityLimits { vx_mps: 0.5, vy_mps: 0.0, wz_radps: 1.0 }
+    }
+    fn now_s(&self) -> f64 {
+        self.clock.now_s()
+    }
+    fn wait_until(&mut self, t_s: f64) -> Result<()> {
+        self.clock.sleep_until(t_s);
+        Ok(())
+    }
+}
+
+/// An agent that always drives straight ahead, facing a wall with its goal 2 m to its left,
+/// never gets there; with the recovery, once it has stood still for the window it backs off,
+/// turns left, and drives on to the goal. Recoveries alternate their way; a robot without a
+/// pose is left to the agent.
+#[test]
+fn unstick_backs_off_and_turns_a_robot_held_at_a_wall() {
+    let mut encoder = AngleEncoder { dim: 2 };
+    // The view 2 m along y.
+    let goal = encode_goal(&mut encoder, &RgbImage::filled(4, 4, [120, 0, 0]).unwrap()).unwrap();
+    let plain =
+        NavigateConfig { max_steps: 150, reward: RewardConfig { delta_done: 0.9 }, ..NavigateConfig::default() };
+    let unstick = Unstick::default();
+    let recovering = NavigateConfig { unstick: Some(unstick), ..plain };
+    let agent = Constant(0.5);
+    let mut robot = BoxRobot::new(2.0, f64::INFINITY);
+    let out = navigate(&mut robot, &mut encoder, &agent, &goal, &plain).unwrap();
+    assert!(!out.declared_arrival && out.steps == 150, "{out:?}");
+    assert!((robot.pose.x - 2.0).abs() < 1e-9 && robot.pose.y == 0.0, "held at the wall: {:?}", robot.pose);
+
+    let mut robot = BoxRobot::new(2.0, f64::INFINITY);
+    let out = navigate(&mut robot, &mut encoder, &agent, &goal, &recovering).unwrap();
+    assert!(out.declared_arrival && (robot.pose.y - 2.0).abs() < 0.2, "{out:?} at {:?}", robot.pose);
+    // 0.05 m a step from x = 1: at the wall after 20 actions, then still for the window.
+    let forward = Action::new(0.5, 0.0, 0.0).unwrap();
+    let first = robot.commands.iter().position(|a| *a != forward).unwrap();
+    assert_eq!(first, 20 + unstick.window as usize - 1, "{:?}", robot.commands);
+    let back = Action::new(-unstick.reverse, 0.0, 0.0).unwrap();
+    let left = Action::new(0.0, 0.0, unstick.yaw_rate).unwrap();
+    let n = (unstick.back_steps + unstick.turn_steps) as usize;
+    let expected: Vec<Action> = (0..n).map(|i| if i < unstick.back_steps as usize { back } else { left }).collect();
+    assert_eq!(robot.commands[first..first + n], expected[..]);
+    assert!(robot.commands[first + n..].iter().all(|a| *a == forward), "the agent again after one recovery");
+
+    // Boxed in on two sides, it recovers again and again, turning left, right, left...
+    let mut robot = BoxRobot::new(2.0, 1.0);
+    let out =
+        navigate(&mut robot, &mut encoder, &agent, &goal, &NavigateConfig { max_steps: 300, ..recovering }).unwrap();
+    assert!(!out.declared_arrival);
+    let turns: Vec<f32> = robot.commands.iter().filter(|a| a.wz() != 0.0).map(|a| a.wz()).collect();
+    let ways: Vec<f32> = turns.chunks(unstick.turn_steps as usize).map(|c| c[0]).collect();
+    assert!(ways.len() >= 3, "{ways:?}");
+    for (i, w) in ways.iter().enumerate() {
+        assert_eq!(*w, if i % 2 == 0 { 1.0 } else { -1.0 }, "{ways:?}");
+    }
+
+    // Without a pose, the agent's drive.
+    let mut robot = BoxRobot::new(2.0, f64::INFINITY);
+    robot.blind = true;
+    let out = navigate(&mut robot, &mut encoder, &agent, &goal, &recovering).unwrap();
+    assert!(!out.declared_arrival && robot.commands.iter().all(|a| *a == forward));
+    // A pose that is not finite is an error naming it.
+    let mut robot = BoxRobot::new(2.0, f64::INFINITY);
+    robot.pose = Pose2::new(f64::NAN, 0.0, 0.0);
+    let err = navigate(&mut robot, &mut encoder, &agent, &goal, &recovering).unwrap_err();
+    assert!(matches!(err, Error::NonFinite { .. }) && err.to_string().contains("pose"), "{err}");
+    // Bad fields are named; TOML's shape parses; unset stays out of the JSON.
+    for (bad, field) in [
+        (Unstick { window: 0, ..unstick }, "window"),
+        (Unstick { still_m: 0.0, ..unstick }, "still_m"),
+        (Unstick { still_rad: f64::NAN, ..unstick }, "still_rad"),
+        (Unstick { reverse: 1.5, ..unstick }, "reverse"),
+        (Unstick { yaw_rate: 0.0, ..unstick }, "yaw_rate"),
+        (Unstick { back_steps: 0, turn_steps: 0, ..unstick }, "turn_steps"),
+    ] {
+        let err = NavigateConfig { unstick: Some(bad), ..plain }.validate().unwrap_err();
+        assert!(err.to_string().contains(field), "{err}");
+    }
+    let parsed: NavigateConfig = serde_json::from_str(r#"{"unstick": {"window": 5}}"#).unwrap();
+    assert_eq!(parsed.unstick, Some(Unstick { window: 5, ..unstick }));
+    assert!(!serde_json::to_string(&NavigateConfig::default()).unwrap().contains("unstick"));
+}
+
 proptest::proptest! {
+    /// Over any path: the recovery starts only once the robot has stayed within `still_m` and
+    /// `still_rad` of one pose for `window` observations, lasts `back_steps + turn_steps`
+    /// actions, and never starts while the robot keeps moving.
+    #[test]
+    fn unstick_acts_only_on_a_robot_that_stood_still(
+        moves in proptest::collection::vec((0.0f64..0.2, -0.3f64..0.3), 1..200),
+        window in 1u32..15,
+    ) {
+        let unstick = Unstick { window, ..Unstick::default() };
+        let n = unstick.back_steps + unstick.turn_steps;
+        let mut phase = Recovery::START;
+        let mut pose = Pose2::new(0.0, 0.0, 0.0);
+        let mut poses: Vec<Pose2> = Vec::new();
+        let mut recovering = 0u32;
+        for (step, turn) in moves {
+            let before = phase;
+            phase = unstick.next(phase, pose);
+            poses.push(pose);
+            match (before, phase) {
+                (Recovery::Watching { .. }, Recovery::Recovering { step: 0, .. }) => {
+                    // Every pose since the anchor is within bounds of it, for `window` observations.
+                    let Recovery::Watching { anchor: Some(anchor), still, .. } = before else {
+                        panic!("started without an anchor: {before:?}")
+                    };
+                    proptest::prop_assert_eq!(still + 1, window);
+                    let last = &poses[poses.len() - 1 - window as usize..];
+                    proptest::prop_assert_eq!(last[0], anchor);
+                    for p in last {
+                        let rel = anchor.inverse().compose(p);
+                        proptest::prop_assert!(rel.x.hypot(rel.y) <= unstick.still_m && rel.yaw.abs() <= unstick.still_rad);
+                    }
+                    recovering = 1;
+                }
+                (Recovery::Recovering { .. }, Recovery::Recovering { .. }) => recovering += 1,
+                (Recovery::Recovering { .. }, Recovery::Watching { .. }) => {
+                    proptest::prop_assert_eq!(recovering, n);
+                    recovering = 0;
+                }
+                _ => {}
+            }
+            proptest::prop_assert_eq!(unstick.command(&phase).is_some(), matches!(phase, Recovery::Recovering { .. }));
+            pose = pose.compose(&Pose2::new(step, 0.0, turn));
+        }
+    }
+
+    /// A robot that moves more than `still_m` or turns more than `still_rad` every step is
+    /// never taken over.
+    #[test]
+    fn unstick_leaves_a_moving_robot_alone(
+        moves in proptest::collection::vec((0.06f64..0.3, -0.05f64..0.05), 1..200),
+    ) {
+        let unstick = Unstick { window: 1, ..Unstick::default() };
+        let mut phase = Recovery::START;
+        let mut pose = Pose2::new(0.0, 0.0, 0.0);
+        for (step, turn) in moves {
+            phase = unstick.next(phase, pose);
+            proptest::prop_assert!(unstick.command(&phase).is_none(), "{:?}", phase);
+            pose = pose.compose(&Pose2::new(step, 0.0, turn));
+        }
+    }
     /// From any pose within a few metres of a target, a robot that executes [`towards`]'s
     /// commands exactly ends within 2 cm and 2 degrees of it in 40 steps, whether it can strafe
     /// or not, and the command never exceeds full speed.
