@@ -657,21 +657,26 @@ impl Unstick {
             }
             Recovery::Watching { anchor: None, done, .. } => Recovery::Watching { anchor: Some(pose), still: 0, done },
             Recovery::Recovering { step, done } if step + 1 >= self.back_steps.saturating_add(self.turn_steps) => {
-                Recovery::Watching { anchor: Some(pose), still: 0, done: done + 1 }
+                Recovery::Watching { anchor: Some(pose), still: 0, done: done.wrapping_add(1) }
             }
             Recovery::Recovering { step, done } => Recovery::Recovering { step: step + 1, done },
         }
     }
 
     /// The command in `phase` (`None`: the agent's, or another finish's).
-    pub fn command(&self, phase: &Recovery) -> Option<Action> {
-        let Recovery::Recovering { step, done } = *phase else { return None };
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidAction`] only for a `reverse` or `yaw_rate` that is not finite (which
+    /// [`Unstick::validate`] refuses).
+    pub fn command(&self, phase: &Recovery) -> Result<Option<Action>> {
+        let Recovery::Recovering { step, done } = *phase else { return Ok(None) };
         let action = if step < self.back_steps {
-            Action::clamped(-self.reverse, 0.0, 0.0)
+            Action::clamped(-self.reverse, 0.0, 0.0)?
         } else {
-            Action::clamped(0.0, 0.0, if done % 2 == 0 { self.yaw_rate } else { -self.yaw_rate })
+            Action::clamped(0.0, 0.0, if done % 2 == 0 { self.yaw_rate } else { -self.yaw_rate })?
         };
-        Some(action.expect("validated: finite and within [-1, 1]"))
+        Ok(Some(action))
     }
 }
 
@@ -866,7 +871,7 @@ pub fn navigate_until(
             }
             if let (Some(unstick), Some(pose)) = (&config.unstick, pose) {
                 recovery = unstick.next(recovery, pose);
-                if let Some(a) = unstick.command(&recovery) {
+                if let Some(a) = unstick.command(&recovery)? {
                     action = a;
                 }
             }

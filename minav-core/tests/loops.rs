@@ -659,6 +659,10 @@ fn unstick_backs_off_and_turns_a_robot_held_at_a_wall() {
         let err = NavigateConfig { unstick: Some(bad), ..plain }.validate().unwrap_err();
         assert!(err.to_string().contains(field), "{err}");
     }
+    // Used without validating, a non-finite command is an error, not a panic.
+    let turning = Recovery::Recovering { step: unstick.back_steps, done: 0 };
+    let err = Unstick { yaw_rate: f32::NAN, ..unstick }.command(&turning).unwrap_err();
+    assert!(matches!(err, Error::InvalidAction { .. }), "{err}");
     let parsed: NavigateConfig = serde_json::from_str(r#"{"unstick": {"window": 5}}"#).unwrap();
     assert_eq!(parsed.unstick, Some(Unstick { window: 5, ..unstick }));
     assert!(!serde_json::to_string(&NavigateConfig::default()).unwrap().contains("unstick"));
@@ -705,7 +709,7 @@ proptest::proptest! {
                 }
                 _ => {}
             }
-            proptest::prop_assert_eq!(unstick.command(&phase).is_some(), matches!(phase, Recovery::Recovering { .. }));
+            proptest::prop_assert_eq!(unstick.command(&phase).unwrap().is_some(), matches!(phase, Recovery::Recovering { .. }));
             pose = pose.compose(&Pose2::new(step, 0.0, turn));
         }
     }
@@ -721,7 +725,7 @@ proptest::proptest! {
         let mut pose = Pose2::new(0.0, 0.0, 0.0);
         for (step, turn) in moves {
             phase = unstick.next(phase, pose);
-            proptest::prop_assert!(unstick.command(&phase).is_none(), "{:?}", phase);
+            proptest::prop_assert!(unstick.command(&phase).unwrap().is_none(), "{:?}", phase);
             pose = pose.compose(&Pose2::new(step, 0.0, turn));
         }
     }
