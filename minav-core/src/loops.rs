@@ -514,8 +514,7 @@ impl ReturnToBest {
 
     /// Returning to `best` from `pose` (`steps` so far), or settling there when within tolerance.
     fn returning(&self, best: BestView, pose: Pose2, steps: u32) -> Retrace {
-        let rel = pose.inverse().compose(&best.pose);
-        if rel.x.hypot(rel.y) <= self.tolerance_m && rel.yaw.abs() <= self.tolerance_rad {
+        if within(&pose, &best.pose, self.tolerance_m, self.tolerance_rad) {
             self.settling(best, 0)
         } else {
             Retrace::Returning { best, steps: steps + 1 }
@@ -646,8 +645,7 @@ impl Unstick {
     pub fn next(&self, phase: Recovery, pose: Pose2) -> Recovery {
         match phase {
             Recovery::Watching { anchor: Some(anchor), still, done } => {
-                let rel = anchor.inverse().compose(&pose);
-                if rel.x.hypot(rel.y) > self.still_m || rel.yaw.abs() > self.still_rad {
+                if !within(&anchor, &pose, self.still_m, self.still_rad) {
                     Recovery::Watching { anchor: Some(pose), still: 0, done }
                 } else if still + 1 >= self.window {
                     Recovery::Recovering { step: 0, done }
@@ -678,6 +676,13 @@ impl Unstick {
         };
         Ok(Some(action))
     }
+}
+
+/// Whether `b` lies within `m` metres and `rad` radians (of heading) of `a`; a non-finite pose
+/// is within nothing.
+fn within(a: &Pose2, b: &Pose2, m: f64, rad: f64) -> bool {
+    let rel = a.inverse().compose(b);
+    rel.x.hypot(rel.y) <= m && rel.yaw.abs() <= rad
 }
 
 /// A proportional command from `pose` towards `target`, closing half the remaining error per
