@@ -28,11 +28,13 @@ use ndarray::Array2;
 use rand::{RngExt, SeedableRng};
 
 use crate::agent::{Batch, OfflineAgent};
+use crate::clock::{Clock, ManualClock};
 use crate::encoder::Encoder;
+use crate::error::Error;
 use crate::goal::{DatasetIndex, GoalRole, GoalSampler};
 use crate::noise::NoiseProcess;
 use crate::robot::Robot;
-use crate::types::{Action, RgbImage};
+use crate::types::{Action, Observation, Pose2, RgbImage, VelocityLimits};
 
 /// A broken contract: which check failed and what was seen.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -313,6 +315,177 @@ pub fn check_robot(robot: &mut dyn Robot, steps: usize) -> Result<(), Violation>
     robot.stop().or_else(|e| fail("stop", e.to_string()))?;
     robot.observe().or_else(|e| fail("observe after stop", e.to_string()))?;
     robot.shutdown().or_else(|e| fail("shutdown", e.to_string()))
+}
+
+/// What a [`FakeRobot`] sees from a pose.
+pub type View = Box<dyn FnMut(&Pose2) -> crate::Result<RgbImage>>;
+
+/// A robot made of plain kinematics, to test loops, agents, finishes and arrival tests without a
+/// simulator: a body at [`pose`](FakeRobot::pose) that each command moves by the executed
+/// velocity ([`Action::to_velocity`] under [`limits`](FakeRobot::limits)) for
+/// [`dt_s`](FakeRobot::dt_s) seconds in its own frame, then held inside the box
+/// [`bounds`](FakeRobot::bounds), as a safety layer holds a robot at a wall. Its frame is
+/// whatever [`view`](FakeRobot::with_view) renders from the pose; its clock is a
+/// [`ManualClock`] that only [`wait_until`](Robot::wait_until) moves; it reports its pose as
+/// odometry unless [`blind`](FakeRobot::blind), and the distance to the nearest side of its box
+/// as the nearest obstacle (none while unbounded). It records every command, counts
+/// observations and stops, and can go silent after a given number of observations.
+///
+/// It passes [`check_robot`]:
+///
+/// ```
+/// use minav_core::testing::{FakeRobot, check_robot};
+/// use minav_core::{Action, Pose2, RgbImage, Robot};
+///
+/// // A robot in a 2 m box whose frame's red channel tells how far along x it is.
+/// let mut robot = FakeRobot::new(Pose2::new(1.0, 0.0, 0.0))
+///     .with_bounds([0.0, -1.0], [2.0, 1.0])
+///     .with_view(|p| RgbImage::filled(4, 4, [(100.0 * p.x) as u8, 0, 0]));
+/// check_robot(&mut robot, 20).unwrap();
+///
+/// let mut robot = FakeRobot::new(Pose2::new(1.0, 0.0, 0.0)).with_bounds([0.0, -1.0], [2.0, 1.0]);
+/// for _ in 0..20 {
+///     robot.command(Action::new(1.0, 0.0, 0.0).unwrap()).unwrap(); // 0.1 m a command
+/// }
+/// assert_eq!(robot.pose.x, 2.0, "held at the box's side");
+/// assert_eq!(robot.commands.len(), 20);
+/// ```
+pub struct FakeRobot {
+    /// The body's pose (m, rad): ground truth, and its odometry unless `blind`.
+    pub pose: Pose2,
+    /// What an action component of 1 moves it by (default [`VelocityLimits::default`]).
+    pub limits: VelocityLimits,
+    /// Seconds each command moves the body for (default 0.2: a 5 Hz loop).
+    pub dt_s: f64,
+    /// The box the body stays in, `([x_min, y_min], [x_max, y_max])` (default unbounded).
+    pub bounds: ([f64; 2], [f64; 2]),
+    /// Observations carry no pose.
+    pub blind: bool,
+    /// `observe` fails with [`Error::Robot`] once this many observations have been made.
+    pub silent_after: Option<u64>,
+    /// Every command received, in order.
+    pub commands: Vec<Action>,
+    /// Observations made.
+    pub observations: u64,
+    /// Calls to `stop`.
+    pub stops: u64,
+    clock: ManualClock,
+    view: View,
+}
+
+impl FakeRobot {
+    /// A robot at `pose` with the default limits, 0.2 s a command, no box, and a 4x4 grey view.
+    pub fn new(pose: Pose2) -> Self {
+        Self {
+            pose,
+            limits: VelocityLimits::default(),
+            dt_s: 0.2,
+            bounds: ([f64::NEG_INFINITY; 2], [f64::INFINITY; 2]),
+            blind: false,
+            silent_after: None,
+            commands: Vec::new(),
+            observations: 0,
+            stops: 0,
+            clock: ManualClock::new(0.0),
+            view: Box::new(|_| RgbImage::filled(4, 4, [128, 128, 128])),
+        }
+    }
+
+    /// The same robot seeing `view(pose)`.
+    #[must_use]
+    pub fn with_view(mut self, view: impl FnMut(&Pose2) -> crate::Result<RgbImage> + 'static) -> Self {
+        self.view = Box::new(view);
+        self
+    }
+
+    /// The same robot with these limits.
+    #[must_use]
+    pub fn with_limits(mut self, limits: VelocityLimits) -> Self {
+        self.limits = limits;
+        self
+    }
+
+    /// The same robot held inside `[x_min, y_min]`..`[x_max, y_max]` (infinite sides allowed).
+    ///
+    /// # Panics
+    ///
+    /// If a side is NaN or a minimum exceeds its maximum: a test's own mistake.
+    #[must_use]
+    pub fn with_bounds(mut self, min: [f64; 2], max: [f64; 2]) -> Self {
+        assert!(min[0] <= max[0] && min[1] <= max[1], "FakeRobot bounds {min:?}..{max:?}: each minimum <= its maximum");
+        self.bounds = (min, max);
+        self
+    }
+
+    /// The distance to the box's nearest side; none while every side is infinitely far.
+    fn nearest_side_m(&self) -> Option<f32> {
+        let ([x0, y0], [x1, y1]) = self.bounds;
+        let d = (self.pose.x - x0).min(x1 - self.pose.x).min(self.pose.y - y0).min(y1 - self.pose.y);
+        d.is_finite().then_some(d.max(0.0) as f32)
+    }
+}
+
+impl std::fmt::Debug for FakeRobot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FakeRobot")
+            .field("pose", &self.pose)
+            .field("limits", &self.limits)
+            .field("dt_s", &self.dt_s)
+            .field("bounds", &self.bounds)
+            .field("blind", &self.blind)
+            .field("commands", &self.commands.len())
+            .field("observations", &self.observations)
+            .field("stops", &self.stops)
+            .field("now_s", &self.clock.now_s())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Robot for FakeRobot {
+    fn observe(&mut self) -> crate::Result<Observation> {
+        if self.silent_after.is_some_and(|n| self.observations >= n) {
+            return Err(Error::Robot(format!("the fake robot went silent after {} observations", self.observations)));
+        }
+        self.observations += 1;
+        Ok(Observation {
+            timestamp_s: self.clock.now_s(),
+            frame: (self.view)(&self.pose)?,
+            pose: (!self.blind).then_some(self.pose),
+            nearest_obstacle_m: self.nearest_side_m(),
+            scan: None,
+        })
+    }
+
+    fn command(&mut self, action: Action) -> crate::Result<Action> {
+        self.commands.push(action);
+        let [vx, vy, wz] = action.to_velocity(&self.limits);
+        let moved = self.pose.compose(&Pose2::new(vx * self.dt_s, vy * self.dt_s, wz * self.dt_s));
+        let ([x0, y0], [x1, y1]) = self.bounds;
+        self.pose = Pose2::new(moved.x.clamp(x0, x1), moved.y.clamp(y0, y1), moved.yaw);
+        Ok(action)
+    }
+
+    fn stop(&mut self) -> crate::Result<()> {
+        self.stops += 1;
+        Ok(())
+    }
+
+    fn limits(&self) -> VelocityLimits {
+        self.limits
+    }
+
+    fn now_s(&self) -> f64 {
+        self.clock.now_s()
+    }
+
+    fn wait_until(&mut self, t_s: f64) -> crate::Result<()> {
+        self.clock.sleep_until(t_s);
+        Ok(())
+    }
+
+    fn name(&self) -> String {
+        "fake".into()
+    }
 }
 
 /// proptest strategies for the shared types.

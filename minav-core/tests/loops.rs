@@ -4,69 +4,25 @@
 use std::ops::ControlFlow;
 use std::path::Path;
 
-use minav_core::clock::{Clock, ManualClock};
 use minav_core::loops::{
     Approach, CollectConfig, Finish, NavigateConfig, Peak, Recovery, Retrace, ReturnToBest, TurnToMatch, Unstick,
     collect, encode_goal, navigate, navigate_until, towards,
 };
 use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
+use minav_core::testing::FakeRobot;
 use minav_core::{
     Action, ArrivalTest, Batch, DatasetIndex, Encoder, Error, GoalRole, GoalSampler, Metrics, NoiseProcess,
-    Observation, OfflineAgent, Pose2, Result, RewardConfig, RgbImage, Robot, VelocityLimits,
+    OfflineAgent, Pose2, Result, RewardConfig, RgbImage, Robot, VelocityLimits,
 };
 use ndarray::Array2;
 use rand::{Rng, SeedableRng};
 
 /// A robot on a line: the frame's red channel is its position (0..=255), commands move it by
-/// `vx * 2` per step (10 units/s at 5 Hz, its reported top speed; it cannot strafe or turn).
-/// Reports its pose unless `blind`. Counts stops, and fails `observe` at step `fail_at` if set.
-struct LineRobot {
-    x: f64,
-    clock: ManualClock,
-    stops: u32,
-    observed: u32,
-    fail_at: Option<u32>,
-    blind: bool,
-}
-
-impl LineRobot {
-    fn new(x: f64) -> Self {
-        Self { x, clock: ManualClock::new(0.0), stops: 0, observed: 0, fail_at: None, blind: false }
-    }
-}
-
-impl Robot for LineRobot {
-    fn observe(&mut self) -> Result<Observation> {
-        if Some(self.observed) == self.fail_at {
-            return Err(Error::Robot("the fake robot went silent".into()));
-        }
-        self.observed += 1;
-        Ok(Observation {
-            timestamp_s: self.clock.now_s(),
-            frame: RgbImage::filled(4, 4, [self.x.round().clamp(0.0, 255.0) as u8, 0, 0])?,
-            pose: (!self.blind).then(|| Pose2::new(self.x, 0.0, 0.0)),
-            nearest_obstacle_m: Some(1.0),
-            scan: None,
-        })
-    }
-    fn command(&mut self, action: Action) -> Result<Action> {
-        self.x += f64::from(action.vx()) * 2.0;
-        Ok(action)
-    }
-    fn stop(&mut self) -> Result<()> {
-        self.stops += 1;
-        Ok(())
-    }
-    fn limits(&self) -> VelocityLimits {
-        VelocityLimits { vx_mps: 10.0, vy_mps: 0.0, wz_radps: 1.0 }
-    }
-    fn now_s(&self) -> f64 {
-        self.clock.now_s()
-    }
-    fn wait_until(&mut self, t_s: f64) -> Result<()> {
-        self.clock.sleep_until(t_s);
-        Ok(())
-    }
+/// `vx * 2` per step (10 units/s at 5 Hz, its reported top speed; it cannot strafe).
+fn line_robot(x: f64) -> FakeRobot {
+    FakeRobot::new(Pose2::new(x, 0.0, 0.0))
+        .with_limits(VelocityLimits { vx_mps: 10.0, vy_mps: 0.0, wz_radps: 1.0 })
+        .with_view(|p| RgbImage::filled(4, 4, [p.x.round().clamp(0.0, 255.0) as u8, 0, 0]))
 }
 
 /// Embeds position x (the red channel) on a circle: cos similarity falls off with distance.
@@ -139,19 +95,19 @@ fn every_trait_is_object_safe_and_boxes() {
     let _n: Box<dyn NoiseProcess> = Box::new(Forward(3));
     let _g: Box<dyn GoalSampler> = Box::new(SelfGoal);
     let _a: Box<dyn OfflineAgent> = Box::new(Constant(1.0));
-    let _r: Box<dyn Robot> = Box::new(LineRobot::new(0.0));
+    let _r: Box<dyn Robot> = Box::new(line_robot(0.0));
     // Blanket impls: a &mut of a boxed trait object is itself an implementation.
-    let mut boxed: Box<dyn Robot> = Box::new(LineRobot::new(0.0));
+    let mut boxed: Box<dyn Robot> = Box::new(line_robot(0.0));
     fn takes_robot(r: &mut dyn Robot) -> VelocityLimits {
         r.limits()
     }
     let mut by_ref = &mut boxed;
-    assert_eq!(takes_robot(&mut by_ref), LineRobot::new(0.0).limits());
+    assert_eq!(takes_robot(&mut by_ref), line_robot(0.0).limits());
 }
 
 #[test]
 fn navigate_declares_arrival_at_the_goal() {
-    let mut robot = LineRobot::new(0.0);
+    let mut robot = line_robot(0.0);
     let mut encoder = AngleEncoder { dim: 2 };
     let goal = encode_goal(&mut encoder, &RgbImage::filled(4, 4, [20, 0, 0]).unwrap()).unwrap();
     let out = navigate(&mut robot, &mut encoder, &Constant(1.0), &goal, &NavigateConfig::default()).unwrap();
@@ -169,7 +125,7 @@ fn navigate_declares_arrival_at_the_goal() {
 #[test]
 fn navigate_gives_up_at_the_step_limit() {
     // Half a period (about 21 units at 0.15 rad per unit) from the goal, standing still.
-    let mut robot = LineRobot::new(41.0);
+    let mut robot = line_robot(41.0);
     let mut encoder = AngleEncoder { dim: 2 };
     let goal = encode_goal(&mut encoder, &RgbImage::filled(4, 4, [20, 0, 0]).unwrap()).unwrap();
     let cfg = NavigateConfig { max_steps: 25, ..NavigateConfig::default() };
@@ -204,7 +160,7 @@ fn navigate_until_asks_the_given_arrival_test() {
     let goal = encode_goal(&mut encoder, &RgbImage::filled(4, 4, [20, 0, 0]).unwrap()).unwrap();
     // The similarity test would stop near x = 20; this one waits until cos(0.15 x) <= 0, past
     // x = 10.5 (the agent moves 2 per step from 0: six steps, at x = 12).
-    let mut robot = LineRobot::new(0.0);
+    let mut robot = line_robot(0.0);
     let test = ArriveBelow { below: 0.0, fail: false };
     let out =
         navigate_until(&mut robot, &mut encoder, &Constant(1.0), &goal, &test, &NavigateConfig::default()).unwrap();
@@ -213,20 +169,20 @@ fn navigate_until_asks_the_given_arrival_test() {
     assert!((out.path.last().unwrap().x - 12.0).abs() < 1e-9, "{out:?}");
     assert_eq!(robot.stops, 1);
     // One that never arrives runs to the step limit, and the default test is the similarity's.
-    let mut robot = LineRobot::new(0.0);
+    let mut robot = line_robot(0.0);
     let never = ArriveBelow { below: -2.0, fail: false };
     let cfg = NavigateConfig { max_steps: 9, ..NavigateConfig::default() };
     let out = navigate_until(&mut robot, &mut encoder, &Constant(1.0), &goal, &never, &cfg).unwrap();
     assert!(!out.declared_arrival && out.steps == 9, "{out:?}");
-    let mut a = LineRobot::new(0.0);
-    let mut b = LineRobot::new(0.0);
+    let mut a = line_robot(0.0);
+    let mut b = line_robot(0.0);
     let similarity = minav_core::SimilarityArrival { delta_done: 0.8 };
     let by_default = navigate(&mut a, &mut encoder, &Constant(1.0), &goal, &NavigateConfig::default()).unwrap();
     let explicit =
         navigate_until(&mut b, &mut encoder, &Constant(1.0), &goal, &similarity, &NavigateConfig::default()).unwrap();
     assert_eq!(by_default, explicit);
     // A failing test ends the episode with its error, and the robot stopped.
-    let mut robot = LineRobot::new(0.0);
+    let mut robot = line_robot(0.0);
     let broken = ArriveBelow { below: 0.0, fail: true };
     let err = navigate_until(&mut robot, &mut encoder, &Constant(1.0), &goal, &broken, &NavigateConfig::default())
         .unwrap_err();
@@ -239,7 +195,7 @@ fn peak_arrival_waits_for_the_views_best_match() {
     let mut encoder = AngleEncoder { dim: 2 };
     let goal = encode_goal(&mut encoder, &RgbImage::filled(4, 4, [21, 0, 0]).unwrap()).unwrap();
     let mut drive = |cfg: &NavigateConfig| {
-        let mut robot = LineRobot::new(0.0);
+        let mut robot = line_robot(0.0);
         let out = navigate(&mut robot, &mut encoder, &Constant(1.0), &goal, cfg).unwrap();
         assert_eq!(robot.stops, 1);
         out
@@ -284,11 +240,11 @@ fn the_return_goes_back_to_the_best_view_it_passed() {
     let mut encoder = AngleEncoder { dim: 2 };
     let at = |x: f32| vec![(0.15 * x).cos(), (0.15 * x).sin()];
     let drive = |encoder: &mut AngleEncoder, goal: &[f32], cfg: &NavigateConfig, blind: bool| {
-        let mut robot = LineRobot::new(1.0);
+        let mut robot = line_robot(1.0);
         robot.blind = blind;
         let out = navigate(&mut robot, encoder, &Constant(1.0), goal, cfg).unwrap();
         assert_eq!(robot.stops, 1);
-        (out, robot.x)
+        (out, robot.pose.x)
     };
     // Driving 2 per step from x = 1, the robot sees the goal's own view at x = 21, but its four
     // stacked frames never all match it: a strict test never accepts.
@@ -318,7 +274,7 @@ fn the_return_goes_back_to_the_best_view_it_passed() {
     assert!(!once.declared_arrival && once.steps == 36 && reversals == 1, "{xs:?}");
     assert!(*xs.last().unwrap() > 27.5, "driving on after the return: {xs:?}");
     // A pose that is not finite is an error naming it, and the robot is stopped.
-    let mut lost = LineRobot::new(f64::NAN);
+    let mut lost = line_robot(f64::NAN);
     let err = navigate(&mut lost, &mut encoder, &Constant(1.0), &at(21.0), &back).unwrap_err();
     assert!(matches!(err, Error::NonFinite { .. }) && err.to_string().contains("pose"), "{err}");
     assert_eq!(lost.stops, 1);
@@ -339,22 +295,22 @@ fn the_return_goes_back_to_the_best_view_it_passed() {
 
 #[test]
 fn navigate_errors_stop_the_robot() {
-    let mut robot = LineRobot::new(0.0);
-    robot.fail_at = Some(3);
+    let mut robot = line_robot(0.0);
+    robot.silent_after = Some(3);
     let mut encoder = AngleEncoder { dim: 2 };
     let goal = encode_goal(&mut encoder, &RgbImage::filled(4, 4, [20, 0, 0]).unwrap()).unwrap();
     let err = navigate(&mut robot, &mut encoder, &Constant(-1.0), &goal, &NavigateConfig::default()).unwrap_err();
     assert!(err.to_string().contains("silent"), "{err}");
     assert_eq!(robot.stops, 1);
     // A goal of the wrong size is rejected before the robot moves.
-    let mut robot = LineRobot::new(0.0);
+    let mut robot = line_robot(0.0);
     let err =
         navigate(&mut robot, &mut encoder, &Constant(1.0), &[1.0, 0.0, 0.0], &NavigateConfig::default()).unwrap_err();
     assert!(matches!(err, Error::Shape { .. }), "{err}");
     let err =
         navigate(&mut robot, &mut encoder, &Constant(1.0), &[f32::NAN, 0.0], &NavigateConfig::default()).unwrap_err();
     assert!(matches!(err, Error::NonFinite { .. }), "{err}");
-    assert_eq!(robot.x, 0.0);
+    assert_eq!(robot.pose.x, 0.0);
 }
 
 fn new_writer(dir: &Path) -> RecordingWriter {
@@ -365,7 +321,7 @@ fn new_writer(dir: &Path) -> RecordingWriter {
 fn collect_records_every_step_with_episode_ends() {
     let dir = tempfile::tempdir().unwrap();
     let mut w = new_writer(dir.path());
-    let mut robot = LineRobot::new(0.0);
+    let mut robot = line_robot(0.0);
     let cfg = CollectConfig { total_steps: 23, steps_per_episode: 10, ..CollectConfig::default() };
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(0);
     let s = collect(&mut robot, &mut Forward(3), &mut w, &cfg, &mut rng, &mut |_| ControlFlow::Continue(())).unwrap();
@@ -396,7 +352,7 @@ fn collect_records_every_step_with_episode_ends() {
 fn collect_stops_early_and_on_errors_keeping_what_was_written() {
     let dir = tempfile::tempdir().unwrap();
     let mut w = new_writer(dir.path());
-    let mut robot = LineRobot::new(0.0);
+    let mut robot = line_robot(0.0);
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(0);
     let cfg = CollectConfig { total_steps: 100, ..CollectConfig::default() };
     let s = collect(&mut robot, &mut Forward(3), &mut w, &cfg, &mut rng, &mut |p| {
@@ -410,8 +366,8 @@ fn collect_stops_early_and_on_errors_keeping_what_was_written() {
 
     let dir = tempfile::tempdir().unwrap();
     let mut w = new_writer(dir.path());
-    let mut robot = LineRobot::new(0.0);
-    robot.fail_at = Some(7);
+    let mut robot = line_robot(0.0);
+    robot.silent_after = Some(7);
     let err =
         collect(&mut robot, &mut Forward(3), &mut w, &cfg, &mut rng, &mut |_| ControlFlow::Continue(())).unwrap_err();
     assert!(matches!(err, Error::Robot(_)));
@@ -422,63 +378,29 @@ fn collect_stops_early_and_on_errors_keeping_what_was_written() {
     let dir = tempfile::tempdir().unwrap();
     let mut w = new_writer(dir.path());
     let err =
-        collect(&mut LineRobot::new(0.0), &mut Forward(2), &mut w, &cfg, &mut rng, &mut |_| ControlFlow::Continue(()))
+        collect(&mut line_robot(0.0), &mut Forward(2), &mut w, &cfg, &mut rng, &mut |_| ControlFlow::Continue(()))
             .unwrap_err();
     assert!(matches!(err, Error::Shape { .. }), "{err}");
     let bad = CollectConfig { action_rate_hz: 0.0, ..cfg };
     let err =
-        collect(&mut LineRobot::new(0.0), &mut Forward(3), &mut w, &bad, &mut rng, &mut |_| ControlFlow::Continue(()))
+        collect(&mut line_robot(0.0), &mut Forward(3), &mut w, &bad, &mut rng, &mut |_| ControlFlow::Continue(()))
             .unwrap_err();
     assert!(err.to_string().contains("action_rate_hz"), "{err}");
 }
 
-/// A robot that stands where it is and sees its heading: the frame's red channel is
-/// `100 + yaw / 2 degrees` (the goal's view is red 100, yaw 0), or `fixed` whatever the yaw.
-/// `wz` turns it at 1 rad/s for 0.2 s per command; counts the commands that translate.
-struct TurnRobot {
-    yaw_deg: f64,
-    fixed: Option<u8>,
-    clock: ManualClock,
-    translating: u32,
-    commands: Vec<Action>,
+/// A robot that sees only its heading: the frame's red channel is `100 + yaw / 2 degrees` (the
+/// goal's view is red 100, yaw 0), or `fixed` whatever the yaw; `wz` turns it at 1 rad/s for
+/// 0.2 s per command.
+fn turn_robot(yaw_deg: f64, fixed: Option<u8>) -> FakeRobot {
+    FakeRobot::new(Pose2::new(0.0, 0.0, yaw_deg.to_radians())).with_view(move |p| {
+        let red = fixed.unwrap_or((100.0 + p.yaw.to_degrees() / 2.0).round().clamp(0.0, 255.0) as u8);
+        RgbImage::filled(4, 4, [red, 0, 0])
+    })
 }
 
-impl TurnRobot {
-    fn new(yaw_deg: f64, fixed: Option<u8>) -> Self {
-        Self { yaw_deg, fixed, clock: ManualClock::new(0.0), translating: 0, commands: Vec::new() }
-    }
-}
-
-impl Robot for TurnRobot {
-    fn observe(&mut self) -> Result<Observation> {
-        let red = self.fixed.unwrap_or((100.0 + self.yaw_deg / 2.0).round().clamp(0.0, 255.0) as u8);
-        Ok(Observation {
-            timestamp_s: self.clock.now_s(),
-            frame: RgbImage::filled(4, 4, [red, 0, 0])?,
-            pose: Some(Pose2::new(0.0, 0.0, self.yaw_deg.to_radians())),
-            nearest_obstacle_m: Some(1.0),
-            scan: None,
-        })
-    }
-    fn command(&mut self, action: Action) -> Result<Action> {
-        self.yaw_deg += f64::from(action.wz()) * 0.2_f64.to_degrees();
-        self.translating += u32::from(action.vx() != 0.0 || action.vy() != 0.0);
-        self.commands.push(action);
-        Ok(action)
-    }
-    fn stop(&mut self) -> Result<()> {
-        Ok(())
-    }
-    fn limits(&self) -> VelocityLimits {
-        VelocityLimits::default()
-    }
-    fn now_s(&self) -> f64 {
-        self.clock.now_s()
-    }
-    fn wait_until(&mut self, t_s: f64) -> Result<()> {
-        self.clock.sleep_until(t_s);
-        Ok(())
-    }
+/// How many of the robot's commands asked it to translate.
+fn translating(robot: &FakeRobot) -> usize {
+    robot.commands.iter().filter(|a| a.vx() != 0.0 || a.vy() != 0.0).count()
 }
 
 /// At the goal's place, 8 degrees off its heading (cosine 0.83: near, not arrived), an agent
@@ -493,20 +415,21 @@ fn turn_to_match_finds_the_goals_heading() {
     let plain = NavigateConfig { max_steps: 60, reward: strict, ..NavigateConfig::default() };
     let finishing = NavigateConfig { turn_to_match: Some(TurnToMatch::default()), ..plain };
     let creeping = Constant(0.2);
-    let mut robot = TurnRobot::new(-8.0, None);
+    let mut robot = turn_robot(-8.0, None);
     let out = navigate(&mut robot, &mut encoder, &creeping, &goal, &plain).unwrap();
     assert!(!out.declared_arrival, "without the finish the view is never matched: {out:?}");
-    let mut robot = TurnRobot::new(-8.0, None);
+    let mut robot = turn_robot(-8.0, None);
     let out = navigate(&mut robot, &mut encoder, &Constant(1.0), &goal, &finishing).unwrap();
-    assert!(!out.declared_arrival && robot.translating == 60, "a fast agent drives on: {out:?}");
+    assert!(!out.declared_arrival && translating(&robot) == 60, "a fast agent drives on: {out:?}");
     let mut steps = Vec::new();
     for start in [-8.0, 8.0] {
         // The agent's wz is 0, so the first turn is to positive yaw: right from -8, wrong from 8.
-        let mut robot = TurnRobot::new(start, None);
+        let mut robot = turn_robot(start, None);
         let out = navigate(&mut robot, &mut encoder, &creeping, &goal, &finishing).unwrap();
         assert!(out.declared_arrival && out.final_similarity >= 0.9, "from {start} degrees: {out:?}");
-        assert!(robot.yaw_deg.abs() < 6.0, "from {start}: ends at {} degrees", robot.yaw_deg);
-        assert_eq!(robot.translating, 0, "from {start}: a turn in place");
+        let yaw_deg = robot.pose.yaw.to_degrees();
+        assert!(yaw_deg.abs() < 6.0, "from {start}: ends at {yaw_deg} degrees");
+        assert_eq!(translating(&robot), 0, "from {start}: a turn in place");
         steps.push(out.steps);
     }
     assert!(steps[0] < steps[1], "the wrong way first costs steps: {steps:?}");
@@ -522,7 +445,7 @@ fn turn_to_match_gives_up_on_a_view_that_only_looks_near() {
     let turn = TurnToMatch { max_steps: 10, ..TurnToMatch::default() };
     let strict = RewardConfig { delta_done: 0.9 };
     let cfg = NavigateConfig { max_steps: 40, reward: strict, turn_to_match: Some(turn), ..NavigateConfig::default() };
-    let mut robot = TurnRobot::new(0.0, Some(104));
+    let mut robot = turn_robot(0.0, Some(104));
     let out = navigate(&mut robot, &mut encoder, &Constant(0.2), &goal, &cfg).unwrap();
     assert!(!out.declared_arrival && out.steps == 40, "{out:?}");
     assert!(robot.commands[..10].iter().all(|a| a.vx() == 0.0 && a.wz() != 0.0), "{:?}", robot.commands);
@@ -536,60 +459,12 @@ fn turn_to_match_gives_up_on_a_view_that_only_looks_near() {
 
 /// A unicycle in a box (`x <= x_max`, `y <= y_max`): what would leave it is held at the wall,
 /// as a safety layer holds a robot. Its frame's red channel is `100 + 10 y` (so views tell only
-/// how far it has come along y); it records every command, and reports its pose unless `blind`.
-struct BoxRobot {
-    pose: Pose2,
-    x_max: f64,
-    y_max: f64,
-    clock: ManualClock,
-    commands: Vec<Action>,
-    blind: bool,
-}
-
-impl BoxRobot {
-    fn new(x_max: f64, y_max: f64) -> Self {
-        Self {
-            pose: Pose2::new(1.0, 0.0, 0.0),
-            x_max,
-            y_max,
-            clock: ManualClock::new(0.0),
-            commands: Vec::new(),
-            blind: false,
-        }
-    }
-}
-
-impl Robot for BoxRobot {
-    fn observe(&mut self) -> Result<Observation> {
-        let red = (100.0 + 10.0 * self.pose.y).round().clamp(0.0, 255.0) as u8;
-        Ok(Observation {
-            timestamp_s: self.clock.now_s(),
-            frame: RgbImage::filled(4, 4, [red, 0, 0])?,
-            pose: (!self.blind).then_some(self.pose),
-            nearest_obstacle_m: Some(1.0),
-            scan: None,
-        })
-    }
-    fn command(&mut self, action: Action) -> Result<Action> {
-        self.commands.push(action);
-        let [vx, _, wz] = action.to_velocity(&self.limits());
-        let moved = self.pose.compose(&Pose2::new(vx * 0.2, 0.0, wz * 0.2));
-        self.pose = Pose2::new(moved.x.min(self.x_max), moved.y.min(self.y_max), moved.yaw);
-        Ok(action)
-    }
-    fn stop(&mut self) -> Result<()> {
-        Ok(())
-    }
-    fn limits(&self) -> VelocityLimits {
-        VelocityLimits { vx_mps: 0.5, vy_mps: 0.0, wz_radps: 1.0 }
-    }
-    fn now_s(&self) -> f64 {
-        self.clock.now_s()
-    }
-    fn wait_until(&mut self, t_s: f64) -> Result<()> {
-        self.clock.sleep_until(t_s);
-        Ok(())
-    }
+/// how far it has come along y).
+fn box_robot(x_max: f64, y_max: f64) -> FakeRobot {
+    FakeRobot::new(Pose2::new(1.0, 0.0, 0.0))
+        .with_limits(VelocityLimits { vx_mps: 0.5, vy_mps: 0.0, wz_radps: 1.0 })
+        .with_bounds([f64::NEG_INFINITY; 2], [x_max, y_max])
+        .with_view(|p| RgbImage::filled(4, 4, [(100.0 + 10.0 * p.y).round().clamp(0.0, 255.0) as u8, 0, 0]))
 }
 
 /// An agent that always drives straight ahead, facing a wall with its goal 2 m to its left,
@@ -606,12 +481,12 @@ fn unstick_backs_off_and_turns_a_robot_held_at_a_wall() {
     let unstick = Unstick::default();
     let recovering = NavigateConfig { unstick: Some(unstick), ..plain };
     let agent = Constant(0.5);
-    let mut robot = BoxRobot::new(2.0, f64::INFINITY);
+    let mut robot = box_robot(2.0, f64::INFINITY);
     let out = navigate(&mut robot, &mut encoder, &agent, &goal, &plain).unwrap();
     assert!(!out.declared_arrival && out.steps == 150, "{out:?}");
     assert!((robot.pose.x - 2.0).abs() < 1e-9 && robot.pose.y == 0.0, "held at the wall: {:?}", robot.pose);
 
-    let mut robot = BoxRobot::new(2.0, f64::INFINITY);
+    let mut robot = box_robot(2.0, f64::INFINITY);
     let out = navigate(&mut robot, &mut encoder, &agent, &goal, &recovering).unwrap();
     assert!(out.declared_arrival && (robot.pose.y - 2.0).abs() < 0.2, "{out:?} at {:?}", robot.pose);
     // 0.05 m a step from x = 1: at the wall after 20 actions, then still for the window.
@@ -626,7 +501,7 @@ fn unstick_backs_off_and_turns_a_robot_held_at_a_wall() {
     assert!(robot.commands[first + n..].iter().all(|a| *a == forward), "the agent again after one recovery");
 
     // Boxed in on two sides, it recovers again and again, turning left, right, left...
-    let mut robot = BoxRobot::new(2.0, 1.0);
+    let mut robot = box_robot(2.0, 1.0);
     let out =
         navigate(&mut robot, &mut encoder, &agent, &goal, &NavigateConfig { max_steps: 300, ..recovering }).unwrap();
     assert!(!out.declared_arrival);
@@ -638,12 +513,12 @@ fn unstick_backs_off_and_turns_a_robot_held_at_a_wall() {
     }
 
     // Without a pose, the agent's drive.
-    let mut robot = BoxRobot::new(2.0, f64::INFINITY);
+    let mut robot = box_robot(2.0, f64::INFINITY);
     robot.blind = true;
     let out = navigate(&mut robot, &mut encoder, &agent, &goal, &recovering).unwrap();
     assert!(!out.declared_arrival && robot.commands.iter().all(|a| *a == forward));
     // A pose that is not finite is an error naming it.
-    let mut robot = BoxRobot::new(2.0, f64::INFINITY);
+    let mut robot = box_robot(2.0, f64::INFINITY);
     robot.pose = Pose2::new(f64::NAN, 0.0, 0.0);
     let err = navigate(&mut robot, &mut encoder, &agent, &goal, &recovering).unwrap_err();
     assert!(matches!(err, Error::NonFinite { .. }) && err.to_string().contains("pose"), "{err}");
