@@ -53,7 +53,9 @@ struct Args {
     start: Option<String>,
     /// A TOML file with NavigateConfig fields (max_steps, action_rate_hz, [reward] delta_done,
     /// [turn_to_match] near, slow, yaw_rate, min_yaw_rate, max_steps; [peak] max_steps;
-    /// [return_to_best] near, drop, tolerance_m, tolerance_rad, settle_steps, max_steps).
+    /// [return_to_best] near, drop, tolerance_m, tolerance_rad, settle_steps, max_steps;
+    /// [unstick] window, still_m, still_rad, back_steps, reverse, turn_steps, yaw_rate).
+    /// examples/configs/navigate-best.toml is the best measured in the simulator.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Where the outcome goes (JSON).

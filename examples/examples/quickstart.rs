@@ -141,9 +141,10 @@ fn main() {
     minav_examples::run(|| real_main(Args::parse()));
 }
 
-fn real_main(args: Args) -> Result<()> {
-    let started = Instant::now();
-    let mut cfg: QuickstartConfig = minav_examples::load_config(args.config.as_deref())?;
+/// The config the run uses: the command line's options over the file's, one seed for
+/// everything, one similarity threshold for the training reward and the arrival test, and
+/// every part checked before any work.
+fn settle(mut cfg: QuickstartConfig, args: &Args) -> Result<QuickstartConfig> {
     if let Some(l) = &args.layout {
         cfg.layout = l.clone();
     }
@@ -172,6 +173,15 @@ fn real_main(args: Args) -> Result<()> {
         a.seed = cfg.seed;
         a.validate().context("[arrival]")?;
     }
+    cfg.train.validate().context("[train]")?;
+    cfg.fqe.validate().context("[fqe]")?;
+    cfg.eval.validate().context("[eval]")?;
+    Ok(cfg)
+}
+
+fn real_main(args: Args) -> Result<()> {
+    let started = Instant::now();
+    let cfg = settle(minav_examples::load_config(args.config.as_deref())?, &args)?;
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let sim_config =
@@ -444,4 +454,65 @@ fn build_encoder(args: &Args, cfg: &QuickstartConfig, rec: &Path, processed: &Pa
         return Ok(inner);
     }
     stages::fitted_encoder(inner, rec, processed, cfg.fit_frames, cfg.whiten.then_some(cfg.whitening))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(extra: &[&str]) -> Args {
+        Args::try_parse_from(std::iter::once("quickstart").chain(extra.iter().copied())).unwrap()
+    }
+
+    fn load(path: &Path) -> Result<QuickstartConfig> {
+        minav_examples::load_config(Some(path))
+    }
+
+    /// The committed recipe loads and settles, and says what its header says.
+    #[test]
+    fn the_8h_recipe_loads_as_documented() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/recipe-8h.toml");
+        let cfg = settle(load(&path).unwrap(), &args(&[])).unwrap();
+        assert_eq!(cfg.minutes, 480.0);
+        assert_eq!(cfg.train.algorithm, minav_rl::train::Algorithm::Gcivl);
+        assert_eq!((cfg.train.steps, cfg.train.checkpoint_every), (90_000, 15_000));
+        assert!(cfg.train.pose_critic.is_some() && cfg.train.gcivl.teacher.is_some());
+        assert_eq!(cfg.eval.safety.slide_distance_m, 0.4);
+        // Everything it does not set is the quickstart's default.
+        let defaults = QuickstartConfig::default();
+        assert_eq!(
+            (cfg.layout.as_str(), cfg.encoder, cfg.camera),
+            (defaults.layout.as_str(), defaults.encoder, defaults.camera)
+        );
+        assert_eq!(cfg.eval.navigate, defaults.eval.navigate);
+    }
+
+    /// Options on the command line win over the file, and one seed reaches every stage.
+    #[test]
+    fn the_command_line_wins_and_one_seed_reaches_every_stage() {
+        let cfg =
+            settle(QuickstartConfig::default(), &args(&["--minutes", "30", "--seed", "7", "--layout", "standard"]))
+                .unwrap();
+        assert_eq!((cfg.minutes, cfg.layout.as_str()), (30.0, "standard"));
+        assert_eq!((cfg.seed, cfg.train.seed, cfg.eval.seed), (7, 7, 7));
+        let err = settle(QuickstartConfig::default(), &args(&["--minutes", "0"])).unwrap_err();
+        assert!(err.to_string().contains("--minutes"), "{err:#}");
+    }
+
+    /// A bad value anywhere is refused before any work, naming its table and field.
+    #[test]
+    fn bad_tables_are_refused_before_any_work() {
+        let dir = tempfile::tempdir().unwrap();
+        for (text, names) in [
+            ("[train]\nsteps = 0\n", ["[train]", "steps"]),
+            ("[fqe]\nhidden = 0\n", ["[fqe]", "hidden"]),
+            ("[eval]\nepisodes = 0\n", ["[eval]", "episodes"]),
+            ("[train.reward]\ndelta_done = 0.9\n", ["[train.reward]", "[eval.navigate.reward]"]),
+        ] {
+            let path = dir.path().join("q.toml");
+            std::fs::write(&path, text).unwrap();
+            let err = format!("{:#}", settle(load(&path).unwrap(), &args(&[])).unwrap_err());
+            assert!(names.iter().all(|n| err.contains(n)), "{text:?}: {err}");
+        }
+    }
 }
