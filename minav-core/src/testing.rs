@@ -1,5 +1,6 @@
 //! The conformance kit: checks any implementation of the five traits against their contracts,
-//! plus proptest strategies for the shared types. Enabled by the `testing` feature.
+//! a fake robot ([`FakeRobot`]) to test loops, agents and arrival tests against, and proptest
+//! strategies for the shared types. Enabled by the `testing` feature.
 //!
 //! Every built-in implementation in the minav crates passes these checks in its own tests; run
 //! them on yours:
