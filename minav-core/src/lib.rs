@@ -74,9 +74,10 @@
 //! ## Crate features
 //!
 //! - `testing` (off by default): the module `testing`, the conformance kit that checks any
-//!   implementation of the five traits against their contracts, a fake robot of plain
-//!   kinematics (`testing::FakeRobot`) to drive loops and agents against without a simulator,
-//!   and proptest strategies for the shared types. Enable it in your `[dev-dependencies]`.
+//!   implementation of the five traits (and of `ArrivalTest`) against their contracts, a fake
+//!   robot of plain kinematics (`testing::FakeRobot`) to drive loops and agents against without
+//!   a simulator, and proptest strategies for the shared types. Enable it in your
+//!   `[dev-dependencies]`.
 //!
 //! ## Errors
 //!

@@ -1,6 +1,6 @@
-//! The conformance kit: checks any implementation of the five traits against their contracts,
-//! a fake robot ([`FakeRobot`]) to test loops, agents and arrival tests against, and proptest
-//! strategies for the shared types. Enabled by the `testing` feature.
+//! The conformance kit: checks any implementation of the five traits and of [`ArrivalTest`]
+//! against their contracts, a fake robot ([`FakeRobot`]) to test loops, agents and arrival tests
+//! against, and proptest strategies for the shared types. Enabled by the `testing` feature.
 //!
 //! Every built-in implementation in the minav crates passes these checks in its own tests; run
 //! them on yours:
@@ -29,9 +29,11 @@ use ndarray::Array2;
 use rand::{RngExt, SeedableRng};
 
 use crate::agent::{Batch, OfflineAgent};
+use crate::arrival::ArrivalTest;
 use crate::clock::{Clock, ManualClock};
 use crate::encoder::Encoder;
 use crate::error::Error;
+use crate::frame_stack::STACK_LEN;
 use crate::goal::{DatasetIndex, GoalRole, GoalSampler};
 use crate::noise::NoiseProcess;
 use crate::robot::Robot;
@@ -269,6 +271,45 @@ pub fn check_agent(
         c.act_batch(batch.states.view(), batch.goals.view()).or_else(|e| fail("act_batch", e.to_string()))?;
     let ad = d.act_batch(batch.states.view(), batch.goals.view()).or_else(|e| fail("act_batch", e.to_string()))?;
     ensure(ac == ad, "determinism", || "two fresh agents updated with equally seeded RNGs act differently".into())
+}
+
+/// Checks an [`ArrivalTest`] for embeddings of dimension `dim`: a non-empty description; on
+/// `cases` seeded pairs of unit-norm stacked states ([`STACK_LEN`] frames) and goals, and on
+/// each goal's own view stacked, an answer and the same answer when asked again; a state one
+/// value short, an empty state and an empty goal are errors, not answers.
+///
+/// # Errors
+///
+/// The first [`Violation`].
+pub fn check_arrival_test(test: &dyn ArrivalTest, dim: usize, cases: usize) -> Result<(), Violation> {
+    ensure(dim >= 2, "inputs", || "check_arrival_test needs dim >= 2".into())?;
+    ensure(!test.describe().trim().is_empty(), "describe", || "describe() is empty".into())?;
+    let mut r = rng(31);
+    let mut unit = |n: usize| -> Vec<f32> {
+        let mut v: Vec<f32> = (0..n).map(|_| r.random_range(-1.0..=1.0)).collect();
+        for frame in v.chunks_mut(dim) {
+            let norm = frame.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-6);
+            frame.iter_mut().for_each(|x| *x /= norm);
+        }
+        v
+    };
+    for k in 0..cases {
+        let goal = unit(dim);
+        let state = if k % 2 == 0 { unit(STACK_LEN * dim) } else { goal.repeat(STACK_LEN) };
+        let first = test.arrived(&state, &goal).or_else(|e| fail("arrived", format!("case {k}: {e}")))?;
+        let again = test.arrived(&state, &goal).or_else(|e| fail("arrived", format!("case {k}: {e}")))?;
+        ensure(first == again, "repeatable", || format!("case {k}: {first} then {again} for the same inputs"))?;
+    }
+    let goal = unit(dim);
+    let state = goal.repeat(STACK_LEN);
+    for (what, s, g) in [
+        ("a state one value short", &state[1..], &goal[..]),
+        ("an empty state", &[], &goal[..]),
+        ("an empty goal", &state[..], &[]),
+    ] {
+        ensure(test.arrived(s, g).is_err(), "wrong shape", || format!("{what} gave an answer, not an error"))?;
+    }
+    Ok(())
 }
 
 /// Checks a [`Robot`] over `steps` control steps: valid limits; `start`, `stop` and `shutdown`

@@ -123,6 +123,8 @@ fn the_head_tells_the_goal_from_its_neighbours_where_the_similarity_test_cannot(
     assert!(p > 0.5 && p <= 1.0, "{p}");
     assert!(similarity(&standing(3), &goal(3)).unwrap() > 0.99);
     assert!(head.describe().contains("learned arrival head"), "{}", head.describe());
+    // It keeps the contract every arrival test is held to.
+    minav_core::testing::check_arrival_test(&head, D, 50).unwrap();
 }
 
 #[test]
