@@ -365,8 +365,8 @@ pub type View = Box<dyn FnMut(&Pose2) -> crate::Result<RgbImage>>;
 /// A robot made of plain kinematics, to test loops, agents, finishes and arrival tests without a
 /// simulator: a body at [`pose`](FakeRobot::pose) that each command moves by the executed
 /// velocity ([`Action::to_velocity`] under [`limits`](FakeRobot::limits)) for
-/// [`dt_s`](FakeRobot::dt_s) seconds in its own frame, then held inside the box
-/// [`bounds`](FakeRobot::bounds), as a safety layer holds a robot at a wall. Its frame is
+/// [`dt_s`](FakeRobot::dt_s) seconds in its own frame, then held inside its box
+/// ([`with_bounds`](FakeRobot::with_bounds)), as a safety layer holds a robot at a wall. Its frame is
 /// whatever [`view`](FakeRobot::with_view) renders from the pose; its clock is a
 /// [`ManualClock`] that only [`wait_until`](Robot::wait_until) moves; it reports its pose as
 /// odometry unless [`blind`](FakeRobot::blind), and the distance to the nearest side of its box
@@ -399,8 +399,6 @@ pub struct FakeRobot {
     pub limits: VelocityLimits,
     /// Seconds each command moves the body for (default 0.2: a 5 Hz loop).
     pub dt_s: f64,
-    /// The box the body stays in, `([x_min, y_min], [x_max, y_max])` (default unbounded).
-    pub bounds: ([f64; 2], [f64; 2]),
     /// Observations carry no pose.
     pub blind: bool,
     /// `observe` fails with [`Error::Robot`] once this many observations have been made.
@@ -411,6 +409,9 @@ pub struct FakeRobot {
     pub observations: u64,
     /// Calls to `stop`.
     pub stops: u64,
+    /// The box the body stays in, `([x_min, y_min], [x_max, y_max])`: checked once, so that
+    /// `command` can clamp to it.
+    bounds: ([f64; 2], [f64; 2]),
     clock: ManualClock,
     view: View,
 }
@@ -457,6 +458,11 @@ impl FakeRobot {
         assert!(min[0] <= max[0] && min[1] <= max[1], "FakeRobot bounds {min:?}..{max:?}: each minimum <= its maximum");
         self.bounds = (min, max);
         self
+    }
+
+    /// The box the body stays in, `([x_min, y_min], [x_max, y_max])` (default unbounded).
+    pub fn bounds(&self) -> ([f64; 2], [f64; 2]) {
+        self.bounds
     }
 
     /// The distance to the box's nearest side; none while every side is infinitely far.

@@ -43,6 +43,7 @@ fn observations_follow_the_pose_and_the_clock() {
         .with_bounds([0.0, 0.0], [2.0, 1.0])
         .with_view(|p| RgbImage::filled(2, 2, [(100.0 * p.x).round() as u8, 0, 0]));
     robot.silent_after = Some(2);
+    assert_eq!(robot.bounds(), ([0.0, 0.0], [2.0, 1.0]));
     let a = robot.observe().unwrap();
     assert_eq!((a.timestamp_s, a.frame.pixel(0, 0)[0], a.nearest_obstacle_m), (0.0, 25, Some(0.25)));
     assert_eq!(a.pose, Some(Pose2::new(0.25, 0.5, 0.0)));
