@@ -58,6 +58,12 @@ struct Args {
     /// examples/configs/navigate-best.toml is the best measured in the simulator.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// A TOML file with SafetyConfig fields for the safety layer between the policy and the
+    /// robot (stop_distance_m, sector_half_width_deg, watchdog_timeout_s, slide_distance_m);
+    /// default: a plain stop. examples/configs/safety-slide.toml slides off walls, as the best
+    /// configuration measured in the simulator.
+    #[arg(long)]
+    safety: Option<PathBuf>,
     /// Where the outcome goes (JSON).
     #[arg(long, default_value = "outcome.json")]
     out: PathBuf,
@@ -70,6 +76,8 @@ fn main() {
 fn real_main(args: Args) -> Result<()> {
     let config: NavigateConfig = minav_examples::load_config(args.config.as_deref())?;
     config.validate()?;
+    let safety: SafetyConfig = minav_examples::load_config(args.safety.as_deref())?;
+    safety.validate().context("--safety")?;
     let goal_image = minav_examples::read_image(&args.goal)?;
     let Policy { checkpoint, agent, mut encoder, meta, arrival, arrival_with } = args.policy.load(&args.encoder)?;
     let robot: Box<dyn Robot> = match args.robot.hardware()? {
@@ -85,7 +93,7 @@ fn real_main(args: Args) -> Result<()> {
             Box::new(SimRobot::new(SimConfig { layout, camera, start, seed, ..SimConfig::default() })?)
         }
     };
-    let mut robot = SafetyLayer::new(robot, SafetyConfig::default())?;
+    let mut robot = SafetyLayer::new(robot, safety)?;
     let first = robot.observe()?;
     if (first.frame.width(), first.frame.height()) != (goal_image.width(), goal_image.height()) {
         bail!(
@@ -106,7 +114,7 @@ fn real_main(args: Args) -> Result<()> {
     let outcome = navigate_until(&mut robot, &mut *encoder, &*agent, &goal, &*test, &config)?;
     let text = serde_json::to_string_pretty(&serde_json::json!({
         "schema": "minav.navigate", "goal": args.goal, "checkpoint": checkpoint, "outcome": outcome,
-        "arrival_test": test.describe(), "arrival_head": arrival.as_ref().map(|a| &a.0),
+        "arrival_test": test.describe(), "arrival_head": arrival.as_ref().map(|a| &a.0), "safety": safety,
     }))?;
     std::fs::write(&args.out, text + "\n").with_context(|| format!("writing {}", args.out.display()))?;
     println!(

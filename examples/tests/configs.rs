@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use minav_core::loops::{NavigateConfig, Peak, Unstick};
+use minav_robots::safety::SafetyConfig;
 use minav_robots::sim::eval::EvalConfig;
 
 fn config(name: &str) -> PathBuf {
@@ -41,6 +42,14 @@ fn navigate_best_is_evaluate_bests_navigate_table() {
     assert_eq!(nav, evaluate_best().navigate);
 }
 
+#[test]
+fn safety_slide_is_evaluate_bests_safety_table() {
+    let safety: SafetyConfig = minav_examples::load_config(Some(&config("safety-slide.toml"))).unwrap();
+    safety.validate().unwrap();
+    assert_eq!(safety.slide_distance_m, 0.4);
+    assert_eq!(safety, evaluate_best().safety);
+}
+
 /// A file added to `configs/` without a test here (or in the quickstart's) fails this one.
 #[test]
 fn every_committed_config_is_checked() {
@@ -49,5 +58,5 @@ fn every_committed_config_is_checked() {
         .map(|e| e.unwrap().file_name().into_string().unwrap())
         .collect();
     names.sort();
-    assert_eq!(names, ["evaluate-best.toml", "navigate-best.toml", "recipe-8h.toml"]);
+    assert_eq!(names, ["evaluate-best.toml", "navigate-best.toml", "recipe-8h.toml", "safety-slide.toml"]);
 }
