@@ -13,8 +13,7 @@ fn config(name: &str) -> PathBuf {
 }
 
 fn evaluate_best() -> EvalConfig {
-    let cfg: EvalConfig =
-        minav_examples::load_config_over(EvalConfig::default(), Some(&config("evaluate-best.toml"))).unwrap();
+    let cfg: EvalConfig = minav_examples::load_config(Some(&config("evaluate-best.toml"))).unwrap();
     cfg.validate().unwrap();
     cfg
 }
