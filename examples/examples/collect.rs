@@ -131,9 +131,8 @@ fn real_main(args: Args) -> Result<()> {
     if let Some(extent) = extent {
         let c = minav_examples::stages::coverage(&args.out, extent, 2.0)?;
         println!(
-            "  coverage, normalised entropy (x, y at 2 bins/m, yaw 12 bins; actions 10 bins each): \
-             state {:.3}, action {:.3}, joint {:.3}",
-            c.state.normalized, c.action.normalized, c.joint.normalized
+            "  coverage, normalised entropy (x, y at 2 bins/m, yaw 12 bins; actions 10 bins each): {}",
+            c.summary()
         );
     }
     if let Some((w, h)) = s.frame_size {

@@ -199,10 +199,7 @@ fn real_main(args: Args) -> Result<()> {
     stages::collect_sim(&rec, &sim_config, cfg.noise, total_steps, cfg.steps_per_episode, cfg.seed)?;
     timings.insert("collect_s".into(), t.elapsed().as_secs_f64().into());
     let coverage = stages::coverage(&rec, sim.grid().extent(), 2.0)?;
-    println!(
-        "coverage (normalised entropy): state {:.3}, action {:.3}, joint {:.3}",
-        coverage.state.normalized, coverage.action.normalized, coverage.joint.normalized
-    );
+    println!("coverage (normalised entropy): {}", coverage.summary());
 
     // 2. Process.
     let t = Instant::now();
@@ -369,8 +366,8 @@ fn real_main(args: Args) -> Result<()> {
     }
     md.push_str(&format!(
         "\nCollection coverage, normalised entropy H / ln B (state: x, y at 2 bins/m and yaw in 12 bins; \
-         action: 10 bins per component): state {:.3}, action {:.3}, joint {:.3}.\n",
-        coverage.state.normalized, coverage.action.normalized, coverage.joint.normalized
+         action: 10 bins per component): {}.\n",
+        coverage.summary()
     ));
     md.push_str(&format!(
         "\nThe features' aliasing at the arrival threshold ({} goal frames against all {} frames; \

@@ -798,6 +798,27 @@ pub mod stages {
         pub joint: minav_core::metrics::EntropyReport,
     }
 
+    impl Coverage {
+        /// "state S, action A, joint J", each normalised entropy to three decimals, with the
+        /// sample limit ([`EntropyReport::sample_limit`](minav_core::metrics::EntropyReport::sample_limit))
+        /// of any histogram with more bins than samples, which it cannot exceed: the joint one of
+        /// an hour's recording reaches at most 0.637.
+        pub fn summary(&self) -> String {
+            let one = |name: &str, r: &minav_core::metrics::EntropyReport| {
+                let limit = r.sample_limit();
+                if limit < 1.0 {
+                    format!(
+                        "{name} {:.3} (at most {limit:.3}: {} samples over {:.0} bins)",
+                        r.normalized, r.samples, r.total_bins
+                    )
+                } else {
+                    format!("{name} {:.3}", r.normalized)
+                }
+            };
+            format!("{}, {}, {}", one("state", &self.state), one("action", &self.action), one("joint", &self.joint))
+        }
+    }
+
     /// The [`Coverage`] of the recording at `recording`, in a world `extent_m` (width, height)
     /// metres, `bins_per_m` state bins per metre.
     ///
@@ -1281,6 +1302,11 @@ mod tests {
         for h in [cov.state, cov.action, cov.joint] {
             assert!(h.normalized > 0.0 && h.normalized <= 1.0 && h.samples == 200, "{h:?}");
         }
+        // 200 samples over 1,000 action bins or more: each entropy is printed with its limit.
+        let line = cov.summary();
+        let limit =
+            format!("joint {:.3} (at most {:.3}: 200 samples over", cov.joint.normalized, cov.joint.sample_limit());
+        assert!(line.starts_with("state ") && line.contains(&limit), "{line}");
     }
 
     #[test]

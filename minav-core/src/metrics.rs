@@ -67,6 +67,24 @@ pub struct EntropyReport {
     pub samples: u64,
 }
 
+impl EntropyReport {
+    /// The most [`normalized`](Self::normalized) can be with this many samples: N samples occupy
+    /// at most min(N, B) bins, so H <= ln min(N, B) and H / ln B <= ln min(N, B) / ln B (0 when
+    /// B = 1, where `normalized` is 0 too).
+    ///
+    /// A histogram near its limit is sample-limited: almost every sample sits in a bin of its
+    /// own, and the entropy counts distinct bins rather than how evenly the space is covered, so
+    /// samples that change slowly (pink noise, a robot held at a wall) score lower than
+    /// independent ones whatever they cover. The joint state-action histogram of an hour's
+    /// recording is one: 18,000 samples over 4.8 million bins reach at most 0.637.
+    pub fn sample_limit(&self) -> f64 {
+        if self.max_entropy_nats <= 0.0 {
+            return 0.0;
+        }
+        ((self.samples as f64).min(self.total_bins).ln() / self.max_entropy_nats).min(1.0)
+    }
+}
+
 /// The normalised entropy of the joint histogram of the columns of `samples` (one row per
 /// sample, one column per variable, `bins[j]` for column j).
 ///

@@ -99,7 +99,7 @@ proptest! {
         prop_assert!((spearman(&x, &x).unwrap().unwrap_or(1.0) - 1.0).abs() < 1e-12);
     }
 
-    /// Normalised entropy always lies in [0, 1] and counts every sample.
+    /// Normalised entropy always lies in [0, 1], within the sample limit, and counts every sample.
     #[test]
     fn entropy_is_normalised(rows in proptest::collection::vec((-2.0f64..2.0, -2.0f64..2.0), 1..200), b1 in 1usize..12, b2 in 1usize..12) {
         let n = rows.len();
@@ -109,7 +109,30 @@ proptest! {
         prop_assert!((0.0..=1.0 + 1e-12).contains(&r.normalized));
         prop_assert!(r.entropy_nats <= (n as f64).ln() + 1e-9);
         prop_assert_eq!(r.samples, n as u64);
+        // No histogram of n samples exceeds what n samples can reach.
+        prop_assert!(r.normalized <= r.sample_limit() + 1e-12);
+        prop_assert!((0.0..=1.0).contains(&r.sample_limit()));
     }
+}
+
+#[test]
+fn the_sample_limit_is_reached_when_every_sample_has_a_bin_of_its_own() {
+    // 10 samples in 10 distinct bins of 1,000: H = ln 10, and ln 10 / ln 1000 = 1/3 is the most
+    // 10 samples can give.
+    let x = Array2::from_shape_fn((10, 1), |(i, _)| i as f64 * 100.0 + 0.5);
+    let r = histogram_entropy(x.view(), &[BinSpec::new(0.0, 1000.0, 1000).unwrap()]).unwrap();
+    assert!((r.sample_limit() - 1.0 / 3.0).abs() < 1e-12);
+    assert!((r.normalized - r.sample_limit()).abs() < 1e-12);
+    // Half of them repeated: below the limit.
+    let y = Array2::from_shape_fn((10, 1), |(i, _)| (i / 2) as f64 * 100.0 + 0.5);
+    let r = histogram_entropy(y.view(), &[BinSpec::new(0.0, 1000.0, 1000).unwrap()]).unwrap();
+    assert!(r.normalized < r.sample_limit() - 0.05);
+    // More samples than bins: the limit is 1; one bin: 0.
+    let z = Array2::from_shape_fn((40, 1), |(i, _)| (i % 4) as f64 / 4.0 + 0.1);
+    let r = histogram_entropy(z.view(), &[BinSpec::new(0.0, 1.0, 4).unwrap()]).unwrap();
+    assert_eq!(r.sample_limit(), 1.0);
+    let r = histogram_entropy(z.view(), &[BinSpec::new(0.0, 1.0, 1).unwrap()]).unwrap();
+    assert_eq!((r.normalized, r.sample_limit()), (0.0, 0.0));
 }
 
 #[test]
