@@ -154,11 +154,18 @@ impl FakeLimo {
         }
     }
 
+    /// The driver's config for this fake. The feedback and LiDAR watchdogs get 3 s instead of
+    /// 0.5 and 1 s: these tests are not about them, and on a loaded machine (CI beside training
+    /// runs) the fake's threads have been descheduled for 0.68 s, long enough for the default
+    /// watchdog to stop the robot mid-test. `silence_from_the_base_stops_and_reports` sets the
+    /// default timeout back and tests the watchdog itself.
     fn config(&self, lidar: bool) -> LimoConfig {
         LimoConfig {
             port: self.chassis_path.clone(),
             lidar_port: lidar.then(|| self.lidar_path.clone()),
             lidar: LidarMounting::default(),
+            feedback_timeout_s: 3.0,
+            lidar_timeout_s: 3.0,
             ..Default::default()
         }
     }
@@ -344,7 +351,9 @@ fn the_lidar_front_sector_stops_translation() {
 #[test]
 fn silence_from_the_base_stops_and_reports() {
     let fake = FakeLimo::start(MotionMode::Differential);
-    let mut robot = LimoRobot::open(fake.config(false), camera()).unwrap();
+    let config = LimoConfig { feedback_timeout_s: LimoConfig::default().feedback_timeout_s, ..fake.config(false) };
+    assert!(config.feedback_timeout_s < 0.8, "the silence below outlasts the watchdog");
+    let mut robot = LimoRobot::open(config, camera()).unwrap();
     robot.command(Action::new(1.0, 0.0, 0.0).unwrap()).unwrap();
     sleep_s(0.3);
     fake.control.lock().unwrap().silent = true;
