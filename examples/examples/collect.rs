@@ -130,10 +130,7 @@ fn real_main(args: Args) -> Result<()> {
     );
     if let Some(extent) = extent {
         let c = minav_examples::stages::coverage(&args.out, extent, 2.0)?;
-        println!(
-            "  coverage, normalised entropy (x, y at 2 bins/m, yaw 12 bins; actions 10 bins each): {}",
-            c.summary()
-        );
+        println!("  coverage, normalised entropy ({}): {}", c.bins(), c.summary());
     }
     if let Some((w, h)) = s.frame_size {
         println!("  frames {w}x{h} JPEG, {:.1} MB on disk", dir_size(&args.out) as f64 / 1e6);

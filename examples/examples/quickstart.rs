@@ -365,8 +365,8 @@ fn real_main(args: Args) -> Result<()> {
         ));
     }
     md.push_str(&format!(
-        "\nCollection coverage, normalised entropy H / ln B (state: x, y at 2 bins/m and yaw in 12 bins; \
-         action: 10 bins per component): {}.\n",
+        "\nCollection coverage, normalised entropy H / ln B ({}): {}.\n",
+        coverage.bins(),
         coverage.summary()
     ));
     md.push_str(&format!(

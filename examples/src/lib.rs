@@ -790,15 +790,32 @@ pub mod stages {
     /// states (x, y, yaw), the executed actions, and the joint state-action histogram.
     #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
     pub struct Coverage {
-        /// Over (x, y, yaw): `bins_per_m` bins per metre in x and y over the world's extent, 12 in yaw.
+        /// State bins per metre in x and y.
+        pub bins_per_m: f64,
+        /// Over (x, y, yaw): `bins_per_m` bins per metre in x and y over the world's extent,
+        /// [`COVERAGE_YAW_BINS`] in yaw.
         pub state: minav_core::metrics::EntropyReport,
-        /// Over (v_x, v_y, omega_z): 10 bins each over [-1, 1].
+        /// Over (v_x, v_y, omega_z): [`COVERAGE_ACTION_BINS`] bins each over [-1, 1].
         pub action: minav_core::metrics::EntropyReport,
         /// Over the six together.
         pub joint: minav_core::metrics::EntropyReport,
     }
 
+    /// Yaw bins of [`Coverage::state`], over [-pi, pi].
+    pub const COVERAGE_YAW_BINS: usize = 12;
+    /// Bins per action component of [`Coverage::action`], over [-1, 1].
+    pub const COVERAGE_ACTION_BINS: usize = 10;
+
     impl Coverage {
+        /// How the histograms are binned, for a report: "x, y at 2 bins/m, yaw 12 bins;
+        /// actions 10 bins each".
+        pub fn bins(&self) -> String {
+            format!(
+                "x, y at {} bins/m, yaw {COVERAGE_YAW_BINS} bins; actions {COVERAGE_ACTION_BINS} bins each",
+                self.bins_per_m
+            )
+        }
+
         /// "state S, action A, joint J", each normalised entropy to three decimals, with the
         /// sample limit ([`EntropyReport::sample_limit`](minav_core::metrics::EntropyReport::sample_limit))
         /// of any histogram with more bins than samples, which it cannot exceed: the joint one of
@@ -843,13 +860,14 @@ pub mod stages {
         let bins = [
             BinSpec::new(0.0, extent_m.0, (extent_m.0 * bins_per_m).ceil().max(1.0) as usize)?,
             BinSpec::new(0.0, extent_m.1, (extent_m.1 * bins_per_m).ceil().max(1.0) as usize)?,
-            BinSpec::new(-pi, pi, 12)?,
-            BinSpec::new(-1.0, 1.0, 10)?,
-            BinSpec::new(-1.0, 1.0, 10)?,
-            BinSpec::new(-1.0, 1.0, 10)?,
+            BinSpec::new(-pi, pi, COVERAGE_YAW_BINS)?,
+            BinSpec::new(-1.0, 1.0, COVERAGE_ACTION_BINS)?,
+            BinSpec::new(-1.0, 1.0, COVERAGE_ACTION_BINS)?,
+            BinSpec::new(-1.0, 1.0, COVERAGE_ACTION_BINS)?,
         ];
         use ndarray::s;
         Ok(Coverage {
+            bins_per_m,
             state: histogram_entropy(all.slice(s![.., 0..3]), &bins[0..3])?,
             action: histogram_entropy(all.slice(s![.., 3..6]), &bins[3..6])?,
             joint: histogram_entropy(all.view(), &bins)?,
@@ -1304,9 +1322,12 @@ mod tests {
         }
         // 200 samples over 1,000 action bins or more: each entropy is printed with its limit.
         let line = cov.summary();
-        let limit =
-            format!("joint {:.3} (at most {:.3}: 200 samples over", cov.joint.normalized, cov.joint.sample_limit());
-        assert!(line.starts_with("state ") && line.contains(&limit), "{line}");
+        for (name, h) in [("state", cov.state), ("action", cov.action), ("joint", cov.joint)] {
+            let limit = format!("{name} {:.3} (at most {:.3}: 200 samples over", h.normalized, h.sample_limit());
+            assert!(h.sample_limit() < 1.0 && line.contains(&limit), "{line}");
+        }
+        assert!(line.starts_with("state "), "{line}");
+        assert_eq!(cov.bins(), "x, y at 2 bins/m, yaw 12 bins; actions 10 bins each");
     }
 
     #[test]
