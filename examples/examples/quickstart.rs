@@ -198,7 +198,7 @@ fn real_main(args: Args) -> Result<()> {
     let total_steps = (cfg.minutes * 60.0 * sim_config.streamer.action_rate_hz).round() as u64;
     stages::collect_sim(&rec, &sim_config, cfg.noise, total_steps, cfg.steps_per_episode, cfg.seed)?;
     timings.insert("collect_s".into(), t.elapsed().as_secs_f64().into());
-    let coverage = stages::coverage(&rec, sim.grid().extent(), 2.0)?;
+    let coverage = stages::coverage(&rec, sim.grid().extent(), stages::COVERAGE_BINS_PER_M)?;
     println!("coverage (normalised entropy): {}", coverage.summary());
 
     // 2. Process.

@@ -801,6 +801,8 @@ pub mod stages {
         pub joint: minav_core::metrics::EntropyReport,
     }
 
+    /// State bins per metre in x and y that `collect` and the quickstart report coverage with.
+    pub const COVERAGE_BINS_PER_M: f64 = 2.0;
     /// Yaw bins of [`Coverage::state`], over [-pi, pi].
     pub const COVERAGE_YAW_BINS: usize = 12;
     /// Bins per action component of [`Coverage::action`], over [-1, 1].
