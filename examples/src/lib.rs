@@ -48,22 +48,33 @@ pub fn read_image(path: &std::path::Path) -> anyhow::Result<minav_core::RgbImage
     Ok(minav_core::RgbImage::new(info.width, info.height, rgb)?)
 }
 
-/// A progress line on standard error: percentage, rate and time left, redrawn at most ten times
-/// a second (and only when standard error is a terminal, apart from the final line).
+/// A progress line on standard error: percentage, rate and time left. On a terminal it is redrawn
+/// in place at most ten times a second; otherwise (a log file, a pipe, CI) a plain line is
+/// written every [`Progress::LOG_EVERY`] and once when the work is done, so long stages leave a
+/// trace in their logs without flooding them.
 pub struct Progress {
     what: String,
     total: u64,
     started: std::time::Instant,
     last_draw: std::time::Instant,
     tty: bool,
+    logged_done: bool,
 }
 
 impl Progress {
+    /// How often a line is written when standard error is not a terminal.
+    pub const LOG_EVERY: std::time::Duration = std::time::Duration::from_secs(60);
+    /// How often the line is redrawn on a terminal.
+    const REDRAW_EVERY: std::time::Duration = std::time::Duration::from_millis(100);
+
     /// A progress line for `total` units of `what`.
     pub fn new(what: &str, total: u64) -> Self {
         use std::io::IsTerminal;
-        let now = std::time::Instant::now();
-        Self { what: what.into(), total, started: now, last_draw: now, tty: std::io::stderr().is_terminal() }
+        Self::with_terminal(what, total, std::io::stderr().is_terminal(), std::time::Instant::now())
+    }
+
+    fn with_terminal(what: &str, total: u64, tty: bool, now: std::time::Instant) -> Self {
+        Self { what: what.into(), total, started: now, last_draw: now, tty, logged_done: false }
     }
 
     /// Sets the total (for stages that learn it late).
@@ -73,14 +84,28 @@ impl Progress {
 
     /// Reports `done` units.
     pub fn update(&mut self, done: u64) {
-        if self.tty && (self.last_draw.elapsed().as_millis() >= 100 || done == self.total) {
-            self.last_draw = std::time::Instant::now();
-            eprint!("\r{}", self.line(done));
+        if let Some(text) = self.poll(done, std::time::Instant::now()) {
+            eprint!("{text}");
         }
     }
 
-    fn line(&self, done: u64) -> String {
-        let secs = self.started.elapsed().as_secs_f64();
+    /// What to write for `done` units at `now`, if anything: the redrawn line on a terminal, a
+    /// whole line elsewhere (the finished count only once).
+    fn poll(&mut self, done: u64, now: std::time::Instant) -> Option<String> {
+        let finished = done >= self.total;
+        let every = if self.tty { Self::REDRAW_EVERY } else { Self::LOG_EVERY };
+        let due = now.duration_since(self.last_draw) >= every;
+        if !(due || finished) || (finished && !self.tty && self.logged_done) {
+            return None;
+        }
+        self.last_draw = now;
+        self.logged_done |= finished;
+        let line = self.line(done, now);
+        Some(if self.tty { format!("\r{line}") } else { format!("{}\n", line.trim_end()) })
+    }
+
+    fn line(&self, done: u64, now: std::time::Instant) -> String {
+        let secs = now.duration_since(self.started).as_secs_f64();
         let rate = done as f64 / secs.max(1e-9);
         let left = if rate > 0.0 { (self.total.saturating_sub(done)) as f64 / rate } else { f64::NAN };
         format!(
@@ -91,7 +116,7 @@ impl Progress {
         )
     }
 
-    /// Ends the line.
+    /// Ends the line (on a terminal; elsewhere every line is already whole).
     pub fn finish(&mut self) {
         if self.tty {
             eprintln!();
@@ -1135,6 +1160,34 @@ pub mod stages {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn progress_logs_whole_lines_when_not_a_terminal() {
+        use std::time::Duration;
+        let t0 = std::time::Instant::now();
+        let mut p = Progress::with_terminal("fqe", 100, false, t0);
+        // Nothing before the interval, then one whole line, then nothing until the next one.
+        assert_eq!(p.poll(10, t0 + Duration::from_secs(5)), None);
+        let line = p.poll(20, t0 + Progress::LOG_EVERY).expect("a line after LOG_EVERY");
+        assert!(line.starts_with("fqe: 20/100 (20%)") && line.ends_with("left\n"), "{line:?}");
+        assert!(!line.contains('\r'));
+        assert_eq!(p.poll(30, t0 + Progress::LOG_EVERY + Duration::from_secs(1)), None);
+        // The finished count is written at once, and only once.
+        let done = p.poll(100, t0 + Progress::LOG_EVERY + Duration::from_secs(2)).expect("the final line");
+        assert!(done.starts_with("fqe: 100/100 (100%)"), "{done:?}");
+        assert_eq!(p.poll(100, t0 + 3 * Progress::LOG_EVERY), None);
+    }
+
+    #[test]
+    fn progress_redraws_in_place_on_a_terminal() {
+        use std::time::Duration;
+        let t0 = std::time::Instant::now();
+        let mut p = Progress::with_terminal("train", 4, true, t0);
+        assert_eq!(p.poll(1, t0 + Duration::from_millis(50)), None);
+        let line = p.poll(2, t0 + Duration::from_millis(150)).expect("a redraw after 100 ms");
+        assert!(line.starts_with("\rtrain: 2/4 (50%)") && !line.ends_with('\n'), "{line:?}");
+        assert!(p.poll(4, t0 + Duration::from_millis(160)).is_some(), "the finished count is drawn at once");
+    }
 
     #[derive(Debug, PartialEq, Default, serde::Serialize, serde::Deserialize)]
     #[serde(deny_unknown_fields, default)]
