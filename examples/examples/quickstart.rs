@@ -289,7 +289,8 @@ fn real_main(args: Args) -> Result<()> {
             r
         }
         None => {
-            let mut bar = minav_examples::Progress::new("fqe", cfg.fqe.steps * checkpoints.len() as u64);
+            let per_checkpoint = cfg.fqe.steps * cfg.fqe.repeats as u64;
+            let mut bar = minav_examples::Progress::new("fqe", per_checkpoint * checkpoints.len() as u64);
             let ranking = select_with_critic(
                 &checkpoints,
                 &mut |d| minav_rl::checkpoint::load_agent(d, None),
@@ -297,7 +298,7 @@ fn real_main(args: Args) -> Result<()> {
                 critic_batches.as_ref(),
                 &cfg.fqe,
                 Some(&ranking_path),
-                &mut |k, s, _| bar.update(k as u64 * cfg.fqe.steps + s),
+                &mut |k, s, _| bar.update(k as u64 * per_checkpoint + s),
             )?;
             bar.finish();
             ranking
@@ -337,6 +338,7 @@ fn real_main(args: Args) -> Result<()> {
         "checkpoint": ranking.ranking[0].checkpoint,
         "fqe_spearman": spearman,
         "fqe_privileged_critic": ranking.privileged_critic,
+        "fqe_lead": ranking.lead(),
         "arrival_test": arrival.describe(),
         "arrival_head": head.as_ref().map(|h| serde_json::json!({
             "dir": run.join("arrival"), "validation": h.meta().validation,
@@ -346,7 +348,7 @@ fn real_main(args: Args) -> Result<()> {
         "coverage": coverage,
         "aliasing": aliasing,
         "checkpoints": rows.iter().map(|(r, s)| serde_json::json!({
-            "checkpoint": r.checkpoint, "policy_steps": r.policy_steps, "fqe_score": r.score,
+            "checkpoint": r.checkpoint, "policy_steps": r.policy_steps, "fqe_score": r.score, "fqe_scores": r.scores,
             "success_rate": s.success_rate, "false_arrival_rate": s.false_arrival_rate, "stl": s.stl,
             "timeouts": s.timeouts,
         })).collect::<Vec<_>>(),
@@ -388,6 +390,9 @@ fn real_main(args: Args) -> Result<()> {
         "\nFQE's Spearman rank correlation with true success: {}\n",
         spearman.map_or("undefined (constant scores or success)".into(), |v| format!("{v:.3}"))
     ));
+    if let Some(line) = minav_examples::describe_lead(&ranking) {
+        md.push_str(&format!("\n{line}.\n"));
+    }
     let title = format!("minav quickstart: layout {}, {} min of {} noise", cfg.layout, cfg.minutes, cfg.noise.as_str());
     let summary = stages::write_eval_report(out, &sim, &title, &episodes, &cfg.eval, extra, &md)?;
     stages::write_meta(out, "quickstart", &serde_json::to_value(&cfg)?, &[&rec.join("meta.json")])?;

@@ -1,7 +1,7 @@
 //! Ranks a run's checkpoints by fitted Q-evaluation and writes `ranking.json` into the run.
 //!
 //! ```text
-//! cargo run --release -p minav-examples --example select -- --data processed/ --run run/ [--steps 20000]
+//! cargo run --release -p minav-examples --example select -- --data processed/ --run run/ [--steps 20000] [--repeats 3]
 //! ```
 //!
 //! A run trained with a privileged pose critic (`[train.pose_critic]`) is ranked by FQE critics
@@ -28,6 +28,11 @@ struct Args {
     /// FQE gradient steps per checkpoint (overrides the config file).
     #[arg(long)]
     steps: Option<u64>,
+    /// Independent FQE fits per checkpoint, seeds seed, seed + 1, ... (overrides the config
+    /// file): the score is their mean, and the ranking says whether the choice's lead exceeds
+    /// twice its standard error.
+    #[arg(long)]
+    repeats: Option<usize>,
     /// A TOML file with FqeConfig fields.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -62,7 +67,11 @@ fn real_main(args: Args) -> Result<()> {
         println!("the run's critic learned on pose features: FQE fits its Q on them too");
     }
     let out = args.run.join("ranking.json");
-    let mut bar = minav_examples::Progress::new("fqe", config.steps * checkpoints.len() as u64);
+    if let Some(r) = args.repeats {
+        config.repeats = r;
+    }
+    let per_checkpoint = config.steps * config.repeats as u64;
+    let mut bar = minav_examples::Progress::new("fqe", per_checkpoint * checkpoints.len() as u64);
     let ranking = select_with_critic(
         &checkpoints,
         &mut |dir| minav_rl::checkpoint::load_agent(dir, Some(config.threads)),
@@ -70,12 +79,15 @@ fn real_main(args: Args) -> Result<()> {
         critic_batches.as_ref(),
         &config,
         Some(&out),
-        &mut |k, t, _| bar.update(k as u64 * config.steps + t),
+        &mut |k, t, _| bar.update(k as u64 * per_checkpoint + t),
     )?;
     bar.finish();
     println!("wrote {}", out.display());
     for (i, r) in ranking.ranking.iter().enumerate() {
         println!("  {}. {} (step {}): FQE score {:.4}", i + 1, r.checkpoint.display(), r.policy_steps, r.score);
+    }
+    if let Some(line) = minav_examples::describe_lead(&ranking) {
+        println!("{line}");
     }
     Ok(())
 }

@@ -452,6 +452,29 @@ impl PolicyArgs {
     }
 }
 
+/// One line on how sure FQE's choice is, for rankings made with several fits per checkpoint
+/// (`[fqe] repeats`): the best score's lead over the runner-up with its standard error over the
+/// fits, and whether it exceeds twice that. `None` for one fit or one checkpoint.
+pub fn describe_lead(ranking: &minav_rl::Ranking) -> Option<String> {
+    let lead = ranking.lead()?;
+    let se = lead.se?;
+    let name =
+        |p: &std::path::Path| p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into());
+    Some(format!(
+        "FQE's choice {} leads {} by {:.4} +/- {:.4} (standard error over {} fits): {}",
+        name(&ranking.ranking[0].checkpoint),
+        name(&lead.over),
+        lead.margin,
+        se,
+        ranking.ranking[0].scores.len(),
+        if lead.resolved() == Some(true) {
+            "resolved"
+        } else {
+            "not resolved, the two lie within FQE's own spread (more repeats or steps may tell them apart)"
+        }
+    ))
+}
+
 /// Parses `HxW` (e.g. `224x224`) into `(height, width)`.
 ///
 /// # Errors
@@ -1160,6 +1183,33 @@ pub mod stages {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_lead_is_described_only_when_fits_were_repeated() {
+        let ranked = |step: u64, scores: Vec<f64>| minav_rl::Ranked {
+            checkpoint: format!("run/checkpoints/step-{step:07}").into(),
+            policy_steps: step,
+            score: scores.iter().sum::<f64>() / scores.len() as f64,
+            scores,
+            final_loss: 0.0,
+        };
+        let ranking = |rows| minav_rl::Ranking {
+            schema: "minav.ranking".into(),
+            config: minav_rl::FqeConfig::default(),
+            privileged_critic: false,
+            ranking: rows,
+        };
+        // Differences 0.10, 0.12, 0.08: a lead of 0.1 with an error of 0.0115.
+        let sure = ranking(vec![ranked(90_000, vec![0.6, 0.62, 0.58]), ranked(75_000, vec![0.5, 0.5, 0.5])]);
+        let line = describe_lead(&sure).unwrap();
+        assert!(line.starts_with("FQE's choice step-0090000 leads step-0075000 by 0.1000 +/- 0.0115"), "{line}");
+        assert!(line.contains("over 3 fits") && line.ends_with(": resolved"), "{line}");
+        // Differences 0.1, -0.08, 0.01: within the spread.
+        let unsure = ranking(vec![ranked(15_000, vec![0.6, 0.42, 0.51]), ranked(60_000, vec![0.5, 0.5, 0.5])]);
+        assert!(describe_lead(&unsure).unwrap().contains("not resolved"));
+        assert_eq!(describe_lead(&ranking(vec![ranked(1, vec![0.6]), ranked(2, vec![0.5])])), None);
+        assert_eq!(describe_lead(&ranking(vec![ranked(1, vec![0.6, 0.7])])), None);
+    }
 
     #[test]
     fn progress_logs_whole_lines_when_not_a_terminal() {

@@ -45,6 +45,11 @@ pub struct FqeConfig {
     pub seed: u64,
     /// Threads for matrix products; 0 uses every core. Default 0.
     pub threads: usize,
+    /// Independent fits per checkpoint, the `r`-th with seed `seed + r` for its critic and
+    /// batches (the evaluation pairs stay those of `seed`): a checkpoint's score is their mean,
+    /// and their spread says whether the ranking is resolved ([`Ranking::lead`]). One fit costs
+    /// `steps` updates. Default 1 (the method's single fit; the first repeat is that fit).
+    pub repeats: usize,
 }
 
 impl Default for FqeConfig {
@@ -60,6 +65,7 @@ impl Default for FqeConfig {
             eval_pairs: 256,
             seed: 0,
             threads: 0,
+            repeats: 1,
         }
     }
 }
@@ -71,10 +77,10 @@ impl FqeConfig {
     ///
     /// [`Error::InvalidConfig`] naming the first bad field.
     pub fn validate(&self) -> Result<()> {
-        if self.hidden == 0 || self.batch_size == 0 || self.eval_pairs == 0 {
+        if self.hidden == 0 || self.batch_size == 0 || self.eval_pairs == 0 || self.repeats == 0 {
             return Err(Error::config(
-                "hidden/batch_size/eval_pairs",
-                (self.hidden, self.batch_size, self.eval_pairs),
+                "hidden/batch_size/eval_pairs/repeats",
+                (self.hidden, self.batch_size, self.eval_pairs, self.repeats),
                 "must be >= 1",
             ));
         }
@@ -365,10 +371,50 @@ pub struct Ranked {
     pub checkpoint: PathBuf,
     /// The policy's training steps.
     pub policy_steps: u64,
-    /// Mean Q(s0, pi(s0, g), g).
+    /// Mean Q(s0, pi(s0, g), g), averaged over the repeated fits.
     pub score: f64,
-    /// The last FQE training loss.
+    /// Each fit's score, in seed order (`FqeConfig::repeats` of them; empty in rankings written
+    /// before repeats existed, which made one fit).
+    #[serde(default)]
+    pub scores: Vec<f64>,
+    /// The last FQE training loss (the mean over the repeated fits).
     pub final_loss: f64,
+}
+
+/// How far a ranking's best checkpoint lies ahead of the runner-up ([`Ranking::lead`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Lead {
+    /// The runner-up's checkpoint directory.
+    pub over: PathBuf,
+    /// The best score minus the runner-up's.
+    pub margin: f64,
+    /// The standard error of that margin over the repeated fits; `None` with one fit.
+    pub se: Option<f64>,
+}
+
+impl Lead {
+    /// Whether the margin exceeds twice its standard error (about 95% one-sided when the fits
+    /// agree in sign); `None` when there is no error to compare with (one fit).
+    pub fn resolved(&self) -> Option<bool> {
+        self.se.map(|se| self.margin > 2.0 * se)
+    }
+}
+
+/// The mean of the paired differences `a[r] - b[r]` and its standard error (sample standard
+/// deviation over sqrt(n)); the error is `None` for fewer than two pairs.
+///
+/// # Errors
+///
+/// [`Error::Shape`] if the two lengths differ or are zero.
+pub fn paired_difference(a: &[f64], b: &[f64]) -> Result<(f64, Option<f64>)> {
+    if a.len() != b.len() || a.is_empty() {
+        return Err(Error::shape("paired scores", a.len().max(1), b.len()));
+    }
+    let n = a.len() as f64;
+    let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y).collect();
+    let mean = d.iter().sum::<f64>() / n;
+    let se = (d.len() > 1).then(|| (d.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0) / n).sqrt());
+    Ok((mean, se))
 }
 
 /// `ranking.json`.
@@ -398,11 +444,22 @@ impl Ranking {
         asked.sort();
         self.config == *config && self.privileged_critic == privileged_critic && mine == asked
     }
+
+    /// The best checkpoint's lead over the runner-up, paired fit by fit (fit `r` of every
+    /// checkpoint used the same seed, batches and pairs). `None` with fewer than two checkpoints,
+    /// or for a ranking written before repeats existed.
+    pub fn lead(&self) -> Option<Lead> {
+        let [best, second, ..] = self.ranking.as_slice() else { return None };
+        let (margin, se) = paired_difference(&best.scores, &second.scores).ok()?;
+        Some(Lead { over: second.checkpoint.clone(), margin, se })
+    }
 }
 
-/// Fits FQE for each checkpoint (loaded by `load`), scores it on one shared set of evaluation
-/// pairs, ranks best first, and writes `ranking.json` to `out` if given. The critic's inputs are
-/// normalised with the dataset's statistics (the same ones the policies were trained with).
+/// Fits FQE for each checkpoint (loaded by `load`; `config.repeats` fits each, see
+/// [`FqeConfig::repeats`]), scores it on one shared set of evaluation pairs, ranks best first,
+/// and writes `ranking.json` to `out` if given. The critic's inputs are normalised with the
+/// dataset's statistics (the same ones the policies were trained with). `progress` gets the
+/// checkpoint's index, its update count so far (up to `steps * repeats`) and the loss.
 ///
 /// # Errors
 ///
@@ -449,10 +506,22 @@ pub fn select_with_critic(
     let mut ranked = Vec::new();
     for (k, dir) in checkpoints.iter().enumerate() {
         let policy = load(dir)?;
-        let mut fqe = Fqe::new(*config, normalizer.clone())?;
-        let final_loss = fqe.fit_with_critic(&*policy, batches, critic_batches, &mut |t, l| progress(k, t, l))?;
-        let score = fqe.score_with_critic(&*policy, &pairs, critic_pairs.as_ref())?;
-        ranked.push(Ranked { checkpoint: dir.clone(), policy_steps: policy.steps(), score, final_loss });
+        let (mut scores, mut losses) = (Vec::new(), Vec::new());
+        for r in 0..config.repeats {
+            let fit_config = FqeConfig { seed: config.seed.wrapping_add(r as u64), ..*config };
+            let mut fqe = Fqe::new(fit_config, normalizer.clone())?;
+            let done = r as u64 * config.steps;
+            losses.push(fqe.fit_with_critic(&*policy, batches, critic_batches, &mut |t, l| progress(k, done + t, l))?);
+            scores.push(fqe.score_with_critic(&*policy, &pairs, critic_pairs.as_ref())?);
+        }
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        ranked.push(Ranked {
+            checkpoint: dir.clone(),
+            policy_steps: policy.steps(),
+            score: mean(&scores),
+            final_loss: mean(&losses),
+            scores,
+        });
     }
     ranked.sort_by(|a, b| b.score.total_cmp(&a.score));
     let ranking = Ranking {

@@ -59,7 +59,7 @@ pub mod train;
 pub use arrival::{ArrivalHead, ArrivalHeadConfig};
 pub use batch::BatchSampler;
 pub use burn_agent::{BurnTd3Bc, burn_device};
-pub use fqe::{EvalPairs, Fqe, FqeConfig, Ranked, Ranking, select, select_with_critic};
+pub use fqe::{EvalPairs, Fqe, FqeConfig, Lead, Ranked, Ranking, paired_difference, select, select_with_critic};
 pub use gcivl::{Extraction, Gcivl, GcivlConfig, TeacherConfig};
 pub use normalizer::Normalizer;
 pub use pose_features::{PoseFeatureConfig, PoseFeatures};

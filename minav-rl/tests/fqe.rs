@@ -9,7 +9,7 @@ use minav_rl::testing_data::line_dataset;
 use minav_rl::train::pose_dataset;
 use minav_rl::{
     BatchSampler, EvalPairs, Fqe, FqeConfig, HindsightConfig, HindsightGoalSampler, Normalizer, PoseFeatureConfig,
-    Ranked, Ranking, Td3Bc, Td3BcConfig, select, select_with_critic,
+    Ranked, Ranking, Td3Bc, Td3BcConfig, paired_difference, select, select_with_critic,
 };
 use ndarray::{Array1, Array2, ArrayView2};
 use rand::{Rng, SeedableRng};
@@ -191,8 +191,13 @@ fn a_ranking_knows_what_it_ranks() {
     let (a, b) =
         (std::path::PathBuf::from("run/checkpoints/step-1"), std::path::PathBuf::from("run/checkpoints/step-2"));
     let config = FqeConfig::default();
-    let ranked =
-        |c: &std::path::PathBuf| Ranked { checkpoint: c.clone(), policy_steps: 1, score: 0.5, final_loss: 0.1 };
+    let ranked = |c: &std::path::PathBuf| Ranked {
+        checkpoint: c.clone(),
+        policy_steps: 1,
+        score: 0.5,
+        scores: vec![0.5],
+        final_loss: 0.1,
+    };
     let ranking = Ranking {
         schema: "minav.ranking".into(),
         config,
@@ -278,6 +283,7 @@ fn fqe_config_names_its_bad_field() {
         (FqeConfig { gamma: 1.0, ..FqeConfig::default() }, "gamma"),
         (FqeConfig { hidden: 0, ..FqeConfig::default() }, "hidden"),
         (FqeConfig { target_update_interval: 0, ..FqeConfig::default() }, "target_update_interval"),
+        (FqeConfig { repeats: 0, ..FqeConfig::default() }, "repeats"),
         (adam(AdamConfig { lr: 0.0, ..AdamConfig::default() }), "optim"),
         // The optimiser's betas and eps are checked as the agents' are.
         (adam(AdamConfig { beta1: 1.0, ..AdamConfig::default() }), "optim"),
@@ -286,5 +292,93 @@ fn fqe_config_names_its_bad_field() {
     ] {
         let err = bad.validate().unwrap_err();
         assert!(matches!(err, minav_core::Error::InvalidConfig { .. }) && err.to_string().contains(field), "{err}");
+    }
+}
+
+/// Repeated fits: the first is the single fit (same score, same pairs), a checkpoint's score is
+/// the mean of its fits, the progress counts every fit's updates, and the lead over the
+/// runner-up comes with an error only when there is more than one fit.
+#[test]
+fn repeated_fits_average_and_say_how_sure_the_lead_is() {
+    let d = 8;
+    let data = line_dataset(60, 80, d);
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let batches = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
+    let normalizer = Normalizer::fit(data.embeddings.view()).unwrap();
+    let (good, cfg) = good_line_policy(&batches, &normalizer);
+    let dir = tempfile::tempdir().unwrap();
+    let (good_dir, bad_dir) = (dir.path().join("good"), dir.path().join("bad"));
+    good.save(&good_dir).unwrap();
+    // An untrained policy of the same shape.
+    let bad =
+        Td3Bc::new(Td3BcConfig { hidden: 64, threads: 1, seed: 11, ..Td3BcConfig::default() }, normalizer.clone())
+            .unwrap();
+    bad.save(&bad_dir).unwrap();
+    let small = FqeConfig { steps: 300, batch_size: 32, hidden: 16, eval_pairs: 32, ..cfg };
+    let dirs = [good_dir.clone(), bad_dir.clone()];
+    let mut load = |p: &Path| minav_rl::checkpoint::load_agent(p, Some(1));
+    let one = select(&dirs, &mut load, &batches, &small, None, &mut |_, _, _| {}).unwrap();
+    let mut seen = Vec::new();
+    let three = FqeConfig { repeats: 3, ..small };
+    let out = dir.path().join("ranking.json");
+    let many = select(&dirs, &mut load, &batches, &three, Some(&out), &mut |k, t, _| seen.push((k, t))).unwrap();
+    for r in &many.ranking {
+        let single = one.ranking.iter().find(|o| o.checkpoint == r.checkpoint).unwrap();
+        assert_eq!(r.scores.len(), 3);
+        assert_eq!(r.scores[0], single.score, "the first fit is the single fit");
+        assert_eq!(single.scores, vec![single.score]);
+        assert!((r.score - r.scores.iter().sum::<f64>() / 3.0).abs() < 1e-12);
+        assert!(r.scores[1] != r.scores[0], "another seed, another fit");
+    }
+    // Each checkpoint reports updates from all three fits, in order.
+    for k in 0..2 {
+        let ts: Vec<u64> = seen.iter().filter(|s| s.0 == k).map(|s| s.1).collect();
+        assert!(ts.windows(2).all(|w| w[0] < w[1]), "{ts:?}");
+        assert!(*ts.last().unwrap() >= 2 * small.steps, "{ts:?}");
+    }
+    let lead = many.lead().unwrap();
+    assert_eq!(lead.over, many.ranking[1].checkpoint);
+    assert!(lead.margin >= 0.0 && lead.se.is_some() && lead.resolved().is_some());
+    assert_eq!(one.lead().unwrap().se, None);
+    assert_eq!(one.lead().unwrap().resolved(), None);
+    // The scores travel through ranking.json, and an old ranking without them still loads.
+    let back: Ranking = minav_core::files::read_json(&out).unwrap();
+    assert_eq!(back, many);
+    let mut old = serde_json::to_value(&one).unwrap();
+    old["ranking"][0].as_object_mut().unwrap().remove("scores");
+    old["config"].as_object_mut().unwrap().remove("repeats");
+    let old: Ranking = serde_json::from_value(old).unwrap();
+    assert!(old.ranking[0].scores.is_empty() && old.config == small);
+    assert!(old.ranks(&dirs, &small, false) && !old.ranks(&dirs, &three, false));
+}
+
+#[test]
+fn a_paired_difference_of_known_scores() {
+    let (m, se) = paired_difference(&[0.5, 0.7, 0.6], &[0.4, 0.5, 0.6]).unwrap();
+    // Differences 0.1, 0.2, 0.0: mean 0.1, sd 0.1, se 0.1 / sqrt(3).
+    assert!((m - 0.1).abs() < 1e-12);
+    assert!((se.unwrap() - 0.1 / 3f64.sqrt()).abs() < 1e-12);
+    assert_eq!(paired_difference(&[0.3], &[0.1]).unwrap().1, None);
+    assert!(paired_difference(&[0.3], &[0.1, 0.2]).is_err());
+    assert!(paired_difference(&[], &[]).is_err());
+}
+
+proptest::proptest! {
+    /// A shift common to both fits of a pair cancels (the seed's share of the noise), swapping
+    /// the two negates the mean and keeps the error, and the error is never negative.
+    #[test]
+    fn paired_differences_cancel_what_pairs_share(
+        rows in proptest::collection::vec((-1.0f64..1.0, -1.0f64..1.0, -5.0f64..5.0), 2..12),
+    ) {
+        let a: Vec<f64> = rows.iter().map(|r| r.0).collect();
+        let b: Vec<f64> = rows.iter().map(|r| r.1).collect();
+        let (m, se) = paired_difference(&a, &b).unwrap();
+        let a2: Vec<f64> = rows.iter().map(|r| r.0 + r.2).collect();
+        let b2: Vec<f64> = rows.iter().map(|r| r.1 + r.2).collect();
+        let (m2, se2) = paired_difference(&a2, &b2).unwrap();
+        proptest::prop_assert!((m - m2).abs() < 1e-9 && (se.unwrap() - se2.unwrap()).abs() < 1e-9);
+        let (mr, ser) = paired_difference(&b, &a).unwrap();
+        proptest::prop_assert!((m + mr).abs() < 1e-12 && (se.unwrap() - ser.unwrap()).abs() < 1e-12);
+        proptest::prop_assert!(se.unwrap() >= 0.0);
     }
 }
