@@ -338,7 +338,7 @@ fn real_main(args: Args) -> Result<()> {
         "checkpoint": ranking.ranking[0].checkpoint,
         "fqe_spearman": spearman,
         "fqe_privileged_critic": ranking.privileged_critic,
-        "fqe_lead": ranking.lead(),
+        "fqe_leads": ranking.leads(),
         "arrival_test": arrival.describe(),
         "arrival_head": head.as_ref().map(|h| serde_json::json!({
             "dir": run.join("arrival"), "validation": h.meta().validation,

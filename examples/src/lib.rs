@@ -58,7 +58,9 @@ pub struct Progress {
     started: std::time::Instant,
     last_draw: std::time::Instant,
     tty: bool,
-    logged_done: bool,
+    /// The last count reported, and the last one written as a whole line (not on a terminal).
+    last_done: u64,
+    logged: Option<u64>,
 }
 
 impl Progress {
@@ -74,7 +76,7 @@ impl Progress {
     }
 
     fn with_terminal(what: &str, total: u64, tty: bool, now: std::time::Instant) -> Self {
-        Self { what: what.into(), total, started: now, last_draw: now, tty, logged_done: false }
+        Self { what: what.into(), total, started: now, last_draw: now, tty, last_done: 0, logged: None }
     }
 
     /// Sets the total (for stages that learn it late).
@@ -92,16 +94,37 @@ impl Progress {
     /// What to write for `done` units at `now`, if anything: the redrawn line on a terminal, a
     /// whole line elsewhere (the finished count only once).
     fn poll(&mut self, done: u64, now: std::time::Instant) -> Option<String> {
+        self.last_done = done;
         let finished = done >= self.total;
         let every = if self.tty { Self::REDRAW_EVERY } else { Self::LOG_EVERY };
         let due = now.duration_since(self.last_draw) >= every;
-        if !(due || finished) || (finished && !self.tty && self.logged_done) {
+        if !(due || finished) || (!self.tty && self.logged == Some(done)) {
             return None;
         }
         self.last_draw = now;
-        self.logged_done |= finished;
+        Some(self.draw(done, now))
+    }
+
+    fn draw(&mut self, done: u64, now: std::time::Instant) -> String {
         let line = self.line(done, now);
-        Some(if self.tty { format!("\r{line}") } else { format!("{}\n", line.trim_end()) })
+        if self.tty {
+            format!("\r{line}")
+        } else {
+            self.logged = Some(done);
+            format!("{}\n", line.trim_end())
+        }
+    }
+
+    /// What [`finish`](Self::finish) writes at `now`: the newline on a terminal; elsewhere the
+    /// last count reported, unless that line was written already.
+    fn closing(&mut self, now: std::time::Instant) -> Option<String> {
+        if self.tty {
+            Some("\n".into())
+        } else if self.logged == Some(self.last_done) {
+            None
+        } else {
+            Some(self.draw(self.last_done, now))
+        }
     }
 
     fn line(&self, done: u64, now: std::time::Instant) -> String {
@@ -116,10 +139,11 @@ impl Progress {
         )
     }
 
-    /// Ends the line (on a terminal; elsewhere every line is already whole).
+    /// Ends the line on a terminal; elsewhere writes the last count reported, so a log shows
+    /// where the work ended.
     pub fn finish(&mut self) {
-        if self.tty {
-            eprintln!();
+        if let Some(text) = self.closing(std::time::Instant::now()) {
+            eprint!("{text}");
         }
     }
 }
@@ -453,26 +477,31 @@ impl PolicyArgs {
 }
 
 /// One line on how sure FQE's choice is, for rankings made with several fits per checkpoint
-/// (`[fqe] repeats`): the best score's lead over the runner-up with its standard error over the
-/// fits, and whether it exceeds twice that. `None` for one fit or one checkpoint.
+/// (`[fqe] repeats`): the checkpoints whose scores lie within twice the standard error of the
+/// choice's lead over them (paired fit by fit), which FQE cannot tell from its choice. `None`
+/// for one fit or one checkpoint.
 pub fn describe_lead(ranking: &minav_rl::Ranking) -> Option<String> {
-    let lead = ranking.lead()?;
-    let se = lead.se?;
+    let leads = ranking.leads();
+    leads.first()?.se?;
     let name =
         |p: &std::path::Path| p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into());
-    Some(format!(
-        "FQE's choice {} leads {} by {:.4} +/- {:.4} (standard error over {} fits): {}",
-        name(&ranking.ranking[0].checkpoint),
-        name(&lead.over),
-        lead.margin,
-        se,
-        ranking.ranking[0].scores.len(),
-        if lead.resolved() == Some(true) {
-            "resolved"
-        } else {
-            "not resolved, the two lie within FQE's own spread (more repeats or steps may tell them apart)"
-        }
-    ))
+    let best = &ranking.ranking[0];
+    let head = format!("FQE's choice {} ({} fits each)", name(&best.checkpoint), best.scores.len());
+    let ties: Vec<String> = leads
+        .iter()
+        .filter(|l| l.resolved() != Some(true))
+        .map(|l| format!("{} ({:.4} +/- {:.4})", name(&l.over), l.margin, l.se.unwrap_or(f64::NAN)))
+        .collect();
+    Some(if ties.is_empty() {
+        format!("{head} leads every other checkpoint by more than twice the standard error")
+    } else {
+        format!(
+            "{head} cannot be told from {} of {}: {} (lead +/- standard error)",
+            ties.len(),
+            leads.len(),
+            ties.join(", ")
+        )
+    })
 }
 
 /// Parses `HxW` (e.g. `224x224`) into `(height, width)`.
@@ -1199,14 +1228,25 @@ mod tests {
             privileged_critic: false,
             ranking: rows,
         };
-        // Differences 0.10, 0.12, 0.08: a lead of 0.1 with an error of 0.0115.
+        // Over 75k differences 0.10, 0.12, 0.08: a lead of 0.1 with an error of 0.0115.
         let sure = ranking(vec![ranked(90_000, vec![0.6, 0.62, 0.58]), ranked(75_000, vec![0.5, 0.5, 0.5])]);
         let line = describe_lead(&sure).unwrap();
-        assert!(line.starts_with("FQE's choice step-0090000 leads step-0075000 by 0.1000 +/- 0.0115"), "{line}");
-        assert!(line.contains("over 3 fits") && line.ends_with(": resolved"), "{line}");
-        // Differences 0.1, -0.08, 0.01: within the spread.
-        let unsure = ranking(vec![ranked(15_000, vec![0.6, 0.42, 0.51]), ranked(60_000, vec![0.5, 0.5, 0.5])]);
-        assert!(describe_lead(&unsure).unwrap().contains("not resolved"));
+        assert_eq!(
+            line,
+            "FQE's choice step-0090000 (3 fits each) leads every other checkpoint by more than twice the standard error"
+        );
+        // Over 60k differences 0.1, -0.08, 0.01: within the spread; over 30k resolved.
+        let unsure = ranking(vec![
+            ranked(15_000, vec![0.6, 0.42, 0.51]),
+            ranked(60_000, vec![0.5, 0.5, 0.5]),
+            ranked(30_000, vec![0.3, 0.2, 0.25]),
+        ]);
+        let line = describe_lead(&unsure).unwrap();
+        assert_eq!(
+            line,
+            "FQE's choice step-0015000 (3 fits each) cannot be told from 1 of 2: step-0060000 (0.0100 +/- 0.0520) \
+             (lead +/- standard error)"
+        );
         assert_eq!(describe_lead(&ranking(vec![ranked(1, vec![0.6]), ranked(2, vec![0.5])])), None);
         assert_eq!(describe_lead(&ranking(vec![ranked(1, vec![0.6, 0.7])])), None);
     }
@@ -1226,6 +1266,14 @@ mod tests {
         let done = p.poll(100, t0 + Progress::LOG_EVERY + Duration::from_secs(2)).expect("the final line");
         assert!(done.starts_with("fqe: 100/100 (100%)"), "{done:?}");
         assert_eq!(p.poll(100, t0 + 3 * Progress::LOG_EVERY), None);
+        assert_eq!(p.closing(t0 + 3 * Progress::LOG_EVERY), None, "the final count is written already");
+        // Work that reports its last count short of the total (every 100 steps, or stopped
+        // early) ends with a line at that count.
+        let mut p = Progress::with_terminal("fqe", 100, false, t0);
+        assert_eq!(p.poll(99, t0 + Duration::from_secs(1)), None);
+        let last = p.closing(t0 + Duration::from_secs(2)).expect("a closing line");
+        assert!(last.starts_with("fqe: 99/100 (99%)") && last.ends_with('\n'), "{last:?}");
+        assert_eq!(p.closing(t0 + Duration::from_secs(3)), None);
     }
 
     #[test]
@@ -1237,6 +1285,7 @@ mod tests {
         let line = p.poll(2, t0 + Duration::from_millis(150)).expect("a redraw after 100 ms");
         assert!(line.starts_with("\rtrain: 2/4 (50%)") && !line.ends_with('\n'), "{line:?}");
         assert!(p.poll(4, t0 + Duration::from_millis(160)).is_some(), "the finished count is drawn at once");
+        assert_eq!(p.closing(t0 + Duration::from_millis(170)).as_deref(), Some("\n"));
     }
 
     #[derive(Debug, PartialEq, Default, serde::Serialize, serde::Deserialize)]

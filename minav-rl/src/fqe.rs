@@ -47,7 +47,8 @@ pub struct FqeConfig {
     pub threads: usize,
     /// Independent fits per checkpoint, the `r`-th with seed `seed + r` for its critic and
     /// batches (the evaluation pairs stay those of `seed`): a checkpoint's score is their mean,
-    /// and their spread says whether the ranking is resolved ([`Ranking::lead`]). One fit costs
+    /// and their spread says which checkpoints FQE cannot tell from its choice
+    /// ([`Ranking::leads`]). One fit costs
     /// `steps` updates. Default 1 (the method's single fit; the first repeat is that fit).
     pub repeats: usize,
 }
@@ -381,12 +382,12 @@ pub struct Ranked {
     pub final_loss: f64,
 }
 
-/// How far a ranking's best checkpoint lies ahead of the runner-up ([`Ranking::lead`]).
+/// How far a ranking's best checkpoint lies ahead of another ([`Ranking::leads`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Lead {
-    /// The runner-up's checkpoint directory.
+    /// The other checkpoint's directory.
     pub over: PathBuf,
-    /// The best score minus the runner-up's.
+    /// The best score minus the other's.
     pub margin: f64,
     /// The standard error of that margin over the repeated fits; `None` with one fit.
     pub se: Option<f64>,
@@ -445,13 +446,17 @@ impl Ranking {
         self.config == *config && self.privileged_critic == privileged_critic && mine == asked
     }
 
-    /// The best checkpoint's lead over the runner-up, paired fit by fit (fit `r` of every
-    /// checkpoint used the same seed, batches and pairs). `None` with fewer than two checkpoints,
-    /// or for a ranking written before repeats existed.
-    pub fn lead(&self) -> Option<Lead> {
-        let [best, second, ..] = self.ranking.as_slice() else { return None };
-        let (margin, se) = paired_difference(&best.scores, &second.scores).ok()?;
-        Some(Lead { over: second.checkpoint.clone(), margin, se })
+    /// The best checkpoint's lead over each other one, in ranking order, paired fit by fit
+    /// (fit `r` of every checkpoint used the same seed, batches and pairs). Empty with fewer than
+    /// two checkpoints, or for a ranking written before repeats existed.
+    pub fn leads(&self) -> Vec<Lead> {
+        let Some((best, rest)) = self.ranking.split_first() else { return Vec::new() };
+        rest.iter()
+            .filter_map(|other| {
+                let (margin, se) = paired_difference(&best.scores, &other.scores).ok()?;
+                Some(Lead { over: other.checkpoint.clone(), margin, se })
+            })
+            .collect()
     }
 }
 

@@ -297,7 +297,7 @@ fn fqe_config_names_its_bad_field() {
 
 /// Repeated fits: the first is the single fit (same score, same pairs), a checkpoint's score is
 /// the mean of its fits, the progress counts every fit's updates, and the lead over the
-/// runner-up comes with an error only when there is more than one fit.
+/// other checkpoint comes with an error only when there is more than one fit.
 #[test]
 fn repeated_fits_average_and_say_how_sure_the_lead_is() {
     let d = 8;
@@ -336,11 +336,12 @@ fn repeated_fits_average_and_say_how_sure_the_lead_is() {
         assert!(ts.windows(2).all(|w| w[0] < w[1]), "{ts:?}");
         assert!(*ts.last().unwrap() >= 2 * small.steps, "{ts:?}");
     }
-    let lead = many.lead().unwrap();
-    assert_eq!(lead.over, many.ranking[1].checkpoint);
-    assert!(lead.margin >= 0.0 && lead.se.is_some() && lead.resolved().is_some());
-    assert_eq!(one.lead().unwrap().se, None);
-    assert_eq!(one.lead().unwrap().resolved(), None);
+    let leads = many.leads();
+    assert_eq!(leads.len(), 1);
+    assert_eq!(leads[0].over, many.ranking[1].checkpoint);
+    assert!(leads[0].margin >= 0.0 && leads[0].se.is_some() && leads[0].resolved().is_some());
+    let single = one.leads();
+    assert_eq!((single.len(), single[0].se, single[0].resolved()), (1, None, None));
     // The scores travel through ranking.json, and an old ranking without them still loads.
     let back: Ranking = minav_core::files::read_json(&out).unwrap();
     assert_eq!(back, many);
