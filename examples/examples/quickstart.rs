@@ -239,7 +239,12 @@ fn real_main(args: Args) -> Result<()> {
         println!("stopped during training at step {}; run the same command again to resume", summary.steps);
         return Ok(());
     }
-    println!("trained {} steps, {} checkpoints", summary.steps, summary.checkpoints.len());
+    println!(
+        "trained {} steps ({} this time), {} checkpoints written",
+        summary.steps,
+        summary.steps - summary.resumed_from,
+        summary.checkpoints.len()
+    );
     timings.insert("train_s".into(), t.elapsed().as_secs_f64().into());
 
     // 3b. The learned arrival test, if asked for (reused when run/arrival holds one of this

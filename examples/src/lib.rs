@@ -58,8 +58,9 @@ pub struct Progress {
     started: std::time::Instant,
     last_draw: std::time::Instant,
     tty: bool,
-    /// The last count reported, and the last one written as a whole line (not on a terminal).
-    last_done: u64,
+    /// The last count reported (none before the first), and the last one written as a whole
+    /// line (not on a terminal).
+    last_done: Option<u64>,
     logged: Option<u64>,
 }
 
@@ -76,7 +77,7 @@ impl Progress {
     }
 
     fn with_terminal(what: &str, total: u64, tty: bool, now: std::time::Instant) -> Self {
-        Self { what: what.into(), total, started: now, last_draw: now, tty, last_done: 0, logged: None }
+        Self { what: what.into(), total, started: now, last_draw: now, tty, last_done: None, logged: None }
     }
 
     /// Sets the total (for stages that learn it late).
@@ -94,7 +95,7 @@ impl Progress {
     /// What to write for `done` units at `now`, if anything: the redrawn line on a terminal, a
     /// whole line elsewhere (the finished count only once).
     fn poll(&mut self, done: u64, now: std::time::Instant) -> Option<String> {
-        self.last_done = done;
+        self.last_done = Some(done);
         let finished = done >= self.total;
         let every = if self.tty { Self::REDRAW_EVERY } else { Self::LOG_EVERY };
         let due = now.duration_since(self.last_draw) >= every;
@@ -116,14 +117,13 @@ impl Progress {
     }
 
     /// What [`finish`](Self::finish) writes at `now`: the newline on a terminal; elsewhere the
-    /// last count reported, unless that line was written already.
+    /// last count reported, unless that line was written already or nothing was reported (a
+    /// stage that found its work done).
     fn closing(&mut self, now: std::time::Instant) -> Option<String> {
-        if self.tty {
-            Some("\n".into())
-        } else if self.logged == Some(self.last_done) {
-            None
-        } else {
-            Some(self.draw(self.last_done, now))
+        match self.last_done {
+            _ if self.tty => Some("\n".into()),
+            Some(done) if self.logged != Some(done) => Some(self.draw(done, now)),
+            _ => None,
         }
     }
 
@@ -1274,6 +1274,8 @@ mod tests {
         let last = p.closing(t0 + Duration::from_secs(2)).expect("a closing line");
         assert!(last.starts_with("fqe: 99/100 (99%)") && last.ends_with('\n'), "{last:?}");
         assert_eq!(p.closing(t0 + Duration::from_secs(3)), None);
+        // A stage that reports nothing (its work was done before) writes nothing.
+        assert_eq!(Progress::with_terminal("train", 100, false, t0).closing(t0 + Duration::from_secs(1)), None);
     }
 
     #[test]
