@@ -142,6 +142,16 @@ impl OfflineAgent for Away {
     }
 }
 
+/// The line dataset (8-dimensional embeddings) the ranking tests share, the default hindsight
+/// sampler and the dataset's normaliser.
+fn line_setup() -> (usize, minav_core::processed::ProcessedDataset, HindsightGoalSampler, Normalizer) {
+    let d = 8;
+    let data = line_dataset(60, 80, d);
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let normalizer = Normalizer::fit(data.embeddings.view()).unwrap();
+    (d, data, sampler, normalizer)
+}
+
 /// TD3+BC trained on the line dataset's batches (it moves towards goals), and FQE's settings for
 /// scoring it.
 fn good_line_policy(batches: &BatchSampler<'_>, normalizer: &Normalizer) -> (Td3Bc, FqeConfig) {
@@ -168,11 +178,8 @@ fn good_line_policy(batches: &BatchSampler<'_>, normalizer: &Normalizer) -> (Td3
 
 #[test]
 fn fqe_ranks_a_good_policy_above_a_bad_one() {
-    let d = 8;
-    let data = line_dataset(60, 80, d);
-    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let (_, data, sampler, normalizer) = line_setup();
     let batches = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
-    let normalizer = Normalizer::fit(data.embeddings.view()).unwrap();
     let (good, cfg) = good_line_policy(&batches, &normalizer);
     let bad = Away(good.clone());
     let pairs = EvalPairs::draw(&batches, &data.embeddings, 128, 1);
@@ -217,13 +224,10 @@ fn a_ranking_knows_what_it_ranks() {
 /// a critic dataset of other frames is refused.
 #[test]
 fn fqe_with_a_critic_on_pose_features() {
-    let d = 8;
-    let data = line_dataset(60, 80, d);
+    let (d, data, sampler, normalizer) = line_setup();
     let poses = pose_dataset(&data, &PoseFeatureConfig::default()).unwrap();
-    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
     let batches = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
     let critic = BatchSampler::new(&poses, &sampler, RewardConfig::default()).unwrap();
-    let normalizer = Normalizer::fit(data.embeddings.view()).unwrap();
     let critic_normalizer = Normalizer::fit(poses.embeddings.view()).unwrap();
     let (good, cfg) = good_line_policy(&batches, &normalizer);
     let bad = Away(good.clone());
@@ -300,11 +304,8 @@ fn fqe_config_names_its_bad_field() {
 /// other checkpoint comes with an error only when there is more than one fit.
 #[test]
 fn repeated_fits_average_and_say_how_sure_the_lead_is() {
-    let d = 8;
-    let data = line_dataset(60, 80, d);
-    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let (_, data, sampler, normalizer) = line_setup();
     let batches = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
-    let normalizer = Normalizer::fit(data.embeddings.view()).unwrap();
     let (good, cfg) = good_line_policy(&batches, &normalizer);
     let dir = tempfile::tempdir().unwrap();
     let (good_dir, bad_dir) = (dir.path().join("good"), dir.path().join("bad"));
