@@ -50,8 +50,8 @@ pub fn read_image(path: &std::path::Path) -> anyhow::Result<minav_core::RgbImage
 
 /// A progress line on standard error: percentage, rate and time left. On a terminal it is redrawn
 /// in place at most ten times a second; otherwise (a log file, a pipe, CI) a plain line is
-/// written every [`Progress::LOG_EVERY`] and once when the work is done, so long stages leave a
-/// trace in their logs without flooding them.
+/// written every [`Progress::LOG_EVERY`] and once more where the work ended (done, or stopped:
+/// [`Progress::finish`]), so long stages leave a trace in their logs without flooding them.
 pub struct Progress {
     what: String,
     total: u64,

@@ -48,8 +48,8 @@ pub struct FqeConfig {
     /// Independent fits per checkpoint, the `r`-th with seed `seed + r` for its critic and
     /// batches (the evaluation pairs stay those of `seed`): a checkpoint's score is their mean,
     /// and their spread says which checkpoints FQE cannot tell from its choice
-    /// ([`Ranking::leads`]). One fit costs
-    /// `steps` updates. Default 1 (the method's single fit; the first repeat is that fit).
+    /// ([`Ranking::leads`]). Each fit costs `steps` updates. Default 1 (the method's single
+    /// fit; the first repeat is that fit).
     pub repeats: usize,
 }
 
@@ -394,8 +394,8 @@ pub struct Lead {
 }
 
 impl Lead {
-    /// Whether the margin exceeds twice its standard error (about 95% one-sided when the fits
-    /// agree in sign); `None` when there is no error to compare with (one fit).
+    /// Whether the margin exceeds twice its standard error, a rough test (with a few fits the
+    /// error is itself uncertain); `None` when there is no error to compare with (one fit).
     pub fn resolved(&self) -> Option<bool> {
         self.se.map(|se| self.margin > 2.0 * se)
     }
