@@ -294,7 +294,7 @@ fn real_main(args: Args) -> Result<()> {
             r
         }
         None => {
-            let per_checkpoint = cfg.fqe.steps * cfg.fqe.repeats as u64;
+            let per_checkpoint = cfg.fqe.updates_per_checkpoint();
             let mut bar = minav_examples::Progress::new("fqe", per_checkpoint * checkpoints.len() as u64);
             let ranking = select_with_critic(
                 &checkpoints,

@@ -70,7 +70,7 @@ fn real_main(args: Args) -> Result<()> {
     if let Some(r) = args.repeats {
         config.repeats = r;
     }
-    let per_checkpoint = config.steps * config.repeats as u64;
+    let per_checkpoint = config.updates_per_checkpoint();
     let mut bar = minav_examples::Progress::new("fqe", per_checkpoint * checkpoints.len() as u64);
     let ranking = select_with_critic(
         &checkpoints,

@@ -95,6 +95,12 @@ impl FqeConfig {
         check_adam("optim", self.optim)
     }
 
+    /// The updates [`select`] makes per checkpoint, `steps` for each of the `repeats` fits: the
+    /// span of the update counts its `progress` reports for one checkpoint.
+    pub fn updates_per_checkpoint(&self) -> u64 {
+        self.steps * self.repeats as u64
+    }
+
     fn par(&self) -> Par {
         par_for(self.threads)
     }
@@ -464,7 +470,8 @@ impl Ranking {
 /// [`FqeConfig::repeats`]), scores it on one shared set of evaluation pairs, ranks best first,
 /// and writes `ranking.json` to `out` if given. The critic's inputs are normalised with the
 /// dataset's statistics (the same ones the policies were trained with). `progress` gets the
-/// checkpoint's index, its update count so far (up to `steps * repeats`) and the loss.
+/// checkpoint's index, its update count so far (up to
+/// [`FqeConfig::updates_per_checkpoint`]) and the loss.
 ///
 /// # Errors
 ///

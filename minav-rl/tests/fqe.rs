@@ -336,6 +336,7 @@ fn repeated_fits_average_and_say_how_sure_the_lead_is() {
         let ts: Vec<u64> = seen.iter().filter(|s| s.0 == k).map(|s| s.1).collect();
         assert!(ts.windows(2).all(|w| w[0] < w[1]), "{ts:?}");
         assert!(*ts.last().unwrap() >= 2 * small.steps, "{ts:?}");
+        assert!(*ts.last().unwrap() < three.updates_per_checkpoint(), "{ts:?}");
     }
     let leads = many.leads();
     assert_eq!(leads.len(), 1);
