@@ -1,5 +1,7 @@
 //! Turns a recording into a processed dataset: every frame through an encoder and the goal
-//! filter. Resumable: run it again after an interruption and it continues where it stopped.
+//! filter. Resumable: run it again after an interruption and it continues where it stopped; run
+//! it again after it finished, with the same recording (by content), encoder and goal filter,
+//! and it loads the dataset instead of encoding again.
 //!
 //! ```text
 //! cargo run --release -p minav-examples --example process -- --recording rec/ --encoder pixel --out processed/

@@ -3,7 +3,9 @@
 //!
 //! Frames are decoded and encoded one chunk at a time (never all at once). Each finished chunk's
 //! embeddings and sigma_spa go to `OUT/.partial/` as `.npy` files, so an interrupted run started
-//! again with the same recording, encoder and chunk size skips the chunks already done.
+//! again with the same recording, encoder and chunk size skips the chunks already done. A
+//! finished dataset in `OUT` made from the same recording (by content: its SHA-256 is kept in
+//! `meta.json`), encoder, goal filter and action source is loaded instead of encoded again.
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
@@ -126,10 +128,49 @@ fn read_chunk(partial: &Path, k: usize, rows: usize, d: usize) -> Option<(Array2
     (e.dim() == (rows, d) && s.len() == rows).then_some((e, s))
 }
 
+/// What a processed dataset must have been made of to stand for this call's.
+struct MadeOf<'a> {
+    recording_sha256: &'a str,
+    records: u64,
+    encoder: String,
+    dim: usize,
+    goal_filter: String,
+    threshold: f32,
+    actions: ActionSource,
+}
+
+impl MadeOf<'_> {
+    fn matches(&self, meta: &ProcessedMeta) -> bool {
+        meta.source.get("recording_sha256").and_then(serde_json::Value::as_str) == Some(self.recording_sha256)
+            && meta.frames as u64 == self.records
+            && meta.encoder == self.encoder
+            && meta.dim == self.dim
+            && meta.goal_filter == self.goal_filter
+            && meta.ssd_threshold == self.threshold
+            && meta.actions == self.actions
+    }
+}
+
+/// The finished dataset in `out`, if there is one that loads and was made of `made_of`. The
+/// meta is read first, so a dataset of other inputs is not loaded whole.
+fn finished(out: &Path, made_of: &MadeOf) -> Option<ProcessedDataset> {
+    let meta: ProcessedMeta = crate::files::read_json(&out.join("meta.json")).ok()?;
+    if !made_of.matches(&meta) {
+        return None;
+    }
+    ProcessedDataset::load(out).ok().filter(|ds| made_of.matches(&ds.meta))
+}
+
 /// Encodes every frame of the recording in `recording` into a processed dataset in `out`.
 /// `source` and `config_json` are recorded in `meta.json`. `progress` is called after each chunk;
 /// [`ControlFlow::Break`] stops (the finished chunks are kept for the next run) and returns
 /// [`Error::Cancelled`].
+///
+/// If `out` already holds a dataset that loads and was made from a recording with the same
+/// content ([`RecordingReader::content_sha256`]), the same encoder identity, goal filter,
+/// threshold and [`ActionSource`], it is returned without encoding anything (`progress` is
+/// called once, with every frame done); its `meta.json` takes this call's `config_json` and
+/// recording path if they differ. One that does not match, or does not load, is replaced.
 ///
 /// # Errors
 ///
@@ -158,6 +199,32 @@ pub fn process_recording(
         });
     }
     let d = encoder.dim();
+    let recording_sha256 = reader.content_sha256()?;
+    let source = serde_json::json!({
+        "recording": recording.display().to_string(), "records": summary.records,
+        "recording_sha256": recording_sha256,
+        "robot": reader.meta().robot, "noise": reader.meta().noise, "seed": reader.meta().seed,
+        "torn_tail_bytes": summary.torn_tail.map(|t| t.bytes),
+    });
+    let made_of = MadeOf {
+        recording_sha256: &recording_sha256,
+        records: summary.records,
+        encoder: encoder.identity(),
+        dim: d,
+        goal_filter: filter.name(),
+        threshold: filter.threshold(),
+        actions: config.actions,
+    };
+    if let Some(mut ds) = finished(out, &made_of) {
+        if ds.meta.config != config_json || ds.meta.source != source {
+            ds.meta.config = config_json;
+            ds.meta.source = source;
+            crate::files::write_json(&out.join("meta.json"), &ds.meta)?;
+        }
+        let total = summary.records;
+        let _ = progress(&Progress { done: total, total, episode: 0 }); // nothing left to stop
+        return Ok(ds);
+    }
     let partial = out.join(".partial");
     let want = PartialMeta {
         encoder: encoder.identity(),
@@ -262,11 +329,7 @@ pub fn process_recording(
             ssd_threshold: threshold,
             action_rate_hz: reader.meta().action_rate_hz,
             actions: config.actions,
-            source: serde_json::json!({
-                "recording": recording.display().to_string(), "records": summary.records,
-                "robot": reader.meta().robot, "noise": reader.meta().noise, "seed": reader.meta().seed,
-                "torn_tail_bytes": summary.torn_tail.map(|t| t.bytes),
-            }),
+            source,
             config: config_json,
         },
     };
