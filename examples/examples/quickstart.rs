@@ -10,7 +10,9 @@
 //! Everything goes under `--out` (default `quickstart/`): `recording/`, `processed/`, `run/`
 //! (checkpoints, metrics, plots, `ranking.json`), `report.json`, `report.md`, `map.png` and
 //! `meta.json`. Running the same command again reuses every finished stage (and resumes an
-//! unfinished one). `--config FILE` reads any fields of [`QuickstartConfig`] from TOML; an
+//! unfinished one); each checkpoint's evaluation is kept in `run/evaluations/` under the
+//! checkpoint's content and everything else it depends on, and driven again only when that
+//! changed. `--config FILE` reads any fields of [`QuickstartConfig`] from TOML; an
 //! `[arrival]` table also trains a learned arrival test on the recorded poses
 //! (`minav_rl::arrival`) into `run/arrival/` and declares arrival by it when evaluating.
 
@@ -312,17 +314,35 @@ fn real_main(args: Args) -> Result<()> {
     timings.insert("select_s".into(), t.elapsed().as_secs_f64().into());
 
     // 5. Evaluate every checkpoint on the same pairs (the chosen one for the report, all of them
-    //    for FQE's rank correlation with true success).
+    //    for FQE's rank correlation with true success). Each evaluation is kept in
+    //    run/evaluations/ under everything it depends on, and read back when run again.
     let t = Instant::now();
     let pairs = sample_pairs(&sim, &cfg.eval)?;
     let mut bar = minav_examples::Progress::new("evaluate", (pairs.len() * ranking.ranking.len()) as u64);
+    let common_key = serde_json::json!({
+        "encoder": encoder.identity(),
+        "arrival": arrival.describe(),
+        "arrival_head": head.as_ref().map(|_| stages::dir_sha256(&run.join("arrival"))).transpose()?,
+        "eval": cfg.eval,
+        "world": sim_config,
+        "pairs": pairs,
+        "minav_version": env!("CARGO_PKG_VERSION"),
+    });
     let mut rows = Vec::new();
     let mut chosen = None;
+    let mut reused = 0;
     for (k, r) in ranking.ranking.iter().enumerate() {
-        let agent = minav_rl::checkpoint::load_agent(&r.checkpoint, None)?;
-        let eps = evaluate_until(&sim_config, &pairs, &mut *encoder, &*agent, &*arrival, &cfg.eval, &mut |i, _| {
-            bar.update((k * pairs.len() + i) as u64);
+        let name = r.checkpoint.file_name().map_or_else(|| format!("{k}"), |n| n.to_string_lossy().into_owned());
+        let key = serde_json::json!({"checkpoint": stages::dir_sha256(&r.checkpoint)?, "of": common_key});
+        let cache = run.join("evaluations").join(format!("{name}.json"));
+        let (eps, was_kept) = stages::cached_evaluation(&cache, &key, k == 0, || {
+            let agent = minav_rl::checkpoint::load_agent(&r.checkpoint, None)?;
+            Ok(evaluate_until(&sim_config, &pairs, &mut *encoder, &*agent, &*arrival, &cfg.eval, &mut |i, _| {
+                bar.update((k * pairs.len() + i) as u64);
+            })?)
         })?;
+        reused += usize::from(was_kept);
+        bar.update(((k + 1) * pairs.len()) as u64);
         let s = EvalSummary::of(&eps);
         rows.push((r.clone(), s));
         if k == 0 {
@@ -330,6 +350,13 @@ fn real_main(args: Args) -> Result<()> {
         }
     }
     bar.finish();
+    if reused > 0 {
+        println!(
+            "evaluate: {reused} of {} checkpoints' evaluations reused from {}",
+            rows.len(),
+            run.join("evaluations").display()
+        );
+    }
     let episodes = chosen.context("FQE ranked no checkpoints")?;
     timings.insert("evaluate_s".into(), t.elapsed().as_secs_f64().into());
 

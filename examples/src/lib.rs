@@ -1195,6 +1195,85 @@ pub mod stages {
             .with_context(|| format!("{}: ranks nothing", path.display()))
     }
 
+    /// The SHA-256 of a directory's files (not its subdirectories), hex: each file's name and
+    /// length, then its bytes, in name order. What a cached evaluation keys a checkpoint by.
+    ///
+    /// # Errors
+    ///
+    /// If the directory or a file cannot be read.
+    pub fn dir_sha256(dir: &Path) -> Result<String> {
+        use sha2::Digest;
+        let mut files = Vec::new();
+        for entry in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+            let entry = entry.with_context(|| format!("reading {}", dir.display()))?;
+            if entry.file_type().with_context(|| format!("reading {}", entry.path().display()))?.is_file() {
+                files.push(entry.path());
+            }
+        }
+        files.sort();
+        let mut hasher = sha2::Sha256::new();
+        for f in files {
+            let bytes = std::fs::read(&f).with_context(|| format!("reading {}", f.display()))?;
+            let name = f.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            hasher.update((name.len() as u64).to_le_bytes());
+            hasher.update(name.as_bytes());
+            hasher.update((bytes.len() as u64).to_le_bytes());
+            hasher.update(&bytes);
+        }
+        Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
+    }
+
+    /// A checkpoint's evaluation kept on disk (`cached_evaluation`): what it was made of, and
+    /// its episodes, with their driven paths or without.
+    #[derive(Debug, serde::Serialize, serde::Deserialize)]
+    struct CachedEvaluation {
+        schema: String,
+        key: serde_json::Value,
+        paths: bool,
+        episodes: Vec<minav_robots::sim::eval::EpisodeReport>,
+    }
+
+    const CACHED_EVALUATION_SCHEMA: &str = "minav.cached-evaluation";
+
+    /// The episodes `evaluate` returns, kept at `path` under `key` (everything the result
+    /// depends on: the checkpoint's content, encoder, pairs, evaluation and world config) so that
+    /// a run started again does not drive them again. A file at `path` with the same key is
+    /// read instead of calling `evaluate` (if `with_paths`, only one kept with its driven
+    /// paths); any other, or one that does not read, is replaced. Without `with_paths` the
+    /// episodes are kept without their paths (a few KB instead of MB), and returned without.
+    /// Returns the episodes and whether they were read from `path`.
+    ///
+    /// # Errors
+    ///
+    /// `evaluate`'s, and if the file cannot be written.
+    pub fn cached_evaluation(
+        path: &Path,
+        key: &serde_json::Value,
+        with_paths: bool,
+        evaluate: impl FnOnce() -> Result<Vec<minav_robots::sim::eval::EpisodeReport>>,
+    ) -> Result<(Vec<minav_robots::sim::eval::EpisodeReport>, bool)> {
+        let kept = std::fs::read(path)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<CachedEvaluation>(&b).ok())
+            .filter(|c| c.schema == CACHED_EVALUATION_SCHEMA && c.key == *key && (c.paths || !with_paths));
+        if let Some(c) = kept {
+            return Ok((c.episodes, true));
+        }
+        let mut episodes = evaluate()?;
+        if !with_paths {
+            for e in &mut episodes {
+                e.path = Vec::new();
+            }
+        }
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        let cached =
+            CachedEvaluation { schema: CACHED_EVALUATION_SCHEMA.into(), key: key.clone(), paths: with_paths, episodes };
+        minav_core::files::write_json(path, &cached)?;
+        Ok((cached.episodes, false))
+    }
+
     /// `inner` centred on the mean saved at `path` (an `encoder_mean.npy`).
     ///
     /// # Errors
@@ -1535,5 +1614,87 @@ mod tests {
         assert!(e.contains("unknown field") && e.contains('c'), "{e}");
         let e = format!("{:#}", load_config::<Outer>(Some(file("name = 3\n").path())).unwrap_err());
         assert!(e.contains("name") || e.contains("string"), "{e}");
+    }
+
+    fn episodes(n: usize) -> Vec<minav_robots::sim::eval::EpisodeReport> {
+        use minav_core::Pose2;
+        use minav_robots::sim::eval::{Ending, EpisodeReport, EvalPair};
+        (0..n)
+            .map(|i| EpisodeReport {
+                pair: EvalPair {
+                    start: Pose2::new(1.0, i as f64, 0.5),
+                    goal: Pose2::new(2.0, 0.1, -0.25),
+                    shortest_path_m: 1.0 + i as f64 / 3.0,
+                },
+                ending: if i % 2 == 0 { Ending::Success } else { Ending::Wandered },
+                outcome: minav_core::metrics::EpisodeOutcome {
+                    success: i % 2 == 0,
+                    declared_arrival: i % 2 == 0,
+                    time_s: 60.0 / (i + 1) as f64,
+                    shortest_time_s: 1.0 / 3.0,
+                },
+                steps: 7 * i as u32,
+                final_distance_m: 0.1 * i as f64,
+                final_similarity: 0.8 + i as f32 / 7.0,
+                path: (0..5).map(|k| Pose2::new(k as f64 / 3.0, 0.2, 0.1)).collect(),
+            })
+            .collect()
+    }
+
+    /// A kept evaluation is read back exactly, for the same key only; one kept without paths
+    /// does not stand for one asked with them; a damaged file is driven again.
+    #[test]
+    fn evaluations_are_kept_under_their_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("evaluations/step-1.json");
+        let key = serde_json::json!({"checkpoint": "aa", "eval": {"episodes": 3}});
+        let calls = std::cell::Cell::new(0);
+        let drive = || {
+            calls.set(calls.get() + 1);
+            Ok(episodes(3))
+        };
+        let (first, kept) = stages::cached_evaluation(&path, &key, true, drive).unwrap();
+        assert_eq!((first, kept, calls.get()), (episodes(3), false, 1));
+        let (again, kept) = stages::cached_evaluation(&path, &key, true, drive).unwrap();
+        assert_eq!((again, kept, calls.get()), (episodes(3), true, 1), "floats round-trip exactly");
+        // Kept with paths, it also stands for a request without.
+        assert!(stages::cached_evaluation(&path, &key, false, drive).unwrap().1);
+
+        let other = serde_json::json!({"checkpoint": "ab", "eval": {"episodes": 3}});
+        let (_, kept) = stages::cached_evaluation(&path, &other, false, drive).unwrap();
+        assert_eq!((kept, calls.get()), (false, 2));
+        let (short, kept) = stages::cached_evaluation(&path, &other, false, drive).unwrap();
+        assert!(kept && short.iter().all(|e| e.path.is_empty()), "kept without paths");
+        assert_eq!(short.len(), 3);
+        let (full, kept) = stages::cached_evaluation(&path, &other, true, drive).unwrap();
+        assert_eq!((full, kept, calls.get()), (episodes(3), false, 3), "paths asked: driven again");
+
+        std::fs::write(&path, b"{\"schema\": \"minav.cached-evaluation\", \"key\":").unwrap();
+        let (_, kept) = stages::cached_evaluation(&path, &other, true, drive).unwrap();
+        assert_eq!((kept, calls.get()), (false, 4));
+        // The evaluation's error is passed on, and nothing is kept.
+        let failing = dir.path().join("failing.json");
+        let err = stages::cached_evaluation(&failing, &key, true, || anyhow::bail!("simulator gone")).unwrap_err();
+        assert!(err.to_string().contains("simulator gone") && !failing.exists());
+    }
+
+    #[test]
+    fn a_directory_digest_follows_names_and_bytes() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+        for d in [&a, &b] {
+            std::fs::create_dir_all(d.join("sub")).unwrap();
+            std::fs::write(d.join("agent.json"), b"{}").unwrap();
+            std::fs::write(d.join("model.safetensors"), [1u8, 2, 3]).unwrap();
+        }
+        std::fs::write(b.join("sub/ignored"), b"x").unwrap();
+        assert_eq!(stages::dir_sha256(&a).unwrap(), stages::dir_sha256(&b).unwrap());
+        std::fs::write(b.join("model.safetensors"), [1u8, 2, 4]).unwrap();
+        assert_ne!(stages::dir_sha256(&a).unwrap(), stages::dir_sha256(&b).unwrap());
+        // The same bytes split differently between two files differ.
+        std::fs::write(b.join("agent.json"), b"{}\x01").unwrap();
+        std::fs::write(b.join("model.safetensors"), [2u8, 3]).unwrap();
+        assert_ne!(stages::dir_sha256(&a).unwrap(), stages::dir_sha256(&b).unwrap());
+        assert!(stages::dir_sha256(&dir.path().join("missing")).is_err());
     }
 }
