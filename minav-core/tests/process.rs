@@ -3,7 +3,7 @@
 
 use std::cell::Cell;
 use std::ops::ControlFlow;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
 use minav_core::process::{ProcessConfig, process_recording};
@@ -158,13 +158,18 @@ fn a_finished_dataset_of_the_same_inputs_is_reused() {
     assert_eq!(on_disk.meta.source["recording"], moved.display().to_string());
 }
 
+/// A recording of `frames` plain records in a new directory, processed once into `out`.
+fn processed_once(frames: u32) -> (tempfile::TempDir, PathBuf, PathBuf, ProcessedDataset) {
+    let dir = tempfile::tempdir().unwrap();
+    let (rec, out) = (dir.path().join("rec"), dir.path().join("out"));
+    write(&rec, frames, plain);
+    let first = run(&rec, &mut Counting::new("count"), &out, serde_json::Value::Null).unwrap();
+    (dir, rec, out, first)
+}
+
 #[test]
 fn other_inputs_are_processed_again() {
-    let dir = tempfile::tempdir().unwrap();
-    let rec = dir.path().join("rec");
-    write(&rec, 40, plain);
-    let out = dir.path().join("out");
-    let first = run(&rec, &mut Counting::new("count"), &out, serde_json::Value::Null).unwrap();
+    let (dir, rec, out, first) = processed_once(40);
 
     // Another encoder identity.
     let mut other = Counting::new("count-v2");
@@ -192,11 +197,7 @@ fn other_inputs_are_processed_again() {
 
 #[test]
 fn a_damaged_finished_dataset_is_replaced() {
-    let dir = tempfile::tempdir().unwrap();
-    let rec = dir.path().join("rec");
-    write(&rec, 40, plain);
-    let out = dir.path().join("out");
-    let first = run(&rec, &mut Counting::new("count"), &out, serde_json::Value::Null).unwrap();
+    let (_dir, rec, out, first) = processed_once(40);
     let emb = out.join("embeddings.npy");
     let bytes = std::fs::read(&emb).unwrap();
     std::fs::write(&emb, &bytes[..bytes.len() / 2]).unwrap();
