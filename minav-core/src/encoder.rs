@@ -113,7 +113,9 @@ pub trait GoalFilter {
         false
     }
 
-    /// A short name recorded in `meta.json`.
+    /// A short name recorded in `meta.json`. With [`threshold`](Self::threshold) it stands for
+    /// the filter: processing resumes, or reuses a finished dataset, only under the same name
+    /// and threshold, so a filter whose sigma_spa depends on other settings names them.
     fn name(&self) -> String;
 }
 
