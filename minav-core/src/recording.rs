@@ -819,11 +819,13 @@ impl RecordingReader {
             hasher.update((name.len() as u64).to_le_bytes());
             hasher.update(name.as_bytes());
             hasher.update(len.to_le_bytes());
-            let copied = std::io::copy(&mut file, &mut hasher).map_err(|e| Error::io(&path, e))?;
+            // The bytes there when the length was read: a writer appending meanwhile changes nothing.
+            let copied = std::io::copy(&mut std::io::Read::take(&mut file, len), &mut hasher)
+                .map_err(|e| Error::io(&path, e))?;
             if copied != len {
                 return Err(Error::io(
                     &path,
-                    std::io::Error::other(format!("read {copied} of {len} bytes: changed while read")),
+                    std::io::Error::other(format!("read {copied} of {len} bytes: the file shrank while read")),
                 ));
             }
         }
