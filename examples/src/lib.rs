@@ -1195,14 +1195,13 @@ pub mod stages {
             .with_context(|| format!("{}: ranks nothing", path.display()))
     }
 
-    /// The SHA-256 of a directory's files (not its subdirectories), hex: each file's name and
-    /// length, then its bytes, in name order. What a cached evaluation keys a checkpoint by.
+    /// The SHA-256 of a directory's files (not its subdirectories), in name order, hex
+    /// ([`minav_core::files::sha256_of_files`]). What a cached evaluation keys a checkpoint by.
     ///
     /// # Errors
     ///
     /// If the directory or a file cannot be read.
     pub fn dir_sha256(dir: &Path) -> Result<String> {
-        use sha2::Digest;
         let mut files = Vec::new();
         for entry in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
             let entry = entry.with_context(|| format!("reading {}", dir.display()))?;
@@ -1211,16 +1210,7 @@ pub mod stages {
             }
         }
         files.sort();
-        let mut hasher = sha2::Sha256::new();
-        for f in files {
-            let bytes = std::fs::read(&f).with_context(|| format!("reading {}", f.display()))?;
-            let name = f.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            hasher.update((name.len() as u64).to_le_bytes());
-            hasher.update(name.as_bytes());
-            hasher.update((bytes.len() as u64).to_le_bytes());
-            hasher.update(&bytes);
-        }
-        Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
+        Ok(minav_core::files::sha256_of_files(&files)?)
     }
 
     /// A checkpoint's evaluation kept on disk (`cached_evaluation`): what it was made of, and

@@ -1,5 +1,6 @@
 //! Small file helpers every crate's formats share: an atomic write (temporary file, fsync,
-//! rename), and pretty JSON read and written through it, each naming the file in its errors.
+//! rename), pretty JSON read and written through it, and a content digest of files, each naming
+//! the file in its errors.
 
 use std::fs::{self, File};
 use std::io::Write;
@@ -51,6 +52,38 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     let mut bytes = serde_json::to_vec_pretty(value).map_err(|reason| Error::Json { path: path.to_owned(), reason })?;
     bytes.push(b'\n');
     write_atomic(path, &bytes)
+}
+
+/// The SHA-256 of `paths`' contents, in the order given, hex: each file's name (its last
+/// component) and length are hashed before its bytes, so the same bytes split differently
+/// between files, or under other names, digest differently. Files are streamed, not read whole,
+/// and each contributes the bytes it held when its length was read (a writer appending
+/// meanwhile changes nothing).
+///
+/// # Errors
+///
+/// [`Error::Io`] naming the file that could not be read, or that shrank while read.
+pub fn sha256_of_files<P: AsRef<Path>>(paths: impl IntoIterator<Item = P>) -> Result<String> {
+    use sha2::Digest;
+    let mut hasher = sha2::Sha256::new();
+    for path in paths {
+        let path = path.as_ref();
+        let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
+        let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        hasher.update((name.len() as u64).to_le_bytes());
+        hasher.update(name.as_bytes());
+        hasher.update(len.to_le_bytes());
+        let copied =
+            std::io::copy(&mut std::io::Read::take(&mut file, len), &mut hasher).map_err(|e| Error::io(path, e))?;
+        if copied != len {
+            return Err(Error::io(
+                path,
+                std::io::Error::other(format!("read {copied} of {len} bytes: the file shrank while read")),
+            ));
+        }
+    }
+    Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
 }
 
 #[cfg(test)]

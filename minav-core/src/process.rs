@@ -158,7 +158,7 @@ fn finished(out: &Path, made_of: &MadeOf) -> Option<ProcessedDataset> {
     if !made_of.matches(&meta) {
         return None;
     }
-    ProcessedDataset::load(out).ok().filter(|ds| made_of.matches(&ds.meta))
+    ProcessedDataset::load(out).ok()
 }
 
 /// Encodes every frame of the recording in `recording` into a processed dataset in `out`.
@@ -227,8 +227,8 @@ pub fn process_recording(
     }
     let partial = out.join(".partial");
     let want = PartialMeta {
-        encoder: encoder.identity(),
-        goal_filter: filter.name(),
+        encoder: made_of.encoder.clone(),
+        goal_filter: made_of.goal_filter.clone(),
         records: summary.records,
         chunk_frames: config.chunk_frames,
     };
@@ -301,7 +301,7 @@ pub fn process_recording(
             EpisodeEnd::Truncated | EpisodeEnd::Continues => truncations[last] = true,
         }
     }
-    let threshold = filter.threshold();
+    let threshold = made_of.threshold;
     let poses = cols
         .poses
         .iter()
@@ -321,11 +321,11 @@ pub fn process_recording(
             schema: PROCESSED_SCHEMA.into(),
             version: PROCESSED_VERSION,
             library_version: crate::VERSION.into(),
-            encoder: encoder.identity(),
+            encoder: made_of.encoder,
             dim: d,
             frames: n,
             episodes: cols.starts.len(),
-            goal_filter: filter.name(),
+            goal_filter: made_of.goal_filter,
             ssd_threshold: threshold,
             action_rate_hz: reader.meta().action_rate_hz,
             actions: config.actions,

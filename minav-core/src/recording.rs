@@ -800,36 +800,17 @@ impl RecordingReader {
         &self.segments
     }
 
-    /// The SHA-256 of the recording's content, hex: its `meta.json` and every segment in order,
-    /// each file's name and length hashed before its bytes. Two recordings with the same digest
-    /// hold the same bytes; a processed dataset keeps it (`source.recording_sha256` in its
-    /// `meta.json`) to tell whether it was made from this recording. Files are streamed, not
-    /// read whole.
+    /// The SHA-256 of the recording's content, hex: its `meta.json` and every segment in order
+    /// ([`files::sha256_of_files`](crate::files::sha256_of_files): each file's name and length
+    /// hashed before its bytes, streamed). Two recordings with the same digest hold the same
+    /// bytes; a processed dataset keeps it (`source.recording_sha256` in its `meta.json`) to tell
+    /// whether it was made from this recording.
     ///
     /// # Errors
     ///
     /// [`Error::Io`] naming the file that could not be read.
     pub fn content_sha256(&self) -> Result<String> {
-        use sha2::Digest;
-        let mut hasher = sha2::Sha256::new();
-        for path in std::iter::once(self.dir.join("meta.json")).chain(self.segments.iter().cloned()) {
-            let mut file = File::open(&path).map_err(|e| Error::io(&path, e))?;
-            let len = file.metadata().map_err(|e| Error::io(&path, e))?.len();
-            let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            hasher.update((name.len() as u64).to_le_bytes());
-            hasher.update(name.as_bytes());
-            hasher.update(len.to_le_bytes());
-            // The bytes there when the length was read: a writer appending meanwhile changes nothing.
-            let copied = std::io::copy(&mut std::io::Read::take(&mut file, len), &mut hasher)
-                .map_err(|e| Error::io(&path, e))?;
-            if copied != len {
-                return Err(Error::io(
-                    &path,
-                    std::io::Error::other(format!("read {copied} of {len} bytes: the file shrank while read")),
-                ));
-            }
-        }
-        Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
+        crate::files::sha256_of_files(std::iter::once(self.dir.join("meta.json")).chain(self.segments.iter().cloned()))
     }
 
     /// Iterates the records in order. Each segment is read whole (segments are at most 64 MiB by
