@@ -1,10 +1,13 @@
-//! PNG plots of the training curves in a run's `metrics.jsonl`: one image per metric, the
-//! value against the step, with the axis ranges written on it in a small bitmap font.
+//! PNG plots in a small bitmap font: the training curves in a run's `metrics.jsonl` (one image
+//! per metric, the value against the step, with the axis ranges written on it), and line and
+//! bar charts with ticks and a legend for results ([`render_lines`], [`render_bars`]; the
+//! figures in `docs/figures/` are drawn with them).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use minav_core::{Error, Result, RgbImage};
+use serde::{Deserialize, Serialize};
 
 /// Every numeric field of every line of a JSON Lines metrics log, as `(step, value)` series
 /// keyed by field name (`step` itself excluded). Non-finite values are skipped.
@@ -59,6 +62,13 @@ fn glyph(c: char) -> [u8; 5] {
         '_' => [0, 0, 0, 0, 7],
         ':' => [0, 2, 0, 2, 0],
         '/' => [1, 1, 2, 4, 4],
+        '%' => [4, 1, 2, 4, 1],
+        '(' => [1, 2, 2, 2, 1],
+        ')' => [4, 2, 2, 2, 4],
+        ',' => [0, 0, 0, 2, 4],
+        '=' => [0, 7, 0, 7, 0],
+        '<' => [1, 2, 4, 2, 1],
+        '>' => [4, 2, 1, 2, 4],
         'A' => [2, 5, 7, 5, 5],
         'B' => [6, 5, 6, 5, 6],
         'C' => [7, 4, 4, 4, 7],
@@ -109,6 +119,34 @@ impl Canvas {
             let x = x0 + (x1 - x0) * s / steps;
             let y = y0 + (y1 - y0) * s / steps;
             self.set(x, y, rgb);
+        }
+    }
+
+    /// A line two pixels thick; with `dash`, drawn in dashes of 6 pixels and gaps of 4,
+    /// `dash` counting the pixels stepped so far (so a polyline's dashes run on across its
+    /// segments).
+    fn thick_line(&mut self, (x0, y0): (i64, i64), (x1, y1): (i64, i64), rgb: [u8; 3], mut dash: Option<&mut i64>) {
+        let steps = (x1 - x0).abs().max((y1 - y0).abs()).max(1);
+        for s in 0..=steps {
+            if let Some(n) = dash.as_deref_mut() {
+                *n += 1;
+                if *n % 10 >= 6 {
+                    continue;
+                }
+            }
+            let (x, y) = (x0 + (x1 - x0) * s / steps, y0 + (y1 - y0) * s / steps);
+            for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                self.set(x + dx, y + dy, rgb);
+            }
+        }
+    }
+
+    /// Every pixel from `(x0, y0)` to `(x1, y1)`, both corners included.
+    fn fill_rect(&mut self, (x0, y0): (i64, i64), (x1, y1): (i64, i64), rgb: [u8; 3]) {
+        for y in y0.min(y1)..=y0.max(y1) {
+            for x in x0.min(x1)..=x0.max(x1) {
+                self.set(x, y, rgb);
+            }
         }
     }
 
@@ -229,6 +267,377 @@ pub fn write_curves(run: &Path) -> Result<Vec<PathBuf>> {
     Ok(written)
 }
 
+/// How a [`Series`] is drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LineStyle {
+    /// A solid line through the points, each marked.
+    #[default]
+    Solid,
+    /// A dashed line through the points, each marked.
+    Dashed,
+    /// The points alone (a scatter).
+    Points,
+}
+
+/// One named series of a [`LineChart`]: `y[i]` at `x[i]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Series {
+    /// The legend's name for it.
+    pub name: String,
+    /// The x values, in the order they are joined.
+    pub x: Vec<f64>,
+    /// The y values, one per x.
+    pub y: Vec<f64>,
+    /// Its colour, RGB.
+    pub color: [u8; 3],
+    /// How it is drawn. Default solid.
+    #[serde(default)]
+    pub style: LineStyle,
+}
+
+/// A line chart (or scatter) of several series on shared axes, with a legend on the right.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LineChart {
+    /// Written above the plot.
+    pub title: String,
+    /// Written under the x axis.
+    #[serde(default)]
+    pub x_label: String,
+    /// Written above the y axis.
+    #[serde(default)]
+    pub y_label: String,
+    /// The x axis's range; default: the data's, widened to round ticks.
+    #[serde(default)]
+    pub x_range: Option<[f64; 2]>,
+    /// The y axis's range; default: the data's, widened to round ticks.
+    #[serde(default)]
+    pub y_range: Option<[f64; 2]>,
+    /// What is drawn, in order (later series over earlier ones).
+    pub series: Vec<Series>,
+}
+
+/// One named series of a [`BarChart`]: a bar per group.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BarSeries {
+    /// The legend's name for it.
+    pub name: String,
+    /// One value per group.
+    pub values: Vec<f64>,
+    /// Error bars (half-lengths, drawn from value - e to value + e): none, or one per group.
+    #[serde(default)]
+    pub errors: Vec<f64>,
+    /// Its colour, RGB.
+    pub color: [u8; 3],
+}
+
+/// Grouped bars: for each group (labelled under the x axis) one bar per series, side by side.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BarChart {
+    /// Written above the plot.
+    pub title: String,
+    /// Written above the y axis.
+    #[serde(default)]
+    pub y_label: String,
+    /// The groups' labels, left to right.
+    pub groups: Vec<String>,
+    /// The y axis's range; default: from 0 (or the lowest bar, if below) to the highest bar or
+    /// error bar, widened to round ticks.
+    #[serde(default)]
+    pub y_range: Option<[f64; 2]>,
+    /// The bars of each group, in this order.
+    pub series: Vec<BarSeries>,
+}
+
+/// Round tick positions covering `[lo, hi]` about `target` apart in count: a step of 1, 2 or 5
+/// times a power of ten, and the range widened outwards to multiples of it. Returns the
+/// widened range and the ticks (first and last at its ends). A range with `lo == hi` is
+/// widened by one either side.
+pub fn nice_ticks(lo: f64, hi: f64, target: usize) -> ((f64, f64), Vec<f64>) {
+    let (lo, hi) = if hi > lo { (lo, hi) } else { (lo - 1.0, lo + 1.0) };
+    let raw = (hi - lo) / target.max(1) as f64;
+    let magnitude = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 5.0, 10.0].into_iter().map(|m| m * magnitude).find(|&s| s >= raw).unwrap_or(10.0 * magnitude);
+    // A bound within a rounding error of a tick is on it (0.6 / 0.2 is 2.9999999999999996).
+    let (first, last) = ((lo / step + 1e-9).floor() as i64, (hi / step - 1e-9).ceil() as i64);
+    let ticks: Vec<f64> = (first..=last).map(|k| k as f64 * step).collect();
+    ((ticks[0], ticks[ticks.len() - 1]), ticks)
+}
+
+/// The ticks [`nice_ticks`] would put on `[lo, hi]`, but only those inside it (within a
+/// rounding error): for an axis whose range is given.
+fn ticks_within(lo: f64, hi: f64, target: usize) -> Vec<f64> {
+    let (_, ticks) = nice_ticks(lo, hi, target);
+    let slack = 1e-9 * (hi - lo);
+    ticks.into_iter().filter(|t| *t >= lo - slack && *t <= hi + slack).collect()
+}
+
+/// A tick's text: as many decimals as the step between ticks needs.
+fn tick_label(v: f64, step: f64) -> String {
+    let decimals = (-step.log10().floor()).max(0.0) as usize;
+    let text = format!("{v:.decimals$}");
+    if text.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
+        format!("{:.decimals$}", 0.0)
+    } else {
+        text
+    }
+}
+
+/// Where the plot area of a chart lies in its image, and the data ranges it spans.
+struct Frame {
+    left: i64,
+    right: i64,
+    top: i64,
+    bottom: i64,
+    x: (f64, f64),
+    y: (f64, f64),
+}
+
+impl Frame {
+    fn px(&self, x: f64, y: f64) -> (i64, i64) {
+        let fx = (x - self.x.0) / (self.x.1 - self.x.0);
+        let fy = (y - self.y.0) / (self.y.1 - self.y.0);
+        (
+            (self.left as f64 + fx * (self.right - self.left) as f64).round() as i64,
+            (self.bottom as f64 - fy * (self.bottom - self.top) as f64).round() as i64,
+        )
+    }
+}
+
+const INK: [u8; 3] = [0, 0, 0];
+const AXIS: [u8; 3] = [90, 90, 90];
+const GRID: [u8; 3] = [228, 228, 228];
+/// Pixels per character of [`Canvas::text`].
+const CHAR_W: i64 = 8;
+
+fn check_range(field: &'static str, range: Option<[f64; 2]>) -> Result<()> {
+    match range {
+        Some([lo, hi]) if !(lo.is_finite() && hi.is_finite() && lo < hi) => {
+            Err(Error::config(field, [lo, hi], "must be two finite numbers, the first below the second"))
+        }
+        _ => Ok(()),
+    }
+}
+
+fn check_size(width: u32, height: u32) -> Result<()> {
+    if width < 320 || height < 200 {
+        return Err(Error::config("chart size", format!("{width}x{height}"), "must be at least 320x200"));
+    }
+    Ok(())
+}
+
+/// The range of `values` (finite ones), or `None` if there are none.
+fn span(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+    values.fold(None, |acc, v| match acc {
+        None => Some((v, v)),
+        Some((lo, hi)) => Some((lo.min(v), hi.max(v))),
+    })
+}
+
+/// The canvas, frame and ticks of a chart with a legend of `names`, its axes and grid drawn.
+fn axes(
+    (width, height): (u32, u32),
+    (title, x_label, y_label): (&str, &str, &str),
+    (x, y): ((f64, f64), (f64, f64)),
+    names: &[&str],
+    (x_ticks, widen_y): (bool, bool),
+) -> (Canvas, Frame, Vec<f64>) {
+    let (w, h) = (width as usize, height as usize);
+    let mut c = Canvas { width: w, height: h, data: vec![255; w * h * 3] };
+    let ((y0, y1), y_ticks) = if widen_y { nice_ticks(y.0, y.1, 5) } else { (y, ticks_within(y.0, y.1, 5)) };
+    let y_step = y_ticks.get(1).map_or(1.0, |t| t - y_ticks[0]);
+    let y_text: Vec<String> = y_ticks.iter().map(|&t| tick_label(t, y_step)).collect();
+    let widest_y = y_text.iter().map(String::len).max().unwrap_or(1) as i64;
+    let legend = names.iter().map(|n| n.len()).max().map_or(0, |n| 28 + n as i64 * CHAR_W);
+    let frame = Frame {
+        left: 12 + widest_y * CHAR_W,
+        right: w as i64 - 16 - legend,
+        top: 44,
+        bottom: h as i64 - if x_label.is_empty() { 28 } else { 44 },
+        x,
+        y: (y0, y1),
+    };
+    for (t, text) in y_ticks.iter().zip(&y_text) {
+        let (_, py) = frame.px(x.0, *t);
+        c.line((frame.left, py), (frame.right, py), GRID);
+        c.text(frame.left - 6 - text.len() as i64 * CHAR_W, py - 5, text, INK);
+    }
+    if x_ticks {
+        let ticks = ticks_within(x.0, x.1, 6);
+        let step = ticks.get(1).map_or(1.0, |t| t - ticks[0]);
+        for t in ticks {
+            let (px, _) = frame.px(t, y0);
+            c.line((px, frame.bottom), (px, frame.bottom + 4), AXIS);
+            let text = tick_label(t, step);
+            c.text(px - text.len() as i64 * CHAR_W / 2, frame.bottom + 8, &text, INK);
+        }
+    }
+    c.line((frame.left, frame.top), (frame.left, frame.bottom), AXIS);
+    c.line((frame.left, frame.bottom), (frame.right, frame.bottom), AXIS);
+    c.text(frame.left, 8, title, INK);
+    c.text(4, 26, y_label, INK);
+    let centre = (frame.left + frame.right) / 2;
+    c.text(centre - x_label.len() as i64 * CHAR_W / 2, h as i64 - 18, x_label, INK);
+    (c, frame, y_ticks)
+}
+
+/// The legend's entries on the right of the plot area: a swatch drawn by `swatch` at its
+/// top-left corner, then the name.
+fn legend(c: &mut Canvas, frame: &Frame, names: &[&str], mut swatch: impl FnMut(&mut Canvas, usize, i64, i64)) {
+    for (i, name) in names.iter().enumerate() {
+        let (x, y) = (frame.right + 12, frame.top + i as i64 * 18);
+        swatch(c, i, x, y);
+        c.text(x + 22, y, name, INK);
+    }
+}
+
+/// A `width` x `height` line chart (at least 320 x 200).
+///
+/// # Errors
+///
+/// [`Error::InvalidConfig`] naming the series whose `x` and `y` differ in length or hold a
+/// value that is not finite, a range that is not two increasing finite numbers, a chart with
+/// no point to draw without ranges, or an image under 320 x 200.
+pub fn render_lines(chart: &LineChart, width: u32, height: u32) -> Result<RgbImage> {
+    check_size(width, height)?;
+    check_range("x_range", chart.x_range)?;
+    check_range("y_range", chart.y_range)?;
+    for s in &chart.series {
+        if s.x.len() != s.y.len() {
+            return Err(Error::config(
+                "series",
+                &s.name,
+                format!("has {} x values and {} y values", s.x.len(), s.y.len()),
+            ));
+        }
+        if let Some(v) = s.x.iter().chain(&s.y).find(|v| !v.is_finite()) {
+            return Err(Error::config("series", &s.name, format!("holds {v}: every value must be finite")));
+        }
+    }
+    let data = |f: fn(&Series) -> &Vec<f64>| span(chart.series.iter().flat_map(|s| f(s).iter().copied()));
+    let x = match chart.x_range.map(|[a, b]| (a, b)).or_else(|| data(|s| &s.x)) {
+        Some(r) => {
+            if chart.x_range.is_some() {
+                r
+            } else {
+                nice_ticks(r.0, r.1, 6).0
+            }
+        }
+        None => return Err(Error::config("series", "", "hold no point, and no x_range is given")),
+    };
+    let y = chart.y_range.map(|[a, b]| (a, b)).or_else(|| data(|s| &s.y)).unwrap_or((0.0, 1.0));
+    let names: Vec<&str> = chart.series.iter().map(|s| s.name.as_str()).collect();
+    let (mut c, frame, _) = axes(
+        (width, height),
+        (&chart.title, &chart.x_label, &chart.y_label),
+        (x, y),
+        &names,
+        (true, chart.y_range.is_none()),
+    );
+    for s in &chart.series {
+        let points: Vec<(i64, i64)> = s.x.iter().zip(&s.y).map(|(&x, &y)| frame.px(x, y)).collect();
+        if s.style != LineStyle::Points {
+            let mut drawn = 0;
+            for pair in points.windows(2) {
+                c.thick_line(pair[0], pair[1], s.color, (s.style == LineStyle::Dashed).then_some(&mut drawn));
+            }
+        }
+        let half = if s.style == LineStyle::Points { 3 } else { 2 };
+        for &(px, py) in &points {
+            c.fill_rect((px - half, py - half), (px + half, py + half), s.color);
+        }
+    }
+    legend(&mut c, &frame, &names, |c, i, x, y| {
+        let s = &chart.series[i];
+        match s.style {
+            LineStyle::Points => c.fill_rect((x + 5, y + 2), (x + 11, y + 8), s.color),
+            style => {
+                let mut drawn = 0;
+                c.thick_line((x, y + 4), (x + 16, y + 4), s.color, (style == LineStyle::Dashed).then_some(&mut drawn));
+            }
+        }
+    });
+    RgbImage::new(width, height, c.data)
+}
+
+/// A `width` x `height` chart of grouped bars (at least 320 x 200).
+///
+/// # Errors
+///
+/// [`Error::InvalidConfig`] naming the series whose values or errors are not one per group or
+/// not finite (errors must also not be negative), a chart with no group, a `y_range` that is
+/// not two increasing finite numbers, or an image under 320 x 200.
+pub fn render_bars(chart: &BarChart, width: u32, height: u32) -> Result<RgbImage> {
+    check_size(width, height)?;
+    check_range("y_range", chart.y_range)?;
+    let groups = chart.groups.len();
+    if groups == 0 {
+        return Err(Error::config("groups", &chart.title, "a bar chart needs at least one group"));
+    }
+    for s in &chart.series {
+        if s.values.len() != groups || !(s.errors.is_empty() || s.errors.len() == groups) {
+            return Err(Error::config(
+                "series",
+                &s.name,
+                format!(
+                    "has {} values and {} errors for {groups} groups (errors: none or one per group)",
+                    s.values.len(),
+                    s.errors.len()
+                ),
+            ));
+        }
+        if let Some(v) = s.values.iter().chain(&s.errors).find(|v| !v.is_finite()) {
+            return Err(Error::config("series", &s.name, format!("holds {v}: every value must be finite")));
+        }
+        if let Some(e) = s.errors.iter().find(|e| **e < 0.0) {
+            return Err(Error::config("series", &s.name, format!("has the error {e}: errors must be >= 0")));
+        }
+    }
+    let error = |s: &BarSeries, g: usize| s.errors.get(g).copied().unwrap_or(0.0);
+    let tops = chart.series.iter().flat_map(|s| (0..groups).map(move |g| (s, g)));
+    let y = chart.y_range.map(|[a, b]| (a, b)).unwrap_or_else(|| {
+        let (lo, hi) =
+            span(tops.flat_map(|(s, g)| [s.values[g] - error(s, g), s.values[g] + error(s, g)])).unwrap_or((0.0, 1.0));
+        (lo.min(0.0), hi.max(0.0))
+    });
+    let names: Vec<&str> = chart.series.iter().map(|s| s.name.as_str()).collect();
+    let (mut c, frame, _) = axes(
+        (width, height),
+        (&chart.title, "", &chart.y_label),
+        ((0.0, groups as f64), y),
+        &names,
+        (false, chart.y_range.is_none()),
+    );
+    let base = frame.px(0.0, y.0.max(0.0).min(y.1)).1;
+    let slot = (frame.right - frame.left) as f64 / groups as f64;
+    let bar = (slot * 0.8 / chart.series.len().max(1) as f64).max(1.0);
+    for (g, label) in chart.groups.iter().enumerate() {
+        let left = frame.left as f64 + g as f64 * slot + slot * 0.1;
+        for (k, s) in chart.series.iter().enumerate() {
+            let (x0, x1) = ((left + k as f64 * bar).round() as i64, (left + (k + 1) as f64 * bar).round() as i64 - 2);
+            let top = frame.px(0.0, s.values[g].clamp(y.0, y.1)).1;
+            c.fill_rect((x0, top.min(base)), (x1, top.max(base)), s.color);
+            let e = error(s, g);
+            if e > 0.0 {
+                let mid = (x0 + x1) / 2;
+                let (hi, lo) =
+                    (frame.px(0.0, (s.values[g] + e).min(y.1)).1, frame.px(0.0, (s.values[g] - e).max(y.0)).1);
+                c.line((mid, hi), (mid, lo), INK);
+                c.line((mid - 3, hi), (mid + 3, hi), INK);
+                c.line((mid - 3, lo), (mid + 3, lo), INK);
+            }
+        }
+        let centre = (frame.left as f64 + (g as f64 + 0.5) * slot).round() as i64;
+        c.text(centre - label.len() as i64 * CHAR_W / 2, frame.bottom + 8, label, INK);
+    }
+    legend(&mut c, &frame, &names, |c, i, x, y| c.fill_rect((x + 2, y), (x + 14, y + 9), chart.series[i].color));
+    RgbImage::new(width, height, c.data)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -278,5 +687,196 @@ mod tests {
         let e = read_metrics(&log).unwrap_err().to_string();
         assert!(e.contains("metrics.jsonl") && e.contains("byte 17"), "{e}");
         assert!(render_curve("x", &[], 100, 50).is_err());
+    }
+
+    fn colour_at(img: &RgbImage, (x, y): (i64, i64)) -> [u8; 3] {
+        let i = (y as usize * img.width() as usize + x as usize) * 3;
+        img.as_bytes()[i..i + 3].try_into().unwrap()
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn nice_ticks_cover_the_range_in_round_even_steps(lo in -1e6f64..1e6, width in 1e-3f64..1e6, target in 2usize..10) {
+            let hi = lo + width;
+            let ((a, b), ticks) = nice_ticks(lo, hi, target);
+            let slack = 1e-9 * (hi - lo);
+            proptest::prop_assert!(a <= lo + slack && b >= hi - slack, "{a}..{b} does not cover {lo}..{hi}");
+            // Round bounds stay put: no empty step is added outside them.
+            let step = ticks[1] - ticks[0];
+            proptest::prop_assert!(lo - a < step && b - hi < step, "{a}..{b} for {lo}..{hi}, step {step}");
+            proptest::prop_assert_eq!((ticks[0], *ticks.last().unwrap()), (a, b));
+            proptest::prop_assert!(ticks.len() >= 2 && ticks.len() <= 2 * target + 3, "{} ticks for {target}", ticks.len());
+            let mantissa = step / 10f64.powf(step.log10().floor());
+            proptest::prop_assert!([1.0, 2.0, 5.0, 10.0].iter().any(|m| (mantissa - m).abs() < 1e-6), "step {step}");
+            for pair in ticks.windows(2) {
+                proptest::prop_assert!(((pair[1] - pair[0]) - step).abs() <= 1e-9 * step.max(b.abs()), "{ticks:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn round_ranges_keep_their_bounds_and_given_ranges_their_ticks_inside() {
+        assert_eq!(nice_ticks(0.0, 60.0, 5), ((0.0, 60.0), vec![0.0, 20.0, 40.0, 60.0]));
+        assert_eq!(nice_ticks(0.0, 1.0, 5).0, (0.0, 1.0));
+        assert_eq!(nice_ticks(15_000.0, 90_000.0, 6).0, (0.0, 100_000.0));
+        assert_eq!(ticks_within(10_000.0, 95_000.0, 6), [20_000.0, 40_000.0, 60_000.0, 80_000.0]);
+        assert_eq!(nice_ticks(3.0, 3.0, 5).0, (2.0, 4.0));
+    }
+
+    #[test]
+    fn tick_labels_carry_the_decimals_the_step_needs() {
+        assert_eq!(tick_label(0.1 + 0.2, 0.1), "0.3");
+        assert_eq!(tick_label(20_000.0, 20_000.0), "20000");
+        assert_eq!(tick_label(-1e-17, 0.05), "0.00");
+        assert_eq!(tick_label(2.5, 0.5), "2.5");
+    }
+
+    fn two_series(style: LineStyle) -> LineChart {
+        LineChart {
+            title: "success".into(),
+            x_label: "updates".into(),
+            y_label: "%".into(),
+            x_range: Some([0.0, 100.0]),
+            y_range: Some([0.0, 50.0]),
+            series: vec![
+                Series {
+                    name: "a".into(),
+                    x: vec![0.0, 50.0, 100.0],
+                    y: vec![10.0, 20.0, 40.0],
+                    color: [200, 0, 0],
+                    style,
+                },
+                Series {
+                    name: "bb".into(),
+                    x: vec![25.0, 75.0],
+                    y: vec![45.0, 5.0],
+                    color: [0, 0, 200],
+                    style: LineStyle::Points,
+                },
+            ],
+        }
+    }
+
+    /// The plot area a chart like `two_series` is drawn in.
+    fn frame_of(chart: &LineChart, size: (u32, u32)) -> Frame {
+        let names: Vec<&str> = chart.series.iter().map(|s| s.name.as_str()).collect();
+        let [x, y] = [chart.x_range.unwrap(), chart.y_range.unwrap()].map(|[a, b]| (a, b));
+        axes(size, (&chart.title, &chart.x_label, &chart.y_label), (x, y), &names, (true, false)).1
+    }
+
+    #[test]
+    fn every_point_is_marked_in_its_colour_where_the_axes_put_it() {
+        for style in [LineStyle::Solid, LineStyle::Dashed, LineStyle::Points] {
+            let chart = two_series(style);
+            let img = render_lines(&chart, 640, 360).unwrap();
+            let frame = frame_of(&chart, (640, 360));
+            assert!(frame.left > 12 && frame.right < 640 - 16 - 28, "room for the labels and the legend");
+            for s in &chart.series {
+                for (&x, &y) in s.x.iter().zip(&s.y) {
+                    assert_eq!(colour_at(&img, frame.px(x, y)), s.color, "{style:?} {} at ({x}, {y})", s.name);
+                }
+            }
+            // Nothing of the first series far from its line: top-left of the plot area.
+            assert_ne!(colour_at(&img, frame.px(2.0, 48.0)), [200, 0, 0]);
+        }
+    }
+
+    #[test]
+    fn a_dashed_line_has_gaps_and_a_solid_one_none() {
+        let flat = |style| LineChart {
+            series: vec![Series {
+                name: "flat".into(),
+                x: vec![0.0, 100.0],
+                y: vec![20.0, 20.0],
+                color: [0, 150, 0],
+                style,
+            }],
+            ..two_series(LineStyle::Solid)
+        };
+        let inked = |style| {
+            let chart = flat(style);
+            let img = render_lines(&chart, 640, 360).unwrap();
+            let frame = frame_of(&chart, (640, 360));
+            let (x0, y) = frame.px(10.0, 20.0);
+            let x1 = frame.px(90.0, 20.0).0;
+            (x0..x1).filter(|&x| colour_at(&img, (x, y)) == [0, 150, 0]).count() as f64 / (x1 - x0) as f64
+        };
+        assert_eq!(inked(LineStyle::Solid), 1.0);
+        let dashed = inked(LineStyle::Dashed);
+        assert!((0.5..0.8).contains(&dashed), "{dashed}");
+        assert_eq!(inked(LineStyle::Points), 0.0);
+    }
+
+    #[test]
+    fn bars_rise_from_zero_to_their_values_with_error_bars() {
+        let chart = BarChart {
+            title: "coverage".into(),
+            y_label: String::new(),
+            groups: vec!["pink".into(), "white".into()],
+            y_range: Some([0.0, 1.0]),
+            series: vec![
+                BarSeries { name: "state".into(), values: vec![0.8, 0.7], errors: vec![0.05, 0.0], color: [200, 0, 0] },
+                BarSeries { name: "action".into(), values: vec![0.6, 0.95], errors: vec![], color: [0, 0, 200] },
+            ],
+        };
+        let img = render_bars(&chart, 640, 360).unwrap();
+        let names = ["state", "action"];
+        let frame = axes((640, 360), ("coverage", "", ""), ((0.0, 2.0), (0.0, 1.0)), &names, (false, false)).1;
+        // Group g spans [g, g + 1] on the x axis; its bars fill 0.1 to 0.9 of it, in series order.
+        for (g, k, value) in [(0, 0, 0.8), (1, 0, 0.7), (0, 1, 0.6), (1, 1, 0.95)] {
+            let colour = chart.series[k].color;
+            let x = g as f64 + 0.1 + 0.4 * k as f64 + 0.1;
+            assert_eq!(colour_at(&img, frame.px(x, 0.01)), colour, "bottom of {g}/{k}");
+            assert_eq!(colour_at(&img, frame.px(x, value - 0.02)), colour, "top of {g}/{k}");
+            assert_ne!(colour_at(&img, frame.px(x, value + 0.03)), colour, "above {g}/{k}");
+        }
+        // The first bar's error bar reaches 0.85, drawn in ink over the middle of the bar.
+        let (mid, _) = frame.px(0.3, 0.0);
+        let ink_rows =
+            (0..360).filter(|&y| (mid - 1..=mid + 1).any(|x| colour_at(&img, (x, y)) == INK)).collect::<Vec<_>>();
+        let top = frame.px(0.3, 0.85).1;
+        assert!(ink_rows.contains(&top) && !ink_rows.contains(&(top - 3)), "error bar top at {top}: {ink_rows:?}");
+    }
+
+    #[test]
+    fn bad_charts_are_refused_naming_the_series() {
+        let mut c = two_series(LineStyle::Solid);
+        c.series[1].y.push(1.0);
+        let e = render_lines(&c, 640, 360).unwrap_err().to_string();
+        assert!(e.contains("bb") && e.contains("2 x values and 3 y values"), "{e}");
+        let mut c = two_series(LineStyle::Solid);
+        c.series[0].y[1] = f64::NAN;
+        let e = render_lines(&c, 640, 360).unwrap_err().to_string();
+        assert!(e.contains("\"a\"") && e.contains("NaN"), "{e}");
+        let c = LineChart { x_range: Some([1.0, 1.0]), ..two_series(LineStyle::Solid) };
+        assert!(render_lines(&c, 640, 360).unwrap_err().to_string().contains("x_range"));
+        let c = LineChart { x_range: None, series: vec![], ..two_series(LineStyle::Solid) };
+        assert!(render_lines(&c, 640, 360).is_err());
+        assert!(render_lines(&two_series(LineStyle::Solid), 200, 100).is_err());
+        let bars = |values: Vec<f64>, errors: Vec<f64>| BarChart {
+            title: "t".into(),
+            y_label: String::new(),
+            groups: vec!["g".into(), "h".into()],
+            y_range: None,
+            series: vec![BarSeries { name: "s1".into(), values, errors, color: [0, 0, 0] }],
+        };
+        assert!(render_bars(&bars(vec![1.0, 2.0], vec![0.1, 0.2]), 640, 360).is_ok());
+        for (values, errors) in [
+            (vec![1.0], vec![]),
+            (vec![1.0, 2.0], vec![0.1]),
+            (vec![1.0, f64::INFINITY], vec![]),
+            (vec![1.0, 2.0], vec![0.1, -0.1]),
+        ] {
+            let e = render_bars(&bars(values.clone(), errors.clone()), 640, 360).unwrap_err().to_string();
+            assert!(e.contains("s1"), "{values:?} {errors:?}: {e}");
+        }
+        let none = BarChart { groups: vec![], series: vec![], ..bars(vec![], vec![]) };
+        assert!(render_bars(&none, 640, 360).is_err());
+    }
+
+    #[test]
+    fn charts_are_the_same_bytes_every_time() {
+        let chart = two_series(LineStyle::Dashed);
+        assert_eq!(render_lines(&chart, 640, 360).unwrap(), render_lines(&chart, 640, 360).unwrap());
     }
 }
