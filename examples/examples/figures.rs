@@ -1,0 +1,43 @@
+//! Draws the figures of `docs/results.md` from the numbers in `docs/figures/figures.toml`.
+//!
+//! ```text
+//! cargo run --release -p minav-examples --example figures
+//! cargo run --release -p minav-examples --example figures -- --data my-figures.toml --out plots/
+//! ```
+//!
+//! Each figure of the file (a line chart, scatter or bar chart, `minav_rl::plot`) is written as
+//! `OUT/<file>`, by default beside the figures file. After changing a number there, run it and
+//! commit the PNGs: `cargo test` checks the committed figures are what the numbers draw.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use minav_examples::figures;
+
+#[derive(Parser, Debug)]
+#[command(about = "Draw the results' figures from their numbers")]
+struct Args {
+    /// The figures file.
+    #[arg(long, default_value = "docs/figures/figures.toml")]
+    data: PathBuf,
+    /// Where the PNGs go (default: the figures file's directory).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+fn main() {
+    minav_examples::run(|| real_main(Args::parse()));
+}
+
+fn real_main(args: Args) -> Result<()> {
+    let drawn = figures::render(&figures::load(&args.data)?)?;
+    let out = args.out.unwrap_or_else(|| args.data.parent().map(PathBuf::from).unwrap_or_default());
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    for (file, image) in &drawn {
+        let path = out.join(file);
+        minav_examples::write_png(&path, image)?;
+        println!("{}", path.display());
+    }
+    Ok(())
+}
