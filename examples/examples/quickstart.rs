@@ -8,8 +8,9 @@
 //! ```
 //!
 //! Everything goes under `--out` (default `quickstart/`): `recording/`, `processed/`, `run/`
-//! (checkpoints, metrics, plots, `ranking.json`), `report.json`, `report.md`, `map.png` and
-//! `meta.json`. Running the same command again reuses every finished stage (and resumes an
+//! (checkpoints, metrics, plots, `ranking.json`), `report.json`, `report.md`, `map.png`,
+//! `checkpoints.png` (success and false arrivals per checkpoint, FQE's choice marked), `fqe.png`
+//! (FQE's score against success) and `meta.json`. Running the same command again reuses every finished stage (and resumes an
 //! unfinished one); each checkpoint's evaluation is kept in `run/evaluations/` under the
 //! checkpoint's content and everything else it depends on, and driven again only when that
 //! changed. `--config FILE` reads any fields of [`QuickstartConfig`] from TOML; an
@@ -287,11 +288,16 @@ fn real_main(args: Args) -> Result<()> {
     let critic_batches =
         pose_ds.as_ref().map(|p| minav_rl::train::critic_sampler(&ds, p, &sampler, &cfg.train)).transpose()?;
     // A ranking of these checkpoints with this FQE config is reused (FQE is seeded: it would
-    // give the same scores); any other, or an unreadable one, is fitted again and replaced.
+    // give the same scores), also when the run directory has moved since (its checkpoints are
+    // found by name); any other, or an unreadable one, is fitted again and replaced.
     let ranking_path = run.join("ranking.json");
     let previous = minav_core::files::read_json::<minav_rl::Ranking>(&ranking_path).ok();
-    let ranking = match previous.filter(|r| r.ranks(&checkpoints, &cfg.fqe, critic_batches.is_some())) {
+    let relocated = previous.as_ref().and_then(|r| r.relocated(&checkpoints));
+    let ranking = match relocated.filter(|r| r.ranks(&checkpoints, &cfg.fqe, critic_batches.is_some())) {
         Some(r) => {
+            if previous.as_ref() != Some(&r) {
+                minav_core::files::write_json(&ranking_path, &r)?;
+            }
             println!("select: reusing {} ({} checkpoints)", ranking_path.display(), r.ranking.len());
             r
         }
@@ -425,6 +431,21 @@ fn real_main(args: Args) -> Result<()> {
     if let Some(line) = minav_examples::describe_lead(&ranking) {
         md.push_str(&format!("\n{line}.\n"));
     }
+    let chart_rows: Vec<stages::CheckpointRow> = rows
+        .iter()
+        .map(|(r, s)| stages::CheckpointRow {
+            steps: r.policy_steps,
+            fqe_score: r.score,
+            success_rate: s.success_rate,
+            false_arrival_rate: s.false_arrival_rate,
+        })
+        .collect();
+    for (image, file) in stages::checkpoint_charts(&chart_rows, 0)?.iter().zip(["checkpoints.png", "fqe.png"]) {
+        minav_examples::write_png(&out.join(file), image)?;
+    }
+    md.push_str(
+        "\n![Success and false arrivals per checkpoint](checkpoints.png)\n\n![FQE score against success](fqe.png)\n",
+    );
     let title = format!("minav quickstart: layout {}, {} min of {} noise", cfg.layout, cfg.minutes, cfg.noise.as_str());
     let summary = stages::write_eval_report(out, &sim, &title, &episodes, &cfg.eval, extra, &md)?;
     stages::write_meta(out, "quickstart", &serde_json::to_value(&cfg)?, &[&rec.join("meta.json")])?;

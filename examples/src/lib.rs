@@ -935,6 +935,75 @@ pub mod stages {
         Ok(summary)
     }
 
+    /// One checkpoint's row for [`checkpoint_charts`]: its updates, FQE score, and the
+    /// success and false-arrival rates (fractions) its evaluation measured.
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    pub struct CheckpointRow {
+        /// Policy updates at the checkpoint.
+        pub steps: u64,
+        /// FQE's score.
+        pub fqe_score: f64,
+        /// Success rate, 0 to 1.
+        pub success_rate: f64,
+        /// False-arrival rate, 0 to 1.
+        pub false_arrival_rate: f64,
+    }
+
+    /// Two charts of a run's checkpoints: `checkpoints.png`, success and false arrivals (%)
+    /// against the updates with FQE's choice (`chosen`, an index into `rows`) marked, and
+    /// `fqe.png`, FQE's score against success (what FQE's rank correlation measures).
+    /// Returns the two images, in that order, for the caller to write.
+    ///
+    /// # Errors
+    ///
+    /// If `chosen` is not a row, or a value is not finite (the chart names the series).
+    pub fn checkpoint_charts(rows: &[CheckpointRow], chosen: usize) -> Result<[minav_core::RgbImage; 2]> {
+        use minav_rl::plot::{LineChart, LineStyle, Series, render_lines};
+        let Some(choice) = rows.get(chosen) else {
+            bail!("the chosen checkpoint is row {chosen} of {}", rows.len());
+        };
+        let mut by_steps = rows.to_vec();
+        by_steps.sort_by_key(|r| r.steps);
+        let x: Vec<f64> = by_steps.iter().map(|r| r.steps as f64).collect();
+        let percent = |f: fn(&CheckpointRow) -> f64| by_steps.iter().map(|r| 100.0 * f(r)).collect::<Vec<f64>>();
+        let series =
+            |name: &str, x: Vec<f64>, y: Vec<f64>, color, style| Series { name: name.into(), x, y, color, style };
+        let (w, h) = crate::figures::SIZE;
+        let over_steps = LineChart {
+            title: "Checkpoints: success and false arrivals".into(),
+            x_label: "updates".into(),
+            y_label: "% of episodes".into(),
+            x_range: None,
+            y_range: None,
+            series: vec![
+                series("success", x.clone(), percent(|r| r.success_rate), [20, 90, 170], LineStyle::Solid),
+                series("false arrivals", x, percent(|r| r.false_arrival_rate), [220, 60, 40], LineStyle::Dashed),
+                series(
+                    "FQE choice",
+                    vec![choice.steps as f64],
+                    vec![100.0 * choice.success_rate],
+                    [0, 0, 0],
+                    LineStyle::Points,
+                ),
+            ],
+        };
+        let scatter = LineChart {
+            title: "FQE score against success, per checkpoint".into(),
+            x_label: "FQE score".into(),
+            y_label: "success %".into(),
+            x_range: None,
+            y_range: None,
+            series: vec![series(
+                "checkpoint",
+                rows.iter().map(|r| r.fqe_score).collect(),
+                rows.iter().map(|r| 100.0 * r.success_rate).collect(),
+                [20, 90, 170],
+                LineStyle::Points,
+            )],
+        };
+        Ok([render_lines(&over_steps, w, h)?, render_lines(&scatter, w, h)?])
+    }
+
     /// Normalised coverage entropies of a recording (specs/method.md "Coverage"): of the visited
     /// states (x, y, yaw), the executed actions, and the joint state-action histogram.
     #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -1353,6 +1422,25 @@ pub mod stages {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn checkpoint_charts_draw_two_figures_and_refuse_a_missing_choice_or_nan() {
+        use stages::{CheckpointRow, checkpoint_charts};
+        let row =
+            |steps, fqe_score, success_rate| CheckpointRow { steps, fqe_score, success_rate, false_arrival_rate: 0.1 };
+        let rows = [row(4000, 0.41, 0.05), row(2000, 0.40, 0.02), row(6000, 0.39, 0.04)];
+        let [over_steps, scatter] = checkpoint_charts(&rows, 0).unwrap();
+        assert_eq!((over_steps.width(), over_steps.height()), figures::SIZE);
+        assert_eq!((scatter.width(), scatter.height()), figures::SIZE);
+        // The choice is drawn: marking another checkpoint gives another image, and the scatter
+        // does not depend on it.
+        let [other, same] = checkpoint_charts(&rows, 2).unwrap();
+        assert!(other != over_steps && same == scatter);
+        let e = checkpoint_charts(&rows, 3).unwrap_err().to_string();
+        assert!(e.contains("row 3 of 3"), "{e}");
+        let e = format!("{:#}", checkpoint_charts(&[row(2000, f64::NAN, 0.1)], 0).unwrap_err());
+        assert!(e.contains("checkpoint") && e.contains("NaN"), "{e}");
+    }
 
     #[test]
     fn the_lead_is_described_only_when_fits_were_repeated() {

@@ -452,6 +452,32 @@ impl Ranking {
         self.config == *config && self.privileged_critic == privileged_critic && mine == asked
     }
 
+    /// This ranking with each checkpoint's path replaced by the one in `checkpoints` of the same
+    /// file name (`step-N`): the ranking of a run directory that was moved or copied, or is
+    /// reached by another path. `None` unless the names match one to one (every ranked
+    /// checkpoint has exactly one of its name in `checkpoints`, and `checkpoints` holds no
+    /// other); the result then [`ranks`](Self::ranks) `checkpoints` if this one was made with
+    /// the same config.
+    #[must_use]
+    pub fn relocated(&self, checkpoints: &[PathBuf]) -> Option<Ranking> {
+        if checkpoints.len() != self.ranking.len() {
+            return None;
+        }
+        let mut moved = self.clone();
+        for r in &mut moved.ranking {
+            let name = r.checkpoint.file_name()?;
+            let mut same = checkpoints.iter().filter(|c| c.file_name() == Some(name));
+            match (same.next(), same.next()) {
+                (Some(here), None) => r.checkpoint.clone_from(here),
+                _ => return None,
+            }
+        }
+        let mut names: Vec<_> = moved.ranking.iter().map(|r| r.checkpoint.file_name()).collect();
+        names.sort();
+        names.dedup();
+        (names.len() == checkpoints.len()).then_some(moved)
+    }
+
     /// The best checkpoint's lead over each other one, in ranking order, paired fit by fit
     /// (fit `r` of every checkpoint used the same seed, batches and pairs). Empty with fewer than
     /// two checkpoints, or for a ranking written before repeats existed.

@@ -216,7 +216,23 @@ fn a_ranking_knows_what_it_ranks() {
     assert!(!ranking.ranks(&[a.clone(), b.clone(), "run/checkpoints/step-3".into()], &config, false), "one more");
     assert!(!ranking.ranks(&[a.clone(), b.clone()], &config, true), "a privileged critic");
     let other = FqeConfig { steps: config.steps + 1, ..config };
-    assert!(!ranking.ranks(&[a, b], &other, false), "another config");
+    assert!(!ranking.ranks(&[a.clone(), b.clone()], &other, false), "another config");
+
+    // The same run, moved: the ranking follows the checkpoints by name, order and scores kept.
+    let (a2, b2) = (
+        std::path::PathBuf::from("moved/run/checkpoints/step-1"),
+        std::path::PathBuf::from("/abs/run/checkpoints/step-2"),
+    );
+    assert!(!ranking.ranks(&[a2.clone(), b2.clone()], &config, false), "other paths");
+    let moved = ranking.relocated(&[a2.clone(), b2.clone()]).unwrap();
+    assert!(moved.ranks(&[a2.clone(), b2.clone()], &config, false));
+    assert_eq!(moved.ranking.iter().map(|r| &r.checkpoint).collect::<Vec<_>>(), [&b2, &a2]);
+    assert_eq!(moved, Ranking { ranking: vec![ranked(&b2), ranked(&a2)], ..ranking.clone() });
+    assert_eq!(ranking.relocated(std::slice::from_ref(&a2)), None, "a checkpoint fewer");
+    assert_eq!(ranking.relocated(&[a2.clone(), "moved/run/checkpoints/step-3".into()]), None, "another name");
+    assert_eq!(ranking.relocated(&[a2.clone(), a.clone()]), None, "one name twice");
+    let twice = Ranking { ranking: vec![ranked(&a), ranked(&a)], ..ranking.clone() };
+    assert_eq!(twice.relocated(&[a2, b2]), None, "a ranking naming one checkpoint twice");
 }
 
 /// With a critic on pose features (a privileged run's), FQE still ranks the good policy above
