@@ -6,17 +6,20 @@
 //! cargo run --release -p minav-examples --example inspect -- rec/
 //! cargo run --release -p minav-examples --example inspect -- processed/ --json
 //! cargo run --release -p minav-examples --example inspect -- processed/ --alias
+//! cargo run --release -p minav-examples --example inspect -- processed/ --travel
 //! ```
 //!
 //! `--alias` also measures how well the dataset's embeddings tell places apart
 //! ([`minav_core::aliasing::alias_probe`]; needs recorded poses): how often a view near a goal
-//! reaches the arrival threshold, and how often one far from it does.
+//! reaches the arrival threshold, and how often one far from it does. `--travel [SECONDS]`
+//! (default 10) measures how far the exploration got in that time, and how fast it drove.
 
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use clap::Parser;
 use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe_dataset};
+use minav_core::metrics::Travel;
 use minav_core::processed::{PROCESSED_SCHEMA, ProcessedDataset};
 use minav_core::recording::{RECORDING_SCHEMA, RecordingReader};
 use serde_json::json;
@@ -39,6 +42,11 @@ struct Args {
     /// With --alias: the similarity that counts as arrival (the reward's delta_done).
     #[arg(long, default_value_t = 0.8, requires = "alias")]
     threshold: f32,
+    /// For a processed dataset with poses: how far the robot got in this many seconds (median
+    /// and mean straight-line displacement within episodes) and its mean speed
+    /// (`minav_core::metrics::travel`).
+    #[arg(long, num_args = 0..=1, default_missing_value = "10")]
+    travel: Option<f64>,
 }
 
 fn main() {
@@ -137,10 +145,11 @@ fn processed(args: &Args) -> Result<serde_json::Value> {
         );
     }
     let alias = if args.alias { Some(alias(args, &ds)?) } else { None };
+    let travel = args.travel.map(|seconds| travel(args, &ds, seconds)).transpose()?;
     Ok(json!({
         "kind": "processed", "path": args.path, "encoder": m.encoder, "dim": m.dim, "frames": ds.len(), "episodes": m.episodes,
         "valid_goals": valid, "goal_filter": m.goal_filter, "ssd_threshold": m.ssd_threshold, "poses": ds.poses.is_some(),
-        "alias": alias,
+        "alias": alias, "travel": travel,
     }))
 }
 
@@ -189,6 +198,30 @@ fn alias(args: &Args, ds: &ProcessedDataset) -> Result<AliasReport> {
             })
             .collect();
         println!("    mean similarity facing the same way, by distance (dm): {}", cells.join(", "));
+    }
+    Ok(r)
+}
+
+fn travel(args: &Args, ds: &ProcessedDataset, seconds: f64) -> Result<Travel> {
+    let Some(poses) = &ds.poses else {
+        bail!(
+            "--travel: {} has no poses.npy (only a recording with poses, such as the simulator's, has one)",
+            args.path.display()
+        );
+    };
+    let lag = (seconds * ds.meta.action_rate_hz).round();
+    if !(lag >= 1.0 && lag.is_finite()) {
+        bail!("--travel {seconds}: must be at least one record ({} Hz)", ds.meta.action_rate_hz);
+    }
+    let positions: Vec<[f64; 2]> = poses.rows().into_iter().map(|p| [f64::from(p[0]), f64::from(p[1])]).collect();
+    let timestamps = ds.timestamps.to_vec();
+    let r = minav_core::metrics::travel(&positions, &timestamps, &ds.episode_starts, lag as usize)
+        .map_err(|e| anyhow::anyhow!("--travel on {}: {e}", args.path.display()))?;
+    if !args.json {
+        println!(
+            "  travel over {seconds} s ({} records, {} pairs within episodes): median {:.2} m, mean {:.2} m; mean speed {:.3} m/s",
+            r.lag, r.pairs, r.median_m, r.mean_m, r.speed_m_s
+        );
     }
     Ok(r)
 }

@@ -193,6 +193,85 @@ fn mean(it: impl Iterator<Item = f64>) -> f64 {
     if n == 0 { 0.0 } else { s / n as f64 }
 }
 
+/// How far and how fast a recording travelled ([`travel`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Travel {
+    /// Records apart that the displacement is measured over.
+    pub lag: usize,
+    /// Pairs of records `lag` apart within one episode.
+    pub pairs: usize,
+    /// Median straight-line distance between the two poses of a pair, metres.
+    pub median_m: f64,
+    /// Mean of that distance, metres.
+    pub mean_m: f64,
+    /// The path's length (each step's straight-line length, within episodes) over the time it
+    /// took, m/s; a step with no elapsed time (a repeated or earlier timestamp) adds neither.
+    pub speed_m_s: f64,
+}
+
+/// How far a recording's robot got in `lag` records, and how fast it drove: the straight-line
+/// distance between the positions `lag` records apart within each episode (`episode_starts`,
+/// the index of each episode's first record, the first 0), and the mean speed. Exploration
+/// that drives fast but back and forth (white noise) shows a high speed and a short
+/// displacement; noise that holds its direction (pink) a long one.
+///
+/// # Errors
+///
+/// [`Error::Shape`] if `timestamps` is not one per position or `episode_starts` does not start
+/// at 0 and increase within the positions; [`Error::NonFinite`] for a position or timestamp that
+/// is not finite; [`Error::InvalidConfig`] for `lag` 0, or a lag no episode is longer than.
+pub fn travel(positions: &[[f64; 2]], timestamps: &[f64], episode_starts: &[usize], lag: usize) -> Result<Travel> {
+    let n = positions.len();
+    if timestamps.len() != n {
+        return Err(Error::shape("travel timestamps", n, timestamps.len()));
+    }
+    let ordered = episode_starts.first() == Some(&0)
+        && episode_starts.windows(2).all(|w| w[0] < w[1])
+        && episode_starts.last().is_some_and(|&l| l < n);
+    if !ordered {
+        return Err(Error::shape(
+            "travel episode_starts",
+            format!("0, then increasing below {n}"),
+            format!("{episode_starts:?}"),
+        ));
+    }
+    if let Some(index) = positions.iter().position(|p| !(p[0].is_finite() && p[1].is_finite())) {
+        return Err(Error::NonFinite { what: "travel positions".into(), index });
+    }
+    if let Some(index) = timestamps.iter().position(|t| !t.is_finite()) {
+        return Err(Error::NonFinite { what: "travel timestamps".into(), index });
+    }
+    if lag == 0 {
+        return Err(Error::config("lag", lag, "must be >= 1"));
+    }
+    let distance = |a: usize, b: usize| (positions[b][0] - positions[a][0]).hypot(positions[b][1] - positions[a][1]);
+    let ends = episode_starts.iter().skip(1).copied().chain([n]);
+    let (mut displacement, mut path, mut time) = (Vec::new(), 0.0, 0.0);
+    for (start, end) in episode_starts.iter().copied().zip(ends) {
+        displacement.extend((start..end.saturating_sub(lag)).map(|i| distance(i, i + lag)));
+        for i in start + 1..end {
+            let dt = timestamps[i] - timestamps[i - 1];
+            if dt > 0.0 {
+                path += distance(i - 1, i);
+                time += dt;
+            }
+        }
+    }
+    if displacement.is_empty() {
+        return Err(Error::config("lag", lag, format!("no episode is longer than {lag} records")));
+    }
+    displacement.sort_by(f64::total_cmp);
+    let k = displacement.len();
+    let median = if k % 2 == 1 { displacement[k / 2] } else { 0.5 * (displacement[k / 2 - 1] + displacement[k / 2]) };
+    Ok(Travel {
+        lag,
+        pairs: k,
+        median_m: median,
+        mean_m: mean(displacement.iter().copied()),
+        speed_m_s: if time > 0.0 { path / time } else { 0.0 },
+    })
+}
+
 /// Ranks from 1, ties given the average of the ranks they span (scipy's `rankdata(method="average")`).
 pub fn average_ranks(values: &[f64]) -> Vec<f64> {
     let mut order: Vec<usize> = (0..values.len()).collect();

@@ -2,7 +2,7 @@
 
 use minav_core::metrics::{
     BinSpec, EpisodeOutcome, average_ranks, completion_time_s, false_arrival_rate, histogram_entropy, mean_time_s,
-    spearman, stl, success_rate,
+    spearman, stl, success_rate, travel,
 };
 use ndarray::Array2;
 use proptest::prelude::*;
@@ -143,5 +143,74 @@ fn the_same_samples_give_the_same_entropy_bits() {
     let first = histogram_entropy(samples.view(), &bins).unwrap().entropy_nats.to_bits();
     for _ in 0..20 {
         assert_eq!(histogram_entropy(samples.view(), &bins).unwrap().entropy_nats.to_bits(), first);
+    }
+}
+
+/// A straight drive at 0.2 m/s, 5 records a second: 10 s (50 records) apart is 2 m.
+#[test]
+fn travel_of_a_straight_drive_and_of_a_back_and_forth_one() {
+    let straight: Vec<[f64; 2]> = (0..200).map(|i| [0.04 * f64::from(i), 1.0]).collect();
+    let t: Vec<f64> = (0..200).map(|i| 0.2 * f64::from(i)).collect();
+    let r = travel(&straight, &t, &[0], 50).unwrap();
+    assert_eq!((r.lag, r.pairs), (50, 150));
+    assert!((r.median_m - 2.0).abs() < 1e-9 && (r.mean_m - 2.0).abs() < 1e-9, "{r:?}");
+    assert!((r.speed_m_s - 0.2).abs() < 1e-9, "{r:?}");
+    // As fast, but turning back every record: it gets nowhere.
+    let zigzag: Vec<[f64; 2]> = (0..200).map(|i| [0.04 * f64::from(i % 2), 1.0]).collect();
+    let z = travel(&zigzag, &t, &[0], 50).unwrap();
+    assert!(z.median_m < 1e-12 && (z.speed_m_s - 0.2).abs() < 1e-9, "{z:?}");
+    // No pair spans two episodes (the second starts 10 m away), nor a step the speed.
+    let mut two = straight.clone();
+    for p in &mut two[100..] {
+        p[0] += 10.0;
+    }
+    let r2 = travel(&two, &t, &[0, 100], 50).unwrap();
+    assert_eq!(r2.pairs, 100);
+    assert!((r2.median_m - 2.0).abs() < 1e-9 && (r2.speed_m_s - 0.2).abs() < 1e-9, "{r2:?}");
+    // A step with no elapsed time (a repeated timestamp) adds neither its length nor time:
+    // 198 steps of 0.04 m over 39.8 s.
+    let mut repeated = t.clone();
+    repeated[1] = repeated[0];
+    let speed = travel(&straight, &repeated, &[0], 50).unwrap().speed_m_s;
+    assert!((speed - 198.0 * 0.04 / 39.8).abs() < 1e-9, "{speed}");
+}
+
+#[test]
+fn travel_refuses_what_it_cannot_measure() {
+    let p = vec![[0.0, 0.0]; 10];
+    let t: Vec<f64> = (0..10).map(f64::from).collect();
+    let e = |r: minav_core::Result<_>| r.unwrap_err().to_string();
+    assert!(e(travel(&p, &t[..9], &[0], 2)).contains("timestamps"));
+    assert!(e(travel(&p, &t, &[1], 2)).contains("episode_starts"));
+    assert!(e(travel(&p, &t, &[0, 5, 5], 2)).contains("episode_starts"));
+    assert!(e(travel(&p, &t, &[0, 10], 2)).contains("episode_starts"));
+    assert!(e(travel(&p, &t, &[0], 0)).contains("lag"));
+    assert!(e(travel(&p, &t, &[0, 5], 5)).contains("no episode is longer than 5"));
+    let mut bad = p.clone();
+    bad[3][1] = f64::NAN;
+    assert!(e(travel(&bad, &t, &[0], 2)).contains("positions"));
+    assert!(travel(&p, &t, &[0, 5], 4).is_ok());
+}
+
+proptest! {
+    /// The displacement over `lag` records is at most the path driven over them, so never
+    /// more than the fastest step times the lag; the median lies within the displacements.
+    #[test]
+    fn travel_is_bounded_by_the_path(steps in proptest::collection::vec((-0.1f64..0.1, -0.1f64..0.1), 2..120), lag in 1usize..20) {
+        let mut p = vec![[0.0, 0.0]];
+        for (dx, dy) in &steps {
+            let last = *p.last().unwrap();
+            p.push([last[0] + dx, last[1] + dy]);
+        }
+        let t: Vec<f64> = (0..p.len()).map(|i| 0.2 * i as f64).collect();
+        match travel(&p, &t, &[0], lag) {
+            Ok(r) => {
+                let fastest = steps.iter().map(|(dx, dy)| dx.hypot(*dy)).fold(0.0, f64::max);
+                prop_assert!(r.mean_m <= fastest * lag as f64 + 1e-12 && r.median_m <= fastest * lag as f64 + 1e-12);
+                prop_assert!(r.median_m >= 0.0 && r.speed_m_s <= fastest / 0.2 + 1e-9);
+                prop_assert_eq!(r.pairs, p.len() - lag);
+            }
+            Err(_) => prop_assert!(lag >= p.len()),
+        }
     }
 }
