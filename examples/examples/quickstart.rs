@@ -9,9 +9,9 @@
 //!
 //! Everything goes under `--out` (default `quickstart/`): `recording/`, `processed/`, `run/`
 //! (checkpoints, metrics, plots, `ranking.json`), `report.json`, `report.md`, `map.png`,
-//! `checkpoints.png` (success and false arrivals per checkpoint, FQE's choice marked), `fqe.png`
-//! (FQE's score against success) and `meta.json`. Running the same command again reuses every finished stage (and resumes an
-//! unfinished one); each checkpoint's evaluation is kept in `run/evaluations/` under the
+//! `checkpoints.png` (success and false arrivals per checkpoint, FQE's choice marked),
+//! `fqe.png` (FQE's score against success) and `meta.json`. Running the same command again
+//! reuses every finished stage (and resumes an unfinished one); each checkpoint's evaluation is kept in `run/evaluations/` under the
 //! checkpoint's content and everything else it depends on, and driven again only when that
 //! changed. `--config FILE` reads any fields of [`QuickstartConfig`] from TOML; an
 //! `[arrival]` table also trains a learned arrival test on the recorded poses
