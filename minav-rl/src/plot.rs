@@ -357,14 +357,22 @@ pub struct BarChart {
 /// Round tick positions covering `[lo, hi]` about `target` apart in count: a step of 1, 2 or 5
 /// times a power of ten, and the range widened outwards to multiples of it. Returns the
 /// widened range and the ticks (first and last at its ends). A range with `lo == hi` is
-/// widened by one either side.
+/// widened by one either side; one that is not finite gives `[0, 1]`, and one too narrow for
+/// its magnitude to hold round ticks (over 10,000 of them) its own two ends.
 pub fn nice_ticks(lo: f64, hi: f64, target: usize) -> ((f64, f64), Vec<f64>) {
+    if !(lo.is_finite() && hi.is_finite()) {
+        return ((0.0, 1.0), vec![0.0, 1.0]);
+    }
     let (lo, hi) = if hi > lo { (lo, hi) } else { (lo - 1.0, lo + 1.0) };
     let raw = (hi - lo) / target.max(1) as f64;
     let magnitude = 10f64.powf(raw.log10().floor());
     let step = [1.0, 2.0, 5.0, 10.0].into_iter().map(|m| m * magnitude).find(|&s| s >= raw).unwrap_or(10.0 * magnitude);
     // A bound within a rounding error of a tick is on it (0.6 / 0.2 is 2.9999999999999996).
-    let (first, last) = ((lo / step + 1e-9).floor() as i64, (hi / step - 1e-9).ceil() as i64);
+    let (first, last) = ((lo / step + 1e-9).floor(), (hi / step - 1e-9).ceil());
+    if !(step > 0.0 && step.is_finite() && last - first <= 10_000.0 && first.abs() < 1e15 && last.abs() < 1e15) {
+        return ((lo, hi), vec![lo, hi]);
+    }
+    let (first, last) = (first as i64, last as i64);
     let ticks: Vec<f64> = (first..=last).map(|k| k as f64 * step).collect();
     ((ticks[0], ticks[ticks.len() - 1]), ticks)
 }
@@ -722,6 +730,11 @@ mod tests {
         assert_eq!(nice_ticks(15_000.0, 90_000.0, 6).0, (0.0, 100_000.0));
         assert_eq!(ticks_within(10_000.0, 95_000.0, 6), [20_000.0, 40_000.0, 60_000.0, 80_000.0]);
         assert_eq!(nice_ticks(3.0, 3.0, 5).0, (2.0, 4.0));
+        // Nothing a caller passes makes it loop or allocate without bound.
+        assert_eq!(nice_ticks(f64::NEG_INFINITY, 1.0, 5), ((0.0, 1.0), vec![0.0, 1.0]));
+        assert_eq!(nice_ticks(0.0, f64::NAN, 5), ((0.0, 1.0), vec![0.0, 1.0]));
+        assert_eq!(nice_ticks(1e300, 1e300 * (1.0 + 1e-15), 5).1.len(), 2);
+        assert_eq!(nice_ticks(-1e308, 1e308, 5), ((-1e308, 1e308), vec![-1e308, 1e308]));
     }
 
     #[test]
