@@ -100,6 +100,13 @@ fn glyph(c: char) -> [u8; 5] {
     }
 }
 
+/// The pixels of the straight segment from `(x0, y0)` to `(x1, y1)`, both ends included, one
+/// per step along its longer axis.
+fn segment((x0, y0): (i64, i64), (x1, y1): (i64, i64)) -> impl Iterator<Item = (i64, i64)> {
+    let steps = (x1 - x0).abs().max((y1 - y0).abs()).max(1);
+    (0..=steps).map(move |s| (x0 + (x1 - x0) * s / steps, y0 + (y1 - y0) * s / steps))
+}
+
 struct Canvas {
     width: usize,
     height: usize,
@@ -114,11 +121,8 @@ impl Canvas {
         }
     }
 
-    fn line(&mut self, (x0, y0): (i64, i64), (x1, y1): (i64, i64), rgb: [u8; 3]) {
-        let steps = (x1 - x0).abs().max((y1 - y0).abs()).max(1);
-        for s in 0..=steps {
-            let x = x0 + (x1 - x0) * s / steps;
-            let y = y0 + (y1 - y0) * s / steps;
+    fn line(&mut self, from: (i64, i64), to: (i64, i64), rgb: [u8; 3]) {
+        for (x, y) in segment(from, to) {
             self.set(x, y, rgb);
         }
     }
@@ -126,16 +130,14 @@ impl Canvas {
     /// A line two pixels thick; with `dash`, drawn in dashes of 6 pixels and gaps of 4,
     /// `dash` counting the pixels stepped so far (so a polyline's dashes run on across its
     /// segments).
-    fn thick_line(&mut self, (x0, y0): (i64, i64), (x1, y1): (i64, i64), rgb: [u8; 3], mut dash: Option<&mut i64>) {
-        let steps = (x1 - x0).abs().max((y1 - y0).abs()).max(1);
-        for s in 0..=steps {
+    fn thick_line(&mut self, from: (i64, i64), to: (i64, i64), rgb: [u8; 3], mut dash: Option<&mut i64>) {
+        for (x, y) in segment(from, to) {
             if let Some(n) = dash.as_deref_mut() {
                 *n += 1;
                 if *n % 10 >= 6 {
                     continue;
                 }
             }
-            let (x, y) = (x0 + (x1 - x0) * s / steps, y0 + (y1 - y0) * s / steps);
             for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
                 self.set(x + dx, y + dy, rgb);
             }
@@ -439,7 +441,7 @@ fn check_size(width: u32, height: u32) -> Result<()> {
     Ok(())
 }
 
-/// The range of `values` (finite ones), or `None` if there are none.
+/// The range of `values` (which the caller has checked are finite), or `None` if there are none.
 fn span(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     values.fold(None, |acc, v| match acc {
         None => Some((v, v)),
@@ -447,14 +449,14 @@ fn span(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     })
 }
 
-/// The canvas, frame and ticks of a chart with a legend of `names`, its axes and grid drawn.
+/// The canvas and frame of a chart with a legend of `names`, its axes and grid drawn.
 fn axes(
     (width, height): (u32, u32),
     (title, x_label, y_label): (&str, &str, &str),
     (x, y): ((f64, f64), (f64, f64)),
     names: &[&str],
     (x_ticks, widen_y): (bool, bool),
-) -> (Canvas, Frame, Vec<f64>) {
+) -> (Canvas, Frame) {
     let (w, h) = (width as usize, height as usize);
     let mut c = Canvas { width: w, height: h, data: vec![255; w * h * 3] };
     let ((y0, y1), y_ticks) = if widen_y { nice_ticks(y.0, y.1, 5) } else { (y, ticks_within(y.0, y.1, 5)) };
@@ -491,7 +493,7 @@ fn axes(
     c.text(4, 26, y_label, INK);
     let centre = (frame.left + frame.right) / 2;
     c.text(centre - x_label.len() as i64 * CHAR_W / 2, h as i64 - 18, x_label, INK);
-    (c, frame, y_ticks)
+    (c, frame)
 }
 
 /// The legend's entries on the right of the plot area: a swatch drawn by `swatch` at its
@@ -528,19 +530,14 @@ pub fn render_lines(chart: &LineChart, width: u32, height: u32) -> Result<RgbIma
         }
     }
     let data = |f: fn(&Series) -> &Vec<f64>| span(chart.series.iter().flat_map(|s| f(s).iter().copied()));
-    let x = match chart.x_range.map(|[a, b]| (a, b)).or_else(|| data(|s| &s.x)) {
-        Some(r) => {
-            if chart.x_range.is_some() {
-                r
-            } else {
-                nice_ticks(r.0, r.1, 6).0
-            }
-        }
-        None => return Err(Error::config("series", "", "hold no point, and no x_range is given")),
+    let x = match (chart.x_range, data(|s| &s.x)) {
+        (Some([lo, hi]), _) => (lo, hi),
+        (None, Some((lo, hi))) => nice_ticks(lo, hi, 6).0,
+        (None, None) => return Err(Error::config("series", "", "hold no point, and no x_range is given")),
     };
     let y = chart.y_range.map(|[a, b]| (a, b)).or_else(|| data(|s| &s.y)).unwrap_or((0.0, 1.0));
     let names: Vec<&str> = chart.series.iter().map(|s| s.name.as_str()).collect();
-    let (mut c, frame, _) = axes(
+    let (mut c, frame) = axes(
         (width, height),
         (&chart.title, &chart.x_label, &chart.y_label),
         (x, y),
@@ -614,27 +611,27 @@ pub fn render_bars(chart: &BarChart, width: u32, height: u32) -> Result<RgbImage
         (lo.min(0.0), hi.max(0.0))
     });
     let names: Vec<&str> = chart.series.iter().map(|s| s.name.as_str()).collect();
-    let (mut c, frame, _) = axes(
+    let (mut c, frame) = axes(
         (width, height),
         (&chart.title, "", &chart.y_label),
         ((0.0, groups as f64), y),
         &names,
         (false, chart.y_range.is_none()),
     );
-    let base = frame.px(0.0, y.0.max(0.0).min(y.1)).1;
+    let (y0, y1) = frame.y;
+    let base = frame.px(0.0, y0.max(0.0).min(y1)).1;
     let slot = (frame.right - frame.left) as f64 / groups as f64;
     let bar = (slot * 0.8 / chart.series.len().max(1) as f64).max(1.0);
     for (g, label) in chart.groups.iter().enumerate() {
         let left = frame.left as f64 + g as f64 * slot + slot * 0.1;
         for (k, s) in chart.series.iter().enumerate() {
             let (x0, x1) = ((left + k as f64 * bar).round() as i64, (left + (k + 1) as f64 * bar).round() as i64 - 2);
-            let top = frame.px(0.0, s.values[g].clamp(y.0, y.1)).1;
+            let top = frame.px(0.0, s.values[g].clamp(y0, y1)).1;
             c.fill_rect((x0, top.min(base)), (x1, top.max(base)), s.color);
             let e = error(s, g);
             if e > 0.0 {
                 let mid = (x0 + x1) / 2;
-                let (hi, lo) =
-                    (frame.px(0.0, (s.values[g] + e).min(y.1)).1, frame.px(0.0, (s.values[g] - e).max(y.0)).1);
+                let (hi, lo) = (frame.px(0.0, (s.values[g] + e).min(y1)).1, frame.px(0.0, (s.values[g] - e).max(y0)).1);
                 c.line((mid, hi), (mid, lo), INK);
                 c.line((mid - 3, hi), (mid + 3, hi), INK);
                 c.line((mid - 3, lo), (mid + 3, lo), INK);
