@@ -291,13 +291,8 @@ fn real_main(args: Args) -> Result<()> {
     // give the same scores), also when the run directory has moved since (its checkpoints are
     // found by name); any other, or an unreadable one, is fitted again and replaced.
     let ranking_path = run.join("ranking.json");
-    let previous = minav_core::files::read_json::<minav_rl::Ranking>(&ranking_path).ok();
-    let relocated = previous.as_ref().and_then(|r| r.relocated(&checkpoints));
-    let ranking = match relocated.filter(|r| r.ranks(&checkpoints, &cfg.fqe, critic_batches.is_some())) {
+    let ranking = match stages::kept_ranking(&ranking_path, &checkpoints, &cfg.fqe, critic_batches.is_some())? {
         Some(r) => {
-            if previous.as_ref() != Some(&r) {
-                minav_core::files::write_json(&ranking_path, &r)?;
-            }
             println!("select: reusing {} ({} checkpoints)", ranking_path.display(), r.ranking.len());
             r
         }

@@ -6,6 +6,10 @@
 //!
 //! A run trained with a privileged pose critic (`[train.pose_critic]`) is ranked by FQE critics
 //! that learn on the same pose features (`minav_rl::select_with_critic`).
+//!
+//! A `ranking.json` already in the run for the same checkpoints and FQE settings is kept and
+//! printed, not fitted again (FQE is seeded: a new fit gives the same scores); `--refit` fits
+//! it anyway.
 
 use std::path::PathBuf;
 
@@ -36,6 +40,10 @@ struct Args {
     /// A TOML file with FqeConfig fields.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Fit FQE again even when the run's ranking.json was made for these checkpoints with
+    /// these settings.
+    #[arg(long)]
+    refit: bool,
 }
 
 fn main() {
@@ -70,19 +78,33 @@ fn real_main(args: Args) -> Result<()> {
     if let Some(r) = args.repeats {
         config.repeats = r;
     }
-    let per_checkpoint = config.updates_per_checkpoint();
-    let mut bar = minav_examples::Progress::new("fqe", per_checkpoint * checkpoints.len() as u64);
-    let ranking = select_with_critic(
-        &checkpoints,
-        &mut |dir| minav_rl::checkpoint::load_agent(dir, Some(config.threads)),
-        &batches,
-        critic_batches.as_ref(),
-        &config,
-        Some(&out),
-        &mut |k, t, _| bar.update(k as u64 * per_checkpoint + t),
-    )?;
-    bar.finish();
-    println!("wrote {}", out.display());
+    let kept = if args.refit {
+        None
+    } else {
+        minav_examples::stages::kept_ranking(&out, &checkpoints, &config, critic_batches.is_some())?
+    };
+    let ranking = match kept {
+        Some(r) => {
+            println!("{} already ranks these checkpoints with these settings (--refit fits again)", out.display());
+            r
+        }
+        None => {
+            let per_checkpoint = config.updates_per_checkpoint();
+            let mut bar = minav_examples::Progress::new("fqe", per_checkpoint * checkpoints.len() as u64);
+            let ranking = select_with_critic(
+                &checkpoints,
+                &mut |dir| minav_rl::checkpoint::load_agent(dir, Some(config.threads)),
+                &batches,
+                critic_batches.as_ref(),
+                &config,
+                Some(&out),
+                &mut |k, t, _| bar.update(k as u64 * per_checkpoint + t),
+            )?;
+            bar.finish();
+            println!("wrote {}", out.display());
+            ranking
+        }
+    };
     for (i, r) in ranking.ranking.iter().enumerate() {
         println!("  {}. {} (step {}): FQE score {:.4}", i + 1, r.checkpoint.display(), r.policy_steps, r.score);
     }

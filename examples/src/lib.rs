@@ -1336,6 +1336,33 @@ pub mod stages {
             .with_context(|| format!("{}: ranks nothing", path.display()))
     }
 
+    /// The ranking kept at `path` (a run's `ranking.json`) if it ranks exactly `checkpoints`
+    /// with `config`, with a privileged critic or without as asked, also when the run directory
+    /// was moved or copied since (its checkpoints are then found by name, and the file is
+    /// rewritten with their new paths; [`minav_rl::Ranking::relocated`]). FQE is seeded, so
+    /// fitting it again would give the same scores. `None` for a missing or unreadable file, or
+    /// one made for other checkpoints or settings: the caller fits and replaces it.
+    ///
+    /// # Errors
+    ///
+    /// If a relocated ranking cannot be written back.
+    pub fn kept_ranking(
+        path: &Path,
+        checkpoints: &[std::path::PathBuf],
+        config: &minav_rl::FqeConfig,
+        privileged_critic: bool,
+    ) -> Result<Option<minav_rl::Ranking>> {
+        let Ok(previous) = minav_core::files::read_json::<minav_rl::Ranking>(path) else { return Ok(None) };
+        let Some(kept) = previous.relocated(checkpoints).filter(|r| r.ranks(checkpoints, config, privileged_critic))
+        else {
+            return Ok(None);
+        };
+        if kept != previous {
+            minav_core::files::write_json(path, &kept)?;
+        }
+        Ok(Some(kept))
+    }
+
     /// The SHA-256 of a directory's files (not its subdirectories), in name order, hex
     /// ([`minav_core::files::sha256_of_files`]). What a cached evaluation keys a checkpoint by.
     ///
@@ -1440,6 +1467,49 @@ mod tests {
         assert!(e.contains("row 3 of 3"), "{e}");
         let e = format!("{:#}", checkpoint_charts(&[row(2000, f64::NAN, 0.1)], 0).unwrap_err());
         assert!(e.contains("checkpoint") && e.contains("NaN"), "{e}");
+    }
+
+    #[test]
+    fn a_kept_ranking_is_reused_for_the_same_checkpoints_and_settings_only() {
+        use std::path::PathBuf;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ranking.json");
+        let ckpts = |run: &str| -> Vec<PathBuf> {
+            [2000u64, 4000].iter().map(|s| PathBuf::from(format!("{run}/checkpoints/step-{s:07}"))).collect()
+        };
+        let config = minav_rl::FqeConfig::default();
+        let ranked = |c: &PathBuf, score| minav_rl::Ranked {
+            checkpoint: c.clone(),
+            policy_steps: 0,
+            score,
+            scores: vec![score],
+            final_loss: 0.0,
+        };
+        let old = ckpts("old");
+        let ranking = minav_rl::Ranking {
+            schema: "minav.ranking".into(),
+            config,
+            privileged_critic: false,
+            ranking: vec![ranked(&old[1], 0.5), ranked(&old[0], 0.4)],
+        };
+        // Nothing there yet, or not a ranking: fit.
+        assert!(stages::kept_ranking(&path, &old, &config, false).unwrap().is_none());
+        std::fs::write(&path, "{").unwrap();
+        assert!(stages::kept_ranking(&path, &old, &config, false).unwrap().is_none());
+        minav_core::files::write_json(&path, &ranking).unwrap();
+        assert_eq!(stages::kept_ranking(&path, &old, &config, false).unwrap().as_ref(), Some(&ranking));
+        // Other settings, another critic, another set of checkpoints: fit again.
+        let other = minav_rl::FqeConfig { steps: config.steps + 1, ..config };
+        assert!(stages::kept_ranking(&path, &old, &other, false).unwrap().is_none());
+        assert!(stages::kept_ranking(&path, &old, &config, true).unwrap().is_none());
+        assert!(stages::kept_ranking(&path, &old[..1], &config, false).unwrap().is_none());
+        // A moved run: the same ranking at the new paths, written back.
+        let new = ckpts("new");
+        let moved = stages::kept_ranking(&path, &new, &config, false).unwrap().unwrap();
+        assert_eq!(moved.ranking.iter().map(|r| &r.checkpoint).collect::<Vec<_>>(), [&new[1], &new[0]]);
+        assert_eq!(moved.ranking.iter().map(|r| r.score).collect::<Vec<_>>(), [0.5, 0.4]);
+        let on_disk: minav_rl::Ranking = minav_core::files::read_json(&path).unwrap();
+        assert_eq!(on_disk, moved);
     }
 
     #[test]
