@@ -34,7 +34,7 @@ use minav_examples::stages;
 use minav_noise::NoiseKind;
 use minav_rl::arrival::{ArrivalHead, ArrivalHeadConfig};
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
-use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, Td3BcConfig, select_with_critic};
+use minav_rl::{FqeConfig, Td3BcConfig};
 use minav_robots::sim::eval::{EvalConfig, EvalSummary, evaluate_until, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 use serde::{Deserialize, Serialize};
@@ -281,36 +281,17 @@ fn real_main(args: Args) -> Result<()> {
     // 4. Select with FQE.
     let t = Instant::now();
     let checkpoints: Vec<PathBuf> = list_checkpoints(&run)?.into_iter().map(|c| c.1).collect();
-    let sampler = HindsightGoalSampler::new(cfg.train.hindsight)?;
-    let batches = BatchSampler::new(&ds, &sampler, cfg.train.reward)?;
-    // A run whose critic learned on pose features is ranked by an FQE critic on them too.
-    let pose_ds = cfg.train.pose_critic.map(|pc| minav_rl::train::pose_dataset(&ds, &pc)).transpose()?;
-    let critic_batches =
-        pose_ds.as_ref().map(|p| minav_rl::train::critic_sampler(&ds, p, &sampler, &cfg.train)).transpose()?;
     // A ranking of these checkpoints with this FQE config is reused (FQE is seeded: it would
     // give the same scores), also when the run directory has moved since (its checkpoints are
-    // found by name); any other, or an unreadable one, is fitted again and replaced.
+    // found by name); any other, or an unreadable one, is fitted again and replaced. A run
+    // whose critic learned on pose features is ranked by FQE critics on them too.
     let ranking_path = run.join("ranking.json");
-    let ranking = match stages::kept_ranking(&ranking_path, &checkpoints, &cfg.fqe, critic_batches.is_some())? {
+    let ranking = match stages::kept_ranking(&ranking_path, &checkpoints, &cfg.fqe, cfg.train.pose_critic.is_some())? {
         Some(r) => {
             println!("select: reusing {} ({} checkpoints)", ranking_path.display(), r.ranking.len());
             r
         }
-        None => {
-            let per_checkpoint = cfg.fqe.updates_per_checkpoint();
-            let mut bar = minav_examples::Progress::new("fqe", per_checkpoint * checkpoints.len() as u64);
-            let ranking = select_with_critic(
-                &checkpoints,
-                &mut |d| minav_rl::checkpoint::load_agent(d, None),
-                &batches,
-                critic_batches.as_ref(),
-                &cfg.fqe,
-                Some(&ranking_path),
-                &mut |k, s, _| bar.update(k as u64 * per_checkpoint + s),
-            )?;
-            bar.finish();
-            ranking
-        }
+        None => stages::fit_ranking(&ds, &cfg.train, &checkpoints, &cfg.fqe, None, &ranking_path)?,
     };
     timings.insert("select_s".into(), t.elapsed().as_secs_f64().into());
 

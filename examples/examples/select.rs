@@ -15,10 +15,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use minav_core::RewardConfig;
 use minav_core::processed::ProcessedDataset;
+use minav_rl::FqeConfig;
 use minav_rl::train::{check_dataset, list_checkpoints};
-use minav_rl::{BatchSampler, FqeConfig, HindsightGoalSampler, select_with_critic};
 
 #[derive(Parser, Debug)]
 #[command(about = "Rank checkpoints by fitted Q-evaluation")]
@@ -64,43 +63,31 @@ fn real_main(args: Args) -> Result<()> {
         bail!("{}: no checkpoints (checkpoints/step-N/agent.json) to rank", args.run.display());
     }
     let train_cfg = minav_rl::train::run_config(&args.run)?;
-    let sampler = HindsightGoalSampler::new(train_cfg.hindsight)?;
-    let reward: RewardConfig = train_cfg.reward;
-    let batches = BatchSampler::new(&data, &sampler, reward)?;
-    // A run whose critic learned on pose features is ranked by an FQE critic on them too.
-    let pose_data = train_cfg.pose_critic.map(|pc| minav_rl::train::pose_dataset(&data, &pc)).transpose()?;
-    let critic_batches =
-        pose_data.as_ref().map(|p| minav_rl::train::critic_sampler(&data, p, &sampler, &train_cfg)).transpose()?;
-    if critic_batches.is_some() {
-        println!("the run's critic learned on pose features: FQE fits its Q on them too");
-    }
     let out = args.run.join("ranking.json");
     if let Some(r) = args.repeats {
         config.repeats = r;
     }
-    let kept = if args.refit {
-        None
-    } else {
-        minav_examples::stages::kept_ranking(&out, &checkpoints, &config, critic_batches.is_some())?
-    };
+    let privileged = train_cfg.pose_critic.is_some();
+    let kept =
+        if args.refit { None } else { minav_examples::stages::kept_ranking(&out, &checkpoints, &config, privileged)? };
     let ranking = match kept {
         Some(r) => {
             println!("{} already ranks these checkpoints with these settings (--refit fits again)", out.display());
             r
         }
         None => {
-            let per_checkpoint = config.updates_per_checkpoint();
-            let mut bar = minav_examples::Progress::new("fqe", per_checkpoint * checkpoints.len() as u64);
-            let ranking = select_with_critic(
+            // A run whose critic learned on pose features is ranked by an FQE critic on them too.
+            if privileged {
+                println!("the run's critic learned on pose features: FQE fits its Q on them too");
+            }
+            let ranking = minav_examples::stages::fit_ranking(
+                &data,
+                &train_cfg,
                 &checkpoints,
-                &mut |dir| minav_rl::checkpoint::load_agent(dir, Some(config.threads)),
-                &batches,
-                critic_batches.as_ref(),
                 &config,
-                Some(&out),
-                &mut |k, t, _| bar.update(k as u64 * per_checkpoint + t),
+                Some(config.threads),
+                &out,
             )?;
-            bar.finish();
             println!("wrote {}", out.display());
             ranking
         }

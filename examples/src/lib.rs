@@ -1363,6 +1363,44 @@ pub mod stages {
         Ok(Some(kept))
     }
 
+    /// Fits FQE for every checkpoint of a run trained with `train` on `ds` and writes the
+    /// ranking to `out` (`minav_rl::select_with_critic`), with a progress bar: goals relabelled
+    /// and rewarded as in training, and for a run whose critic learned on pose features
+    /// (`train.pose_critic`), FQE critics on the same pose features. `threads` is passed to
+    /// [`minav_rl::checkpoint::load_agent`].
+    ///
+    /// # Errors
+    ///
+    /// If the samplers cannot be built (no valid goals, no poses for a pose critic) or FQE
+    /// fails for a checkpoint.
+    pub fn fit_ranking(
+        ds: &minav_core::processed::ProcessedDataset,
+        train: &minav_rl::TrainConfig,
+        checkpoints: &[std::path::PathBuf],
+        fqe: &minav_rl::FqeConfig,
+        threads: Option<usize>,
+        out: &Path,
+    ) -> Result<minav_rl::Ranking> {
+        let sampler = minav_rl::HindsightGoalSampler::new(train.hindsight)?;
+        let batches = minav_rl::BatchSampler::new(ds, &sampler, train.reward)?;
+        let pose_ds = train.pose_critic.map(|pc| minav_rl::train::pose_dataset(ds, &pc)).transpose()?;
+        let critic_batches =
+            pose_ds.as_ref().map(|p| minav_rl::train::critic_sampler(ds, p, &sampler, train)).transpose()?;
+        let per_checkpoint = fqe.updates_per_checkpoint();
+        let mut bar = crate::Progress::new("fqe", per_checkpoint * checkpoints.len() as u64);
+        let ranking = minav_rl::select_with_critic(
+            checkpoints,
+            &mut |d| minav_rl::checkpoint::load_agent(d, threads),
+            &batches,
+            critic_batches.as_ref(),
+            fqe,
+            Some(out),
+            &mut |k, t, _| bar.update(k as u64 * per_checkpoint + t),
+        )?;
+        bar.finish();
+        Ok(ranking)
+    }
+
     /// The SHA-256 of a directory's files (not its subdirectories), in name order, hex
     /// ([`minav_core::files::sha256_of_files`]). What a cached evaluation keys a checkpoint by.
     ///
