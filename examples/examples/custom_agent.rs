@@ -156,7 +156,8 @@ fn real_main(args: Args) -> Result<()> {
         &ProcessConfig::default(),
         serde_json::Value::Null,
         &mut |_| std::ops::ControlFlow::Continue(()),
-    )?;
+    )?
+    .dataset;
 
     // 2. Batches from minav-rl's hindsight sampler; the conformance kit on one of them.
     let sampler = HindsightGoalSampler::new(HindsightConfig::default())?;

@@ -130,7 +130,8 @@ fn real_main(args: Args) -> Result<()> {
         &ProcessConfig::default(),
         stage_config,
         &mut |_| ControlFlow::Continue(()),
-    )?;
+    )?
+    .dataset;
     println!("processed {} frames into d = {} embeddings", ds.len(), ds.dim());
 
     // 3. Train TD3+BC on its embeddings.

@@ -90,7 +90,7 @@ fn real_main(args: Args) -> Result<()> {
     let mut progress = minav_examples::Progress::new("process", 0);
     let actions = if args.actions == "commanded" { ActionSource::Commanded } else { ActionSource::Executed };
     let config = ProcessConfig { chunk_frames: args.chunk_frames, actions };
-    let ds = process_recording(
+    let done = process_recording(
         &args.recording,
         &mut *encoder,
         &*filter,
@@ -104,6 +104,7 @@ fn real_main(args: Args) -> Result<()> {
         },
     )?;
     progress.finish();
+    let ds = &done.dataset;
     if args.fit_frames > 0 {
         println!(
             "  encoder fitted on up to {} frames ({}{})",
@@ -115,6 +116,7 @@ fn real_main(args: Args) -> Result<()> {
     let valid = ds.valid_goal.iter().filter(|&&v| v).count();
     println!("processed {} -> {}", args.recording.display(), args.out.display());
     println!("  {} frames, {} episodes, encoder {} (d = {})", ds.len(), ds.meta.episodes, ds.meta.encoder, ds.dim());
+    println!("  {}", done.summary());
     println!(
         "  {valid} valid goals ({:.1}%) at delta_ssd {}",
         100.0 * valid as f64 / ds.len().max(1) as f64,

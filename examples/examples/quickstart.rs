@@ -210,7 +210,7 @@ fn real_main(args: Args) -> Result<()> {
     let mut encoder = build_encoder(&args, &cfg, &rec, &processed)?;
     let filter = PixelGoalFilter::new(GoalFilterConfig::default())?;
     let mut bar = minav_examples::Progress::new("process", 0);
-    let ds = process_recording(
+    let done = process_recording(
         &rec,
         &mut *encoder,
         &filter,
@@ -224,7 +224,9 @@ fn real_main(args: Args) -> Result<()> {
         },
     )?;
     bar.finish();
-    println!("processed: {} frames, d = {}, encoder {}", ds.len(), ds.dim(), ds.meta.encoder);
+    let how = done.summary();
+    let ds = done.dataset;
+    println!("processed: {} frames, d = {}, encoder {} ({how})", ds.len(), ds.dim(), ds.meta.encoder);
     let probe_config = AliasProbeConfig { threshold: cfg.eval.navigate.reward.delta_done, ..Default::default() };
     let aliasing = probe_features(&ds, &probe_config)?;
     timings.insert("process_s".into(), t.elapsed().as_secs_f64().into());

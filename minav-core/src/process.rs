@@ -35,6 +35,33 @@ impl Default for ProcessConfig {
     }
 }
 
+/// What [`process_recording`] returns: the dataset, and how this call came by its frames.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Processed {
+    /// The processed dataset, as written to `out`.
+    pub dataset: ProcessedDataset,
+    /// `out` already held a finished dataset of the same inputs, returned as it was: nothing was
+    /// encoded or read back (`encoded` and `resumed` are 0).
+    pub kept: bool,
+    /// Frames run through the encoder by this call.
+    pub encoded: u64,
+    /// Frames read back from the chunks an interrupted run had finished. Unless `kept`,
+    /// `encoded + resumed` is the dataset's length.
+    pub resumed: u64,
+}
+
+impl Processed {
+    /// One line for a person: `"kept from an earlier run"`, `"encoded 18000 frames"` or
+    /// `"encoded 6000 frames, 12000 resumed from an interrupted run"`.
+    pub fn summary(&self) -> String {
+        match (self.kept, self.resumed) {
+            (true, _) => "kept from an earlier run (same recording, encoder and filter); nothing encoded".into(),
+            (false, 0) => format!("encoded {} frames", self.encoded),
+            (false, r) => format!("encoded {} frames, {r} resumed from an interrupted run", self.encoded),
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 struct PartialMeta {
     encoder: String,
@@ -169,8 +196,10 @@ fn finished(out: &Path, made_of: &MadeOf) -> Option<ProcessedDataset> {
 /// If `out` already holds a dataset that loads and was made from a recording with the same
 /// content ([`RecordingReader::content_sha256`]), the same encoder identity, goal filter,
 /// threshold and [`ActionSource`], it is returned without encoding anything (`progress` is
-/// called once, with every frame done); its `meta.json` takes this call's `config_json` and
-/// recording path if they differ. One that does not match, or does not load, is replaced.
+/// called once, with every frame done, and [`Processed::kept`] is set); its `meta.json` takes
+/// this call's `config_json` and recording path if they differ. One that does not match, or does
+/// not load, is replaced. [`Processed::encoded`] and [`Processed::resumed`] say how many frames
+/// this call encoded and how many it read back from an interrupted run.
 ///
 /// # Errors
 ///
@@ -185,7 +214,7 @@ pub fn process_recording(
     config: &ProcessConfig,
     config_json: serde_json::Value,
     progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
-) -> Result<ProcessedDataset> {
+) -> Result<Processed> {
     if config.chunk_frames == 0 {
         return Err(Error::config("chunk_frames", config.chunk_frames, "must be >= 1"));
     }
@@ -223,7 +252,7 @@ pub fn process_recording(
         }
         let total = summary.records;
         let _ = progress(&Progress { done: total, total, episode: 0 }); // nothing left to stop
-        return Ok(ds);
+        return Ok(Processed { dataset: ds, kept: true, encoded: 0, resumed: 0 });
     }
     let partial = out.join(".partial");
     let want = PartialMeta {
@@ -251,11 +280,16 @@ pub fn process_recording(
     let mut chunk: Vec<Record> = Vec::with_capacity(config.chunk_frames);
     let mut k = 0usize;
     let mut done = 0usize;
+    let (mut encoded, mut resumed) = (0u64, 0u64);
     let mut flush = |chunk: &mut Vec<Record>, k: usize, done: &mut usize| -> Result<ControlFlow<()>> {
         let rows = chunk.len();
         let (e, s) = match read_chunk(&partial, k, rows, d) {
-            Some(found) => found,
+            Some(found) => {
+                resumed += rows as u64;
+                found
+            }
             None => {
+                encoded += rows as u64;
                 let (e, s) = encode_chunk(chunk, encoder, filter)?;
                 let (pe, ps) = chunk_paths(&partial, k);
                 write_npy_atomic(&pe, &e)?;
@@ -335,5 +369,5 @@ pub fn process_recording(
     };
     ds.save(out)?;
     std::fs::remove_dir_all(&partial).map_err(|e| Error::io(&partial, e))?;
-    Ok(ds)
+    Ok(Processed { dataset: ds, kept: false, encoded, resumed })
 }

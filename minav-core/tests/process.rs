@@ -6,7 +6,7 @@ use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
-use minav_core::process::{ProcessConfig, process_recording};
+use minav_core::process::{ProcessConfig, Processed, process_recording};
 use minav_core::processed::{ActionSource, ProcessedDataset};
 use minav_core::recording::{EpisodeEnd, Frame, Record, RecordingMeta, RecordingReader, RecordingWriter};
 use minav_core::{Action, Encoder, Error, GoalFilterConfig, PixelGoalFilter, Pose2, Result, RgbImage, VelocityLimits};
@@ -84,7 +84,21 @@ fn filter() -> PixelGoalFilter {
 const CHUNKS: ProcessConfig = ProcessConfig { chunk_frames: 16, actions: ActionSource::Executed };
 
 fn run(rec: &Path, enc: &mut Counting, out: &Path, config_json: serde_json::Value) -> Result<ProcessedDataset> {
-    process_recording(rec, enc, &filter(), out, &CHUNKS, config_json, &mut |_| ControlFlow::Continue(()))
+    let before = enc.encoded.get();
+    let done = process_recording(rec, enc, &filter(), out, &CHUNKS, config_json, &mut |_| ControlFlow::Continue(()))?;
+    check_counts(&done, enc.encoded.get() - before);
+    Ok(done.dataset)
+}
+
+/// What a call says it did is what its encoder saw: `encoded` frames went through it, and every
+/// frame was either encoded or resumed, unless the whole dataset was kept.
+fn check_counts(done: &Processed, encoder_saw: usize) {
+    assert_eq!(done.encoded, encoder_saw as u64, "{done:?}");
+    if done.kept {
+        assert_eq!((done.encoded, done.resumed), (0, 0));
+    } else {
+        assert_eq!(done.encoded + done.resumed, done.dataset.len() as u64);
+    }
 }
 
 /// The arrays and every meta field but where it came from and the caller's config.
@@ -119,8 +133,15 @@ fn an_interrupted_run_continues_where_it_stopped() {
     assert!(ProcessedDataset::load(&out).is_err(), "a stopped run must not leave a dataset that loads");
 
     let mut again = Counting::new("count");
-    let ds = run(&rec, &mut again, &out, serde_json::Value::Null).unwrap();
+    let done = process_recording(&rec, &mut again, &filter(), &out, &CHUNKS, serde_json::Value::Null, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
     assert_eq!(again.encoded.get(), 100 - 48, "the three finished chunks are not encoded again");
+    check_counts(&done, 100 - 48);
+    assert_eq!((done.kept, done.resumed), (false, 48));
+    assert_eq!(done.summary(), "encoded 52 frames, 48 resumed from an interrupted run");
+    let ds = done.dataset;
     assert!(same_data(&ds, &whole));
     assert_eq!(ds, ProcessedDataset::load(&out).unwrap());
     assert!(!out.join(".partial").exists());
@@ -145,7 +166,10 @@ fn a_finished_dataset_of_the_same_inputs_is_reused() {
     .unwrap();
     assert_eq!(enc.encoded.get(), 0);
     assert_eq!(reported, [(60, 60)]);
-    assert_eq!(again, first);
+    assert!(again.kept, "{again:?}");
+    check_counts(&again, 0);
+    assert!(again.summary().starts_with("kept from an earlier run"), "{}", again.summary());
+    assert_eq!(again.dataset, first);
 
     // Another caller's config (or the recording moved) is written into meta.json; the data stay.
     let moved = dir.path().join("moved");
@@ -179,11 +203,13 @@ fn other_inputs_are_processed_again() {
     // Another action source.
     let mut enc = Counting::new("count");
     let commanded = ProcessConfig { actions: ActionSource::Commanded, ..CHUNKS };
-    let ds = process_recording(&rec, &mut enc, &filter(), &out, &commanded, serde_json::Value::Null, &mut |_| {
+    let done = process_recording(&rec, &mut enc, &filter(), &out, &commanded, serde_json::Value::Null, &mut |_| {
         ControlFlow::Continue(())
     })
     .unwrap();
-    assert_eq!((enc.encoded.get(), ds.meta.actions), (40, ActionSource::Commanded));
+    check_counts(&done, 40);
+    assert_eq!((done.kept, done.summary().as_str()), (false, "encoded 40 frames"));
+    assert_eq!((enc.encoded.get(), done.dataset.meta.actions), (40, ActionSource::Commanded));
 
     // A recording of the same length that differs in one frame.
     let rec2 = dir.path().join("rec2");

@@ -103,7 +103,8 @@ fn memory(frames: u32) {
         serde_json::Value::Null,
         &mut |_| std::ops::ControlFlow::Continue(()),
     )
-    .expect("process");
+    .expect("process")
+    .dataset;
     println!(
         "{{\"what\":\"encode_memory\",\"frames\":{},\"dim\":{},\"encode_s\":{:.1},\"peak_rss_mib_after_write\":{after_write:.0},\"peak_rss_mib\":{:.0}}}",
         ds.len(),

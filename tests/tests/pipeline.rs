@@ -109,6 +109,7 @@ fn process(rec: &Path, encoder: &CenteredEncoder<PixelEncoder>, out: &Path, conf
         ControlFlow::Continue(())
     })
     .unwrap()
+    .dataset
 }
 
 #[test]
