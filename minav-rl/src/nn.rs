@@ -260,11 +260,10 @@ impl Mlp {
                 return Some(&dx[..]);
             }
             layer.backward_input(dy, batch, dx, par);
-            // Through the ReLU that produced acts[i].
+            // Through the ReLU that produced acts[i]. A select, not a conditional store: it
+            // vectorises, and the branchy form took an eighth of a GCIVL update.
             for (d, &a) in dx.iter_mut().zip(&acts[i]) {
-                if a <= 0.0 {
-                    *d = 0.0;
-                }
+                *d = if a <= 0.0 { 0.0 } else { *d };
             }
             std::mem::swap(&mut dy, &mut dx);
         }
