@@ -306,7 +306,7 @@ fn real_main(args: Args) -> Result<()> {
     let common_key = serde_json::json!({
         "encoder": encoder.identity(),
         "arrival": arrival.describe(),
-        "arrival_head": head.as_ref().map(|_| stages::dir_sha256(&run.join("arrival"))).transpose()?,
+        "arrival_head": head.as_ref().map(|_| minav_core::files::sha256_of_dir(&run.join("arrival"))).transpose()?,
         "eval": cfg.eval,
         "world": sim_config,
         "pairs": pairs,
@@ -317,7 +317,7 @@ fn real_main(args: Args) -> Result<()> {
     let mut reused = 0;
     for (k, r) in ranking.ranking.iter().enumerate() {
         let name = r.checkpoint.file_name().map_or_else(|| format!("{k}"), |n| n.to_string_lossy().into_owned());
-        let key = serde_json::json!({"checkpoint": stages::dir_sha256(&r.checkpoint)?, "of": common_key});
+        let key = serde_json::json!({"checkpoint": minav_core::files::sha256_of_dir(&r.checkpoint)?, "of": common_key});
         let cache = run.join("evaluations").join(format!("{name}.json"));
         let (eps, was_kept) = stages::cached_evaluation(&cache, &key, k == 0, || {
             let agent = minav_rl::checkpoint::load_agent(&r.checkpoint, None)?;

@@ -1339,13 +1339,15 @@ pub mod stages {
     /// The ranking kept at `path` (a run's `ranking.json`) if it ranks exactly `checkpoints`
     /// with `config`, with a privileged critic or without as asked, also when the run directory
     /// was moved or copied since (its checkpoints are then found by name, and the file is
-    /// rewritten with their new paths; [`minav_rl::Ranking::relocated`]). FQE is seeded, so
-    /// fitting it again would give the same scores. `None` for a missing or unreadable file, or
-    /// one made for other checkpoints or settings: the caller fits and replaces it.
+    /// rewritten with their new paths; [`minav_rl::Ranking::relocated`]), and each checkpoint
+    /// still holds the bytes it was ranked with ([`minav_rl::Ranking::same_content`]). FQE is
+    /// seeded, so fitting it again would give the same scores. `None` for a missing or
+    /// unreadable file, one made for other checkpoints, contents or settings, or one written
+    /// before contents were kept: the caller fits and replaces it.
     ///
     /// # Errors
     ///
-    /// If a relocated ranking cannot be written back.
+    /// If a checkpoint cannot be read, or a relocated ranking cannot be written back.
     pub fn kept_ranking(
         path: &Path,
         checkpoints: &[std::path::PathBuf],
@@ -1357,6 +1359,9 @@ pub mod stages {
         else {
             return Ok(None);
         };
+        if !kept.same_content()? {
+            return Ok(None);
+        }
         if kept != previous {
             minav_core::files::write_json(path, &kept)?;
         }
@@ -1399,24 +1404,6 @@ pub mod stages {
         )?;
         bar.finish();
         Ok(ranking)
-    }
-
-    /// The SHA-256 of a directory's files (not its subdirectories), in name order, hex
-    /// ([`minav_core::files::sha256_of_files`]). What a cached evaluation keys a checkpoint by.
-    ///
-    /// # Errors
-    ///
-    /// If the directory or a file cannot be read.
-    pub fn dir_sha256(dir: &Path) -> Result<String> {
-        let mut files = Vec::new();
-        for entry in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
-            let entry = entry.with_context(|| format!("reading {}", dir.display()))?;
-            if entry.file_type().with_context(|| format!("reading {}", entry.path().display()))?.is_file() {
-                files.push(entry.path());
-            }
-        }
-        files.sort();
-        Ok(minav_core::files::sha256_of_files(&files)?)
     }
 
     /// A checkpoint's evaluation kept on disk (`cached_evaluation`): what it was made of, and
@@ -1512,8 +1499,17 @@ mod tests {
         use std::path::PathBuf;
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("ranking.json");
+        // Two checkpoint directories per run, the same bytes in both runs.
         let ckpts = |run: &str| -> Vec<PathBuf> {
-            [2000u64, 4000].iter().map(|s| PathBuf::from(format!("{run}/checkpoints/step-{s:07}"))).collect()
+            [2000u64, 4000]
+                .iter()
+                .map(|s| {
+                    let c = dir.path().join(format!("{run}/checkpoints/step-{s:07}"));
+                    std::fs::create_dir_all(&c).unwrap();
+                    std::fs::write(c.join("model.safetensors"), s.to_le_bytes()).unwrap();
+                    c
+                })
+                .collect()
         };
         let config = minav_rl::FqeConfig::default();
         let ranked = |c: &PathBuf, score| minav_rl::Ranked {
@@ -1522,6 +1518,7 @@ mod tests {
             score,
             scores: vec![score],
             final_loss: 0.0,
+            checkpoint_sha256: Some(minav_core::files::sha256_of_dir(c).unwrap()),
         };
         let old = ckpts("old");
         let ranking = minav_rl::Ranking {
@@ -1548,6 +1545,13 @@ mod tests {
         assert_eq!(moved.ranking.iter().map(|r| r.score).collect::<Vec<_>>(), [0.5, 0.4]);
         let on_disk: minav_rl::Ranking = minav_core::files::read_json(&path).unwrap();
         assert_eq!(on_disk, moved);
+        // A checkpoint rewritten under its name, or a ranking that kept no contents: fit again.
+        std::fs::write(new[0].join("model.safetensors"), b"other").unwrap();
+        assert!(stages::kept_ranking(&path, &new, &config, false).unwrap().is_none());
+        let mut unkept = ranking.clone();
+        unkept.ranking[0].checkpoint_sha256 = None;
+        minav_core::files::write_json(&path, &unkept).unwrap();
+        assert!(stages::kept_ranking(&path, &old, &config, false).unwrap().is_none());
     }
 
     #[test]
@@ -1558,6 +1562,7 @@ mod tests {
             score: scores.iter().sum::<f64>() / scores.len() as f64,
             scores,
             final_loss: 0.0,
+            checkpoint_sha256: None,
         };
         let ranking = |rows| minav_rl::Ranking {
             schema: "minav.ranking".into(),
@@ -1934,25 +1939,5 @@ mod tests {
         let failing = dir.path().join("failing.json");
         let err = stages::cached_evaluation(&failing, &key, true, || anyhow::bail!("simulator gone")).unwrap_err();
         assert!(err.to_string().contains("simulator gone") && !failing.exists());
-    }
-
-    #[test]
-    fn a_directory_digest_follows_names_and_bytes() {
-        let dir = tempfile::tempdir().unwrap();
-        let (a, b) = (dir.path().join("a"), dir.path().join("b"));
-        for d in [&a, &b] {
-            std::fs::create_dir_all(d.join("sub")).unwrap();
-            std::fs::write(d.join("agent.json"), b"{}").unwrap();
-            std::fs::write(d.join("model.safetensors"), [1u8, 2, 3]).unwrap();
-        }
-        std::fs::write(b.join("sub/ignored"), b"x").unwrap();
-        assert_eq!(stages::dir_sha256(&a).unwrap(), stages::dir_sha256(&b).unwrap());
-        std::fs::write(b.join("model.safetensors"), [1u8, 2, 4]).unwrap();
-        assert_ne!(stages::dir_sha256(&a).unwrap(), stages::dir_sha256(&b).unwrap());
-        // The same bytes split differently between two files differ.
-        std::fs::write(b.join("agent.json"), b"{}\x01").unwrap();
-        std::fs::write(b.join("model.safetensors"), [2u8, 3]).unwrap();
-        assert_ne!(stages::dir_sha256(&a).unwrap(), stages::dir_sha256(&b).unwrap());
-        assert!(stages::dir_sha256(&dir.path().join("missing")).is_err());
     }
 }

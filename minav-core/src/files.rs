@@ -86,6 +86,25 @@ pub fn sha256_of_files<P: AsRef<Path>>(paths: impl IntoIterator<Item = P>) -> Re
     Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
 }
 
+/// The SHA-256 of a directory's files (not its subdirectories), in name order, hex
+/// ([`sha256_of_files`]): what a checkpoint's content is keyed by (its ranking, a kept
+/// evaluation).
+///
+/// # Errors
+///
+/// [`Error::Io`] naming the directory or file that could not be read.
+pub fn sha256_of_dir(dir: &Path) -> Result<String> {
+    let mut files = Vec::new();
+    for entry in fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
+        let entry = entry.map_err(|e| Error::io(dir, e))?;
+        if entry.file_type().map_err(|e| Error::io(entry.path(), e))?.is_file() {
+            files.push(entry.path());
+        }
+    }
+    files.sort();
+    sha256_of_files(&files)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -110,6 +129,27 @@ mod tests {
         assert_eq!(read_json::<Meta>(&path).unwrap().steps, 8);
         let names: Vec<_> = fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(names, ["meta.json"]);
+    }
+
+    #[test]
+    fn a_directory_digest_follows_names_and_bytes() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+        for d in [&a, &b] {
+            fs::create_dir_all(d.join("sub")).unwrap();
+            fs::write(d.join("agent.json"), b"{}").unwrap();
+            fs::write(d.join("model.safetensors"), [1u8, 2, 3]).unwrap();
+        }
+        fs::write(b.join("sub/ignored"), b"x").unwrap();
+        assert_eq!(sha256_of_dir(&a).unwrap(), sha256_of_dir(&b).unwrap());
+        fs::write(b.join("model.safetensors"), [1u8, 2, 4]).unwrap();
+        assert_ne!(sha256_of_dir(&a).unwrap(), sha256_of_dir(&b).unwrap());
+        // The same bytes split differently between two files differ.
+        fs::write(b.join("agent.json"), b"{}\x01").unwrap();
+        fs::write(b.join("model.safetensors"), [2u8, 3]).unwrap();
+        assert_ne!(sha256_of_dir(&a).unwrap(), sha256_of_dir(&b).unwrap());
+        let e = sha256_of_dir(&dir.path().join("missing")).unwrap_err();
+        assert!(matches!(e, Error::Io { .. }) && e.to_string().contains("missing"), "{e}");
     }
 
     #[test]

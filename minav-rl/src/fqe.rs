@@ -386,6 +386,11 @@ pub struct Ranked {
     pub scores: Vec<f64>,
     /// The last FQE training loss (the mean over the repeated fits).
     pub final_loss: f64,
+    /// The SHA-256 of the checkpoint directory's files when it was ranked
+    /// ([`minav_core::files::sha256_of_dir`]); `None` for a checkpoint that is not a directory,
+    /// or in rankings written before it was kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint_sha256: Option<String>,
 }
 
 /// How far a ranking's best checkpoint lies ahead of another ([`Ranking::leads`]).
@@ -450,6 +455,24 @@ impl Ranking {
         mine.sort();
         asked.sort();
         self.config == *config && self.privileged_critic == privileged_critic && mine == asked
+    }
+
+    /// Whether every ranked checkpoint still holds what it held when it was ranked: its
+    /// directory's digest is the one kept in [`Ranked::checkpoint_sha256`]. False when a digest
+    /// is missing (a ranking written before digests were kept) or differs (a checkpoint
+    /// replaced under the same name), so a caller reusing a ranking fits again.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Io`] naming a checkpoint directory or file that cannot be read.
+    pub fn same_content(&self) -> Result<bool> {
+        for r in &self.ranking {
+            let Some(kept) = &r.checkpoint_sha256 else { return Ok(false) };
+            if *kept != minav_core::files::sha256_of_dir(&r.checkpoint)? {
+                return Ok(false);
+            }
+        }
+        Ok(true)
     }
 
     /// This ranking with each checkpoint's path replaced by the one in `checkpoints` of the same
@@ -559,6 +582,7 @@ pub fn select_with_critic(
             score: mean(&scores),
             final_loss: mean(&losses),
             scores,
+            checkpoint_sha256: dir.is_dir().then(|| minav_core::files::sha256_of_dir(dir)).transpose()?,
         });
     }
     ranked.sort_by(|a, b| b.score.total_cmp(&a.score));

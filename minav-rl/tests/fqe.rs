@@ -204,6 +204,7 @@ fn a_ranking_knows_what_it_ranks() {
         score: 0.5,
         scores: vec![0.5],
         final_loss: 0.1,
+        checkpoint_sha256: None,
     };
     let ranking = Ranking {
         schema: "minav.ranking".into(),
@@ -365,10 +366,29 @@ fn repeated_fits_average_and_say_how_sure_the_lead_is() {
     assert_eq!(back, many);
     let mut old = serde_json::to_value(&one).unwrap();
     old["ranking"][0].as_object_mut().unwrap().remove("scores");
+    old["ranking"][0].as_object_mut().unwrap().remove("checkpoint_sha256");
     old["config"].as_object_mut().unwrap().remove("repeats");
     let old: Ranking = serde_json::from_value(old).unwrap();
     assert!(old.ranking[0].scores.is_empty() && old.config == small);
     assert!(old.ranks(&dirs, &small, false) && !old.ranks(&dirs, &three, false));
+
+    // Each score is kept with its checkpoint's content: the ranking holds for those bytes only.
+    for r in &many.ranking {
+        assert_eq!(
+            r.checkpoint_sha256.as_deref(),
+            Some(minav_core::files::sha256_of_dir(&r.checkpoint).unwrap().as_str())
+        );
+    }
+    assert!(many.same_content().unwrap() && one.same_content().unwrap());
+    assert!(!old.same_content().unwrap(), "a ranking without a digest");
+    let retrained =
+        Td3Bc::new(Td3BcConfig { hidden: 64, threads: 1, seed: 12, ..Td3BcConfig::default() }, normalizer.clone())
+            .unwrap();
+    retrained.save(&bad_dir).unwrap();
+    assert!(!many.same_content().unwrap(), "a checkpoint replaced under its name");
+    std::fs::remove_dir_all(&bad_dir).unwrap();
+    let err = many.same_content().unwrap_err();
+    assert!(err.to_string().contains("bad"), "{err}");
 }
 
 #[test]
