@@ -445,16 +445,17 @@ pub struct Ranking {
 }
 
 impl Ranking {
-    /// Whether this ranking was made with `config` for exactly these checkpoints (in any
-    /// order), with a privileged critic or without as asked. FQE is seeded and independent of
-    /// the thread count, so for the same run and dataset fitting it again gives the same
-    /// scores: a caller holding such a ranking may reuse it.
+    /// Whether this ranking was made with `config` (its thread count aside) for exactly these
+    /// checkpoints (in any order), with a privileged critic or without as asked. FQE is seeded
+    /// and independent of the thread count, so for the same run and dataset fitting it again
+    /// gives the same scores: a caller holding such a ranking may reuse it.
     pub fn ranks(&self, checkpoints: &[PathBuf], config: &FqeConfig, privileged_critic: bool) -> bool {
         let mut mine: Vec<&PathBuf> = self.ranking.iter().map(|r| &r.checkpoint).collect();
         let mut asked: Vec<&PathBuf> = checkpoints.iter().collect();
         mine.sort();
         asked.sort();
-        self.config == *config && self.privileged_critic == privileged_critic && mine == asked
+        let any_threads = |c: &FqeConfig| FqeConfig { threads: 0, ..*c };
+        any_threads(&self.config) == any_threads(config) && self.privileged_critic == privileged_critic && mine == asked
     }
 
     /// Whether every ranked checkpoint still holds what it held when it was ranked: its

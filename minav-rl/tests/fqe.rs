@@ -218,6 +218,8 @@ fn a_ranking_knows_what_it_ranks() {
     assert!(!ranking.ranks(&[a.clone(), b.clone()], &config, true), "a privileged critic");
     let other = FqeConfig { steps: config.steps + 1, ..config };
     assert!(!ranking.ranks(&[a.clone(), b.clone()], &other, false), "another config");
+    let threads = FqeConfig { threads: config.threads + 3, ..config };
+    assert!(ranking.ranks(&[a.clone(), b.clone()], &threads, false), "the thread count changes no score");
 
     // The same run, moved: the ranking follows the checkpoints by name, order and scores kept.
     let (a2, b2) = (
