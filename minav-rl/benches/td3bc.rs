@@ -5,6 +5,10 @@
 //! `--device burn-cpu` (or `wgpu`, `cuda:0` with minav-rl's features) times the burn path
 //! (`BurnTd3Bc`) instead of the faer CPU path; every update reads its losses back, so the
 //! device is synchronised and the rate is honest.
+//!
+//! `--recipe` times the update of `examples/configs/recipe-8h.toml` instead: GCIVL with DDPG+BC
+//! extraction (alpha 30, expectile 0.7), 256 wide, the actor on d = 64 image features, the
+//! values, critic and teacher on 34 pose features, batch 256 (one JSON line).
 
 use std::time::Instant;
 
@@ -59,12 +63,74 @@ fn memory() {
     );
 }
 
+/// A batch of `b` random transitions with states of `4 d` values and goals of `d`.
+fn random_batch(b: usize, d: usize, rng: &mut rand::rngs::ChaCha8Rng) -> Batch {
+    let mut m = |r: usize, c: usize, lo: f32, hi: f32| Array2::from_shape_fn((r, c), |_| rng.random_range(lo..hi));
+    Batch {
+        states: m(b, 4 * d, -1.0, 1.0),
+        actions: m(b, 3, -1.0, 1.0),
+        rewards: Array1::zeros(b),
+        next_states: m(b, 4 * d, -1.0, 1.0),
+        terminated: Array1::zeros(b),
+        goals: m(b, d, -1.0, 1.0),
+        actor_goals: m(b, d, -1.0, 1.0),
+    }
+}
+
+/// Median, min and max of 5 timed runs of `updates` calls of `update`, after 4 untimed ones.
+fn rates(updates: usize, update: &mut dyn FnMut()) -> [f64; 3] {
+    for _ in 0..4 {
+        update();
+    }
+    let mut rates: Vec<f64> = (0..5)
+        .map(|_| {
+            let t = Instant::now();
+            for _ in 0..updates {
+                update();
+            }
+            updates as f64 / t.elapsed().as_secs_f64()
+        })
+        .collect();
+    rates.sort_by(f64::total_cmp);
+    [rates[2], rates[0], rates[4]]
+}
+
+/// The recipe's update (`--recipe`): GCIVL DDPG+BC with a privileged critic and its teacher.
+fn recipe(threads: usize, updates: usize) {
+    use minav_rl::{Extraction, Gcivl, GcivlConfig, TeacherConfig};
+    let (d, p, b, hidden) = (64, 34, 256, 256);
+    let config = GcivlConfig {
+        hidden,
+        expectile: 0.7,
+        extraction: Extraction::DdpgBc,
+        alpha: 30.0,
+        threads,
+        teacher: Some(TeacherConfig::default()),
+        ..GcivlConfig::default()
+    };
+    let mut agent =
+        Gcivl::with_privileged_critic(config, Normalizer::identity(d), Normalizer::identity(p)).expect("config");
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(0);
+    let batch = random_batch(b, d, &mut rng);
+    let critic_batch = Batch { actions: batch.actions.clone(), ..random_batch(b, p, &mut rng) };
+    let [median, min, max] = rates(updates, &mut || {
+        agent.step_privileged(&batch, &critic_batch).expect("update");
+    });
+    println!(
+        "{{\"impl\":\"minav-rl-gcivl-recipe\",\"hidden\":{hidden},\"d\":{d},\"critic_d\":{p},\"batch\":{b},\"threads\":{threads},\"updates_per_s\":{median:.2},\"min\":{min:.2},\"max\":{max:.2}}}"
+    );
+}
+
 fn main() {
     if std::env::args().any(|a| a == "--memory") {
         memory();
         return;
     }
     let threads = arg("--threads", 2);
+    if std::env::args().any(|a| a == "--recipe") {
+        recipe(threads, arg("--updates", 20));
+        return;
+    }
     let device: minav_core::ComputeDevice = arg_value("--device")
         .map_or(Ok(minav_core::ComputeDevice::Cpu), |v| v.parse())
         .expect("--device: cpu, burn-cpu, wgpu or cuda:N");
@@ -76,16 +142,7 @@ fn main() {
     let updates = arg("--updates", 20);
     let (d, b) = (384, 256);
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(0);
-    let mut m = |r: usize, c: usize, lo: f32, hi: f32| Array2::from_shape_fn((r, c), |_| rng.random_range(lo..hi));
-    let batch = Batch {
-        states: m(b, 4 * d, -1.0, 1.0),
-        actions: m(b, 3, -1.0, 1.0),
-        rewards: Array1::zeros(b),
-        next_states: m(b, 4 * d, -1.0, 1.0),
-        terminated: Array1::zeros(b),
-        goals: m(b, d, -1.0, 1.0),
-        actor_goals: m(b, d, -1.0, 1.0),
-    };
+    let batch = random_batch(b, d, &mut rng);
     for hidden in [512, 256] {
         let cpu = Td3Bc::new(Td3BcConfig { hidden, threads, ..Td3BcConfig::default() }, Normalizer::identity(d))
             .expect("config");
@@ -94,22 +151,11 @@ fn main() {
             Some(dev) => Box::new(minav_rl::BurnTd3Bc::from_cpu(&cpu, dev)),
         };
         let mut r = rand::rngs::ChaCha8Rng::seed_from_u64(1);
-        for _ in 0..4 {
+        let [median, min, max] = rates(updates, &mut || {
             agent.update(&batch, &mut r).expect("update");
-        }
-        let mut rates: Vec<f64> = (0..5)
-            .map(|_| {
-                let t = Instant::now();
-                for _ in 0..updates {
-                    agent.update(&batch, &mut r).expect("update");
-                }
-                updates as f64 / t.elapsed().as_secs_f64()
-            })
-            .collect();
-        rates.sort_by(f64::total_cmp);
+        });
         println!(
-            "{{\"impl\":\"{label}\",\"hidden\":{hidden},\"d\":{d},\"batch\":{b},\"threads\":{threads},\"updates_per_s\":{:.2},\"min\":{:.2},\"max\":{:.2}}}",
-            rates[2], rates[0], rates[4]
+            "{{\"impl\":\"{label}\",\"hidden\":{hidden},\"d\":{d},\"batch\":{b},\"threads\":{threads},\"updates_per_s\":{median:.2},\"min\":{min:.2},\"max\":{max:.2}}}"
         );
     }
 }
