@@ -226,7 +226,7 @@ fn real_main(args: Args) -> Result<()> {
     bar.finish();
     let how = done.summary();
     let ds = done.dataset;
-    println!("processed: {} frames, d = {}, encoder {} ({how})", ds.len(), ds.dim(), ds.meta.encoder);
+    println!("processed: {} frames, d = {}, encoder {}; {how}", ds.len(), ds.dim(), ds.meta.encoder);
     let probe_config = AliasProbeConfig { threshold: cfg.eval.navigate.reward.delta_done, ..Default::default() };
     let aliasing = probe_features(&ds, &probe_config)?;
     timings.insert("process_s".into(), t.elapsed().as_secs_f64().into());

@@ -51,11 +51,12 @@ pub struct Processed {
 }
 
 impl Processed {
-    /// One line for a person: `"kept from an earlier run"`, `"encoded 18000 frames"` or
-    /// `"encoded 6000 frames, 12000 resumed from an interrupted run"`.
+    /// One line for a person: `"kept from an earlier run of the same recording, encoder and
+    /// filter"`, `"encoded 18000 frames"` or `"encoded 6000 frames, 12000 resumed from an
+    /// interrupted run"`.
     pub fn summary(&self) -> String {
         match (self.kept, self.resumed) {
-            (true, _) => "kept from an earlier run (same recording, encoder and filter); nothing encoded".into(),
+            (true, _) => "kept from an earlier run of the same recording, encoder and filter".into(),
             (false, 0) => format!("encoded {} frames", self.encoded),
             (false, r) => format!("encoded {} frames, {r} resumed from an interrupted run", self.encoded),
         }
