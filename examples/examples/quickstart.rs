@@ -317,7 +317,13 @@ fn real_main(args: Args) -> Result<()> {
     let mut reused = 0;
     for (k, r) in ranking.ranking.iter().enumerate() {
         let name = r.checkpoint.file_name().map_or_else(|| format!("{k}"), |n| n.to_string_lossy().into_owned());
-        let key = serde_json::json!({"checkpoint": minav_core::files::sha256_of_dir(&r.checkpoint)?, "of": common_key});
+        // The ranking holds each checkpoint's digest (computed by the fit, or checked when it
+        // was kept), so the checkpoint is not read again for its key.
+        let digest = match &r.checkpoint_sha256 {
+            Some(d) => d.clone(),
+            None => minav_core::files::sha256_of_dir(&r.checkpoint)?,
+        };
+        let key = serde_json::json!({"checkpoint": digest, "of": common_key});
         let cache = run.join("evaluations").join(format!("{name}.json"));
         let (eps, was_kept) = stages::cached_evaluation(&cache, &key, k == 0, || {
             let agent = minav_rl::checkpoint::load_agent(&r.checkpoint, None)?;
