@@ -1,5 +1,6 @@
 //! The figures of `docs/results.md`, drawn from the numbers in `docs/figures/figures.toml`
-//! (the `figures` example writes them; a test checks the committed PNGs are what they draw).
+//! (the `figures` example writes them; tests check the committed PNGs are what they draw and
+//! that every number drawn is written in the page's sections each figure names, [`unsourced`]).
 
 use std::path::Path;
 
@@ -29,7 +30,9 @@ pub struct Figures {
 pub struct Figure<C> {
     /// The PNG's file name, beside the figures file.
     pub file: String,
-    /// The section of `docs/results.md` the numbers are copied from.
+    /// The sections of `docs/results.md` the numbers are copied from: the start of each
+    /// heading's text, separated by `;`, with any remark in parentheses
+    /// ([`source_sections`]).
     pub source: String,
     /// What is drawn.
     pub chart: C,
@@ -67,4 +70,126 @@ pub fn render(figures: &Figures) -> Result<Vec<(String, RgbImage)>> {
         drawn.push((file.clone(), image.with_context(|| format!("figure {file}"))?));
     }
     Ok(drawn)
+}
+
+/// The sections a figure's `source` names, looked up in a Markdown page: the names are split
+/// at `;` once any parenthesised remark is removed, and each must begin a heading's text
+/// (`## Name (tenth session)` matches `Name`). A section runs from its heading to the next
+/// heading of any level; lines inside fenced code blocks are never headings.
+///
+/// # Errors
+///
+/// A name that begins no heading (the error quotes it).
+pub fn source_sections<'a>(source: &str, markdown: &'a str) -> Result<Vec<&'a str>> {
+    let mut depth = 0usize;
+    let plain: String = source
+        .chars()
+        .filter(|&c| {
+            let keep = depth == 0 && c != '(';
+            match c {
+                '(' => depth += 1,
+                ')' => depth = depth.saturating_sub(1),
+                _ => {}
+            }
+            keep && c != ')'
+        })
+        .collect();
+    let headings = headings(markdown);
+    plain
+        .split(';')
+        .map(str::trim)
+        .filter(|name| !name.is_empty())
+        .map(|name| {
+            let at = headings
+                .iter()
+                .position(|&(_, text)| text.starts_with(name))
+                .with_context(|| format!("source {name:?}: no heading of the page begins so"))?;
+            let start = headings[at].0;
+            let end = headings.get(at + 1).map_or(markdown.len(), |&(offset, _)| offset);
+            Ok(&markdown[start..end])
+        })
+        .collect()
+}
+
+/// Every heading of a Markdown page outside fenced code: its byte offset and its text.
+fn headings(markdown: &str) -> Vec<(usize, &str)> {
+    let mut found = Vec::new();
+    let mut fenced = false;
+    let mut offset = 0;
+    for line in markdown.split_inclusive('\n') {
+        let text = line.trim_end();
+        if text.starts_with("```") {
+            fenced = !fenced;
+        } else if !fenced && text.starts_with('#') {
+            let title = text.trim_start_matches('#');
+            if title.starts_with(' ') {
+                found.push((offset, title.trim()));
+            }
+        }
+        offset += line.len();
+    }
+    found
+}
+
+/// Every number written in a text: each run of digits, with at most one decimal point inside
+/// it (`53.0/14.5%` holds 53.0 and 14.5; `3,088` holds 3 and 88).
+pub fn numbers_in(text: &str) -> Vec<f64> {
+    let mut found = Vec::new();
+    let bytes = text.as_bytes();
+    let mut i = 0;
+    while i < bytes.len() {
+        if !bytes[i].is_ascii_digit() {
+            i += 1;
+            continue;
+        }
+        let start = i;
+        while i < bytes.len() && bytes[i].is_ascii_digit() {
+            i += 1;
+        }
+        if i + 1 < bytes.len() && bytes[i] == b'.' && bytes[i + 1].is_ascii_digit() {
+            i += 1;
+            while i < bytes.len() && bytes[i].is_ascii_digit() {
+                i += 1;
+            }
+        }
+        found.extend(text[start..i].parse::<f64>().ok());
+    }
+    found
+}
+
+/// The numbers a figure draws that its source sections do not write: a line chart's `y` (and
+/// its `x` where they are not whole, such as scores), a bar chart's values and errors, each
+/// as `file: series: value`. Whole-number `x` (updates, hours) are left out, since the tables
+/// write them as `15k` or in words.
+///
+/// # Errors
+///
+/// A source that names no section of the page.
+pub fn unsourced(figures: &Figures, markdown: &str) -> Result<Vec<String>> {
+    let mut missing = Vec::new();
+    let mut check = |file: &str, source: &str, series: &str, drawn: &[f64]| -> Result<()> {
+        let sections = source_sections(source, markdown).with_context(|| format!("figure {file}"))?;
+        let written: Vec<f64> = sections.iter().flat_map(|s| numbers_in(s)).collect();
+        for &value in drawn {
+            if !written.iter().any(|&w| (w - value).abs() <= 1e-9 * value.abs().max(1.0)) {
+                missing.push(format!("{file}: {series}: {value}"));
+            }
+        }
+        Ok(())
+    };
+    for figure in &figures.lines {
+        for series in &figure.chart.series {
+            check(&figure.file, &figure.source, &series.name, &series.y)?;
+            if series.x.iter().any(|x| x.fract() != 0.0) {
+                check(&figure.file, &figure.source, &series.name, &series.x)?;
+            }
+        }
+    }
+    for figure in &figures.bars {
+        for series in &figure.chart.series {
+            check(&figure.file, &figure.source, &series.name, &series.values)?;
+            check(&figure.file, &figure.source, &series.name, &series.errors)?;
+        }
+    }
+    Ok(missing)
 }
