@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The recipe's update rate (`cargo bench -p minav-rl --bench td3bc -- --recipe`: GCIVL DDPG+BC
-# with the pose critic and teacher, as examples/configs/recipe-8h.toml) at two revisions,
+# with the pose critic and teacher, as examples/configs/recipe-8h.toml sets them) at two revisions,
 # alternated round by round on the same machine in one run, so that a change's speed-up is
 # measured side by side and not against a number from another day.
 #

@@ -6,9 +6,12 @@
 //! (`BurnTd3Bc`) instead of the faer CPU path; every update reads its losses back, so the
 //! device is synchronised and the rate is honest.
 //!
-//! `--recipe` times the update of `examples/configs/recipe-8h.toml` instead: GCIVL with DDPG+BC
-//! extraction (alpha 30, expectile 0.7), 256 wide, the actor on d = 64 image features, the
-//! values, critic and teacher on 34 pose features, batch 256 (one JSON line).
+//! `--recipe` times the update of `examples/configs/recipe-8h.toml` instead (one JSON line):
+//! the agent, pose critic and batch size its `[train]` tables set, read from the file (GCIVL
+//! with DDPG+BC extraction and a teacher, 256 wide, batch 256), the actor on d = 64 features
+//! (the quickstart's whitened histograms), the values, critic and teacher on the pose features.
+//! `--recipe-config FILE` reads another quickstart config; `--threads N` overrides its thread
+//! count.
 
 use std::time::Instant;
 
@@ -95,19 +98,33 @@ fn rates(updates: usize, update: &mut dyn FnMut()) -> [f64; 3] {
     [rates[2], rates[0], rates[4]]
 }
 
-/// The recipe's update (`--recipe`): GCIVL DDPG+BC with a privileged critic and its teacher.
-fn recipe(threads: usize, updates: usize) {
-    use minav_rl::{Extraction, Gcivl, GcivlConfig, TeacherConfig};
-    let (d, p, b, hidden) = (64, 34, 256, 256);
-    let config = GcivlConfig {
-        hidden,
-        expectile: 0.7,
-        extraction: Extraction::DdpgBc,
-        alpha: 30.0,
-        threads,
-        teacher: Some(TeacherConfig::default()),
-        ..GcivlConfig::default()
+/// The `[train]` tables of a quickstart config (`--recipe-config`, default the committed
+/// `recipe-8h.toml`), read as the `train` stage reads them.
+fn recipe_config() -> minav_rl::TrainConfig {
+    let path = arg_value("--recipe-config")
+        .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../examples/configs/recipe-8h.toml").to_string());
+    let fail = |why: String| -> ! {
+        eprintln!("error: {path}: {why}");
+        std::process::exit(1)
     };
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| fail(e.to_string()));
+    let mut table: toml::Table = toml::from_str(&text).unwrap_or_else(|e| fail(e.to_string()));
+    let train = table.remove("train").unwrap_or_else(|| fail("no [train] table".into()));
+    let config: minav_rl::TrainConfig = train.try_into().unwrap_or_else(|e| fail(format!("[train]: {e}")));
+    if config.algorithm != minav_rl::Algorithm::Gcivl || config.pose_critic.is_none() {
+        fail("--recipe times GCIVL with a pose critic: set algorithm = \"gcivl\" and [train.pose_critic]".into());
+    }
+    config
+}
+
+/// The recipe's update (`--recipe`): its GCIVL agent with the privileged critic (and its
+/// teacher where the recipe has one), on random batches.
+fn recipe(threads: Option<usize>, updates: usize) {
+    use minav_rl::{Gcivl, GcivlConfig};
+    let train = recipe_config();
+    let config = GcivlConfig { threads: threads.unwrap_or(train.gcivl.threads), ..train.gcivl };
+    let (d, b, hidden, teacher) = (64, train.batch_size, config.hidden, config.teacher.is_some());
+    let p = minav_rl::PoseFeatures::new(&train.pose_critic.expect("checked")).expect("pose features").dim();
     let mut agent =
         Gcivl::with_privileged_critic(config, Normalizer::identity(d), Normalizer::identity(p)).expect("config");
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(0);
@@ -116,8 +133,9 @@ fn recipe(threads: usize, updates: usize) {
     let [median, min, max] = rates(updates, &mut || {
         agent.step_privileged(&batch, &critic_batch).expect("update");
     });
+    let threads = config.threads;
     println!(
-        "{{\"impl\":\"minav-rl-gcivl-recipe\",\"hidden\":{hidden},\"d\":{d},\"critic_d\":{p},\"batch\":{b},\"threads\":{threads},\"updates_per_s\":{median:.2},\"min\":{min:.2},\"max\":{max:.2}}}"
+        "{{\"impl\":\"minav-rl-gcivl-recipe\",\"hidden\":{hidden},\"d\":{d},\"critic_d\":{p},\"batch\":{b},\"teacher\":{teacher},\"threads\":{threads},\"updates_per_s\":{median:.2},\"min\":{min:.2},\"max\":{max:.2}}}"
     );
 }
 
@@ -126,11 +144,11 @@ fn main() {
         memory();
         return;
     }
-    let threads = arg("--threads", 2);
     if std::env::args().any(|a| a == "--recipe") {
-        recipe(threads, arg("--updates", 20));
+        recipe(arg_value("--threads").map(|t| t.parse().expect("--threads: a count")), arg("--updates", 20));
         return;
     }
+    let threads = arg("--threads", 2);
     let device: minav_core::ComputeDevice = arg_value("--device")
         .map_or(Ok(minav_core::ComputeDevice::Cpu), |v| v.parse())
         .expect("--device: cpu, burn-cpu, wgpu or cuda:N");
