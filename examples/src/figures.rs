@@ -42,10 +42,40 @@ pub struct Figure<C> {
 ///
 /// # Errors
 ///
-/// If it cannot be read or is not a figures file (the error names it).
+/// If it cannot be read, is not a figures file, or has a table of one kind of figure under a
+/// figure of the other (the error names the file and line).
 pub fn load(path: &Path) -> Result<Figures> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    check_nesting(&text).with_context(|| format!("{}", path.display()))?;
     toml::from_str(&text).with_context(|| format!("{}: not a figures file", path.display()))
+}
+
+/// TOML puts a `[[lines.chart.series]]` written after a `[[bars]]` figure into the last
+/// `[[lines]]` figure, wherever that is in the file (and `[[bars.chart.series]]` after a
+/// `[[lines]]` into the last bar chart), so such a file would draw without complaint into the
+/// wrong figure. This refuses it: every `lines.*` table must follow a `[[lines]]` header with no
+/// `[[bars]]` between them, and the same for `bars.*`.
+fn check_nesting(text: &str) -> Result<()> {
+    let mut figure: Option<&str> = None;
+    for (n, line) in text.lines().enumerate() {
+        let Some(header) = line.trim().strip_prefix('[') else { continue };
+        let name = header.trim_start_matches('[').split(']').next().unwrap_or("").trim();
+        if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || "._-".contains(c)) {
+            continue; // not a table header (a nested array's line, say)
+        }
+        let (kind, rest) = name.split_once('.').unwrap_or((name, ""));
+        if rest.is_empty() {
+            figure = Some(kind);
+        } else if figure != Some(kind) {
+            let under = figure.map_or("no figure".to_string(), |f| format!("a [[{f}]] figure"));
+            bail!(
+                "line {}: {} under {under} would join the last [[{kind}]] figure; put it under its [[{kind}]]",
+                n + 1,
+                line.trim()
+            );
+        }
+    }
+    Ok(())
 }
 
 /// Every figure, drawn: its file name and image, in the file's order (line charts first).

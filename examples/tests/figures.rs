@@ -66,6 +66,18 @@ fn a_bad_figures_file_is_refused_naming_what() {
     assert!(err(line("a.svg", "[1, 2]")).contains("ending in .png"));
     assert!(err(line("a.png", "[1, 2]") + &line("a.png", "[1, 2]")).contains("twice"));
     assert!(err(line("a.png", "[1, 2]").replace("title", "titel")).contains("f.toml"));
+    // A series written under a bar chart would join the last line chart: refused, by line.
+    let bars = "[[bars]]\nfile = \"b.png\"\nsource = \"s\"\n[bars.chart]\ntitle = \"t\"\ngroups = [\"g\"]\n\
+                [[bars.chart.series]]\nname = \"s\"\nvalues = [1.0]\ncolor = [0, 0, 0]\n";
+    std::fs::write(&path, line("a.png", "[1, 2]") + bars).unwrap();
+    assert_eq!(figures::render(&figures::load(&path).unwrap()).unwrap().len(), 2);
+    let stray = "[[lines.chart.series]]\nname = \"m\"\nx = [1, 2]\ny = [3, 4]\ncolor = [0, 0, 0]\n";
+    let e = err(line("a.png", "[1, 2]") + bars + stray);
+    assert!(
+        e.contains("f.toml") && e.contains("line 21: [[lines.chart.series]]") && e.contains("under a [[bars]] figure"),
+        "{e}"
+    );
+    assert!(err(stray.to_owned()).contains("under no figure"));
 }
 
 #[test]
