@@ -7,7 +7,9 @@
 //!
 //! Each figure of the file (a line chart, scatter or bar chart, `minav_rl::plot`) is written as
 //! `OUT/<file>`, by default beside the figures file. After changing a number there, run it and
-//! commit the PNGs: `cargo test` checks the committed figures are what the numbers draw.
+//! commit the PNGs: `cargo test` checks the committed figures are what the numbers draw, and
+//! that each number drawn is written in the `docs/results.md` sections the figure's `source`
+//! names (`minav_examples::figures::unsourced`).
 
 use std::path::PathBuf;
 
