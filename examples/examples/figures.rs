@@ -9,7 +9,8 @@
 //! `OUT/<file>`, by default beside the figures file. After changing a number there, run it and
 //! commit the PNGs: `cargo test` checks the committed figures are what the numbers draw, and
 //! that each number drawn is written in the `docs/results.md` sections the figure's `source`
-//! names (`minav_examples::figures::unsourced`).
+//! names (`minav_examples::figures::unsourced`); this example warns of any that are not
+//! (`--results PAGE` for another page).
 
 use std::path::PathBuf;
 
@@ -26,6 +27,11 @@ struct Args {
     /// Where the PNGs go (default: the figures file's directory).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// The page whose sections the figures' `source` names: every number drawn that those
+    /// sections do not write, or a source that names no section, is a warning (the figures are
+    /// drawn all the same).
+    #[arg(long, default_value = "docs/results.md")]
+    results: PathBuf,
 }
 
 fn main() {
@@ -33,13 +39,25 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let drawn = figures::render(&figures::load(&args.data)?)?;
+    let loaded = figures::load(&args.data)?;
+    let drawn = figures::render(&loaded)?;
     let out = args.out.unwrap_or_else(|| args.data.parent().map(PathBuf::from).unwrap_or_default());
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     for (file, image) in &drawn {
         let path = out.join(file);
         minav_examples::write_png(&path, image)?;
         println!("{}", path.display());
+    }
+    match std::fs::read_to_string(&args.results) {
+        Ok(page) => match figures::unsourced(&loaded, &page) {
+            Ok(missing) => {
+                for number in &missing {
+                    eprintln!("warning: {number}: not written in its source sections of {}", args.results.display());
+                }
+            }
+            Err(e) => eprintln!("warning: {}: {e:#}; the numbers were not checked against it", args.results.display()),
+        },
+        Err(e) => eprintln!("warning: {}: {e}; the numbers were not checked against it", args.results.display()),
     }
     Ok(())
 }
