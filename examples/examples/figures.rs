@@ -48,16 +48,17 @@ fn real_main(args: Args) -> Result<()> {
         minav_examples::write_png(&path, image)?;
         println!("{}", path.display());
     }
-    match std::fs::read_to_string(&args.results) {
-        Ok(page) => match figures::unsourced(&loaded, &page) {
-            Ok(missing) => {
-                for number in &missing {
-                    eprintln!("warning: {number}: not written in its source sections of {}", args.results.display());
-                }
+    let page = args.results.display();
+    let checked = std::fs::read_to_string(&args.results)
+        .map_err(anyhow::Error::from)
+        .and_then(|text| figures::unsourced(&loaded, &text));
+    match checked {
+        Ok(missing) => {
+            for number in &missing {
+                eprintln!("warning: {number}: not written in its source sections of {page}");
             }
-            Err(e) => eprintln!("warning: {}: {e:#}; the numbers were not checked against it", args.results.display()),
-        },
-        Err(e) => eprintln!("warning: {}: {e}; the numbers were not checked against it", args.results.display()),
+        }
+        Err(e) => eprintln!("warning: {page}: {e:#}; the numbers were not checked against it"),
     }
     Ok(())
 }

@@ -196,29 +196,33 @@ pub fn numbers_in(text: &str) -> Vec<f64> {
 ///
 /// A source that names no section of the page.
 pub fn unsourced(figures: &Figures, markdown: &str) -> Result<Vec<String>> {
-    let mut missing = Vec::new();
-    let mut check = |file: &str, source: &str, series: &str, drawn: &[f64]| -> Result<()> {
+    // The numbers each figure's source sections write, read once per figure.
+    let written = |file: &str, source: &str| -> Result<Vec<f64>> {
         let sections = source_sections(source, markdown).with_context(|| format!("figure {file}"))?;
-        let written: Vec<f64> = sections.iter().flat_map(|s| numbers_in(s)).collect();
+        Ok(sections.iter().flat_map(|s| numbers_in(s)).collect())
+    };
+    let mut missing = Vec::new();
+    let mut check = |file: &str, written: &[f64], series: &str, drawn: &[f64]| {
         for &value in drawn {
             if !written.iter().any(|&w| (w - value).abs() <= 1e-9 * value.abs().max(1.0)) {
                 missing.push(format!("{file}: {series}: {value}"));
             }
         }
-        Ok(())
     };
     for figure in &figures.lines {
+        let numbers = written(&figure.file, &figure.source)?;
         for series in &figure.chart.series {
-            check(&figure.file, &figure.source, &series.name, &series.y)?;
+            check(&figure.file, &numbers, &series.name, &series.y);
             if series.x.iter().any(|x| x.fract() != 0.0) {
-                check(&figure.file, &figure.source, &series.name, &series.x)?;
+                check(&figure.file, &numbers, &series.name, &series.x);
             }
         }
     }
     for figure in &figures.bars {
+        let numbers = written(&figure.file, &figure.source)?;
         for series in &figure.chart.series {
-            check(&figure.file, &figure.source, &series.name, &series.values)?;
-            check(&figure.file, &figure.source, &series.name, &series.errors)?;
+            check(&figure.file, &numbers, &series.name, &series.values);
+            check(&figure.file, &numbers, &series.name, &series.errors);
         }
     }
     Ok(missing)

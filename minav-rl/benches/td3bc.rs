@@ -99,8 +99,8 @@ fn rates(updates: usize, update: &mut dyn FnMut()) -> [f64; 3] {
 }
 
 /// The `[train]` tables of a quickstart config (`--recipe-config`, default the committed
-/// `recipe-8h.toml`), read as the `train` stage reads them.
-fn recipe_config() -> minav_rl::TrainConfig {
+/// `recipe-8h.toml`), read as the `train` stage reads them, and its pose critic's settings.
+fn recipe_config() -> (minav_rl::TrainConfig, minav_rl::PoseFeatureConfig) {
     let path = arg_value("--recipe-config")
         .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../examples/configs/recipe-8h.toml").to_string());
     let fail = |why: String| -> ! {
@@ -111,20 +111,20 @@ fn recipe_config() -> minav_rl::TrainConfig {
     let mut table: toml::Table = toml::from_str(&text).unwrap_or_else(|e| fail(e.to_string()));
     let train = table.remove("train").unwrap_or_else(|| fail("no [train] table".into()));
     let config: minav_rl::TrainConfig = train.try_into().unwrap_or_else(|e| fail(format!("[train]: {e}")));
-    if config.algorithm != minav_rl::Algorithm::Gcivl || config.pose_critic.is_none() {
-        fail("--recipe times GCIVL with a pose critic: set algorithm = \"gcivl\" and [train.pose_critic]".into());
+    match (config.algorithm, config.pose_critic) {
+        (minav_rl::Algorithm::Gcivl, Some(pose)) => (config, pose),
+        _ => fail("--recipe times GCIVL with a pose critic: set algorithm = \"gcivl\" and [train.pose_critic]".into()),
     }
-    config
 }
 
 /// The recipe's update (`--recipe`): its GCIVL agent with the privileged critic (and its
 /// teacher where the recipe has one), on random batches.
 fn recipe(threads: Option<usize>, updates: usize) {
     use minav_rl::{Gcivl, GcivlConfig};
-    let train = recipe_config();
+    let (train, pose) = recipe_config();
     let config = GcivlConfig { threads: threads.unwrap_or(train.gcivl.threads), ..train.gcivl };
     let (d, b, hidden, teacher) = (64, train.batch_size, config.hidden, config.teacher.is_some());
-    let p = minav_rl::PoseFeatures::new(&train.pose_critic.expect("checked")).expect("pose features").dim();
+    let p = minav_rl::PoseFeatures::new(&pose).expect("pose features").dim();
     let mut agent =
         Gcivl::with_privileged_critic(config, Normalizer::identity(d), Normalizer::identity(p)).expect("config");
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(0);
