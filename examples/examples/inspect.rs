@@ -7,12 +7,15 @@
 //! cargo run --release -p minav-examples --example inspect -- processed/ --json
 //! cargo run --release -p minav-examples --example inspect -- processed/ --alias
 //! cargo run --release -p minav-examples --example inspect -- processed/ --travel
+//! cargo run --release -p minav-examples --example inspect -- processed/ --readout
 //! ```
 //!
 //! `--alias` also measures how well the dataset's embeddings tell places apart
 //! ([`minav_core::aliasing::alias_probe`]; needs recorded poses): how often a view near a goal
 //! reaches the arrival threshold, and how often one far from it does. `--travel [SECONDS]`
 //! (default 10) measures how far the exploration got in that time, and how fast it drove.
+//! `--readout [METRES]` (default 1) measures how much of a goal's pose relative to the robot,
+//! within that distance, the two views' embeddings determine ([`minav_core::readout`]).
 
 use std::path::PathBuf;
 
@@ -21,6 +24,7 @@ use clap::Parser;
 use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe_dataset};
 use minav_core::metrics::Travel;
 use minav_core::processed::{PROCESSED_SCHEMA, ProcessedDataset};
+use minav_core::readout::{ReadoutConfig, ReadoutReport, pose_readout_dataset};
 use minav_core::recording::{RECORDING_SCHEMA, RecordingReader};
 use serde_json::json;
 
@@ -47,6 +51,11 @@ struct Args {
     /// (`minav_core::metrics::travel`).
     #[arg(long, num_args = 0..=1, default_missing_value = "10")]
     travel: Option<f64>,
+    /// For a processed dataset with poses: how much of the pose of a goal within this many
+    /// metres, relative to the robot, its embedding and the robot's determine (seeded pairs, read
+    /// out by nearest neighbours; `minav_core::readout::pose_readout`).
+    #[arg(long, num_args = 0..=1, default_missing_value = "1")]
+    readout: Option<f64>,
 }
 
 fn main() {
@@ -146,10 +155,11 @@ fn processed(args: &Args) -> Result<serde_json::Value> {
     }
     let alias = if args.alias { Some(alias(args, &ds)?) } else { None };
     let travel = args.travel.map(|seconds| travel(args, &ds, seconds)).transpose()?;
+    let readout = args.readout.map(|metres| readout(args, &ds, metres)).transpose()?;
     Ok(json!({
         "kind": "processed", "path": args.path, "encoder": m.encoder, "dim": m.dim, "frames": ds.len(), "episodes": m.episodes,
         "valid_goals": valid, "goal_filter": m.goal_filter, "ssd_threshold": m.ssd_threshold, "poses": ds.poses.is_some(),
-        "alias": alias, "travel": travel,
+        "alias": alias, "travel": travel, "readout": readout,
     }))
 }
 
@@ -198,6 +208,29 @@ fn alias(args: &Args, ds: &ProcessedDataset) -> Result<AliasReport> {
             })
             .collect();
         println!("    mean similarity facing the same way, by distance (dm): {}", cells.join(", "));
+    }
+    Ok(r)
+}
+
+fn readout(args: &Args, ds: &ProcessedDataset, within_m: f64) -> Result<ReadoutReport> {
+    if ds.poses.is_none() {
+        bail!(
+            "--readout: {} has no poses.npy (only a recording with poses, such as the simulator's, can be probed)",
+            args.path.display()
+        );
+    }
+    let config = ReadoutConfig { within_m, ..ReadoutConfig::default() };
+    let r =
+        pose_readout_dataset(ds, &config).map_err(|e| anyhow::anyhow!("--readout on {}: {e}", args.path.display()))?;
+    if !args.json {
+        println!(
+            "  the goal's pose read out of the two embeddings ({} pairs within {} m by their {} nearest of {}, seed {}):",
+            config.queries, config.within_m, config.neighbours, config.references, config.seed
+        );
+        println!(
+            "    R2 ahead {:.3}, to the left {:.3}, heading {:.3}; position error {:.3} m rms (knowing nothing: {:.3} m)",
+            r.r2_forward, r.r2_left, r.r2_heading, r.rms_position_m, r.rms_position_blind_m
+        );
     }
     Ok(r)
 }

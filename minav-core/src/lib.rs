@@ -99,6 +99,7 @@ pub mod metrics;
 pub mod noise;
 pub mod process;
 pub mod processed;
+pub mod readout;
 pub mod recording;
 pub mod reward;
 pub mod robot;
