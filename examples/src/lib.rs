@@ -341,6 +341,10 @@ pub struct EncoderArgs {
     /// histograms (1: none).
     #[arg(long, default_value_t = 1)]
     pub histogram_bands: u32,
+    /// Histogram encoder: column bins of the floor line appended to the histograms, the
+    /// nearness of the wall in each direction (0: none; `minav_encoders::floor_line`).
+    #[arg(long, default_value_t = 0)]
+    pub floor_line: u32,
 }
 
 /// Which trained policy to run, and the dataset whose encoder it was trained on: the options
@@ -615,6 +619,7 @@ impl EncoderArgs {
             "histogram" => {
                 let config = minav_encoders::HistogramEncoderConfig {
                     bands: self.histogram_bands,
+                    floor_line: self.floor_line,
                     ..parse_histogram(&self.histogram)?
                 };
                 (Box::new(minav_encoders::HistogramEncoder::new(config)?), false)
@@ -653,7 +658,7 @@ impl EncoderArgs {
             "dinov3_weights": self.dinov3_weights, "onnx_model": self.onnx_model,
             "onnx_patches_output": self.onnx_patches_output, "size": self.size, "device": self.device,
             "batch": self.batch, "pixel_grid": self.pixel_grid, "histogram": self.histogram,
-            "histogram_bands": self.histogram_bands,
+            "histogram_bands": self.histogram_bands, "floor_line": self.floor_line,
         })
     }
 }
@@ -943,6 +948,14 @@ mod tests {
             stages::encoder_flags("centered-4f41-hist-4x16x3-b2").as_deref(),
             Some("--encoder histogram --histogram 4x16x3 --histogram-bands 2")
         );
+        assert_eq!(
+            stages::encoder_flags("whitened64-09ab-hist-4x16x3-b2-f16").as_deref(),
+            Some("--encoder histogram --histogram 4x16x3 --histogram-bands 2 --floor-line 16")
+        );
+        assert_eq!(
+            stages::encoder_flags("hist-4x16x3-f8").as_deref(),
+            Some("--encoder histogram --histogram 4x16x3 --floor-line 8")
+        );
         let e = format!(
             "{:#}",
             stages::load_centered(
@@ -1043,6 +1056,14 @@ mod tests {
         let args = ["--encoder", "histogram", "--histogram", "2x8x1", "--histogram-bands", "3"];
         let (enc, _) = encoder_args(&args).build().unwrap();
         assert_eq!((enc.identity(), enc.dim()), ("hist-2x8x1-b3".to_string(), 48));
+        let args = ["--encoder", "histogram", "--histogram", "2x8x1", "--histogram-bands", "3", "--floor-line", "8"];
+        let (enc, _) = encoder_args(&args).build().unwrap();
+        assert_eq!((enc.identity(), enc.dim()), ("hist-2x8x1-b3-f8".to_string(), 56));
+        // The flags that rebuild it are the ones it was built with.
+        assert_eq!(stages::encoder_flags(&enc.identity()).unwrap(), args.join(" "));
+        let e =
+            format!("{:#}", encoder_args(&["--encoder", "histogram", "--floor-line", "300"]).build().err().unwrap());
+        assert!(e.contains("floor_line"), "{e}");
     }
 
     #[test]

@@ -532,7 +532,7 @@ pub fn recorded_frame_size(meta: &minav_core::processed::ProcessedMeta) -> Resul
 }
 
 /// The command-line options that rebuild a weight-free encoder from a dataset's encoder
-/// identity (`pixel-8x8-rgb`, `hist-4x16x3`, or either inside a fitted identity such as
+/// identity (`pixel-8x8-rgb`, `hist-4x16x3`, `hist-4x16x3-b2-f16`, or either inside a fitted identity such as
 /// `centered-<hash>-hist-4x16x3`); `None` for the others, which need their weights named.
 pub fn encoder_flags(identity: &str) -> Option<String> {
     let base = identity
@@ -544,10 +544,14 @@ pub fn encoder_flags(identity: &str) -> Option<String> {
         // The identity says WIDTHxHEIGHT, the option HEIGHTxWIDTH.
         return Some(format!("--encoder pixel --pixel-grid {h}x{w}"));
     }
-    let bins = base.strip_prefix("hist-")?;
-    Some(match bins.split_once("-b") {
-        Some((bins, bands)) => format!("--encoder histogram --histogram {bins} --histogram-bands {bands}"),
-        None => format!("--encoder histogram --histogram {bins}"),
+    let rest = base.strip_prefix("hist-")?;
+    let (rest, floor) = match rest.split_once("-f") {
+        Some((rest, bins)) => (rest, format!(" --floor-line {bins}")),
+        None => (rest, String::new()),
+    };
+    Some(match rest.split_once("-b") {
+        Some((bins, bands)) => format!("--encoder histogram --histogram {bins} --histogram-bands {bands}{floor}"),
+        None => format!("--encoder histogram --histogram {rest}{floor}"),
     })
 }
 

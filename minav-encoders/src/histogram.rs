@@ -32,12 +32,58 @@ pub struct HistogramEncoderConfig {
     pub hue_bins: u32,
     /// Brightness (HSV value) bins. Default 3.
     pub value_bins: u32,
+    /// Column bins of the floor line appended to the histograms (0: none, the default): per bin,
+    /// how far below the middle row the floor begins, which on a flat floor with a level camera
+    /// is the nearness of the wall in that direction (see [`floor_line`]). The histograms say
+    /// which walls are in view; the floor line says how far away each one is.
+    pub floor_line: u32,
 }
 
 impl Default for HistogramEncoderConfig {
     fn default() -> Self {
-        Self { strips: 4, bands: 1, hue_bins: 16, value_bins: 3 }
+        Self { strips: 4, bands: 1, hue_bins: 16, value_bins: 3, floor_line: 0 }
     }
+}
+
+/// The colour step (the sum of the red, green and blue differences, out of 765) between two
+/// vertically adjacent pixels that [`floor_line`] takes for the edge between a wall and the floor.
+/// The simulator's floor shades by about 5 per row of a 64-pixel-high image.
+pub const FLOOR_EDGE: u32 = 24;
+
+/// Per column bin (`bins` of equal width across the image), the mean over its columns of the
+/// floor line's nearness: scanning each column up from the bottom row, the first pair of
+/// vertically adjacent pixels that differ by more than [`FLOOR_EDGE`] is where the floor ends;
+/// the nearness is the floor's top row's distance below the middle row, as a share of the lower
+/// half (0 at the middle row). A column with no such step below the middle row is all one
+/// surface there: a wall that fills it (nearness 1), unless the step comes at the middle row
+/// itself (the floor meeting the ceiling at the horizon, nothing in view: 0).
+///
+/// With a level camera at height `c` above a flat floor and focal length `f` pixels, a wall at
+/// distance `d` meets the floor `f c / d` rows below the middle row, so the nearness is `2 f c /
+/// (d h)`, inversely proportional to the distance, until the wall fills the column (`d <= 2 f c
+/// / h`). Textures whose colour matches the floor's at their foot make a column read too far.
+pub fn floor_line(image: &RgbImage, bins: usize) -> Vec<f64> {
+    let (w, h) = (image.width() as usize, image.height() as usize);
+    let px = image.as_bytes();
+    let mut sums = vec![0.0f64; bins];
+    let mut counts = vec![0usize; bins];
+    let half = h / 2;
+    let step = |x: usize, y: usize| -> u32 {
+        let (a, b) = ((y * w + x) * 3, ((y - 1) * w + x) * 3);
+        (0..3).map(|k| u32::from(px[a + k].abs_diff(px[b + k]))).sum()
+    };
+    for x in 0..w {
+        // The floor's top row: the lowest row whose step to the row above is an edge.
+        let top = (half.max(1)..h).rev().find(|&y| step(x, y) > FLOOR_EDGE);
+        let nearness = match top {
+            Some(y) => (y - half) as f64 / (h - half) as f64,
+            None => 1.0,
+        };
+        let bin = x * bins / w;
+        sums[bin] += nearness;
+        counts[bin] += 1;
+    }
+    sums.iter().zip(&counts).map(|(s, &n)| if n > 0 { s / n as f64 } else { 0.0 }).collect()
 }
 
 /// Per pixel: its hue, saturation and value (HSV, each in `[0, 1)` or `[0, 1]`); the pixel adds
@@ -62,8 +108,11 @@ impl HistogramEncoder {
     /// # Errors
     ///
     /// [`Error::InvalidConfig`] naming a field outside `1..=64` (`strips`, `bands`,
-    /// `value_bins`) or `1..=256` (`hue_bins`).
+    /// `value_bins`), `1..=256` (`hue_bins`) or `0..=256` (`floor_line`).
     pub fn new(config: HistogramEncoderConfig) -> Result<Self> {
+        if config.floor_line > 256 {
+            return Err(Error::config("floor_line", config.floor_line, "must be in 0..=256"));
+        }
         for (field, v, max) in [
             ("strips", config.strips, 64),
             ("bands", config.bands, 64),
@@ -119,8 +168,16 @@ impl HistogramEncoder {
             norm += *v * *v;
         }
         let norm = norm.sqrt();
-        for (o, v) in out.iter_mut().zip(&hist) {
+        let (out_hist, out_floor) = out.split_at_mut(hist.len());
+        for (o, v) in out_hist.iter_mut().zip(&hist) {
             *o = if norm > 1e-12 { (v / norm) as f32 } else { 0.0 };
+        }
+        if c.floor_line > 0 {
+            // Scaled so that the floor line's norm is at most 1, as the histograms' is.
+            let scale = 1.0 / f64::from(c.floor_line).sqrt();
+            for (o, v) in out_floor.iter_mut().zip(floor_line(image, c.floor_line as usize)) {
+                *o = (v * scale) as f32;
+            }
         }
     }
 }
@@ -161,14 +218,16 @@ fn hsv(p: &[u8]) -> (f64, f64, f64) {
 impl Encoder for HistogramEncoder {
     fn dim(&self) -> usize {
         let c = &self.config;
-        (c.strips * c.bands * c.hue_bins * c.value_bins) as usize
+        (c.strips * c.bands * c.hue_bins * c.value_bins + c.floor_line) as usize
     }
 
-    /// `hist-STRIPSxHUESxVALUES`, with `-bBANDS` appended when there is more than one band.
+    /// `hist-STRIPSxHUESxVALUES`, with `-bBANDS` appended when there is more than one band and
+    /// `-fBINS` when there is a floor line.
     fn identity(&self) -> String {
         let c = &self.config;
         let bands = if c.bands > 1 { format!("-b{}", c.bands) } else { String::new() };
-        format!("hist-{}x{}x{}{bands}", c.strips, c.hue_bins, c.value_bins)
+        let floor = if c.floor_line > 0 { format!("-f{}", c.floor_line) } else { String::new() };
+        format!("hist-{}x{}x{}{bands}{floor}", c.strips, c.hue_bins, c.value_bins)
     }
 
     fn encode(&mut self, images: &[RgbImage]) -> Result<Array2<f32>> {
@@ -219,7 +278,7 @@ mod tests {
 
     #[test]
     fn greys_map_to_zero_and_colours_to_their_hue_bins() {
-        let cfg = HistogramEncoderConfig { strips: 1, bands: 1, hue_bins: 6, value_bins: 1 };
+        let cfg = HistogramEncoderConfig { strips: 1, bands: 1, hue_bins: 6, value_bins: 1, floor_line: 0 };
         let mut enc = HistogramEncoder::new(cfg).unwrap();
         assert!(encode(&mut enc, &RgbImage::filled(8, 8, [120, 120, 120]).unwrap()).iter().all(|&v| v == 0.0));
         // Pure red has hue 0, half-way between the centres of bins 5 (hue 11/12) and 0 (1/12).
@@ -234,7 +293,7 @@ mod tests {
 
     #[test]
     fn strips_say_where_a_colour_is() {
-        let cfg = HistogramEncoderConfig { strips: 2, bands: 1, hue_bins: 6, value_bins: 1 };
+        let cfg = HistogramEncoderConfig { strips: 2, bands: 1, hue_bins: 6, value_bins: 1, floor_line: 0 };
         let mut enc = HistogramEncoder::new(cfg).unwrap();
         // Red on the left half, grey on the right: all weight in the left strip's bins ...
         let data: Vec<u8> = (0..16 * 4).flat_map(|i| if i % 16 < 8 { [255, 0, 0] } else { [100, 100, 100] }).collect();
@@ -250,7 +309,7 @@ mod tests {
 
     #[test]
     fn bands_say_how_far_from_the_middle_row_a_colour_is() {
-        let cfg = HistogramEncoderConfig { strips: 1, bands: 2, hue_bins: 6, value_bins: 1 };
+        let cfg = HistogramEncoderConfig { strips: 1, bands: 2, hue_bins: 6, value_bins: 1, floor_line: 0 };
         let mut enc = HistogramEncoder::new(cfg).unwrap();
         assert_eq!((enc.dim(), enc.identity()), (12, "hist-1x6x1-b2".to_string()));
         // A red strip around the middle row (a far wall) against red from top to bottom (a near one).
@@ -266,6 +325,59 @@ mod tests {
         // One band is the plain histogram, whose far and near views are the same.
         let mut plain = HistogramEncoder::new(HistogramEncoderConfig { bands: 1, ..cfg }).unwrap();
         assert!(cosine(&encode(&mut plain, &band(6..10)), &encode(&mut plain, &band(0..16))) > 0.999);
+    }
+
+    /// A 16x16 view: ceiling above row 8, floor below, and in columns `wall` a red wall whose
+    /// foot is row `foot` (its lowest row; the floor begins below it) and whose top mirrors it.
+    fn wall_view(wall: std::ops::Range<u32>, foot: u32) -> RgbImage {
+        let data = (0..16 * 16)
+            .flat_map(|i| {
+                let (x, y) = (i % 16, i / 16);
+                if wall.contains(&x) && y <= foot && y >= 15 - foot {
+                    [200, 40, 40]
+                } else if y < 8 {
+                    [210, 210, 220]
+                } else {
+                    // A shaded floor, a step of 3 per row: under the edge threshold.
+                    [60 + y as u8, 55 + y as u8, 50 + y as u8]
+                }
+            })
+            .collect();
+        RgbImage::new(16, 16, data).unwrap()
+    }
+
+    #[test]
+    fn the_floor_line_is_the_nearness_of_the_wall_in_each_bin() {
+        // Wall in the left half with its foot at row 11: the floor begins at row 12, 4 of the
+        // lower half's 8 rows below the middle row.
+        let line = floor_line(&wall_view(0..8, 11), 2);
+        assert_eq!(line, vec![0.5, 0.0], "the right half sees the floor meet the ceiling at the horizon");
+        // A wall that fills the lower half: nearness 1; a foot at the middle row: 1/8.
+        assert_eq!(floor_line(&wall_view(0..16, 15), 1), vec![1.0]);
+        assert_eq!(floor_line(&wall_view(0..16, 8), 4), vec![0.125; 4]);
+        // Bins average their columns: a wall over a quarter of a bin.
+        assert_eq!(floor_line(&wall_view(0..2, 11), 2), vec![0.125, 0.0]);
+        // A nearer wall reads nearer.
+        let steps: Vec<f64> = (8..16).map(|foot| floor_line(&wall_view(0..16, foot), 1)[0]).collect();
+        assert!(steps.windows(2).all(|w| w[0] < w[1]), "{steps:?}");
+    }
+
+    #[test]
+    fn the_floor_line_is_appended_to_the_histograms() {
+        let cfg = HistogramEncoderConfig { floor_line: 4, ..Default::default() };
+        let mut enc = HistogramEncoder::new(cfg).unwrap();
+        assert_eq!((enc.dim(), enc.identity()), (196, "hist-4x16x3-f4".to_string()));
+        let mut plain = HistogramEncoder::new(HistogramEncoderConfig::default()).unwrap();
+        let (near, far) = (wall_view(0..16, 14), wall_view(0..16, 9));
+        let (e_near, e_far) = (encode(&mut enc, &near), encode(&mut enc, &far));
+        // The histograms are the plain encoder's; the floor line follows, scaled by 1/sqrt(4).
+        assert_eq!(&e_near[..192], encode(&mut plain, &near).as_slice());
+        assert_eq!(&e_near[192..], &[0.4375; 4], "nearness 7/8, halved");
+        assert_eq!(&e_far[192..], &[0.125; 4], "nearness 2/8, halved");
+        assert!(cosine(&e_near, &e_far) < cosine(&encode(&mut plain, &near), &encode(&mut plain, &far)));
+        let too_many = HistogramEncoderConfig { floor_line: 257, ..Default::default() };
+        assert!(matches!(HistogramEncoder::new(too_many), Err(Error::InvalidConfig { .. })));
+        check_encoder(&mut enc, &[near, far, RgbImage::filled(3, 1, [9, 9, 9]).unwrap()]).unwrap();
     }
 
     #[test]
@@ -285,19 +397,25 @@ mod tests {
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(64))]
 
-        /// Every embedding is finite, non-negative and of unit norm, or all zeros for an image
-        /// without colour.
+        /// Every embedding's histograms are finite, non-negative and of unit norm, or all zeros
+        /// for an image without colour; its floor line lies in `[0, 1/sqrt(bins)]`.
         #[test]
         fn embeddings_are_unit_or_zero(
             (w, h, data) in (1u32..12, 1u32..12).prop_flat_map(|(w, h)| {
                 (Just(w), Just(h), proptest::collection::vec(any::<u8>(), (w * h * 3) as usize))
             }),
             strips in 1u32..5, bands in 1u32..4, hue_bins in 1u32..20, value_bins in 1u32..4,
+            floor_line in 0u32..6,
         ) {
-            let mut enc = HistogramEncoder::new(HistogramEncoderConfig { strips, bands, hue_bins, value_bins }).unwrap();
+            let config = HistogramEncoderConfig { strips, bands, hue_bins, value_bins, floor_line };
+            let mut enc = HistogramEncoder::new(config).unwrap();
             let coloured = data.chunks(3).any(|p| p[0] != p[1] || p[1] != p[2]);
             let e = encode(&mut enc, &RgbImage::new(w, h, data).unwrap());
             prop_assert!(e.iter().all(|v| v.is_finite() && *v >= 0.0));
+            // The floor line's entries are nearnesses in [0, 1] scaled by 1/sqrt(bins).
+            let (e, floor) = e.split_at(e.len() - floor_line as usize);
+            let top = 1.0 / (floor_line as f32).sqrt() + 1e-6;
+            prop_assert!(floor.iter().all(|&v| v <= top), "{:?}", floor);
             let norm: f32 = e.iter().map(|v| v * v).sum::<f32>().sqrt();
             if coloured {
                 prop_assert!((norm - 1.0).abs() < 1e-5, "norm {}", norm);

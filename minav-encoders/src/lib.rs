@@ -50,7 +50,7 @@ mod whitened;
 pub use centered::CenteredEncoder;
 pub use device::ComputeDevice;
 pub use dinov3::{Dinov3Config, Dinov3Encoder, Dinov3Options};
-pub use histogram::{HistogramEncoder, HistogramEncoderConfig};
+pub use histogram::{FLOOR_EDGE, HistogramEncoder, HistogramEncoderConfig, floor_line};
 pub use minav_core::encoder::{
     GoalFilterConfig, PatchGoalFilter, PixelGoalFilter, patch_spatial_std, pixel_spatial_std,
 };

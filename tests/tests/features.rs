@@ -90,3 +90,38 @@ fn more_strips_tell_nearby_views_apart() {
     assert!(sixteen.match_precision.unwrap() > four.match_precision.unwrap(), "16 {sixteen:?}\n4 {four:?}");
     assert!(sixteen.far_match_rate <= four.far_match_rate, "16 {sixteen:?}\n4 {four:?}");
 }
+
+/// The floor line reads the distance of the wall in each direction: in the simulator's views
+/// (camera 0.5 m high, walls 1 m, 90 degrees over 64 columns, so f = 32 pixels), a wall at
+/// perpendicular distance `d` meets the floor `16 / d` rows below the middle row, a nearness of
+/// `0.5 / d` (1 within 0.5 m). Per column, against the ray cast through that column.
+#[test]
+fn the_floor_line_reads_the_distance_of_the_wall_in_each_column() {
+    let sim = SimRobot::new(SimConfig {
+        layout: "simple".into(),
+        camera: CameraConfig { width: 64, height: 64, ..Default::default() },
+        seed: 1,
+        ..SimConfig::default()
+    })
+    .unwrap();
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(11);
+    let focal = 32.0 / (45f64).to_radians().tan();
+    let (mut close, mut total, mut worst) = (0usize, 0usize, 0.0f64);
+    for _ in 0..300 {
+        let pose = sim.random_free_pose(&mut rng, 0.3);
+        let line = minav_encoders::floor_line(&sim.render(&pose), 64);
+        for (x, &nearness) in line.iter().enumerate() {
+            let rel = ((32.0 - (x as f64 + 0.5)) / focal).atan();
+            let hit = sim.grid().raycast(pose.x, pose.y, pose.yaw + rel, 1e3).unwrap();
+            let d = hit.distance * rel.cos();
+            let expected = (focal * 0.5 / d / 32.0).min(1.0);
+            let err = (nearness - expected).abs();
+            close += usize::from(err <= 1.5 / 32.0);
+            total += 1;
+            worst = worst.max(err);
+        }
+    }
+    let share = close as f64 / total as f64;
+    eprintln!("{close} of {total} columns within 1.5 rows ({share:.4}), worst {worst:.3}");
+    assert!(share > 0.9, "{close} of {total} columns within 1.5 rows of the wall's foot");
+}
