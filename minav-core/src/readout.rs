@@ -6,13 +6,18 @@
 //! it has to know where the goal is from them alone: ahead or behind, left or right, which way
 //! it faces. [`alias_probe`](crate::aliasing::alias_probe) asks whether the arrival test can
 //! tell the goal's view from others; [`pose_readout`] asks how much of the relative pose the
-//! pair of embeddings determines. It draws seeded (frame, goal) pairs whose recorded positions lie
-//! within `within_m` of each other, and for each held-out pair averages the relative poses of the
-//! `neighbours` reference pairs whose concatenated embeddings `[frame, goal]` are nearest in
-//! Euclidean distance. The share of each quantity's variance that this predicts (R², 1 for
-//! features that fix the pose, 0 for features that tell nothing) is an upper-bound-free,
-//! model-free measure of what the features carry, comparable between encoders on the same
-//! recording at the same settings (more reference pairs make any encoder's read-out better).
+//! pair of embeddings determines. It draws seeded (frame, goal) pairs whose recorded positions
+//! lie within `within_m` of each other, and for each pair drawn from held-out stretches of the
+//! recording averages the relative poses of the `neighbours` reference pairs (drawn from the
+//! rest) whose concatenated embeddings `[frame, goal]` are nearest in Euclidean distance. The
+//! share of each quantity's variance that this predicts (R²: 1 when the read-out is exact, 0
+//! when it does no better than the mean) says how much of the pose nearby embeddings share.
+//!
+//! It is one read-out, not the information in the features: it is limited by how densely the
+//! reference pairs cover the space of pairs (more references read any encoder out better, and
+//! the poses themselves as features reach about 0.8 at the defaults on the simulator's 1 h
+//! recording), and by the Euclidean geometry of the embedding (many dimensions of little
+//! meaning dilute the near ones). Compare encoders on the same recording at the same settings.
 
 use ndarray::{Array2, ArrayView2, Axis};
 use rand::rngs::ChaCha8Rng;
@@ -36,13 +41,16 @@ pub struct ReadoutConfig {
     pub within_m: f64,
     /// Nearest reference pairs averaged per query. Default 10.
     pub neighbours: usize,
+    /// Consecutive records per block; a seeded share of the blocks (queries over all pairs) is
+    /// held out for the queries. Default 50 (10 s at 5 Hz).
+    pub block: usize,
     /// Seed of the draw. Default 1.
     pub seed: u64,
 }
 
 impl Default for ReadoutConfig {
     fn default() -> Self {
-        Self { references: 20_000, queries: 2_000, within_m: 1.0, neighbours: 10, seed: 1 }
+        Self { references: 20_000, queries: 2_000, within_m: 1.0, neighbours: 10, block: 50, seed: 1 }
     }
 }
 
@@ -58,6 +66,9 @@ impl ReadoutConfig {
         }
         if self.neighbours == 0 {
             return Err(Error::config("neighbours", self.neighbours, "must be at least 1"));
+        }
+        if self.block == 0 {
+            return Err(Error::config("block", self.block, "must be at least 1"));
         }
         if self.references < self.neighbours {
             return Err(Error::config("references", self.references, "must be at least neighbours"));
@@ -122,8 +133,9 @@ pub fn r_squared(truth: ArrayView2<'_, f64>, predicted: ArrayView2<'_, f64>) -> 
 /// Reads the relative goal pose of `config.queries` held-out pairs out of `embeddings` by
 /// nearest neighbours among `config.references` reference pairs (module docs). Pairs are drawn
 /// uniformly among the frames (the robot) and `candidates` (the goal, e.g. the dataset's valid
-/// goals) with the two recorded positions (`poses`: one `x, y, yaw` row per embedding) within
-/// `within_m`, a frame never its own goal.
+/// goals) with the two recorded positions (`poses`: one `x, y, yaw` row per embedding, in
+/// recorded order) within `within_m`, a frame never its own goal; the queries' frames and goals
+/// from held-out blocks of `config.block` records, the references' from the others.
 ///
 /// Deterministic: the same inputs and seed give the same report (ties between neighbours go to
 /// the earlier reference pair).
@@ -132,8 +144,8 @@ pub fn r_squared(truth: ArrayView2<'_, f64>, predicted: ArrayView2<'_, f64>) -> 
 ///
 /// [`Error::Shape`] if the row counts differ, `poses` is not three wide or a candidate is out of
 /// range; [`Error::NonFinite`] for a NaN or infinite embedding or pose; [`Error::InvalidConfig`]
-/// for a bad config, no candidates, or too few pairs within `within_m` (fewer than one in
-/// 2,000 draws).
+/// for a bad config, no candidates, or too few pairs within `within_m` on either side (fewer
+/// than one in 2,000 draws, or a side without frames or goals).
 pub fn pose_readout(
     embeddings: ArrayView2<'_, f32>,
     poses: ArrayView2<'_, f32>,
@@ -161,27 +173,45 @@ pub fn pose_readout(
     }
     let pose = |i: usize| [f64::from(poses[[i, 0]]), f64::from(poses[[i, 1]]), f64::from(poses[[i, 2]])];
 
-    // Seeded rejection sampling of (frame, goal) pairs within reach.
-    let wanted = config.references + config.queries;
-    let max_draws = wanted.saturating_mul(2_000);
+    // The records split into blocks of `block` consecutive rows, a seeded share of them held
+    // out: query pairs are drawn within the held-out blocks and reference pairs within the
+    // others, so that no query is read out by its own neighbours in time (the same view a fifth
+    // of a second later), only by other passes through the same places.
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let mut pairs = Vec::with_capacity(wanted);
-    let mut draws = 0usize;
-    while pairs.len() < wanted {
-        if draws == max_draws {
-            return Err(Error::config(
-                "within_m",
-                config.within_m,
-                format!("only {} of {wanted} pairs within reach in {max_draws} draws", pairs.len()),
-            ));
-        }
-        draws += 1;
-        let (i, g) = (rng.random_range(0..n), candidates[rng.random_range(0..candidates.len())]);
-        let (a, b) = (pose(i), pose(g));
-        if i != g && (b[0] - a[0]).hypot(b[1] - a[1]) <= config.within_m {
-            pairs.push((i, g));
-        }
+    let share = config.queries as f64 / (config.queries + config.references) as f64;
+    let blocks = n.div_ceil(config.block);
+    let mut held_out: Vec<bool> = (0..blocks).map(|_| rng.random_range(0.0..1.0) < share).collect();
+    if blocks >= 2 && held_out.iter().all(|&h| h == held_out[0]) {
+        // Both sides need frames: the first block goes to the other side.
+        held_out[0] = !held_out[0];
     }
+    let side = |i: usize| held_out[i / config.block];
+    let mut draw = |held: bool, wanted: usize| -> Result<Vec<(usize, usize)>> {
+        let frames: Vec<usize> = (0..n).filter(|&i| side(i) == held).collect();
+        let goals: Vec<usize> = candidates.iter().copied().filter(|&g| side(g) == held).collect();
+        let max_draws = wanted.saturating_mul(2_000);
+        let mut pairs = Vec::with_capacity(wanted);
+        let mut draws = 0usize;
+        while pairs.len() < wanted {
+            if frames.is_empty() || goals.is_empty() || draws == max_draws {
+                let what = if held { "held-out" } else { "reference" };
+                return Err(Error::config(
+                    "within_m",
+                    config.within_m,
+                    format!("only {} of {wanted} {what} pairs within reach in {draws} draws", pairs.len()),
+                ));
+            }
+            draws += 1;
+            let (i, g) = (frames[rng.random_range(0..frames.len())], goals[rng.random_range(0..goals.len())]);
+            let (a, b) = (pose(i), pose(g));
+            if i != g && (b[0] - a[0]).hypot(b[1] - a[1]) <= config.within_m {
+                pairs.push((i, g));
+            }
+        }
+        Ok(pairs)
+    };
+    let reference = draw(false, config.references)?;
+    let query = draw(true, config.queries)?;
     let d = embeddings.ncols();
     let features = |set: &[(usize, usize)]| {
         let mut x = Array2::<f32>::zeros((set.len(), 2 * d));
@@ -195,8 +225,7 @@ pub fn pose_readout(
         Array2::from_shape_vec((set.len(), 4), set.iter().flat_map(|&(i, g)| relative_goal(pose(i), pose(g))).collect())
             .expect("four per pair")
     };
-    let (reference, query) = pairs.split_at(config.references);
-    let (xr, xq, yr, yq) = (features(reference), features(query), targets(reference), targets(query));
+    let (xr, xq, yr, yq) = (features(&reference), features(&query), targets(&reference), targets(&query));
     let predicted = nearest_mean(xr.view(), yr.view(), xq.view(), config.neighbours);
 
     let r2 = r_squared(yq.view(), predicted.view());
@@ -294,13 +323,14 @@ mod tests {
         assert_eq!(two, array![[1.5], [2.0]]);
     }
 
-    /// Poses 1 cm apart on a line, facing +x; two-column embeddings: the position and a little
-    /// noise (when `tell`), or noise only.
+    /// Poses 1 cm apart along a 4 m line, driven again every 400 records, facing +x; two-column
+    /// embeddings: the position and a little noise (when `tell`), or noise only.
     fn line(n: usize, tell: bool) -> (Array2<f32>, Array2<f32>) {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let poses = Array2::from_shape_fn((n, 3), |(i, c)| if c == 0 { i as f32 * 0.01 } else { 0.0 });
+        let at = |i: usize| (i % 400) as f32 * 0.01;
+        let poses = Array2::from_shape_fn((n, 3), |(i, c)| if c == 0 { at(i) } else { 0.0 });
         let emb = Array2::from_shape_fn((n, 2), |(i, c)| match (c, tell) {
-            (0, true) => i as f32 * 0.01,
+            (0, true) => at(i),
             (_, true) => rng.random_range(-0.05f32..0.05),
             _ => rng.random_range(-1.0f32..1.0),
         });
