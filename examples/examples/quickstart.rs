@@ -28,6 +28,7 @@ use clap::Parser;
 use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe_dataset};
 use minav_core::process::{ProcessConfig, process_recording};
 use minav_core::processed::ProcessedDataset;
+use minav_core::readout::{ReadoutConfig, ReadoutReport, pose_readout_dataset};
 use minav_core::{Encoder, GoalFilterConfig, PixelGoalFilter};
 use minav_encoders::{HistogramEncoderConfig, PixelEncoderConfig, WhiteningConfig};
 use minav_examples::stages;
@@ -229,6 +230,7 @@ fn real_main(args: Args) -> Result<()> {
     println!("processed: {} frames, d = {}, encoder {}; {how}", ds.len(), ds.dim(), ds.meta.encoder);
     let probe_config = AliasProbeConfig { threshold: cfg.eval.navigate.reward.delta_done, ..Default::default() };
     let aliasing = probe_features(&ds, &probe_config)?;
+    let readout = read_out_poses(&ds);
     timings.insert("process_s".into(), t.elapsed().as_secs_f64().into());
 
     // 3. Train.
@@ -369,6 +371,7 @@ fn real_main(args: Args) -> Result<()> {
         "minutes": cfg.minutes,
         "coverage": coverage,
         "aliasing": aliasing,
+        "readout": readout,
         "checkpoints": rows.iter().map(|(r, s)| serde_json::json!({
             "checkpoint": r.checkpoint, "policy_steps": r.policy_steps, "fqe_score": r.score, "fqe_scores": r.scores,
             "success_rate": s.success_rate, "false_arrival_rate": s.false_arrival_rate, "stl": s.stl,
@@ -407,6 +410,14 @@ fn real_main(args: Args) -> Result<()> {
         100.0 * aliasing.match_precision.unwrap_or(0.0),
         probe_config.near_m,
     ));
+    if let Some(r) = &readout {
+        md.push_str(&format!(
+            "\nHow much of a goal's pose within {} m the two views' embeddings tell (`minav_core::readout`, R² of a \
+             nearest-neighbour read-out): {:.3} ahead, {:.3} to the left, {:.3} of the heading; position error {:.3} m \
+             rms ({:.3} m knowing nothing).\n",
+            r.config.within_m, r.r2_forward, r.r2_left, r.r2_heading, r.rms_position_m, r.rms_position_blind_m
+        ));
+    }
     md.push_str(&format!("\nArrival declared by: {}.\n", arrival.describe()));
     md.push_str(&format!(
         "\nFQE's Spearman rank correlation with true success: {}\n",
@@ -467,6 +478,26 @@ fn probe_features(ds: &ProcessedDataset, config: &AliasProbeConfig) -> Result<Al
         config.near_m
     );
     Ok(r)
+}
+
+/// How much of a nearby goal's pose the features tell (`minav_core::readout`), printed and
+/// returned for the report; a diagnostic, so a read-out that cannot run (too few pairs in a
+/// short recording) is a warning, not the run's end.
+fn read_out_poses(ds: &ProcessedDataset) -> Option<ReadoutReport> {
+    match pose_readout_dataset(ds, &ReadoutConfig::default()) {
+        Ok(r) => {
+            println!(
+                "features' read-out of a goal within {} m: R2 {:.3} ahead, {:.3} to the left, {:.3} heading; \
+                 {:.3} m rms ({:.3} m knowing nothing)",
+                r.config.within_m, r.r2_forward, r.r2_left, r.r2_heading, r.rms_position_m, r.rms_position_blind_m
+            );
+            Some(r)
+        }
+        Err(e) => {
+            eprintln!("warning: the features' pose read-out did not run: {e}");
+            None
+        }
+    }
 }
 
 fn stop_requested(stop: &AtomicBool) -> ControlFlow<()> {
