@@ -155,24 +155,8 @@ pub fn alias_probe(
     config: &AliasProbeConfig,
 ) -> Result<AliasReport> {
     config.validate()?;
+    check_probe_inputs("alias probe", embeddings, poses, candidates)?;
     let n = embeddings.nrows();
-    if poses.nrows() != n {
-        return Err(Error::shape("alias probe poses (rows)", n, poses.nrows()));
-    }
-    if poses.ncols() != 3 {
-        return Err(Error::shape("alias probe poses (columns: x, y, yaw)", 3, poses.ncols()));
-    }
-    if candidates.is_empty() {
-        return Err(Error::config("candidates", 0, "need at least one goal frame"));
-    }
-    if let Some(&bad) = candidates.iter().find(|&&c| c >= n) {
-        return Err(Error::shape("alias probe candidate row", format!("< {n}"), bad));
-    }
-    for (what, rows) in [("alias probe embeddings", embeddings), ("alias probe poses", poses)] {
-        if let Some(index) = rows.iter().position(|v| !v.is_finite()) {
-            return Err(Error::NonFinite { what: what.into(), index });
-        }
-    }
     let rows = embeddings.as_standard_layout();
     let row = |i: usize| rows.row(i).to_slice().expect("standard layout");
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
@@ -240,6 +224,35 @@ pub fn alias_probe(
         match_precision: (hits > 0).then(|| ratio(hits_near, hits)),
         profile,
     })
+}
+
+/// The checks every probe of embeddings against recorded poses makes, its errors named after
+/// `probe`: one pose row per embedding, three wide; candidates that exist; finite numbers.
+pub(crate) fn check_probe_inputs(
+    probe: &str,
+    embeddings: ArrayView2<'_, f32>,
+    poses: ArrayView2<'_, f32>,
+    candidates: &[usize],
+) -> Result<()> {
+    let n = embeddings.nrows();
+    if poses.nrows() != n {
+        return Err(Error::shape(format!("{probe} poses (rows)"), n, poses.nrows()));
+    }
+    if poses.ncols() != 3 {
+        return Err(Error::shape(format!("{probe} poses (columns: x, y, yaw)"), 3, poses.ncols()));
+    }
+    if candidates.is_empty() {
+        return Err(Error::config("candidates", 0, "need at least one goal frame"));
+    }
+    if let Some(&bad) = candidates.iter().find(|&&c| c >= n) {
+        return Err(Error::shape(format!("{probe} candidate row"), format!("< {n}"), bad));
+    }
+    for (what, rows) in [("embeddings", embeddings), ("poses", poses)] {
+        if let Some(index) = rows.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite { what: format!("{probe} {what}"), index });
+        }
+    }
+    Ok(())
 }
 
 /// [`alias_probe`] on a processed dataset: its embeddings against its recorded poses, with goal

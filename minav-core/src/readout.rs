@@ -153,24 +153,8 @@ pub fn pose_readout(
     config: &ReadoutConfig,
 ) -> Result<ReadoutReport> {
     config.validate()?;
+    crate::aliasing::check_probe_inputs("pose read-out", embeddings, poses, candidates)?;
     let n = embeddings.nrows();
-    if poses.nrows() != n {
-        return Err(Error::shape("pose read-out poses (rows)", n, poses.nrows()));
-    }
-    if poses.ncols() != 3 {
-        return Err(Error::shape("pose read-out poses (columns: x, y, yaw)", 3, poses.ncols()));
-    }
-    if candidates.is_empty() {
-        return Err(Error::config("candidates", 0, "need at least one goal frame"));
-    }
-    if let Some(&bad) = candidates.iter().find(|&&c| c >= n) {
-        return Err(Error::shape("pose read-out candidate row", format!("< {n}"), bad));
-    }
-    for (what, rows) in [("pose read-out embeddings", embeddings), ("pose read-out poses", poses)] {
-        if let Some(index) = rows.iter().position(|v| !v.is_finite()) {
-            return Err(Error::NonFinite { what: what.into(), index });
-        }
-    }
     let pose = |i: usize| [f64::from(poses[[i, 0]]), f64::from(poses[[i, 1]]), f64::from(poses[[i, 2]])];
 
     // The records split into blocks of `block` consecutive rows, a seeded share of them held

@@ -9,16 +9,21 @@ use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 use ndarray::Array2;
 use rand::{RngExt, SeedableRng};
 
-/// Views of `simple` (64x64, world seed 1) in clusters: 300 seeded free poses, each with three
-/// more within 0.25 m and 0.2 rad of it, so that every goal has near views to compare with.
-fn views() -> (Vec<RgbImage>, Array2<f32>) {
-    let sim = SimRobot::new(SimConfig {
+/// `simple` with world seed 1, seen by the quickstart's 64x64 camera.
+fn simple_64() -> SimRobot {
+    SimRobot::new(SimConfig {
         layout: "simple".into(),
         camera: CameraConfig { width: 64, height: 64, ..Default::default() },
         seed: 1,
         ..SimConfig::default()
     })
-    .unwrap();
+    .unwrap()
+}
+
+/// Views of `simple` (64x64, world seed 1) in clusters: 300 seeded free poses, each with three
+/// more within 0.25 m and 0.2 rad of it, so that every goal has near views to compare with.
+fn views() -> (Vec<RgbImage>, Array2<f32>) {
+    let sim = simple_64();
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(7);
     let (mut images, mut poses) = (Vec::new(), Vec::new());
     while images.len() < 1200 {
@@ -97,13 +102,7 @@ fn more_strips_tell_nearby_views_apart() {
 /// `0.5 / d` (1 within 0.5 m). Per column, against the ray cast through that column.
 #[test]
 fn the_floor_line_reads_the_distance_of_the_wall_in_each_column() {
-    let sim = SimRobot::new(SimConfig {
-        layout: "simple".into(),
-        camera: CameraConfig { width: 64, height: 64, ..Default::default() },
-        seed: 1,
-        ..SimConfig::default()
-    })
-    .unwrap();
+    let sim = simple_64();
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(11);
     let focal = 32.0 / (45f64).to_radians().tan();
     let (mut close, mut total, mut worst) = (0usize, 0usize, 0.0f64);
