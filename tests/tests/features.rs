@@ -1,6 +1,7 @@
 //! The weight-free encoders on the simulator's views, through the alias probe: the strip colour
 //! histogram tells places apart better than downsampled pixels (fewer far views reach the
-//! arrival threshold, more of the views that do are near the goal).
+//! arrival threshold, more of the views that do are near the goal); through the pose read-out;
+//! and the floor line against the renderer's ray casts.
 
 use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe};
 use minav_core::{Encoder, Pose2, RgbImage};
@@ -123,4 +124,35 @@ fn the_floor_line_reads_the_distance_of_the_wall_in_each_column() {
     let share = close as f64 / total as f64;
     eprintln!("{close} of {total} columns within 1.5 rows ({share:.4}), worst {worst:.3}");
     assert!(share > 0.9, "{close} of {total} columns within 1.5 rows of the wall's foot");
+}
+
+/// The pose read-out (`minav_core::readout`) of the same views: the strip histograms tell how a
+/// goal within 1 m is turned from the robot better than the pixels do (R² 0.53 against 0.17
+/// when written), and the poses themselves tell where it is better than the histograms. (On 1,200
+/// scattered views, 5,000 reference pairs are too sparse to read either image encoding's
+/// positions out at all: both R² are below zero, the poses' 0.33 ahead. A recording's dense
+/// passes read out more: docs/results.md, "How much the features tell".)
+#[test]
+fn strip_histograms_tell_the_heading_of_a_nearby_goal_better_than_pixels() {
+    use minav_core::readout::{ReadoutConfig, pose_readout};
+    let (images, poses) = views();
+    let all: Vec<usize> = (0..images.len()).collect();
+    let config = ReadoutConfig { references: 5000, queries: 500, ..ReadoutConfig::default() };
+    let read_out = |emb: &Array2<f32>| pose_readout(emb.view(), poses.view(), &all, &config).unwrap();
+    let encode = |encoder: &mut dyn Encoder| {
+        let fit: Vec<RgbImage> = images.iter().step_by(4).cloned().collect();
+        let mean = encoder.encode(&fit).unwrap().mean_axis(ndarray::Axis(0)).unwrap();
+        encoder.encode(&images).unwrap() - &mean
+    };
+    let mut pixel = PixelEncoder::new(PixelEncoderConfig { width: 8, height: 8, color: true }).unwrap();
+    let mut hist = HistogramEncoder::new(HistogramEncoderConfig::default()).unwrap();
+    let (pixel, hist) = (read_out(&encode(&mut pixel)), read_out(&encode(&mut hist)));
+    let pose_features = Array2::from_shape_fn((images.len(), 4), |(i, c)| match c {
+        0 | 1 => poses[[i, c]],
+        2 => poses[[i, 2]].cos(),
+        _ => poses[[i, 2]].sin(),
+    });
+    let truth = read_out(&pose_features);
+    assert!(hist.r2_heading > pixel.r2_heading + 0.2, "{hist:?}\n{pixel:?}");
+    assert!(truth.r2_forward > hist.r2_forward && truth.rms_position_m < hist.rms_position_m, "{truth:?}\n{hist:?}");
 }
