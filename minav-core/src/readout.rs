@@ -229,13 +229,22 @@ pub fn pose_readout(
 }
 
 /// Per row of `queries`, the mean of the `k` rows of `targets` whose `references` rows are
-/// nearest to it in Euclidean distance (ties to the earlier reference).
+/// nearest to it in Euclidean distance (ties to the earlier reference; `k` at most the
+/// references' count, and at least 1).
+///
+/// # Panics
+///
+/// If there are no references, `targets` has another row count than `references`, or the
+/// queries' width differs from the references'.
 pub fn nearest_mean(
     references: ArrayView2<'_, f32>,
     targets: ArrayView2<'_, f64>,
     queries: ArrayView2<'_, f32>,
     k: usize,
 ) -> Array2<f64> {
+    assert!(references.nrows() > 0, "nearest_mean needs at least one reference");
+    assert_eq!(references.nrows(), targets.nrows(), "nearest_mean: one target row per reference");
+    assert_eq!(references.ncols(), queries.ncols(), "nearest_mean: queries as wide as the references");
     let k = k.min(references.nrows()).max(1);
     let norms: Vec<f32> = references.rows().into_iter().map(|r| r.dot(&r)).collect();
     let mut out = Array2::<f64>::zeros((queries.nrows(), targets.ncols()));

@@ -62,7 +62,12 @@ pub const FLOOR_EDGE: u32 = 24;
 /// distance `d` meets the floor `f c / d` rows below the middle row, so the nearness is `2 f c /
 /// (d h)`, inversely proportional to the distance, until the wall fills the column (`d <= 2 f c
 /// / h`). Textures whose colour matches the floor's at their foot make a column read too far.
+///
+/// No bins give an empty line; a bin with no columns (more bins than columns) reads 0.
 pub fn floor_line(image: &RgbImage, bins: usize) -> Vec<f64> {
+    if bins == 0 {
+        return Vec::new();
+    }
     let (w, h) = (image.width() as usize, image.height() as usize);
     let px = image.as_bytes();
     let mut sums = vec![0.0f64; bins];
@@ -357,6 +362,10 @@ mod tests {
         assert_eq!(floor_line(&wall_view(0..16, 8), 4), vec![0.125; 4]);
         // Bins average their columns: a wall over a quarter of a bin.
         assert_eq!(floor_line(&wall_view(0..2, 11), 2), vec![0.125, 0.0]);
+        // No bins, and more bins than columns.
+        assert!(floor_line(&wall_view(0..16, 11), 0).is_empty());
+        let fine = floor_line(&wall_view(0..16, 11), 32);
+        assert_eq!(fine.iter().filter(|&&v| v == 0.5).count(), 16, "{fine:?}");
         // A nearer wall reads nearer.
         let steps: Vec<f64> = (8..16).map(|foot| floor_line(&wall_view(0..16, foot), 1)[0]).collect();
         assert!(steps.windows(2).all(|w| w[0] < w[1]), "{steps:?}");
