@@ -115,17 +115,15 @@ impl HistogramEncoder {
     /// [`Error::InvalidConfig`] naming a field outside `1..=64` (`strips`, `bands`,
     /// `value_bins`), `1..=256` (`hue_bins`) or `0..=256` (`floor_line`).
     pub fn new(config: HistogramEncoderConfig) -> Result<Self> {
-        if config.floor_line > 256 {
-            return Err(Error::config("floor_line", config.floor_line, "must be in 0..=256"));
-        }
-        for (field, v, max) in [
-            ("strips", config.strips, 64),
-            ("bands", config.bands, 64),
-            ("hue_bins", config.hue_bins, 256),
-            ("value_bins", config.value_bins, 64),
+        for (field, v, min, max) in [
+            ("strips", config.strips, 1, 64),
+            ("bands", config.bands, 1, 64),
+            ("hue_bins", config.hue_bins, 1, 256),
+            ("value_bins", config.value_bins, 1, 64),
+            ("floor_line", config.floor_line, 0, 256),
         ] {
-            if v == 0 || v > max {
-                return Err(Error::config(field, v, format!("must be in 1..={max}")));
+            if !(min..=max).contains(&v) {
+                return Err(Error::config(field, v, format!("must be in {min}..={max}")));
             }
         }
         Ok(Self { config })
