@@ -227,10 +227,7 @@ fn readout(args: &Args, ds: &ProcessedDataset, within_m: f64) -> Result<ReadoutR
             "  the goal's pose read out of the two embeddings ({} pairs within {} m by their {} nearest of {}, seed {}):",
             config.queries, config.within_m, config.neighbours, config.references, config.seed
         );
-        println!(
-            "    R2 ahead {:.3}, to the left {:.3}, heading {:.3}; position error {:.3} m rms (knowing nothing: {:.3} m)",
-            r.r2_forward, r.r2_left, r.r2_heading, r.rms_position_m, r.rms_position_blind_m
-        );
+        println!("    {}", r.summary());
     }
     Ok(r)
 }

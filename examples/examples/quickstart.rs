@@ -412,10 +412,10 @@ fn real_main(args: Args) -> Result<()> {
     ));
     if let Some(r) = &readout {
         md.push_str(&format!(
-            "\nHow much of a goal's pose within {} m the two views' embeddings tell (`minav_core::readout`, R² of a \
-             nearest-neighbour read-out): {:.3} ahead, {:.3} to the left, {:.3} of the heading; position error {:.3} m \
-             rms ({:.3} m knowing nothing).\n",
-            r.config.within_m, r.r2_forward, r.r2_left, r.r2_heading, r.rms_position_m, r.rms_position_blind_m
+            "\nHow much of a goal's pose within {} m the two views' embeddings tell (`minav_core::readout`, a \
+             nearest-neighbour read-out): {}.\n",
+            r.config.within_m,
+            r.summary()
         ));
     }
     md.push_str(&format!("\nArrival declared by: {}.\n", arrival.describe()));
@@ -486,11 +486,7 @@ fn probe_features(ds: &ProcessedDataset, config: &AliasProbeConfig) -> Result<Al
 fn read_out_poses(ds: &ProcessedDataset) -> Option<ReadoutReport> {
     match pose_readout_dataset(ds, &ReadoutConfig::default()) {
         Ok(r) => {
-            println!(
-                "features' read-out of a goal within {} m: R2 {:.3} ahead, {:.3} to the left, {:.3} heading; \
-                 {:.3} m rms ({:.3} m knowing nothing)",
-                r.config.within_m, r.r2_forward, r.r2_left, r.r2_heading, r.rms_position_m, r.rms_position_blind_m
-            );
+            println!("features' read-out of a goal within {} m: {}", r.config.within_m, r.summary());
             Some(r)
         }
         Err(e) => {

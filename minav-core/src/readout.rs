@@ -98,6 +98,16 @@ pub struct ReadoutReport {
     pub rms_position_blind_m: f64,
 }
 
+impl ReadoutReport {
+    /// One line: the three R² and the position's error against knowing nothing.
+    pub fn summary(&self) -> String {
+        format!(
+            "R2 {:.3} ahead, {:.3} to the left, {:.3} heading; position error {:.3} m rms ({:.3} m knowing nothing)",
+            self.r2_forward, self.r2_left, self.r2_heading, self.rms_position_m, self.rms_position_blind_m
+        )
+    }
+}
+
 /// The goal's pose in the frame of the robot at `from` (both `x, y, yaw`): ahead, to the left,
 /// and the cosine and sine of the heading difference.
 pub fn relative_goal(from: [f64; 3], goal: [f64; 3]) -> [f64; 4] {
@@ -292,6 +302,22 @@ mod tests {
         let from = [1.0, 1.0, std::f64::consts::FRAC_PI_2];
         assert!(close(relative_goal(from, [1.0, 2.0, from[2]]), [1.0, 0.0, 1.0, 0.0]));
         assert!(close(relative_goal(from, [0.0, 1.0, 0.0]), [0.0, 1.0, 0.0, -1.0]), "turned right by 90 degrees");
+    }
+
+    #[test]
+    fn the_summary_names_every_number() {
+        let r = ReadoutReport {
+            config: ReadoutConfig::default(),
+            r2_forward: 0.3321,
+            r2_left: 0.25,
+            r2_heading: 0.831,
+            rms_position_m: 0.4571,
+            rms_position_blind_m: 0.5432,
+        };
+        assert_eq!(
+            r.summary(),
+            "R2 0.332 ahead, 0.250 to the left, 0.831 heading; position error 0.457 m rms (0.543 m knowing nothing)"
+        );
     }
 
     #[test]
