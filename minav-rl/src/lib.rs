@@ -49,7 +49,9 @@ pub mod gcivl;
 pub mod nn;
 pub mod normalizer;
 pub mod plot;
-pub mod pose_features;
+/// Pose features, defined in `minav-core` (where the localizing encoder uses them too) and
+/// re-exported here under their old path.
+pub use minav_core::pose_features;
 pub mod sampler;
 pub mod td3bc;
 #[doc(hidden)]
@@ -61,8 +63,8 @@ pub use batch::BatchSampler;
 pub use burn_agent::{BurnTd3Bc, burn_device};
 pub use fqe::{EvalPairs, Fqe, FqeConfig, Lead, Ranked, Ranking, paired_difference, select, select_with_critic};
 pub use gcivl::{Extraction, Gcivl, GcivlConfig, TeacherConfig};
+pub use minav_core::pose_features::{PoseFeatureConfig, PoseFeatures};
 pub use normalizer::Normalizer;
-pub use pose_features::{PoseFeatureConfig, PoseFeatures};
 pub use sampler::{FutureOffset, GoalMixture, HindsightConfig, HindsightGoalSampler};
 pub use td3bc::{Td3Bc, Td3BcConfig, TwinTarget};
 pub use train::{Algorithm, CriticReward, TrainConfig, train};

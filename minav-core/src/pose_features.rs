@@ -1,6 +1,7 @@
 //! Pose features: a fixed embedding of a planar pose `(x, y, yaw)` whose cosine similarity falls
 //! with distance and heading difference, for a critic that learns on the recorded poses while
-//! the actor sees only images ([`TrainConfig::pose_critic`](crate::TrainConfig::pose_critic)),
+//! the actor sees only images (`minav_rl::TrainConfig::pose_critic`), for an encoder that reads
+//! poses out of images ([`localize`](crate::localize)),
 //! and for diagnostics that replace image features by ground truth.
 //!
 //! `frequencies` random 2-D frequencies `k ~ N(0, sigma^2 I)` (rad/m), drawn from `seed`, give
@@ -11,7 +12,7 @@
 //! cosine; an agent's per-dimension normaliser makes them unit-variance inputs, so its networks
 //! see the position linearly too.
 
-use minav_core::{Error, Pose2, Result};
+use crate::{Error, Pose2, Result};
 use ndarray::{Array2, ArrayView2};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};

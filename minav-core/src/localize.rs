@@ -1,0 +1,554 @@
+//! Reading the robot's pose out of a view by looking it up in the exploration: a view's
+//! embedding is compared with every recorded frame's, and the recorded poses of the nearest
+//! ones are averaged. The result is an encoder ([`LocalizedEncoder`]) whose features are the
+//! [`PoseFeatures`] of that estimate, so the policy, the goal similarity and the arrival test
+//! all work on where the two views were taken rather than on how alike they look.
+//!
+//! Why: a goal-conditioned policy on image features has to learn, inside its networks, the map
+//! from a view to where it was taken; the weight-free features hold that map only as a lookup
+//! over many thousands of frames ([`readout`](crate::readout) measures how little of it
+//! nearby pairs share), and a few hundred hidden units do not learn it. The lookup itself is
+//! cheap and accurate on the simulator's recordings: with the default histograms, a frame of
+//! the 8 h recording looked up among the others (its own 50 s of path left out) lands 0.17 m
+//! rms from where it was taken (docs/results.md, "Looking the view up in the exploration").
+//!
+//! What it needs: the recorded poses of the exploration (odometry on a robot, which drifts;
+//! views of one place taken far apart in time then carry different poses) and a map as large
+//! as the recording (one embedding per frame, searched for every view: a matrix-vector product
+//! over the map per step). When a dataset is localized for training, each frame is looked up
+//! among the frames more than [`LocalizeConfig::exclude_records`] away from it in recorded
+//! order, so that its estimate is as good as that of a new view, not read off its own
+//! neighbours in time.
+
+use ndarray::{Array2, ArrayView2, Axis};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::encoder::Encoder;
+use crate::error::{Error, Result};
+use crate::pose_features::{PoseFeatureConfig, PoseFeatures};
+use crate::processed::ProcessedDataset;
+use crate::types::{Pose2, RgbImage};
+
+/// How views are looked up and what the features of the estimate are.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LocalizeConfig {
+    /// Recorded frames averaged per estimate. Default 5 (on the 8 h recording: 0.161 m rms with
+    /// 5, 0.170 m with 10, 0.188 m with 20).
+    pub neighbours: usize,
+    /// When a dataset is localized for training, each frame is looked up among the frames more
+    /// than this many records away from it (250: 50 s at 5 Hz). Default 250.
+    pub exclude_records: usize,
+    /// The features of the estimated pose. Default: [`PoseFeatureConfig`]'s (the pose critic's).
+    pub features: PoseFeatureConfig,
+}
+
+impl Default for LocalizeConfig {
+    fn default() -> Self {
+        Self { neighbours: 5, exclude_records: 250, features: PoseFeatureConfig::default() }
+    }
+}
+
+impl LocalizeConfig {
+    /// Checks every field.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] naming the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        if self.neighbours == 0 {
+            return Err(Error::config("neighbours", self.neighbours, "must be >= 1"));
+        }
+        self.features.validate()
+    }
+}
+
+/// Per row of `queries`, the indices of the `k` rows of `references` nearest to it in Euclidean
+/// distance, nearest first (ties to the earlier reference), leaving out every reference `r`
+/// with `skip(q, r)`. A query with fewer than `k` references left gets as many as there are.
+///
+/// # Panics
+///
+/// If the queries' width differs from the references'.
+pub fn nearest_indices(
+    references: ArrayView2<'_, f32>,
+    queries: ArrayView2<'_, f32>,
+    k: usize,
+    skip: impl Fn(usize, usize) -> bool,
+) -> Vec<Vec<usize>> {
+    assert_eq!(references.ncols(), queries.ncols(), "nearest_indices: queries as wide as the references");
+    let norms: Vec<f32> = references.rows().into_iter().map(|r| r.dot(&r)).collect();
+    let mut out = Vec::with_capacity(queries.nrows());
+    let mut best: Vec<(f32, usize)> = Vec::with_capacity(k + 1);
+    // Chunks of queries against all references: one matrix product each. The query's own norm
+    // is the same for every reference, so it is left out of the ordering.
+    for (c, chunk) in queries.axis_chunks_iter(Axis(0), 256).enumerate() {
+        let dots = chunk.dot(&references.t());
+        for (j, dot) in dots.rows().into_iter().enumerate() {
+            let q = c * 256 + j;
+            best.clear();
+            for (r, (&p, &nr)) in dot.iter().zip(&norms).enumerate() {
+                let d = nr - 2.0 * p;
+                // Strictly nearer than the k-th so far: an equal distance keeps the earlier one.
+                if (best.len() < k || d < best[best.len() - 1].0) && !skip(q, r) {
+                    let at = best.partition_point(|b| b.0 <= d);
+                    best.insert(at, (d, r));
+                    best.truncate(k);
+                }
+            }
+            out.push(best.iter().map(|b| b.1).collect());
+        }
+    }
+    out
+}
+
+/// The mean of `poses` at `indices`: the mean position, and the heading of the mean unit
+/// heading vector (the circular mean; 0 when the headings cancel).
+///
+/// # Panics
+///
+/// If `indices` is empty or one is out of range.
+pub fn mean_pose(poses: &[Pose2], indices: &[usize]) -> Pose2 {
+    assert!(!indices.is_empty(), "mean_pose needs at least one pose");
+    let (mut x, mut y, mut c, mut s) = (0.0, 0.0, 0.0, 0.0);
+    for &i in indices {
+        let p = &poses[i];
+        x += p.x;
+        y += p.y;
+        c += p.yaw.cos();
+        s += p.yaw.sin();
+    }
+    let n = indices.len() as f64;
+    Pose2 { x: x / n, y: y / n, yaw: s.atan2(c) }
+}
+
+/// A map of recorded frames: one embedding and one pose each.
+#[derive(Debug, Clone)]
+pub struct Localizer {
+    map: Array2<f32>,
+    poses: Vec<Pose2>,
+    neighbours: usize,
+}
+
+impl Localizer {
+    /// A map of `embeddings` (`[N, d]`) taken at `poses` (`[N, 3]`: `x, y, yaw`, a processed
+    /// dataset's `poses.npy`), estimating from `neighbours` frames.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] if the map is empty or the row counts differ or `poses` is not three wide;
+    /// [`Error::NonFinite`] for a NaN or infinite value; [`Error::InvalidConfig`] for no neighbours.
+    pub fn new(embeddings: Array2<f32>, poses: ArrayView2<'_, f32>, neighbours: usize) -> Result<Self> {
+        if embeddings.nrows() == 0 || embeddings.ncols() == 0 {
+            return Err(Error::shape("localizer map", "[N >= 1, d >= 1]", format!("{:?}", embeddings.dim())));
+        }
+        if poses.dim() != (embeddings.nrows(), 3) {
+            return Err(Error::shape(
+                "localizer poses",
+                format!("[{}, 3] (x, y, yaw), one per map embedding", embeddings.nrows()),
+                format!("{:?}", poses.dim()),
+            ));
+        }
+        if neighbours == 0 {
+            return Err(Error::config("neighbours", neighbours, "must be >= 1"));
+        }
+        if let Some(index) = embeddings.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite { what: "localizer map".into(), index });
+        }
+        if let Some(index) = poses.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite { what: "localizer poses".into(), index });
+        }
+        let poses = poses
+            .rows()
+            .into_iter()
+            .map(|r| Pose2 { x: f64::from(r[0]), y: f64::from(r[1]), yaw: f64::from(r[2]) })
+            .collect();
+        Ok(Self { map: embeddings, poses, neighbours })
+    }
+
+    /// The map's frames.
+    pub fn len(&self) -> usize {
+        self.map.nrows()
+    }
+
+    /// True if the map has no frames (never, once built).
+    pub fn is_empty(&self) -> bool {
+        self.map.nrows() == 0
+    }
+
+    /// The width of the embeddings it looks up.
+    pub fn dim(&self) -> usize {
+        self.map.ncols()
+    }
+
+    /// The map's embeddings.
+    pub fn map(&self) -> ArrayView2<'_, f32> {
+        self.map.view()
+    }
+
+    /// The first 12 hex digits of the SHA-256 of the map's embeddings, its poses and the
+    /// neighbour count: two localizers with the same digest give the same estimates.
+    pub fn digest(&self) -> String {
+        let mut h = Sha256::new();
+        h.update((self.map.nrows() as u64).to_le_bytes());
+        h.update((self.map.ncols() as u64).to_le_bytes());
+        h.update((self.neighbours as u64).to_le_bytes());
+        for v in &self.map {
+            h.update(v.to_le_bytes());
+        }
+        for p in &self.poses {
+            for v in [p.x, p.y, p.yaw] {
+                h.update(v.to_le_bytes());
+            }
+        }
+        h.finalize().iter().take(6).map(|b| format!("{b:02x}")).collect()
+    }
+
+    /// The estimated pose of each row of `queries`.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] if `queries` is not as wide as the map; [`Error::NonFinite`] for a NaN
+    /// or infinite value.
+    pub fn locate(&self, queries: ArrayView2<'_, f32>) -> Result<Vec<Pose2>> {
+        if queries.ncols() != self.dim() {
+            return Err(Error::shape(
+                "localizer queries",
+                format!("[B, {}]", self.dim()),
+                format!("{:?}", queries.dim()),
+            ));
+        }
+        if let Some(index) = queries.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite { what: "localizer queries".into(), index });
+        }
+        let near = nearest_indices(self.map.view(), queries, self.neighbours, |_, _| false);
+        Ok(near.iter().map(|n| mean_pose(&self.poses, n)).collect())
+    }
+
+    /// The estimated pose of each of the map's own frames, looked up among the frames more than
+    /// `exclude_records` away from it in the map's order.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] if the window leaves a frame no frame to be looked up among (a
+    /// map of at most `2 exclude_records + 1` frames).
+    pub fn locate_own(&self, exclude_records: usize) -> Result<Vec<Pose2>> {
+        // The middle frame is the one with the fewest frames beyond the window: its farthest
+        // frame is ceil((n - 1) / 2) records away.
+        let n = self.len();
+        if (n - 1).div_ceil(2) <= exclude_records {
+            return Err(Error::config(
+                "exclude_records",
+                exclude_records,
+                format!("leaves the middle frame of the {n}-frame map no frame to be looked up among"),
+            ));
+        }
+        let near =
+            nearest_indices(self.map.view(), self.map.view(), self.neighbours, |q, r| q.abs_diff(r) <= exclude_records);
+        Ok(near.iter().map(|n| mean_pose(&self.poses, n)).collect())
+    }
+}
+
+/// How far estimated poses lie from the recorded ones.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LocalizationReport {
+    /// Poses compared.
+    pub frames: usize,
+    /// Root mean square of the position error, metres.
+    pub rms_m: f64,
+    /// Median position error, metres.
+    pub median_m: f64,
+    /// 90th percentile of the position error, metres.
+    pub p90_m: f64,
+    /// Median absolute heading error, degrees.
+    pub heading_median_deg: f64,
+}
+
+impl LocalizationReport {
+    /// Compares `estimates` with `truth`, pose by pose.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] if the two differ in length or are empty.
+    pub fn of(estimates: &[Pose2], truth: &[Pose2]) -> Result<Self> {
+        if estimates.len() != truth.len() || estimates.is_empty() {
+            return Err(Error::shape(
+                "localization report",
+                format!("{} estimates, one per recorded pose (at least one)", truth.len()),
+                format!("{}", estimates.len()),
+            ));
+        }
+        let mut d: Vec<f64> = estimates.iter().zip(truth).map(|(e, t)| (e.x - t.x).hypot(e.y - t.y)).collect();
+        let mut h: Vec<f64> = estimates
+            .iter()
+            .zip(truth)
+            .map(|(e, t)| (e.yaw - t.yaw).sin().atan2((e.yaw - t.yaw).cos()).abs().to_degrees())
+            .collect();
+        let rms_m = (d.iter().map(|v| v * v).sum::<f64>() / d.len() as f64).sqrt();
+        d.sort_by(f64::total_cmp);
+        h.sort_by(f64::total_cmp);
+        let at = |v: &[f64], q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+        Ok(Self { frames: d.len(), rms_m, median_m: at(&d, 0.5), p90_m: at(&d, 0.9), heading_median_deg: at(&h, 0.5) })
+    }
+
+    /// One line: "0.170 m rms (median 0.112, 90% within 0.269 m), heading 2.1 degrees median".
+    pub fn summary(&self) -> String {
+        format!(
+            "{:.3} m rms (median {:.3}, 90% within {:.3} m), heading {:.1} degrees median",
+            self.rms_m, self.median_m, self.p90_m, self.heading_median_deg
+        )
+    }
+}
+
+/// The identity of a [`LocalizedEncoder`] over `inner_identity`: `localized-<digest>-<inner>`,
+/// the digest covering the map ([`Localizer::digest`]) and the pose features' settings.
+pub fn localized_identity(localizer: &Localizer, features: &PoseFeatureConfig, inner_identity: &str) -> String {
+    let mut h = Sha256::new();
+    h.update(localizer.digest());
+    h.update(serde_json::to_vec(features).unwrap_or_default());
+    let digest: String = h.finalize().iter().take(6).map(|b| format!("{b:02x}")).collect();
+    format!("localized-{digest}-{inner_identity}")
+}
+
+/// An encoder whose features are the [`PoseFeatures`] of the pose a [`Localizer`] reads out of
+/// the inner encoder's embedding. Its similarity (the cosine of two such vectors) is about
+/// `(exp(-sigma^2 d^2 / 2) + w cos(dyaw)) / (1 + w)` for estimates `d` apart.
+#[derive(Debug, Clone)]
+pub struct LocalizedEncoder<E> {
+    inner: E,
+    localizer: Localizer,
+    features: PoseFeatures,
+    identity: String,
+}
+
+impl<E: Encoder> LocalizedEncoder<E> {
+    /// `inner` looked up in `localizer`, whose map holds `inner`'s embeddings.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] if the map is not as wide as `inner`'s embeddings; the feature config's
+    /// errors.
+    pub fn new(inner: E, localizer: Localizer, features: &PoseFeatureConfig) -> Result<Self> {
+        if localizer.dim() != inner.dim() {
+            return Err(Error::shape(
+                "localizer map",
+                format!("[N, {}] (the inner encoder's width)", inner.dim()),
+                format!("[{}, {}]", localizer.len(), localizer.dim()),
+            ));
+        }
+        let identity = localized_identity(&localizer, features, &inner.identity());
+        Ok(Self { features: PoseFeatures::new(features)?, inner, localizer, identity })
+    }
+
+    /// The map it looks views up in.
+    pub fn localizer(&self) -> &Localizer {
+        &self.localizer
+    }
+
+    /// The estimated pose of each image.
+    ///
+    /// # Errors
+    ///
+    /// The inner encoder's errors and [`Localizer::locate`]'s.
+    pub fn locate(&mut self, images: &[RgbImage]) -> Result<Vec<Pose2>> {
+        let inner = self.inner.encode(images)?;
+        self.localizer.locate(inner.view())
+    }
+}
+
+/// The features of every pose, one row each.
+fn features_of(features: &PoseFeatures, poses: &[Pose2]) -> Array2<f32> {
+    let mut out = Array2::zeros((poses.len(), features.dim()));
+    for (mut row, p) in out.rows_mut().into_iter().zip(poses) {
+        row.assign(&ndarray::ArrayView1::from(&features.of(p)));
+    }
+    out
+}
+
+impl<E: Encoder> Encoder for LocalizedEncoder<E> {
+    fn dim(&self) -> usize {
+        self.features.dim()
+    }
+
+    fn identity(&self) -> String {
+        self.identity.clone()
+    }
+
+    fn encode(&mut self, images: &[RgbImage]) -> Result<Array2<f32>> {
+        let poses = self.locate(images)?;
+        Ok(features_of(&self.features, &poses))
+    }
+
+    fn preferred_batch_size(&self) -> usize {
+        self.inner.preferred_batch_size()
+    }
+}
+
+/// A processed dataset localized in itself: its embeddings become the map (returned), and each
+/// frame's embedding the pose features of its estimate among the frames more than
+/// `config.exclude_records` away ([`Localizer::locate_own`]). The encoder identity becomes
+/// [`localized_identity`] of the dataset's, the dimension the features'; everything else is
+/// kept. Returns the dataset and the localizer, with how far the estimates lie from the
+/// recorded poses.
+///
+/// # Errors
+///
+/// [`Error::Shape`] naming `poses.npy` when the dataset has no poses; the config's and
+/// [`Localizer`]'s errors.
+pub fn localize_dataset(
+    ds: &ProcessedDataset,
+    config: &LocalizeConfig,
+) -> Result<(ProcessedDataset, Localizer, LocalizationReport)> {
+    config.validate()?;
+    let poses = ds.poses.as_ref().ok_or_else(|| Error::shape("localizing poses.npy", "recorded poses", "none"))?;
+    let localizer = Localizer::new(ds.embeddings.clone(), poses.view(), config.neighbours)?;
+    let estimates = localizer.locate_own(config.exclude_records)?;
+    let features = PoseFeatures::new(&config.features)?;
+    let mut out = ds.clone();
+    out.embeddings = features_of(&features, &estimates);
+    out.meta.encoder = localized_identity(&localizer, &config.features, &ds.meta.encoder);
+    out.meta.dim = features.dim();
+    let report = LocalizationReport::of(&estimates, &localizer.poses)?;
+    Ok((out, localizer, report))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::array;
+    use proptest::prelude::*;
+
+    /// Brute force: every reference's distance, sorted by (distance, index).
+    fn brute(
+        refs: ArrayView2<'_, f32>,
+        q: ArrayView2<'_, f32>,
+        k: usize,
+        skip: impl Fn(usize, usize) -> bool,
+    ) -> Vec<Vec<usize>> {
+        q.rows()
+            .into_iter()
+            .enumerate()
+            .map(|(qi, row)| {
+                let mut d: Vec<(f32, usize)> = refs
+                    .rows()
+                    .into_iter()
+                    .enumerate()
+                    .filter(|&(r, _)| !skip(qi, r))
+                    .map(|(r, rr)| ((&rr - &row).mapv(|v| v * v).sum(), r))
+                    .collect();
+                d.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                d.into_iter().take(k).map(|x| x.1).collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_nearest_come_first_and_ties_go_to_the_earlier() {
+        let refs = array![[0.0f32, 0.0], [1.0, 0.0], [1.0, 0.0], [3.0, 0.0]];
+        let q = array![[0.9f32, 0.0], [2.9, 0.0]];
+        assert_eq!(nearest_indices(refs.view(), q.view(), 2, |_, _| false), vec![vec![1, 2], vec![3, 1]]);
+        // Leaving out reference 1 for the first query only.
+        assert_eq!(nearest_indices(refs.view(), q.view(), 2, |q, r| q == 0 && r == 1), vec![vec![2, 0], vec![3, 1]]);
+        // More neighbours asked for than there are: all of them.
+        assert_eq!(nearest_indices(refs.view(), q.view(), 9, |_, r| r > 1)[0], vec![1, 0]);
+    }
+
+    #[test]
+    fn the_mean_heading_is_circular() {
+        let poses = [Pose2 { x: 0.0, y: 0.0, yaw: 3.1 }, Pose2 { x: 2.0, y: 4.0, yaw: -3.1 }];
+        let m = mean_pose(&poses, &[0, 1]);
+        assert!((m.x - 1.0).abs() < 1e-12 && (m.y - 2.0).abs() < 1e-12);
+        // The mean of headings either side of pi is pi, not 0.
+        assert!((m.yaw.abs() - std::f64::consts::PI).abs() < 1e-9, "{}", m.yaw);
+    }
+
+    /// A map along a line: embeddings a smooth function of the position, poses on the line.
+    fn line(n: usize) -> (Array2<f32>, Array2<f32>) {
+        let emb = Array2::from_shape_fn((n, 2), |(i, c)| {
+            let t = i as f32 * 0.05;
+            if c == 0 { t.cos() } else { t.sin() }
+        });
+        let poses = Array2::from_shape_fn((n, 3), |(i, c)| if c == 0 { i as f32 * 0.01 } else { 0.0 });
+        (emb, poses)
+    }
+
+    #[test]
+    fn a_view_is_placed_where_its_neighbours_were_recorded() {
+        let (emb, poses) = line(100);
+        let loc = Localizer::new(emb.clone(), poses.view(), 3).unwrap();
+        // A view halfway between frames 40 and 41 lands between them.
+        let mid = ((&emb.row(40) + &emb.row(41)) / 2.0).insert_axis(Axis(0));
+        let p = loc.locate(mid.view()).unwrap()[0];
+        assert!((p.x - 0.405).abs() < 0.006, "{p:?}");
+        // A frame looked up in its own map, its neighbours in time left out: the nearest frames
+        // beyond the window, on both sides.
+        let own = loc.locate_own(2).unwrap();
+        assert!((own[50].x - 0.5).abs() < 0.04, "{:?}", own[50]);
+        // At the end of the line only frames on one side remain: placed 3 to 5 frames back.
+        assert!((own[99].x - 0.95).abs() < 0.011, "{:?}", own[99]);
+        // With a window of 50 the middle frame (49 or 50) would have none left.
+        assert!(loc.locate_own(50).unwrap_err().to_string().contains("exclude_records"));
+        assert!(loc.locate_own(49).is_ok());
+    }
+
+    #[test]
+    fn bad_maps_and_queries_are_refused() {
+        let (emb, poses) = line(10);
+        let e = |r: Result<Localizer>| r.unwrap_err().to_string();
+        assert!(e(Localizer::new(emb.clone(), poses.slice(ndarray::s![..9, ..]), 2)).contains("localizer poses"));
+        assert!(e(Localizer::new(emb.clone(), poses.view(), 0)).contains("neighbours"));
+        assert!(e(Localizer::new(Array2::zeros((0, 2)), Array2::zeros((0, 3)).view(), 2)).contains("localizer map"));
+        let mut nan = emb.clone();
+        nan[[3, 1]] = f32::NAN;
+        assert!(e(Localizer::new(nan, poses.view(), 2)).contains("localizer map"));
+        let loc = Localizer::new(emb, poses.view(), 2).unwrap();
+        assert!(loc.locate(Array2::zeros((1, 3)).view()).unwrap_err().to_string().contains("[B, 2]"));
+        assert!(loc.locate(array![[f32::INFINITY, 0.0]].view()).is_err());
+        assert!(LocalizeConfig { neighbours: 0, ..Default::default() }.validate().is_err());
+    }
+
+    #[test]
+    fn the_digest_changes_with_the_map() {
+        let (emb, poses) = line(10);
+        let a = Localizer::new(emb.clone(), poses.view(), 2).unwrap();
+        assert_eq!(a.digest(), Localizer::new(emb.clone(), poses.view(), 2).unwrap().digest());
+        assert_ne!(a.digest(), Localizer::new(emb.clone(), poses.view(), 3).unwrap().digest());
+        let mut moved = poses.clone();
+        moved[[4, 0]] += 0.5;
+        assert_ne!(a.digest(), Localizer::new(emb, moved.view(), 2).unwrap().digest());
+        assert_eq!(a.digest().len(), 12);
+    }
+
+    #[test]
+    fn the_report_measures_position_and_heading_errors() {
+        let truth: Vec<Pose2> = (0..5).map(|i| Pose2 { x: f64::from(i), y: 0.0, yaw: 3.0 }).collect();
+        let est: Vec<Pose2> =
+            truth.iter().enumerate().map(|(i, p)| Pose2 { y: 0.1 * i as f64, yaw: -3.0, ..*p }).collect();
+        let r = LocalizationReport::of(&est, &truth).unwrap();
+        assert_eq!(r.frames, 5);
+        assert!((r.rms_m - (0.3f64 / 5.0).sqrt()).abs() < 1e-9, "{r:?}");
+        assert!((r.median_m - 0.2).abs() < 1e-12 && (r.p90_m - 0.4).abs() < 1e-12, "{r:?}");
+        // 3 and -3 rad are 2 pi - 6 rad apart, not 6.
+        assert!((r.heading_median_deg - (2.0 * std::f64::consts::PI - 6.0).to_degrees()).abs() < 1e-9, "{r:?}");
+        assert!(r.summary().contains("m rms (median 0.200"), "{}", r.summary());
+        assert!(LocalizationReport::of(&est[..4], &truth).is_err());
+        assert!(LocalizationReport::of(&[], &[]).is_err());
+    }
+
+    proptest! {
+        #[test]
+        fn nearest_indices_matches_brute_force(
+            refs in proptest::collection::vec(-3i8..3, 2 * 40),
+            qs in proptest::collection::vec(-3i8..3, 2 * 7),
+            k in 1usize..8,
+            window in 0usize..5,
+        ) {
+            // Small integers: many exact ties, which must go to the earlier reference.
+            let refs = Array2::from_shape_vec((40, 2), refs.into_iter().map(f32::from).collect()).unwrap();
+            let qs = Array2::from_shape_vec((7, 2), qs.into_iter().map(f32::from).collect()).unwrap();
+            let skip = |q: usize, r: usize| q.abs_diff(r) <= window;
+            prop_assert_eq!(nearest_indices(refs.view(), qs.view(), k, skip), brute(refs.view(), qs.view(), k, skip));
+        }
+    }
+}
