@@ -15,7 +15,10 @@
 //! checkpoint's content and everything else it depends on, and driven again only when that
 //! changed. `--config FILE` reads any fields of [`QuickstartConfig`] from TOML; an
 //! `[arrival]` table also trains a learned arrival test on the recorded poses
-//! (`minav_rl::arrival`) into `run/arrival/` and declares arrival by it when evaluating.
+//! (`minav_rl::arrival`) into `run/arrival/` and declares arrival by it when evaluating; a
+//! `[localize]` table looks every view up in the exploration (`minav_core::localize`, the
+//! dataset in `localized/`), so that the policy and the arrival test work on where each view
+//! was taken.
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
@@ -26,6 +29,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe_dataset};
+use minav_core::localize::LocalizeConfig;
 use minav_core::process::{ProcessConfig, process_recording};
 use minav_core::processed::ProcessedDataset;
 use minav_core::readout::{ReadoutConfig, ReadoutReport, pose_readout_dataset};
@@ -90,6 +94,11 @@ struct QuickstartConfig {
     whitening: WhiteningConfig,
     /// Processing: chunk size, and which action of each record to train on.
     process: ProcessConfig,
+    /// Look every view up in the exploration (`[localize]`, `minav_core::localize::LocalizeConfig`;
+    /// an empty table takes its defaults): the policy, the reward and the arrival test then work
+    /// on the pose features of where each view was estimated to be taken, the dataset in
+    /// `localized/`. Default: none (the features as encoded).
+    localize: Option<LocalizeConfig>,
     train: TrainConfig,
     fqe: FqeConfig,
     eval: EvalConfig,
@@ -118,6 +127,7 @@ impl Default for QuickstartConfig {
             whiten: true,
             whitening: WhiteningConfig { components: 64, ..WhiteningConfig::default() },
             process: ProcessConfig::default(),
+            localize: None,
             train: TrainConfig {
                 steps: 20_000,
                 checkpoint_every: 2_000,
@@ -177,6 +187,9 @@ fn settle(mut cfg: QuickstartConfig, args: &Args) -> Result<QuickstartConfig> {
         a.seed = cfg.seed;
         a.validate().context("[arrival]")?;
     }
+    if let Some(l) = &cfg.localize {
+        l.validate().context("[localize]")?;
+    }
     cfg.train.validate().context("[train]")?;
     cfg.fqe.validate().context("[fqe]")?;
     cfg.eval.validate().context("[eval]")?;
@@ -226,8 +239,22 @@ fn real_main(args: Args) -> Result<()> {
     )?;
     bar.finish();
     let how = done.summary();
-    let ds = done.dataset;
+    let mut ds = done.dataset;
     println!("processed: {} frames, d = {}, encoder {}; {how}", ds.len(), ds.dim(), ds.meta.encoder);
+    let mut localized = None;
+    if let Some(l) = &cfg.localize {
+        let dir = out.join("localized");
+        let (lds, report, kept) = stages::localized_dataset(&ds, &processed, &dir, l)?;
+        println!(
+            "localized{}: each frame looked up among the frames over {} records away: {}",
+            if kept { " (kept)" } else { "" },
+            l.exclude_records,
+            report.summary()
+        );
+        encoder = stages::load_localized(encoder, &dir)?;
+        ds = lds;
+        localized = Some(serde_json::json!({"dir": dir, "config": l, "report": report}));
+    }
     let probe_config = AliasProbeConfig { threshold: cfg.eval.navigate.reward.delta_done, ..Default::default() };
     let aliasing = probe_features(&ds, &probe_config)?;
     let readout = read_out_poses(&ds);
@@ -372,6 +399,7 @@ fn real_main(args: Args) -> Result<()> {
         "coverage": coverage,
         "aliasing": aliasing,
         "readout": readout,
+        "localized": localized,
         "checkpoints": rows.iter().map(|(r, s)| serde_json::json!({
             "checkpoint": r.checkpoint, "policy_steps": r.policy_steps, "fqe_score": r.score, "fqe_scores": r.scores,
             "success_rate": s.success_rate, "false_arrival_rate": s.false_arrival_rate, "stl": s.stl,

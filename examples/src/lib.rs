@@ -1029,6 +1029,56 @@ mod tests {
     }
 
     #[test]
+    fn a_localized_dataset_rebuilds_its_encoder_and_is_kept() {
+        use minav_core::localize::LocalizeConfig;
+        let dir = tempfile::tempdir().unwrap();
+        let (rec, processed, localized) =
+            (dir.path().join("rec"), dir.path().join("processed"), dir.path().join("localized"));
+        tiny_recording(&rec);
+        let pixels = || encoder_args(&["--encoder", "pixel", "--pixel-grid", "8x8"]).build().unwrap().0;
+        let whiten = Some(minav_encoders::WhiteningConfig { components: 16, eps_rel: 0.1 });
+        let mut enc = stages::fitted_encoder(pixels(), &rec, &processed, 50, whiten).unwrap();
+        let filter = minav_core::PixelGoalFilter::new(Default::default()).unwrap();
+        let base = minav_core::process::process_recording(
+            &rec,
+            &mut *enc,
+            &filter,
+            &processed,
+            &Default::default(),
+            serde_json::Value::Null,
+            &mut |_| std::ops::ControlFlow::Continue(()),
+        )
+        .unwrap()
+        .dataset;
+        let config = LocalizeConfig { neighbours: 3, exclude_records: 10, ..Default::default() };
+        let (ds, report, kept) = stages::localized_dataset(&base, &processed, &localized, &config).unwrap();
+        assert!(!kept && ds.meta.encoder.starts_with("localized-") && ds.meta.encoder.ends_with(&base.meta.encoder));
+        assert_eq!((ds.dim(), ds.len(), report.frames), (34, 200, 200));
+        // The encoder rebuilt from the localized directory alone (no options: the base is
+        // weight-free) is the dataset's; a recorded frame, which it finds in its map, is placed
+        // close to where it was recorded.
+        let (mut rebuilt, meta) = stages::dataset_encoder(&encoder_args(&[]), &localized).unwrap();
+        assert_eq!((rebuilt.identity(), rebuilt.dim()), (meta.encoder.clone(), 34));
+        let (records, _) = minav_core::recording::RecordingReader::open(&rec).unwrap().read_all().unwrap();
+        let features = minav_core::pose_features::PoseFeatures::new(&config.features).unwrap();
+        for i in [5, 120] {
+            let got = rebuilt.encode(&[records[i].frame.decode().unwrap()]).unwrap();
+            let truth = features.of(&records[i].pose.unwrap());
+            let sim = minav_core::similarity(got.row(0).as_slice().unwrap(), &truth).unwrap();
+            assert!(sim > 0.9, "frame {i}: similarity {sim} to its recorded pose's features");
+        }
+        // The same base and config: kept; another config: localized again.
+        let (again, _, kept) = stages::localized_dataset(&base, &processed, &localized, &config).unwrap();
+        assert!(kept && again.embeddings == ds.embeddings);
+        let five = LocalizeConfig { neighbours: 5, ..config };
+        let (other, _, kept) = stages::localized_dataset(&base, &processed, &localized, &five).unwrap();
+        assert!(!kept && other.meta.encoder != ds.meta.encoder);
+        // A map of another encoder's embeddings is refused by name.
+        let e = format!("{:#}", stages::load_localized(pixels(), &localized).err().unwrap());
+        assert!(e.contains("localizer_map.npy") && e.contains("whitened16-"), "{e}");
+    }
+
+    #[test]
     fn missing_datasets_rankings_and_bad_options_are_one_line_errors() {
         let dir = tempfile::tempdir().unwrap();
         let e = format!("{:#}", stages::processed_meta(&dir.path().join("nope")).unwrap_err());

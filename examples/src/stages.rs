@@ -480,7 +480,7 @@ pub fn processed_meta(processed: &Path) -> Result<minav_core::processed::Process
 /// The encoder a processed dataset was made with: built from `args` (or, when `args` names
 /// no encoder, from the dataset's own identity if that encoder needs no weights), with the
 /// dataset's saved fit (`encoder_mean.npy`, and `encoder_projection.npy` when whitened)
-/// when it has one, and checked against the identity and dimension the dataset records, so
+/// when it has one, looked up in its map when it is localized ([`localized_dataset`]), and checked against the identity and dimension the dataset records, so
 /// a policy never sees embeddings of another encoder.
 ///
 /// # Errors
@@ -499,6 +499,9 @@ pub fn dataset_encoder(
     let (mut encoder, _) = inferred.as_ref().unwrap_or(args).build()?;
     if processed.join(ENCODER_MEAN).exists() {
         encoder = load_fitted(encoder, processed)?;
+    }
+    if processed.join(LOCALIZER_CONFIG).exists() {
+        encoder = load_localized(encoder, processed)?;
     }
     if encoder.identity() != meta.encoder || encoder.dim() != meta.dim {
         bail!(
@@ -734,4 +737,103 @@ pub fn load_centered(inner: Box<dyn Encoder>, path: &Path) -> Result<Box<dyn Enc
         bail!("{}: a mean of {} values, but the encoder gives d = {}", path.display(), mean.len(), inner.dim());
     }
     Ok(Box::new(CenteredEncoder::new(inner, mean.to_vec()).with_context(|| path.display().to_string())?))
+}
+
+/// The file a localized dataset keeps its map in: the embeddings of the dataset it was
+/// localized from (`[N, d]`), taken at its `poses.npy`.
+pub const LOCALIZER_MAP: &str = "localizer_map.npy";
+
+/// The file a localized dataset keeps its [`LocalizeConfig`](minav_core::localize::LocalizeConfig)
+/// in, with the identity of the encoder it was localized from.
+pub const LOCALIZER_CONFIG: &str = "localizer.json";
+
+/// What [`LOCALIZER_CONFIG`] holds.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LocalizerFile {
+    config: minav_core::localize::LocalizeConfig,
+    /// The identity of the encoder whose embeddings the map holds.
+    inner: String,
+    /// How far each frame's estimate lies from its recorded pose.
+    report: minav_core::localize::LocalizationReport,
+}
+
+/// `base` (the processed dataset in `base_dir`) localized in itself
+/// ([`minav_core::localize::localize_dataset`]), as a processed dataset of its own in `out`:
+/// the pose features of each frame's estimate as its embeddings, the map ([`LOCALIZER_MAP`]),
+/// the config ([`LOCALIZER_CONFIG`]) and the base encoder's fit (`encoder_mean.npy`,
+/// `encoder_projection.npy`) beside it, so that [`dataset_encoder`] rebuilds its encoder from
+/// `out` alone. A dataset already in `out` from the same base and config is loaded instead.
+/// Returns the dataset, how far its frames' estimates lie from their recorded poses, and
+/// whether it was kept.
+///
+/// # Errors
+///
+/// If the base has no poses, the config is invalid, or a file cannot be read or written.
+pub fn localized_dataset(
+    base: &minav_core::processed::ProcessedDataset,
+    base_dir: &Path,
+    out: &Path,
+    config: &minav_core::localize::LocalizeConfig,
+) -> Result<(minav_core::processed::ProcessedDataset, minav_core::localize::LocalizationReport, bool)> {
+    use minav_core::localize::{Localizer, localized_identity};
+    if let Ok(bytes) = std::fs::read(out.join(LOCALIZER_CONFIG))
+        && let Ok(file) = serde_json::from_slice::<LocalizerFile>(&bytes)
+        && file.config == *config
+        && file.inner == base.meta.encoder
+        && let Ok(kept) = minav_core::processed::ProcessedDataset::load(out)
+    {
+        let poses = base.poses.as_ref().context("the base dataset has no poses.npy")?;
+        let localizer = Localizer::new(base.embeddings.clone(), poses.view(), config.neighbours)?;
+        if kept.meta.encoder == localized_identity(&localizer, &config.features, &base.meta.encoder)
+            && kept.len() == base.len()
+        {
+            return Ok((kept, file.report, true));
+        }
+    }
+    let (mut ds, localizer, report) = minav_core::localize::localize_dataset(base, config)
+        .with_context(|| format!("localizing {} in itself", base_dir.display()))?;
+    ds.meta.config = serde_json::json!({"localize": config, "base": base_dir, "base_config": base.meta.config});
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    for fit in [ENCODER_MEAN, ENCODER_PROJECTION] {
+        let from = base_dir.join(fit);
+        if from.exists() {
+            std::fs::copy(&from, out.join(fit))
+                .with_context(|| format!("copying {} into {}", from.display(), out.display()))?;
+        }
+    }
+    write_npy(&out.join(LOCALIZER_MAP), &localizer.map().to_owned())?;
+    ds.save(out).with_context(|| format!("writing the localized dataset {}", out.display()))?;
+    // Last: its presence says the rest is complete.
+    let file = LocalizerFile { config: *config, inner: base.meta.encoder.clone(), report };
+    write_json(&out.join(LOCALIZER_CONFIG), &serde_json::to_value(&file)?)?;
+    Ok((ds, report, false))
+}
+
+/// `inner` (the base encoder, with its fit) looked up in the map a localized dataset keeps in
+/// `processed` ([`LOCALIZER_MAP`], its `poses.npy` and [`LOCALIZER_CONFIG`]).
+///
+/// # Errors
+///
+/// If a file is missing or unreadable, or the map does not match `inner`.
+pub fn load_localized(inner: Box<dyn Encoder>, processed: &Path) -> Result<Box<dyn Encoder>> {
+    let path = processed.join(LOCALIZER_CONFIG);
+    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    let file: LocalizerFile =
+        serde_json::from_slice(&bytes).with_context(|| format!("{}: not a localizer config", path.display()))?;
+    if inner.identity() != file.inner {
+        bail!(
+            "{} maps embeddings of {}, but the encoder is {}",
+            processed.join(LOCALIZER_MAP).display(),
+            file.inner,
+            inner.identity()
+        );
+    }
+    let map: ndarray::Array2<f32> = read_npy(&processed.join(LOCALIZER_MAP), "a 2-D float32 .npy")?;
+    let poses: ndarray::Array2<f32> = read_npy(&processed.join("poses.npy"), "a 2-D float32 .npy")?;
+    let localizer = minav_core::localize::Localizer::new(map, poses.view(), file.config.neighbours)
+        .with_context(|| format!("the map in {}", processed.display()))?;
+    let enc = minav_core::localize::LocalizedEncoder::new(inner, localizer, &file.config.features)
+        .with_context(|| format!("the map in {}", processed.display()))?;
+    Ok(Box::new(enc))
 }

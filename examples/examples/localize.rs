@@ -1,0 +1,90 @@
+//! Localizes a processed dataset in itself (`minav_core::localize`): every frame's embedding is
+//! looked up among the other frames' (those more than `exclude_records` away in recorded
+//! order), and replaced by the pose features of the mean recorded pose of the nearest ones.
+//! The result is a processed dataset of its own, which `train`, `select`, `evaluate` and
+//! `navigate` take as any other: its encoder (the base encoder looked up in the map, the base
+//! dataset's embeddings at its recorded poses, kept beside it) is rebuilt from the directory.
+//! Needs recorded poses (odometry on a robot).
+//!
+//! ```text
+//! cargo run --release -p minav-examples --example localize -- --data processed/ --out localized/
+//! cargo run --release -p minav-examples --example localize -- --data processed/ --out localized/ --config l.toml
+//! ```
+//!
+//! The config file is a `LocalizeConfig` in TOML (`neighbours`, `exclude_records`, and a
+//! `[features]` table of `PoseFeatureConfig`); `--neighbours` and `--exclude-records` override
+//! it. Run again with the same dataset and settings, it keeps the localized dataset.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use minav_core::localize::LocalizeConfig;
+use minav_core::processed::ProcessedDataset;
+use minav_examples::stages;
+
+#[derive(Parser, Debug)]
+#[command(
+    about = "Localize a processed dataset's frames in itself: embeddings become pose features of where each view was taken"
+)]
+struct Args {
+    /// The processed dataset (with `poses.npy`).
+    #[arg(long)]
+    data: PathBuf,
+    /// Where the localized dataset goes (not the base's own directory).
+    #[arg(long, default_value = "localized")]
+    out: PathBuf,
+    /// A TOML `LocalizeConfig`; its defaults otherwise.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Recorded frames averaged per estimate (overrides the config).
+    #[arg(long)]
+    neighbours: Option<usize>,
+    /// Records either side of a frame left out when it is looked up (overrides the config).
+    #[arg(long)]
+    exclude_records: Option<usize>,
+}
+
+fn main() {
+    minav_examples::run(|| real_main(Args::parse()));
+}
+
+fn real_main(args: Args) -> Result<()> {
+    let mut config: LocalizeConfig = minav_examples::load_config(args.config.as_deref())?;
+    if let Some(n) = args.neighbours {
+        config.neighbours = n;
+    }
+    if let Some(w) = args.exclude_records {
+        config.exclude_records = w;
+    }
+    config.validate().context("the localizer's settings")?;
+    let same = |a: &std::path::Path, b: &std::path::Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    if same(&args.data, &args.out) {
+        anyhow::bail!("--out {} is the base dataset's own directory; name another", args.out.display());
+    }
+    let base = ProcessedDataset::load(&args.data).with_context(|| format!("loading {}", args.data.display()))?;
+    if base.poses.is_none() {
+        anyhow::bail!("{} has no poses.npy: localizing needs the recorded poses", args.data.display());
+    }
+    let started = std::time::Instant::now();
+    eprintln!("localizing {} frames among each other (one pass over the map per frame) ...", base.len());
+    let (ds, report, kept) = stages::localized_dataset(&base, &args.data, &args.out, &config)?;
+    println!(
+        "localized {} -> {}{} in {:.1} s",
+        args.data.display(),
+        args.out.display(),
+        if kept { " (kept from an earlier run)" } else { "" },
+        started.elapsed().as_secs_f64()
+    );
+    println!("  {} frames, encoder {} (d = {})", ds.len(), ds.meta.encoder, ds.dim());
+    println!(
+        "  each frame looked up among the frames over {} records away, {} neighbours: {}",
+        config.exclude_records,
+        config.neighbours,
+        report.summary()
+    );
+    Ok(())
+}
