@@ -68,6 +68,11 @@ impl LocalizeConfig {
 /// distance, nearest first (ties to the earlier reference), leaving out every reference `r`
 /// with `skip(q, r)`. A query with fewer than `k` references left gets as many as there are.
 ///
+/// One pass over the references per query, so a query's neighbours do not depend on the
+/// others in its batch (an encoder's contract); several times faster for one query than a
+/// matrix product that packs the whole map for it. [`nearest_indices_batched`] gives the
+/// same for many queries at once (`cargo bench -p minav-core --bench localize` times both).
+///
 /// # Panics
 ///
 /// If the queries' width differs from the references'.
@@ -77,30 +82,98 @@ pub fn nearest_indices(
     k: usize,
     skip: impl Fn(usize, usize) -> bool,
 ) -> Vec<Vec<usize>> {
+    nearest_with_norms(references, &row_norms(references), queries, k, skip)
+}
+
+/// [`nearest_indices`] with the references' squared norms given (a map computes them once).
+fn nearest_with_norms(
+    references: ArrayView2<'_, f32>,
+    norms: &[f32],
+    queries: ArrayView2<'_, f32>,
+    k: usize,
+    skip: impl Fn(usize, usize) -> bool,
+) -> Vec<Vec<usize>> {
     assert_eq!(references.ncols(), queries.ncols(), "nearest_indices: queries as wide as the references");
-    let norms: Vec<f32> = references.rows().into_iter().map(|r| r.dot(&r)).collect();
+    let flat = references.as_standard_layout();
+    let flat = flat.as_slice().expect("a standard-layout array is contiguous");
+    let mut best = Vec::with_capacity(k + 1);
+    let d = references.ncols().max(1);
+    queries
+        .rows()
+        .into_iter()
+        .enumerate()
+        .map(|(q, row)| {
+            let row = row.to_vec();
+            nearest_of(q, flat.chunks_exact(d).map(|r| dot(r, &row)), norms, k, &skip, &mut best)
+        })
+        .collect()
+}
+
+/// [`nearest_indices`] through one matrix product per 256 queries: for many queries at once
+/// (a dataset localized in itself), where the product's blocking keeps the map in cache. The
+/// same neighbours up to rounding (the products' sums are taken in another order).
+///
+/// # Panics
+///
+/// If the queries' width differs from the references'.
+pub fn nearest_indices_batched(
+    references: ArrayView2<'_, f32>,
+    queries: ArrayView2<'_, f32>,
+    k: usize,
+    skip: impl Fn(usize, usize) -> bool,
+) -> Vec<Vec<usize>> {
+    assert_eq!(references.ncols(), queries.ncols(), "nearest_indices: queries as wide as the references");
+    let norms = row_norms(references);
+    let mut best = Vec::with_capacity(k + 1);
     let mut out = Vec::with_capacity(queries.nrows());
-    let mut best: Vec<(f32, usize)> = Vec::with_capacity(k + 1);
-    // Chunks of queries against all references: one matrix product each. The query's own norm
-    // is the same for every reference, so it is left out of the ordering.
     for (c, chunk) in queries.axis_chunks_iter(Axis(0), 256).enumerate() {
         let dots = chunk.dot(&references.t());
-        for (j, dot) in dots.rows().into_iter().enumerate() {
-            let q = c * 256 + j;
-            best.clear();
-            for (r, (&p, &nr)) in dot.iter().zip(&norms).enumerate() {
-                let d = nr - 2.0 * p;
-                // Strictly nearer than the k-th so far: an equal distance keeps the earlier one.
-                if (best.len() < k || d < best[best.len() - 1].0) && !skip(q, r) {
-                    let at = best.partition_point(|b| b.0 <= d);
-                    best.insert(at, (d, r));
-                    best.truncate(k);
-                }
-            }
-            out.push(best.iter().map(|b| b.1).collect());
+        for (j, row) in dots.rows().into_iter().enumerate() {
+            out.push(nearest_of(c * 256 + j, row.iter().copied(), &norms, k, &skip, &mut best));
         }
     }
     out
+}
+
+fn row_norms(references: ArrayView2<'_, f32>) -> Vec<f32> {
+    references.rows().into_iter().map(|r| r.dot(&r)).collect()
+}
+
+/// The `k` nearest of one query, given its dot product with every reference. The query's own
+/// norm is the same for every reference, so it is left out: reference `r` is at
+/// `|r|^2 - 2 r . q` plus a constant.
+fn nearest_of(
+    q: usize,
+    dots: impl Iterator<Item = f32>,
+    norms: &[f32],
+    k: usize,
+    skip: &impl Fn(usize, usize) -> bool,
+    best: &mut Vec<(f32, usize)>,
+) -> Vec<usize> {
+    best.clear();
+    for (r, (p, &nr)) in dots.zip(norms).enumerate() {
+        let d = nr - 2.0 * p;
+        // Strictly nearer than the k-th so far: an equal distance keeps the earlier one.
+        if (best.len() < k || d < best[best.len() - 1].0) && !skip(q, r) {
+            let at = best.partition_point(|b| b.0 <= d);
+            best.insert(at, (d, r));
+            best.truncate(k);
+        }
+    }
+    best.iter().map(|b| b.1).collect()
+}
+
+/// The dot product of two equally long slices, in eight lanes (which the compiler vectorises).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for i in 0..8 {
+            lanes[i] += x[i] * y[i];
+        }
+    }
+    lanes.iter().sum::<f32>() + tail
 }
 
 /// The mean of `poses` at `indices`: the mean position, and the heading of the mean unit
@@ -127,6 +200,7 @@ pub fn mean_pose(poses: &[Pose2], indices: &[usize]) -> Pose2 {
 #[derive(Debug, Clone)]
 pub struct Localizer {
     map: Array2<f32>,
+    norms: Vec<f32>,
     poses: Vec<Pose2>,
     neighbours: usize,
 }
@@ -164,7 +238,8 @@ impl Localizer {
             .into_iter()
             .map(|r| Pose2 { x: f64::from(r[0]), y: f64::from(r[1]), yaw: f64::from(r[2]) })
             .collect();
-        Ok(Self { map: embeddings, poses, neighbours })
+        let map = embeddings.as_standard_layout().into_owned();
+        Ok(Self { norms: row_norms(map.view()), map, poses, neighbours })
     }
 
     /// The map's frames.
@@ -222,7 +297,7 @@ impl Localizer {
         if let Some(index) = queries.iter().position(|v| !v.is_finite()) {
             return Err(Error::NonFinite { what: "localizer queries".into(), index });
         }
-        let near = nearest_indices(self.map.view(), queries, self.neighbours, |_, _| false);
+        let near = nearest_with_norms(self.map.view(), &self.norms, queries, self.neighbours, |_, _| false);
         Ok(near.iter().map(|n| mean_pose(&self.poses, n)).collect())
     }
 
@@ -536,6 +611,66 @@ mod tests {
         assert!(LocalizationReport::of(&[], &[]).is_err());
     }
 
+    /// An inner encoder: an image's mean colour.
+    #[derive(Debug)]
+    struct MeanColour;
+    impl Encoder for MeanColour {
+        fn dim(&self) -> usize {
+            3
+        }
+        fn identity(&self) -> String {
+            "mean-colour".into()
+        }
+        fn encode(&mut self, images: &[RgbImage]) -> Result<Array2<f32>> {
+            let mut out = Array2::zeros((images.len(), 3));
+            for (mut row, img) in out.rows_mut().into_iter().zip(images) {
+                let px = img.as_bytes().len() / 3;
+                for (c, v) in row.iter_mut().enumerate() {
+                    *v = img.as_bytes().iter().skip(c).step_by(3).map(|&b| f32::from(b)).sum::<f32>()
+                        / px as f32
+                        / 255.0;
+                }
+            }
+            Ok(out)
+        }
+    }
+
+    #[test]
+    fn the_localized_encoder_keeps_the_encoder_contract_and_names_its_map() {
+        // A map of 40 grey levels recorded along a line: grey g at x = g / 100 m.
+        let greys: Vec<u8> = (0..40).map(|i| 40 + 4 * i).collect();
+        let images: Vec<RgbImage> = greys.iter().map(|&g| RgbImage::filled(4, 4, [g, g, g]).unwrap()).collect();
+        let map = MeanColour.encode(&images).unwrap();
+        let poses = Array2::from_shape_fn((40, 3), |(i, c)| if c == 0 { f32::from(greys[i]) / 100.0 } else { 0.0 });
+        let features = PoseFeatureConfig::default();
+        let mut enc =
+            LocalizedEncoder::new(MeanColour, Localizer::new(map, poses.view(), 2).unwrap(), &features).unwrap();
+        assert_eq!(enc.dim(), PoseFeatures::new(&features).unwrap().dim());
+        assert!(
+            enc.identity().starts_with("localized-") && enc.identity().ends_with("-mean-colour"),
+            "{}",
+            enc.identity()
+        );
+        let views: Vec<RgbImage> =
+            [41u8, 90, 150, 199].iter().map(|&g| RgbImage::filled(4, 4, [g, g, g]).unwrap()).collect();
+        crate::testing::check_encoder(&mut enc, &views).unwrap();
+        // Grey 90 lies between the recorded 88 and 92: placed between them.
+        let p = enc.locate(&views[1..2]).unwrap()[0];
+        assert!((p.x - 0.90).abs() < 1e-6 && p.yaw == 0.0, "{p:?}");
+        // Other pose features: another identity. A map of another width: refused.
+        let (map, poses) = line(40);
+        let other = PoseFeatureConfig { sigma_rad_per_m: 3.0, ..features };
+        let a = LocalizedEncoder::new(
+            MeanColour,
+            Localizer::new(enc.localizer().map().to_owned(), poses.view(), 2).unwrap(),
+            &other,
+        );
+        assert_ne!(a.unwrap().identity(), enc.identity());
+        let e =
+            LocalizedEncoder::new(MeanColour, Localizer::new(map, poses.view(), 2).unwrap(), &features).unwrap_err();
+        assert!(e.to_string().contains("inner encoder's width"), "{e}");
+    }
+
     proptest! {
         #[test]
         fn nearest_indices_matches_brute_force(
@@ -548,7 +683,9 @@ mod tests {
             let refs = Array2::from_shape_vec((40, 2), refs.into_iter().map(f32::from).collect()).unwrap();
             let qs = Array2::from_shape_vec((7, 2), qs.into_iter().map(f32::from).collect()).unwrap();
             let skip = |q: usize, r: usize| q.abs_diff(r) <= window;
-            prop_assert_eq!(nearest_indices(refs.view(), qs.view(), k, skip), brute(refs.view(), qs.view(), k, skip));
+            let want = brute(refs.view(), qs.view(), k, skip);
+            prop_assert_eq!(nearest_indices(refs.view(), qs.view(), k, skip), want.clone());
+            prop_assert_eq!(nearest_indices_batched(refs.view(), qs.view(), k, skip), want);
         }
     }
 }

@@ -1,0 +1,64 @@
+//! Bench binary: the time to look one view up in a map (`minav_core::localize`): a
+//! `Localizer`'s lookup (one pass over the map per query, its norms computed once), and the two
+//! free functions `nearest_indices` (the same pass, norms computed per call) and
+//! `nearest_indices_batched` (a matrix product), side by side on the same map and queries in
+//! one run.
+//!
+//! Prints one JSON line per (map size, way, batch): the median of 7 timed runs, in
+//! milliseconds per query. `cargo bench -p minav-core --bench localize -- --dim 64 --k 5`
+//! (maps of 18,000 and 144,000 frames: the quickstart's hour and the recipe's 8 h).
+
+use std::time::Instant;
+
+use minav_core::localize::{Localizer, nearest_indices, nearest_indices_batched};
+use ndarray::Array2;
+use rand::{RngExt, SeedableRng};
+
+fn arg(name: &str, default: usize) -> usize {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
+}
+
+fn main() {
+    let dim = arg("--dim", 64);
+    let k = arg("--k", 5);
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(1);
+    for frames in [18_000usize, 144_000] {
+        let map = Array2::from_shape_fn((frames, dim), |_| rng.random_range(-1.0f32..1.0));
+        let poses = Array2::from_shape_fn((frames, 3), |_| rng.random_range(-1.0f32..1.0));
+        let localizer = Localizer::new(map.clone(), poses.view(), k).expect("a valid map");
+        for batch in [1usize, 256] {
+            let queries = Array2::from_shape_fn((batch, dim), |_| rng.random_range(-1.0f32..1.0));
+            let mut first: Option<Vec<Vec<usize>>> = None;
+            for way in ["localizer", "pass", "product"] {
+                let run = || match way {
+                    "localizer" => {
+                        std::hint::black_box(localizer.locate(queries.view()).expect("valid queries"));
+                        Vec::new()
+                    }
+                    "pass" => nearest_indices(map.view(), queries.view(), k, |_, _| false),
+                    _ => nearest_indices_batched(map.view(), queries.view(), k, |_, _| false),
+                };
+                let got = run();
+                // Random maps have no near ties: the two free functions must agree.
+                if way != "localizer" {
+                    assert_eq!(first.get_or_insert_with(|| got.clone()), &got, "the two ways disagree");
+                }
+                let reps = (200_000 / frames / batch).max(1);
+                let mut ms = Vec::new();
+                for _ in 0..7 {
+                    let t = Instant::now();
+                    for _ in 0..reps {
+                        std::hint::black_box(run());
+                    }
+                    ms.push(t.elapsed().as_secs_f64() * 1e3 / (reps * batch) as f64);
+                }
+                ms.sort_by(f64::total_cmp);
+                println!(
+                    "{{\"frames\":{frames},\"dim\":{dim},\"k\":{k},\"batch\":{batch},\"way\":\"{way}\",\"ms_per_query\":{:.4},\"min\":{:.4},\"max\":{:.4}}}",
+                    ms[3], ms[0], ms[6]
+                );
+            }
+        }
+    }
+}
