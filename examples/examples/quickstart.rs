@@ -581,6 +581,16 @@ mod tests {
         assert_eq!(cfg.eval.navigate, defaults.eval.navigate);
     }
 
+    /// The localized recipe is the 8 h recipe plus `[localize]` at its defaults, nothing else.
+    #[test]
+    fn the_localized_recipe_is_the_8h_recipe_looked_up() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+        let recipe = settle(load(&dir.join("recipe-8h.toml")).unwrap(), &args(&[])).unwrap();
+        let localized = settle(load(&dir.join("recipe-8h-localized.toml")).unwrap(), &args(&[])).unwrap();
+        assert_eq!(localized.localize, Some(LocalizeConfig::default()));
+        assert_eq!(QuickstartConfig { localize: None, ..localized }, recipe);
+    }
+
     /// Options on the command line win over the file, and one seed reaches every stage.
     #[test]
     fn the_command_line_wins_and_one_seed_reaches_every_stage() {
@@ -602,6 +612,7 @@ mod tests {
             ("[fqe]\nhidden = 0\n", ["[fqe]", "hidden"]),
             ("[eval]\nepisodes = 0\n", ["[eval]", "episodes"]),
             ("[train.reward]\ndelta_done = 0.9\n", ["[train.reward]", "[eval.navigate.reward]"]),
+            ("[localize]\nneighbours = 0\n", ["[localize]", "neighbours"]),
         ] {
             let path = dir.path().join("q.toml");
             std::fs::write(&path, text).unwrap();
