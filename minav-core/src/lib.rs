@@ -7,7 +7,9 @@
 //! pipeline stages ([`recording`] and [`processed`]), the evaluation [`metrics`], and the
 //! [`collect`](loops::collect) and [`navigate`](loops::navigate) loops written against the traits only.
 //! The navigate loop's arrival decision is pluggable too ([`ArrivalTest`]; the method's
-//! [`SimilarityArrival`] by default, another through [`loops::navigate_until`]).
+//! [`SimilarityArrival`] by default, another through [`loops::navigate_until`]). Any encoder
+//! can be looked up in the exploration ([`localize`]): its features become the
+//! [`pose_features`] of where the recorded frames nearest each view were taken.
 //!
 //! minav learns image-goal navigation offline: a robot explores with pink noise, its frames are
 //! turned into frozen features, goals are relabelled in hindsight, a TD3+BC policy is trained,
