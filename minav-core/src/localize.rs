@@ -9,16 +9,22 @@
 //! over many thousands of frames ([`readout`](crate::readout) measures how little of it
 //! nearby pairs share), and a few hundred hidden units do not learn it. The lookup itself is
 //! cheap and accurate on the simulator's recordings: with the default histograms, a frame of
-//! the 8 h recording looked up among the others (its own 50 s of path left out) lands 0.17 m
-//! rms from where it was taken (docs/results.md, "Looking the view up in the exploration").
+//! the 8 h recording looked up among the others (its own 50 s of path left out) lands 0.156 m
+//! rms from where it was taken, and the recipe trained on these features reaches 82% of its
+//! goals (docs/results.md, "Looking the view up in the exploration").
 //!
 //! What it needs: the recorded poses of the exploration (odometry on a robot, which drifts;
 //! views of one place taken far apart in time then carry different poses) and a map as large
-//! as the recording (one embedding per frame, searched for every view: a matrix-vector product
-//! over the map per step). When a dataset is localized for training, each frame is looked up
-//! among the frames more than [`LocalizeConfig::exclude_records`] away from it in recorded
-//! order, so that its estimate is as good as that of a new view, not read off its own
-//! neighbours in time.
+//! as the recording (one embedding per frame, searched for every view: one pass over the map
+//! per step, 2.6 ms for 144,000 frames of 64 values on a 2-core CPU). When a dataset is
+//! localized for training, each frame is looked up among the frames more than
+//! [`LocalizeConfig::exclude_records`] away from it in recorded order, so that its estimate is
+//! as good as that of a new view, not read off its own neighbours in time.
+//!
+//! Distances are taken in `f32` as `|r|^2 - 2 r . q`: of unit-norm embeddings, two frames whose
+//! distances differ by less than about `1e-7` may be ordered either way by the two ways of
+//! computing them (and by builds that sum in another order), and the estimate then averages
+//! the other, equally near frame. The same build gives the same bytes.
 
 use ndarray::{Array2, ArrayView2, Axis};
 use serde::{Deserialize, Serialize};
