@@ -1,5 +1,5 @@
 //! The config files in `examples/configs/` load through the stages' own loaders, pass their
-//! checks, and say what their headers say (the quickstart's recipe is checked by the
+//! checks, and say what their headers say (the quickstart's recipes are checked by the
 //! quickstart's own tests, where its config type lives).
 
 use std::path::{Path, PathBuf};
@@ -57,5 +57,8 @@ fn every_committed_config_is_checked() {
         .map(|e| e.unwrap().file_name().into_string().unwrap())
         .collect();
     names.sort();
-    assert_eq!(names, ["evaluate-best.toml", "navigate-best.toml", "recipe-8h.toml", "safety-slide.toml"]);
+    assert_eq!(
+        names,
+        ["evaluate-best.toml", "navigate-best.toml", "recipe-8h-localized.toml", "recipe-8h.toml", "safety-slide.toml"]
+    );
 }
