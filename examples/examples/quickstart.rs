@@ -253,7 +253,7 @@ fn real_main(args: Args) -> Result<()> {
         );
         encoder = stages::load_localized(encoder, &dir)?;
         ds = lds;
-        localized = Some(serde_json::json!({"dir": dir, "config": l, "report": report}));
+        localized = Some((*l, report));
     }
     let probe_config = AliasProbeConfig { threshold: cfg.eval.navigate.reward.delta_done, ..Default::default() };
     let aliasing = probe_features(&ds, &probe_config)?;
@@ -399,7 +399,9 @@ fn real_main(args: Args) -> Result<()> {
         "coverage": coverage,
         "aliasing": aliasing,
         "readout": readout,
-        "localized": localized,
+        "localized": localized.map(|(config, report)| serde_json::json!({
+            "dir": out.join("localized"), "config": config, "report": report,
+        })),
         "checkpoints": rows.iter().map(|(r, s)| serde_json::json!({
             "checkpoint": r.checkpoint, "policy_steps": r.policy_steps, "fqe_score": r.score, "fqe_scores": r.scores,
             "success_rate": s.success_rate, "false_arrival_rate": s.false_arrival_rate, "stl": s.stl,
@@ -438,6 +440,15 @@ fn real_main(args: Args) -> Result<()> {
         100.0 * aliasing.match_precision.unwrap_or(0.0),
         probe_config.near_m,
     ));
+    if let Some((config, report)) = &localized {
+        md.push_str(&format!(
+            "\nEvery view looked up among the recorded frames (`minav_core::localize`, the dataset in \
+             `localized/`). How far each recorded frame, looked up among the frames over {} records away, was \
+             placed from where it was recorded: {}. The probes below are of these features.\n",
+            config.exclude_records,
+            report.summary()
+        ));
+    }
     if let Some(r) = &readout {
         md.push_str(&format!(
             "\nHow much of a goal's pose within {} m the two views' embeddings tell (`minav_core::readout`, a \
