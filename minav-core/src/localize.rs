@@ -325,8 +325,9 @@ impl Localizer {
                 format!("leaves the middle frame of the {n}-frame map no frame to be looked up among"),
             ));
         }
-        let near =
-            nearest_indices(self.map.view(), self.map.view(), self.neighbours, |q, r| q.abs_diff(r) <= exclude_records);
+        let near = nearest_indices_batched(self.map.view(), self.map.view(), self.neighbours, |q, r| {
+            q.abs_diff(r) <= exclude_records
+        });
         Ok(near.iter().map(|n| mean_pose(&self.poses, n)).collect())
     }
 }
