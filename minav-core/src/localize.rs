@@ -439,15 +439,6 @@ impl<E: Encoder> LocalizedEncoder<E> {
     }
 }
 
-/// The features of every pose, one row each.
-fn features_of(features: &PoseFeatures, poses: &[Pose2]) -> Array2<f32> {
-    let mut out = Array2::zeros((poses.len(), features.dim()));
-    for (mut row, p) in out.rows_mut().into_iter().zip(poses) {
-        row.assign(&ndarray::ArrayView1::from(&features.of(p)));
-    }
-    out
-}
-
 impl<E: Encoder> Encoder for LocalizedEncoder<E> {
     fn dim(&self) -> usize {
         self.features.dim()
@@ -459,7 +450,7 @@ impl<E: Encoder> Encoder for LocalizedEncoder<E> {
 
     fn encode(&mut self, images: &[RgbImage]) -> Result<Array2<f32>> {
         let poses = self.locate(images)?;
-        Ok(features_of(&self.features, &poses))
+        Ok(self.features.of_each(&poses))
     }
 
     fn preferred_batch_size(&self) -> usize {
@@ -488,7 +479,7 @@ pub fn localize_dataset(
     let estimates = localizer.locate_own(config.exclude_records)?;
     let features = PoseFeatures::new(&config.features)?;
     let mut out = ds.clone();
-    out.embeddings = features_of(&features, &estimates);
+    out.embeddings = features.of_each(&estimates);
     out.meta.encoder = localized_identity(&localizer, &config.features, &ds.meta.encoder);
     out.meta.dim = features.dim();
     let report = LocalizationReport::of(&estimates, &localizer.poses)?;

@@ -119,12 +119,20 @@ impl PoseFeatures {
         if let Some(index) = poses.iter().position(|v| !v.is_finite()) {
             return Err(Error::NonFinite { what: "poses".into(), index });
         }
-        let (n, d) = (poses.nrows(), self.dim());
-        let mut out = Array2::zeros((n, d));
-        for (i, row) in poses.rows().into_iter().enumerate() {
-            let p = Pose2 { x: f64::from(row[0]), y: f64::from(row[1]), yaw: f64::from(row[2]) };
-            out.row_mut(i).assign(&ndarray::ArrayView1::from(&self.of(&p)));
+        let poses: Vec<Pose2> = poses
+            .rows()
+            .into_iter()
+            .map(|row| Pose2 { x: f64::from(row[0]), y: f64::from(row[1]), yaw: f64::from(row[2]) })
+            .collect();
+        Ok(self.of_each(&poses))
+    }
+
+    /// The features of every pose, one row each.
+    pub fn of_each(&self, poses: &[Pose2]) -> Array2<f32> {
+        let mut out = Array2::zeros((poses.len(), self.dim()));
+        for (mut row, p) in out.rows_mut().into_iter().zip(poses) {
+            row.assign(&ndarray::ArrayView1::from(&self.of(p)));
         }
-        Ok(out)
+        out
     }
 }
