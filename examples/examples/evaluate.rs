@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Parser;
 use minav_examples::{EncoderArgs, Policy, PolicyArgs, stages};
-use minav_robots::sim::eval::{EvalConfig, evaluate_until, sample_pairs};
+use minav_robots::sim::eval::{EvalConfig, EvalWorker, evaluate_parallel, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 
 #[derive(Parser, Debug)]
@@ -55,6 +55,10 @@ struct Args {
     /// A TOML file with EvalConfig fields.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Episodes run at once, each thread with its own encoder and policy (0: one per core).
+    /// The report is the same at any count.
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
     /// Output directory.
     #[arg(long, default_value = "eval")]
     out: PathBuf,
@@ -65,7 +69,7 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let Policy { checkpoint, agent, mut encoder, meta, arrival, arrival_with } = args.policy.load(&args.encoder)?;
+    let Policy { checkpoint, meta, arrival, arrival_with, .. } = args.policy.load(&args.encoder)?;
     let (layout, world_seed) = stages::sim_world(&meta, args.layout.as_deref(), args.world_seed)?;
     // The pairs' seed defaults to the world's, as in the quickstart (one seed for everything),
     // so that evaluating a quickstart's checkpoint drives the quickstart's pairs.
@@ -94,12 +98,19 @@ fn real_main(args: Args) -> Result<()> {
     let sim = SimRobot::new(sim_config.clone())?;
     let pairs = sample_pairs(&sim, &config)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let mut bar = minav_examples::Progress::new("evaluate", pairs.len() as u64);
+    let bar = std::sync::Mutex::new(minav_examples::Progress::new("evaluate", pairs.len() as u64));
     let test =
         minav_examples::arrival_test(arrival.as_ref().map(|a| &a.1), arrival_with, config.navigate.reward.delta_done);
-    let episodes =
-        evaluate_until(&sim_config, &pairs, &mut *encoder, &*agent, &*test, &config, &mut |i, _| bar.update(i as u64))?;
-    bar.finish();
+    // Each thread's own encoder (the dataset's, as loaded above) and policy.
+    let make_worker = || -> minav_core::Result<EvalWorker> {
+        let built = stages::dataset_encoder(&args.encoder, &args.policy.data)
+            .map_err(|e| minav_core::Error::plugin("building an evaluation thread's encoder", e))?;
+        let agent = minav_rl::checkpoint::load_agent(&checkpoint, Some(1))?;
+        Ok((built.0, agent))
+    };
+    let progress = |i: usize, _: usize| minav_examples::lock(&bar).update(i as u64);
+    let episodes = evaluate_parallel(&sim_config, &pairs, &make_worker, &*test, &config, args.threads, &progress)?;
+    minav_examples::lock(&bar).finish();
     let title = format!("minav evaluation: {} on layout {}", checkpoint.display(), sim.config().layout);
     let extra = serde_json::json!({
         "checkpoint": checkpoint, "encoder": meta.encoder, "arrival_test": test.describe(),

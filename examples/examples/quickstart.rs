@@ -40,7 +40,7 @@ use minav_noise::NoiseKind;
 use minav_rl::arrival::{ArrivalHead, ArrivalHeadConfig};
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
 use minav_rl::{FqeConfig, Td3BcConfig};
-use minav_robots::sim::eval::{EvalConfig, EvalSummary, evaluate_until, sample_pairs};
+use minav_robots::sim::eval::{EvalConfig, EvalSummary, EvalWorker, evaluate_parallel, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 use serde::{Deserialize, Serialize};
 
@@ -68,6 +68,10 @@ struct Args {
     /// ... and its model.safetensors.
     #[arg(long, requires = "dinov3_config")]
     dinov3_weights: Option<PathBuf>,
+    /// Episodes evaluated at once, each thread with its own encoder and policy (0: one per
+    /// core). The reports are the same at any count.
+    #[arg(long, default_value_t = 0)]
+    eval_threads: usize,
 }
 
 /// Every setting of the quickstart, with its defaults.
@@ -331,7 +335,19 @@ fn real_main(args: Args) -> Result<()> {
     //    run/evaluations/ under everything it depends on, and read back when run again.
     let t = Instant::now();
     let pairs = sample_pairs(&sim, &cfg.eval)?;
-    let mut bar = minav_examples::Progress::new("evaluate", (pairs.len() * ranking.ranking.len()) as u64);
+    let bar =
+        std::sync::Mutex::new(minav_examples::Progress::new("evaluate", (pairs.len() * ranking.ranking.len()) as u64));
+    // Each evaluation thread's own encoder, built as above (the fit and the map are read back
+    // from where they were saved), and checked to be the same.
+    let identity = encoder.identity();
+    let make_encoder = || -> Result<Box<dyn Encoder>> {
+        let mut e = build_encoder(&args, &cfg, &rec, &processed)?;
+        if cfg.localize.is_some() {
+            e = stages::load_localized(e, &out.join("localized"))?;
+        }
+        anyhow::ensure!(e.identity() == identity, "an evaluation thread's encoder is {}, not {identity}", e.identity());
+        Ok(e)
+    };
     let common_key = serde_json::json!({
         "encoder": encoder.identity(),
         "arrival": arrival.describe(),
@@ -355,20 +371,31 @@ fn real_main(args: Args) -> Result<()> {
         let key = serde_json::json!({"checkpoint": digest, "of": common_key});
         let cache = run.join("evaluations").join(format!("{name}.json"));
         let (eps, was_kept) = stages::cached_evaluation(&cache, &key, k == 0, || {
-            let agent = minav_rl::checkpoint::load_agent(&r.checkpoint, None)?;
-            Ok(evaluate_until(&sim_config, &pairs, &mut *encoder, &*agent, &*arrival, &cfg.eval, &mut |i, _| {
-                bar.update((k * pairs.len() + i) as u64);
-            })?)
+            let make_worker = || -> minav_core::Result<EvalWorker> {
+                let e =
+                    make_encoder().map_err(|e| minav_core::Error::plugin("building the evaluation's encoder", e))?;
+                Ok((e, minav_rl::checkpoint::load_agent(&r.checkpoint, Some(1))?))
+            };
+            let progress = |i: usize, _: usize| minav_examples::lock(&bar).update((k * pairs.len() + i) as u64);
+            Ok(evaluate_parallel(
+                &sim_config,
+                &pairs,
+                &make_worker,
+                &*arrival,
+                &cfg.eval,
+                args.eval_threads,
+                &progress,
+            )?)
         })?;
         reused += usize::from(was_kept);
-        bar.update(((k + 1) * pairs.len()) as u64);
+        minav_examples::lock(&bar).update(((k + 1) * pairs.len()) as u64);
         let s = EvalSummary::of(&eps);
         rows.push((r.clone(), s));
         if k == 0 {
             chosen = Some(eps);
         }
     }
-    bar.finish();
+    minav_examples::lock(&bar).finish();
     if reused > 0 {
         println!(
             "evaluate: {reused} of {} checkpoints' evaluations reused from {}",

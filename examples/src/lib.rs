@@ -67,6 +67,12 @@ pub struct Progress {
     logged: Option<u64>,
 }
 
+/// Locks `m`, also after a thread panicked while holding it (a progress line shared by
+/// evaluation threads stays usable).
+pub fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 impl Progress {
     /// How often a line is written when standard error is not a terminal.
     pub const LOG_EVERY: std::time::Duration = std::time::Duration::from_secs(60);
@@ -414,7 +420,7 @@ pub fn arrival_test(
     head: Option<&minav_rl::ArrivalHead>,
     with: WithSimilarity,
     delta_done: f32,
-) -> Box<dyn minav_core::ArrivalTest + '_> {
+) -> Box<dyn minav_core::ArrivalTest + Sync + '_> {
     use minav_core::SimilarityArrival;
     let threshold = SimilarityArrival { delta_done };
     match (head, with) {

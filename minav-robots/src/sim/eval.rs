@@ -426,41 +426,136 @@ pub fn evaluate_until(
     config.validate()?;
     let mut episodes = Vec::with_capacity(pairs.len());
     for (i, pair) in pairs.iter().enumerate() {
-        let mut sim = SimRobot::new(sim_config.clone())?;
-        let goal_image = sim.render(&pair.goal);
-        let goal = encode_goal(encoder, &goal_image)?;
-        sim.set_pose(pair.start)?;
-        let top_speed = sim.config().limits.top_speed_mps();
-        let mut robot = TrueTrail::new(SafetyLayer::new(sim, config.safety)?);
-        let out = navigate_until(&mut robot, encoder, agent, &goal, arrival, &config.navigate)?;
-        let (robot, trail) = robot.into_parts();
-        let end = robot.inner().true_pose();
-        let final_distance_m = end.distance(&pair.goal);
-        let success = out.declared_arrival && final_distance_m <= config.success_radius_m;
-        let clearance = f64::from(robot.inner().scan_at(&end).nearest());
-        let outcome = EpisodeOutcome {
-            success,
-            declared_arrival: out.declared_arrival,
-            time_s: metrics::completion_time_s(
-                u64::from(out.steps),
-                success,
-                u64::from(config.navigate.max_steps),
-                config.navigate.action_rate_hz,
-            ),
-            shortest_time_s: pair.shortest_path_m / top_speed,
-        };
-        episodes.push(EpisodeReport {
-            pair: *pair,
-            ending: ending(success, out.declared_arrival, &out.path, &pair.goal, clearance, config),
-            outcome,
-            steps: out.steps,
-            final_distance_m,
-            final_similarity: out.final_similarity,
-            path: trail,
-        });
+        episodes.push(run_episode(sim_config, pair, encoder, agent, arrival, config)?);
         progress(i + 1, pairs.len());
     }
     Ok(episodes)
+}
+
+/// One evaluation worker's own encoder and agent: [`evaluate_parallel`] builds one per thread.
+pub type EvalWorker = (Box<dyn Encoder>, Box<dyn OfflineAgent>);
+
+/// As [`evaluate_until`], with the episodes shared among `threads` threads (0: one per core,
+/// never more than there are pairs). Each thread builds its own encoder and agent with
+/// `make_worker` and takes the next episode not yet taken; the arrival test is shared.
+///
+/// Episodes are independent (each in a fresh simulator), so the reports are those of
+/// [`evaluate_until`] in the pairs' order, to the byte, at any thread count, provided the
+/// encoder's and agent's outputs do not depend on what they saw before (true of every
+/// encoder and agent in minav). `progress(done, total)` is called after each episode, from the
+/// thread that ran it. On an error the other threads stop after their current episode, and
+/// the error of the earliest failed pair is returned.
+///
+/// # Errors
+///
+/// As [`evaluate_until`], and any error of `make_worker`.
+pub fn evaluate_parallel(
+    sim_config: &SimConfig,
+    pairs: &[EvalPair],
+    make_worker: &(dyn Fn() -> Result<EvalWorker> + Sync),
+    arrival: &(dyn ArrivalTest + Sync),
+    config: &EvalConfig,
+    threads: usize,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Vec<EpisodeReport>> {
+    use std::sync::Mutex;
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+    config.validate()?;
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+    let threads = if threads == 0 { cores } else { threads }.min(pairs.len()).max(1);
+    if threads == 1 {
+        let (mut encoder, agent) = make_worker()?;
+        return evaluate_until(sim_config, pairs, &mut *encoder, &*agent, arrival, config, &mut |i, n| progress(i, n));
+    }
+    let (next, done, failed) = (AtomicUsize::new(0), AtomicUsize::new(0), AtomicBool::new(false));
+    let results: Mutex<Vec<Option<Result<EpisodeReport>>>> = Mutex::new((0..pairs.len()).map(|_| None).collect());
+    let worker_error: Mutex<Option<Error>> = Mutex::new(None);
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| {
+                let (mut encoder, agent) = match make_worker() {
+                    Ok(w) => w,
+                    Err(e) => {
+                        failed.store(true, Ordering::SeqCst);
+                        worker_error.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert(e);
+                        return;
+                    }
+                };
+                while !failed.load(Ordering::SeqCst) {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(pair) = pairs.get(i) else { break };
+                    let report = run_episode(sim_config, pair, &mut *encoder, &*agent, arrival, config);
+                    if report.is_err() {
+                        failed.store(true, Ordering::SeqCst);
+                    }
+                    results.lock().unwrap_or_else(std::sync::PoisonError::into_inner)[i] = Some(report);
+                    progress(done.fetch_add(1, Ordering::SeqCst) + 1, pairs.len());
+                }
+            });
+        }
+    });
+    let results = results.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner);
+    // The earliest failed pair's error, else a worker's, else every report in order.
+    let mut episodes = Vec::with_capacity(pairs.len());
+    let mut missing = false;
+    for r in results {
+        match r {
+            Some(Ok(e)) => episodes.push(e),
+            Some(Err(e)) => return Err(e),
+            None => missing = true,
+        }
+    }
+    if let Some(e) = worker_error.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner) {
+        return Err(e);
+    }
+    if missing {
+        return Err(Error::config("threads", threads, "an evaluation thread stopped before its episodes were run"));
+    }
+    Ok(episodes)
+}
+
+/// One episode: a fresh simulator at the pair's start, driven towards its goal's photo.
+fn run_episode(
+    sim_config: &SimConfig,
+    pair: &EvalPair,
+    encoder: &mut dyn Encoder,
+    agent: &dyn OfflineAgent,
+    arrival: &dyn ArrivalTest,
+    config: &EvalConfig,
+) -> Result<EpisodeReport> {
+    let mut sim = SimRobot::new(sim_config.clone())?;
+    let goal_image = sim.render(&pair.goal);
+    let goal = encode_goal(encoder, &goal_image)?;
+    sim.set_pose(pair.start)?;
+    let top_speed = sim.config().limits.top_speed_mps();
+    let mut robot = TrueTrail::new(SafetyLayer::new(sim, config.safety)?);
+    let out = navigate_until(&mut robot, encoder, agent, &goal, arrival, &config.navigate)?;
+    let (robot, trail) = robot.into_parts();
+    let end = robot.inner().true_pose();
+    let final_distance_m = end.distance(&pair.goal);
+    let success = out.declared_arrival && final_distance_m <= config.success_radius_m;
+    let clearance = f64::from(robot.inner().scan_at(&end).nearest());
+    let outcome = EpisodeOutcome {
+        success,
+        declared_arrival: out.declared_arrival,
+        time_s: metrics::completion_time_s(
+            u64::from(out.steps),
+            success,
+            u64::from(config.navigate.max_steps),
+            config.navigate.action_rate_hz,
+        ),
+        shortest_time_s: pair.shortest_path_m / top_speed,
+    };
+    Ok(EpisodeReport {
+        pair: *pair,
+        ending: ending(success, out.declared_arrival, &out.path, &pair.goal, clearance, config),
+        outcome,
+        steps: out.steps,
+        final_distance_m,
+        final_similarity: out.final_similarity,
+        path: trail,
+    })
 }
 
 /// The evaluation as a Markdown report: the summary table, then one row per episode. `arrival`
@@ -676,6 +771,73 @@ mod tests {
         for p in &a {
             assert!((1.5..=3.0).contains(&p.shortest_path_m));
             assert_eq!(s.shortest_path_m(&p.start, &p.goal), Some(p.shortest_path_m));
+        }
+    }
+
+    /// Acts as [`Forward`] until its `n`-th call, then fails.
+    struct FailsAfter(std::sync::atomic::AtomicUsize);
+
+    impl OfflineAgent for FailsAfter {
+        fn update(&mut self, _: &Batch, _: &mut dyn rand::Rng) -> Result<Metrics> {
+            Ok(Metrics::new())
+        }
+        fn act(&self, _: &[f32], _: &[f32]) -> Result<Action> {
+            if self.0.fetch_sub(1, std::sync::atomic::Ordering::SeqCst) == 0 {
+                return Err(Error::config("agent", "FailsAfter", "out of actions"));
+            }
+            Action::new(1.0, 0.0, 0.0)
+        }
+        fn save(&self, _: &std::path::Path) -> Result<()> {
+            Ok(())
+        }
+        fn load(&mut self, _: &std::path::Path) -> Result<()> {
+            Ok(())
+        }
+        fn steps(&self) -> u64 {
+            0
+        }
+    }
+
+    /// Shared among threads, the episodes are those of one thread, in the pairs' order.
+    #[test]
+    fn parallel_evaluation_gives_the_sequential_reports_at_any_thread_count() {
+        let s = SimRobot::new(sim()).unwrap();
+        let navigate = NavigateConfig { max_steps: 25, ..NavigateConfig::default() };
+        let cfg = EvalConfig { episodes: 7, seed: 5, navigate, ..EvalConfig::default() };
+        let pairs = sample_pairs(&s, &cfg).unwrap();
+        let arrival = SimilarityArrival { delta_done: 0.99 };
+        let sequential = evaluate_until(&sim(), &pairs, &mut Tiny, &Forward, &arrival, &cfg, &mut |_, _| {}).unwrap();
+        let make = || -> Result<EvalWorker> { Ok((Box::new(Tiny), Box::new(Forward))) };
+        for threads in [1, 2, 3, 16] {
+            let calls = std::sync::atomic::AtomicUsize::new(0);
+            let progress = |_: usize, n: usize| {
+                assert_eq!(n, pairs.len());
+                calls.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+            };
+            let parallel = evaluate_parallel(&sim(), &pairs, &make, &arrival, &cfg, threads, &progress).unwrap();
+            assert_eq!(parallel, sequential, "{threads} threads");
+            assert_eq!(calls.into_inner(), pairs.len());
+        }
+    }
+
+    /// A worker that cannot be built, or an episode that fails, fails the evaluation.
+    #[test]
+    fn parallel_evaluation_returns_the_errors_of_workers_and_episodes() {
+        let s = SimRobot::new(sim()).unwrap();
+        let navigate = NavigateConfig { max_steps: 10, ..NavigateConfig::default() };
+        let cfg = EvalConfig { episodes: 4, navigate, ..EvalConfig::default() };
+        let pairs = sample_pairs(&s, &cfg).unwrap();
+        let arrival = SimilarityArrival { delta_done: 0.99 };
+        let unbuilt = || -> Result<EvalWorker> { Err(Error::config("encoder", "none", "no weights")) };
+        for threads in [1, 2] {
+            let err = evaluate_parallel(&sim(), &pairs, &unbuilt, &arrival, &cfg, threads, &|_, _| {}).unwrap_err();
+            assert!(err.to_string().contains("no weights"), "{err}");
+            // Each worker's agent runs out of actions within its first episode.
+            let failing = || -> Result<EvalWorker> {
+                Ok((Box::new(Tiny), Box::new(FailsAfter(std::sync::atomic::AtomicUsize::new(3)))))
+            };
+            let err = evaluate_parallel(&sim(), &pairs, &failing, &arrival, &cfg, threads, &|_, _| {}).unwrap_err();
+            assert!(err.to_string().contains("out of actions"), "{err}");
         }
     }
 
