@@ -629,6 +629,27 @@ mod tests {
         assert_eq!(QuickstartConfig { localize: None, ..localized }, recipe);
     }
 
+    /// The 15-minute configuration is the localized recipe with the six values its header
+    /// names, nothing else.
+    #[test]
+    fn the_15_minute_config_is_the_localized_recipe_cut_to_the_budget() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+        let recipe = settle(load(&dir.join("recipe-8h-localized.toml")).unwrap(), &args(&[])).unwrap();
+        let quick = settle(load(&dir.join("quickstart-15min.toml")).unwrap(), &args(&[])).unwrap();
+        assert_eq!(quick.minutes, 240.0);
+        assert_eq!((quick.train.steps, quick.train.checkpoint_every), (40_000, 10_000));
+        let g = quick.train.gcivl;
+        assert_eq!((g.tau, g.actor_optim.lr, g.value_optim.lr), (0.02, 1e-3, 1e-3));
+        let mut back = quick.clone();
+        back.minutes = recipe.minutes;
+        back.train.steps = recipe.train.steps;
+        back.train.checkpoint_every = recipe.train.checkpoint_every;
+        back.train.gcivl.tau = recipe.train.gcivl.tau;
+        back.train.gcivl.actor_optim = recipe.train.gcivl.actor_optim;
+        back.train.gcivl.value_optim = recipe.train.gcivl.value_optim;
+        assert_eq!(back, recipe);
+    }
+
     /// Options on the command line win over the file, and one seed reaches every stage.
     #[test]
     fn the_command_line_wins_and_one_seed_reaches_every_stage() {

@@ -59,6 +59,13 @@ fn every_committed_config_is_checked() {
     names.sort();
     assert_eq!(
         names,
-        ["evaluate-best.toml", "navigate-best.toml", "recipe-8h-localized.toml", "recipe-8h.toml", "safety-slide.toml"]
+        [
+            "evaluate-best.toml",
+            "navigate-best.toml",
+            "quickstart-15min.toml",
+            "recipe-8h-localized.toml",
+            "recipe-8h.toml",
+            "safety-slide.toml"
+        ]
     );
 }
