@@ -349,7 +349,7 @@ fn real_main(args: Args) -> Result<()> {
         Ok(e)
     };
     let common_key = serde_json::json!({
-        "encoder": encoder.identity(),
+        "encoder": &identity,
         "arrival": arrival.describe(),
         "arrival_head": head.as_ref().map(|_| minav_core::files::sha256_of_dir(&run.join("arrival"))).transpose()?,
         "eval": cfg.eval,
