@@ -650,6 +650,66 @@ mod tests {
         assert_eq!(back, recipe);
     }
 
+    /// Each committed config, and the defaults, settle to the config recorded in
+    /// `tests/resolved/` (every field, as the quickstart writes it into `meta.json`): a change
+    /// of the defaults cannot silently change what a committed recipe, and the numbers measured
+    /// with it, mean. After a deliberate change, `MINAV_BLESS_CONFIGS=1` rewrites the records.
+    #[test]
+    fn committed_configs_settle_to_their_recorded_configs() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let mut cases = vec![("defaults".to_string(), QuickstartConfig::default())];
+        let mut names: Vec<_> = std::fs::read_dir(root.join("configs"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| {
+                let name = p.file_name().unwrap().to_string_lossy();
+                name.starts_with("quickstart") || name.starts_with("recipe")
+            })
+            .collect();
+        names.sort();
+        for path in names {
+            let name = path.file_stem().unwrap().to_string_lossy().into_owned();
+            cases.push((name, load(&path).unwrap()));
+        }
+        let bless = std::env::var_os("MINAV_BLESS_CONFIGS").is_some();
+        let mut wrong = Vec::new();
+        for (name, cfg) in cases {
+            let got = serde_json::to_value(settle(cfg, &args(&[])).unwrap()).unwrap();
+            let path = root.join("tests/resolved").join(format!("{name}.json"));
+            if bless {
+                std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+                std::fs::write(&path, serde_json::to_string_pretty(&got).unwrap() + "\n").unwrap();
+                continue;
+            }
+            let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            let want: serde_json::Value = serde_json::from_str(&text).unwrap();
+            let mut diffs = Vec::new();
+            json_diffs("", &want, &got, &mut diffs);
+            if !diffs.is_empty() {
+                wrong.push(format!("{name} ({}):\n  {}", path.display(), diffs.join("\n  ")));
+            }
+        }
+        assert!(wrong.is_empty(), "configs that no longer settle as recorded:\n{}", wrong.join("\n"));
+    }
+
+    /// The paths at which two JSON values differ, with both sides.
+    fn json_diffs(at: &str, want: &serde_json::Value, got: &serde_json::Value, out: &mut Vec<String>) {
+        use serde_json::Value::Object;
+        match (want, got) {
+            (Object(w), Object(g)) => {
+                let mut keys: Vec<&String> = w.keys().chain(g.keys()).collect();
+                keys.sort();
+                keys.dedup();
+                for k in keys {
+                    let null = serde_json::Value::Null;
+                    json_diffs(&format!("{at}.{k}"), w.get(k).unwrap_or(&null), g.get(k).unwrap_or(&null), out);
+                }
+            }
+            (w, g) if w != g => out.push(format!("{at}: recorded {w}, now {g}")),
+            _ => {}
+        }
+    }
+
     /// Options on the command line win over the file, and one seed reaches every stage.
     #[test]
     fn the_command_line_wins_and_one_seed_reaches_every_stage() {
