@@ -194,13 +194,34 @@ pub fn load_config_over<T>(defaults: T, path: Option<&std::path::Path>) -> anyho
 where
     T: serde::de::DeserializeOwned + serde::Serialize,
 {
+    load_configs_over(defaults, path.as_slice())
+}
+
+/// Reads TOML config files merged over `defaults` in order: each file is merged over the
+/// defaults and the files before it as [`load_config_over`] merges one, so a later file wins
+/// where two set the same key (a table set to `false` in a later file switches off one an
+/// earlier file or the defaults had on; see `minav_core::switch`).
+///
+/// # Errors
+///
+/// If a file cannot be read, is not TOML, or does not match `T` once merged; the error names
+/// the first file after which the merged config no longer matches.
+pub fn load_configs_over<T, P>(defaults: T, paths: &[P]) -> anyhow::Result<T>
+where
+    T: serde::de::DeserializeOwned + serde::Serialize,
+    P: AsRef<std::path::Path>,
+{
     use anyhow::Context;
-    let Some(p) = path else { return Ok(defaults) };
-    let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-    let file: toml::Table = toml::from_str(&text).with_context(|| format!("{}", p.display()))?;
     let mut merged = toml::Table::try_from(&defaults).context("the default config as TOML")?;
-    merge_tables(&mut merged, file);
-    merged.try_into().with_context(|| format!("{}", p.display()))
+    let mut config = defaults;
+    for p in paths {
+        let p = p.as_ref();
+        let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        let file: toml::Table = toml::from_str(&text).with_context(|| format!("{}", p.display()))?;
+        merge_tables(&mut merged, file);
+        config = merged.clone().try_into().with_context(|| format!("{}", p.display()))?;
+    }
+    Ok(config)
 }
 
 fn merge_tables(base: &mut toml::Table, over: toml::Table) {

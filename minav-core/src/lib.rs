@@ -107,6 +107,7 @@ pub mod readout;
 pub mod recording;
 pub mod reward;
 pub mod robot;
+pub mod switch;
 #[cfg(feature = "testing")]
 pub mod testing;
 pub mod types;

@@ -197,22 +197,23 @@ pub struct NavigateConfig {
     pub reward: RewardConfig,
     /// A finish near the goal: turn in place to match the view ([`TurnToMatch`]). Default:
     /// none (the agent acts at every step). In TOML, an empty `[turn_to_match]` table selects
-    /// its defaults.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    /// its defaults and `turn_to_match = false` switches it off ([`crate::switch`]).
+    #[serde(skip_serializing_if = "Option::is_none", deserialize_with = "crate::switch::table")]
     pub turn_to_match: Option<TurnToMatch>,
     /// Arrival at the view's peak rather than at its first match ([`Peak`]). Default: none
     /// (arrival is declared at the first observation the arrival test accepts). In TOML, an
-    /// empty `[peak]` table selects its defaults.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    /// empty `[peak]` table selects its defaults, `peak = false` switches it off.
+    #[serde(skip_serializing_if = "Option::is_none", deserialize_with = "crate::switch::table")]
     pub peak: Option<Peak>,
     /// A finish for policies that pass their goal: drive back on odometry to the best view
     /// seen ([`ReturnToBest`]). Default: none. In TOML, an empty `[return_to_best]` table
-    /// selects its defaults.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    /// selects its defaults, `return_to_best = false` switches it off.
+    #[serde(skip_serializing_if = "Option::is_none", deserialize_with = "crate::switch::table")]
     pub return_to_best: Option<ReturnToBest>,
     /// A recovery for a robot that has stopped moving short of its goal: back off and turn
-    /// ([`Unstick`]). Default: none. In TOML, an empty `[unstick]` table selects its defaults.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    /// ([`Unstick`]). Default: none. In TOML, an empty `[unstick]` table selects its defaults,
+    /// `unstick = false` switches it off.
+    #[serde(skip_serializing_if = "Option::is_none", deserialize_with = "crate::switch::table")]
     pub unstick: Option<Unstick>,
 }
 

@@ -106,8 +106,9 @@ pub struct GcivlConfig {
     pub seed: u64,
     /// A privileged teacher for DDPG+BC's actor ([`TeacherConfig`]); needs a privileged critic
     /// ([`Gcivl::with_privileged_critic`]) and [`Extraction::DdpgBc`]. Default none. In TOML,
-    /// an empty `[train.gcivl.teacher]` table selects the defaults.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    /// an empty `[train.gcivl.teacher]` table selects the defaults and `teacher = false` (in
+    /// `[train.gcivl]`) switches it off ([`minav_core::switch`]).
+    #[serde(skip_serializing_if = "Option::is_none", deserialize_with = "minav_core::switch::table")]
     pub teacher: Option<TeacherConfig>,
 }
 

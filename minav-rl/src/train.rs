@@ -89,8 +89,9 @@ pub struct TrainConfig {
     /// and terminations included (arrival where the pose features' cosine reaches the reward's
     /// `delta_done`), while the actor, the only network used to act, still sees the embeddings.
     /// Deployment needs no poses. In TOML, an empty `[train.pose_critic]` table selects the
-    /// defaults. Default: none (the values see the embeddings).
-    #[serde(skip_serializing_if = "Option::is_none")]
+    /// defaults and `pose_critic = false` (in `[train]`) switches it off
+    /// ([`minav_core::switch`]). Default: none (the values see the embeddings).
+    #[serde(skip_serializing_if = "Option::is_none", deserialize_with = "minav_core::switch::table")]
     pub pose_critic: Option<PoseFeatureConfig>,
     /// What the privileged critic's rewards and terminations are judged on (with
     /// `pose_critic` only). Default [`CriticReward::Poses`] (left out of `train.json`).
