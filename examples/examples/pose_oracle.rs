@@ -10,8 +10,9 @@
 //! It reads the quickstart's processed dataset (for its actions, episodes and recorded poses),
 //! replaces every embedding with pose features ([`PoseFeatures`]: random Fourier features of
 //! the position plus the heading, so that cos >= 0.8 means about 0.3 m and a similar heading),
-//! trains on them with the quickstart's training config (TD3+BC, or GCIVL with `[train]
-//! algorithm = "gcivl"`), drives three reference controllers that know the true poses
+//! trains on them with its own training config (by default the method's TD3+BC at the
+//! quickstart's settings before the thirtieth session, with four checkpoints; GCIVL with
+//! `[train] algorithm = "gcivl"`), drives three reference controllers that know the true poses
 //! (straight at the goal, along the shortest path, and that path sliding off walls) to
 //! calibrate what the pairs allow, and then, for every checkpoint:
 //! - drives the simulator from the quickstart's seeded start/goal pairs (200 by default; 50
@@ -135,7 +136,8 @@ impl Default for OracleConfig {
     fn default() -> Self {
         Self {
             features: PoseFeatureConfig::default(),
-            // The quickstart's training, with four checkpoints.
+            // The quickstart's training before the thirtieth session (the method's TD3+BC, as
+            // docs/results.md's pose-oracle numbers were measured), with four checkpoints.
             train: TrainConfig {
                 steps: 20_000,
                 checkpoint_every: 5_000,

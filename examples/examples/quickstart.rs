@@ -1,24 +1,34 @@
 //! The whole method on the simulator in one command: collect exploration data with pink noise,
-//! encode it, train TD3+BC (or GCIVL: `[train] algorithm = "gcivl"`), pick a checkpoint with
-//! FQE, and drive to image goals, with a report.
+//! encode it, look every view up in the exploration, train an offline policy, pick a checkpoint
+//! with FQE, and drive to image goals, with a report.
 //!
 //! ```text
 //! cargo run --release -p minav-examples --example quickstart
 //! cargo run --release -p minav-examples --example quickstart -- --layout standard --minutes 120 --seed 2 --out qs-standard/
+//! cargo run --release -p minav-examples --example quickstart -- --config examples/configs/quickstart-1h-td3bc.toml --out qs-td3bc/
 //! ```
 //!
-//! Everything goes under `--out` (default `quickstart/`): `recording/`, `processed/`, `run/`
-//! (checkpoints, metrics, plots, `ranking.json`), `report.json`, `report.md`, `map.png`,
-//! `checkpoints.png` (success and false arrivals per checkpoint, FQE's choice marked),
-//! `fqe.png` (FQE's score against success) and `meta.json`. Running the same command again
-//! reuses every finished stage (and resumes an unfinished one); each checkpoint's evaluation is kept in `run/evaluations/` under the
-//! checkpoint's content and everything else it depends on, and driven again only when that
-//! changed. `--config FILE` reads any fields of [`QuickstartConfig`] from TOML; an
+//! The defaults ([`QuickstartConfig`]'s `Default`) are the configuration measured best within
+//! 15 minutes on a 2-core CPU: 4 simulated hours of pink-uniform noise, strip colour
+//! histograms, every view looked up among the recorded frames (`minav_core::localize`, the
+//! dataset in `localized/`, so that the policy and the arrival test work on where each view was
+//! taken), and GCIVL with a critic and a teacher actor on the recorded poses (`minav_rl::gcivl`;
+//! the deployed actor sees only the features). `examples/configs/quickstart-1h-td3bc.toml` is
+//! the method's TD3+BC on 1 h of the histograms as encoded (the defaults before the thirtieth
+//! session).
+//!
+//! Everything goes under `--out` (default `quickstart/`): `recording/`, `processed/`,
+//! `localized/`, `run/` (checkpoints, metrics, plots, `ranking.json`), `report.json`,
+//! `report.md`, `map.png`, `checkpoints.png` (success and false arrivals per checkpoint, FQE's
+//! choice marked), `fqe.png` (FQE's score against success) and `meta.json`. Running the same
+//! command again reuses every finished stage (and resumes an unfinished one); each
+//! checkpoint's evaluation is kept in `run/evaluations/` under the checkpoint's content and
+//! everything else it depends on, and driven again only when that changed. `--config FILE`
+//! reads any fields of [`QuickstartConfig`] from TOML, merged over the defaults table by table
+//! (given again, the files are merged in order); an optional table is switched off with
+//! `false` (`localize = false`, `[train] pose_critic = false`: `minav_core::switch`). An
 //! `[arrival]` table also trains a learned arrival test on the recorded poses
-//! (`minav_rl::arrival`) into `run/arrival/` and declares arrival by it when evaluating; a
-//! `[localize]` table looks every view up in the exploration (`minav_core::localize`, the
-//! dataset in `localized/`), so that the policy and the arrival test work on where each view
-//! was taken.
+//! (`minav_rl::arrival`) into `run/arrival/` and declares arrival by it when evaluating.
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
@@ -38,8 +48,10 @@ use minav_encoders::{HistogramEncoderConfig, PixelEncoderConfig, WhiteningConfig
 use minav_examples::stages;
 use minav_noise::NoiseKind;
 use minav_rl::arrival::{ArrivalHead, ArrivalHeadConfig};
-use minav_rl::train::{TrainConfig, list_checkpoints, train};
-use minav_rl::{FqeConfig, Td3BcConfig};
+use minav_rl::nn::AdamConfig;
+use minav_rl::train::{Algorithm, TrainConfig, list_checkpoints, train};
+use minav_rl::{Extraction, FqeConfig, GcivlConfig, PoseFeatureConfig, Td3BcConfig, TeacherConfig};
+use minav_robots::safety::SafetyConfig;
 use minav_robots::sim::eval::{EvalConfig, EvalSummary, EvalWorker, evaluate_parallel, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 use serde::{Deserialize, Serialize};
@@ -59,9 +71,10 @@ struct Args {
     /// Output directory.
     #[arg(long, default_value = "quickstart")]
     out: PathBuf,
-    /// A TOML file with any fields of the quickstart config (command-line options win).
+    /// A TOML file with any fields of the quickstart config; given again, the files are merged
+    /// in order (a later one wins; command-line options win over all).
     #[arg(long)]
-    config: Option<PathBuf>,
+    config: Vec<PathBuf>,
     /// Use DINOv3 instead of the pixel encoder: its config.json ...
     #[arg(long, requires = "dinov3_weights")]
     dinov3_config: Option<PathBuf>,
@@ -101,22 +114,35 @@ struct QuickstartConfig {
     /// Look every view up in the exploration (`[localize]`, `minav_core::localize::LocalizeConfig`;
     /// an empty table takes its defaults): the policy, the reward and the arrival test then work
     /// on the pose features of where each view was estimated to be taken, the dataset in
-    /// `localized/`. Default: none (the features as encoded).
+    /// `localized/`. Default: on, at its defaults; `localize = false` uses the features as
+    /// encoded.
+    #[serde(deserialize_with = "minav_core::switch::table")]
     localize: Option<LocalizeConfig>,
     train: TrainConfig,
     fqe: FqeConfig,
     eval: EvalConfig,
     /// A learned arrival test (`[arrival]`, `minav_rl::arrival::ArrivalHeadConfig`; an empty
     /// table takes its defaults), trained on the recorded poses into `run/arrival/` and used in
-    /// place of the similarity threshold when evaluating. Default: none.
+    /// place of the similarity threshold when evaluating. Default: none (`arrival = false`).
+    #[serde(deserialize_with = "minav_core::switch::table")]
     arrival: Option<ArrivalHeadConfig>,
 }
 
+/// The defaults are the best configuration measured within the 15 minutes on a 2-core CPU
+/// (docs/results.md, "A faster target network, and the localized recipe within 15 minutes"):
+/// 4 h of pink-uniform exploration, strip colour histograms whitened onto 64 components and
+/// looked up among the recorded frames, and GCIVL with DDPG+BC extraction, a critic on the
+/// recorded poses and a teacher actor on them, 40,000 updates at Adam lr 1e-3 with a target
+/// network four times as fast as OGBench's. `examples/configs/recipe-8h-localized.toml` is the
+/// same at 8 h and 90,000 updates (82% on `simple`, about 45 minutes);
+/// `examples/configs/quickstart-1h-td3bc.toml` holds the defaults before the thirtieth session
+/// (1 h, the method's TD3+BC on the histograms: 2.5%).
 impl Default for QuickstartConfig {
     fn default() -> Self {
+        let fast = AdamConfig { lr: 1e-3, ..AdamConfig::default() };
         Self {
             layout: "simple".into(),
-            minutes: 60.0,
+            minutes: 240.0,
             seed: 1,
             noise: NoiseKind::PinkUniform,
             steps_per_episode: 2048,
@@ -131,15 +157,34 @@ impl Default for QuickstartConfig {
             whiten: true,
             whitening: WhiteningConfig { components: 64, ..WhiteningConfig::default() },
             process: ProcessConfig::default(),
-            localize: None,
+            localize: Some(LocalizeConfig::default()),
             train: TrainConfig {
-                steps: 20_000,
-                checkpoint_every: 2_000,
+                algorithm: Algorithm::Gcivl,
+                steps: 40_000,
+                checkpoint_every: 10_000,
                 agent: Td3BcConfig { hidden: 256, ..Td3BcConfig::default() },
+                gcivl: GcivlConfig {
+                    hidden: 256,
+                    expectile: 0.7,
+                    extraction: Extraction::DdpgBc,
+                    alpha: 30.0,
+                    tau: 0.02,
+                    actor_optim: fast,
+                    value_optim: fast,
+                    // Two threads: the products are exact at any count (the same weights), and
+                    // two run 1.2 to 1.5 times as fast as one on a 2-core CPU.
+                    threads: 2,
+                    teacher: Some(TeacherConfig::default()),
+                    ..GcivlConfig::default()
+                },
+                pose_critic: Some(PoseFeatureConfig::default()),
                 ..TrainConfig::default()
             },
             fqe: FqeConfig { hidden: 256, steps: 2_000, ..FqeConfig::default() },
-            eval: EvalConfig::default(),
+            eval: EvalConfig {
+                safety: SafetyConfig { slide_distance_m: 0.4, ..SafetyConfig::default() },
+                ..EvalConfig::default()
+            },
             arrival: None,
         }
     }
@@ -202,7 +247,7 @@ fn settle(mut cfg: QuickstartConfig, args: &Args) -> Result<QuickstartConfig> {
 
 fn real_main(args: Args) -> Result<()> {
     let started = Instant::now();
-    let cfg = settle(minav_examples::load_config(args.config.as_deref())?, &args)?;
+    let cfg = settle(minav_examples::load_configs_over(QuickstartConfig::default(), &args.config)?, &args)?;
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let sim_config =
@@ -629,13 +674,13 @@ mod tests {
         assert_eq!(QuickstartConfig { localize: None, ..localized }, recipe);
     }
 
-    /// The 15-minute configuration is the localized recipe with the six values its header
-    /// names, nothing else.
+    /// The defaults are the localized recipe with the six values cut to the 15 minutes, nothing
+    /// else.
     #[test]
-    fn the_15_minute_config_is_the_localized_recipe_cut_to_the_budget() {
+    fn the_defaults_are_the_localized_recipe_cut_to_the_budget() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
         let recipe = settle(load(&dir.join("recipe-8h-localized.toml")).unwrap(), &args(&[])).unwrap();
-        let quick = settle(load(&dir.join("quickstart-15min.toml")).unwrap(), &args(&[])).unwrap();
+        let quick = settle(QuickstartConfig::default(), &args(&[])).unwrap();
         assert_eq!(quick.minutes, 240.0);
         assert_eq!((quick.train.steps, quick.train.checkpoint_every), (40_000, 10_000));
         let g = quick.train.gcivl;
@@ -648,6 +693,51 @@ mod tests {
         back.train.gcivl.actor_optim = recipe.train.gcivl.actor_optim;
         back.train.gcivl.value_optim = recipe.train.gcivl.value_optim;
         assert_eq!(back, recipe);
+    }
+
+    /// The old defaults' file is the method's TD3+BC on 1 h of the histograms as encoded.
+    #[test]
+    fn the_1h_td3bc_config_is_the_method_on_the_histograms() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/quickstart-1h-td3bc.toml");
+        let cfg = settle(load(&path).unwrap(), &args(&[])).unwrap();
+        assert_eq!((cfg.minutes, cfg.train.algorithm), (60.0, Algorithm::Td3bc));
+        assert_eq!((cfg.train.steps, cfg.train.checkpoint_every), (20_000, 2_000));
+        assert_eq!((cfg.localize, cfg.train.pose_critic, cfg.train.gcivl.teacher), (None, None, None));
+        assert_eq!(cfg.train.agent, Td3BcConfig { hidden: 256, ..Td3BcConfig::default() });
+        assert_eq!(cfg.eval.safety, SafetyConfig::default());
+    }
+
+    /// Files given with `--config` again merge in order, and `false` switches off a table that
+    /// the defaults or an earlier file had on; a bad file is named.
+    #[test]
+    fn config_files_merge_in_order_and_false_switches_a_table_off() {
+        let dir = tempfile::tempdir().unwrap();
+        let write = |name: &str, text: &str| {
+            let p = dir.path().join(name);
+            std::fs::write(&p, text).unwrap();
+            p
+        };
+        let off = write("off.toml", "minutes = 30.0\nlocalize = false\n[train]\npose_critic = false\n");
+        let on = write("on.toml", "minutes = 45.0\n[localize]\nneighbours = 3\n");
+        let both = |paths: &[&PathBuf]| minav_examples::load_configs_over(QuickstartConfig::default(), paths);
+        let cfg = both(&[&off]).unwrap();
+        assert_eq!((cfg.minutes, cfg.localize, cfg.train.pose_critic), (30.0, None, None));
+        assert!(cfg.train.gcivl.teacher.is_some(), "a table the file does not name keeps its default");
+        let cfg = both(&[&off, &on]).unwrap();
+        assert_eq!(cfg.minutes, 45.0);
+        assert_eq!(cfg.localize, Some(LocalizeConfig { neighbours: 3, ..LocalizeConfig::default() }));
+        assert_eq!(cfg.train.pose_critic, None);
+        let cfg = both(&[&on, &off]).unwrap();
+        assert_eq!((cfg.minutes, cfg.localize), (30.0, None));
+        let bad = write("bad.toml", "[localize]\nneighbors = 3\n");
+        let err = format!("{:#}", both(&[&off, &bad]).unwrap_err());
+        assert!(err.contains("bad.toml") && err.contains("neighbors"), "{err}");
+        let bad = write("bad2.toml", "localize = 3\n");
+        let err = format!("{:#}", both(&[&bad]).unwrap_err());
+        assert!(err.contains("bad2.toml") && err.contains("true") && err.contains("false"), "{err}");
+        // And on the command line.
+        let a = args(&["--config", "a.toml", "--config", "b.toml"]);
+        assert_eq!(a.config, [PathBuf::from("a.toml"), PathBuf::from("b.toml")]);
     }
 
     /// Each committed config, and the defaults, settle to the config recorded in
