@@ -197,7 +197,7 @@ impl DAdam {
         let c = self.config;
         let bc1 = 1.0 - c.beta1.powi(self.step as i32);
         let bc2 = 1.0 - c.beta2.powi(self.step as i32);
-        let step_size = c.lr / bc1;
+        let step_size = c.lr_at(self.step) / bc1;
         let inv_bc2_sqrt = 1.0 / bc2.sqrt();
         let params = net.layers.iter_mut().flat_map(|l| [&mut l.w, &mut l.b]);
         let grads = grads.into_iter().flat_map(|(w, b)| [w, b]);

@@ -315,12 +315,44 @@ pub struct AdamConfig {
     pub beta2: f32,
     /// eps, added after the square root.
     pub eps: f32,
+    /// A cosine decay of the learning rate from `lr` to `cosine.final_lr` over `cosine.steps`
+    /// steps, then constant (SGDR's schedule without restarts, Loshchilov and Hutter 2017).
+    /// Default none: `lr` throughout.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cosine: Option<CosineDecay>,
 }
 
 impl Default for AdamConfig {
     fn default() -> Self {
-        Self { lr: 3e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+        Self { lr: 3e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8, cosine: None }
     }
+}
+
+impl AdamConfig {
+    /// The learning rate of step `step` (counted from 1): `lr` without a schedule; with
+    /// [`cosine`](Self::cosine), `final_lr + (lr - final_lr) (1 + cos(pi min(step - 1, steps) /
+    /// steps)) / 2`, so `lr` at the first step and `final_lr` from step `steps + 1` on.
+    pub fn lr_at(&self, step: u64) -> f32 {
+        match self.cosine {
+            None => self.lr,
+            Some(CosineDecay { steps, final_lr }) => {
+                let progress = step.saturating_sub(1).min(steps) as f64 / steps.max(1) as f64;
+                let (lr, lo) = (f64::from(self.lr), f64::from(final_lr));
+                (lo + (lr - lo) * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos())) as f32
+            }
+        }
+    }
+}
+
+/// [`AdamConfig::cosine`]: where the decay ends.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CosineDecay {
+    /// Steps over which the learning rate falls, usually the run's `steps`.
+    pub steps: u64,
+    /// The learning rate at and after the end. Default 0.
+    #[serde(default)]
+    pub final_lr: f32,
 }
 
 /// Adam state for one network: first and second moments per parameter and the step count.
@@ -351,7 +383,7 @@ impl Adam {
         let c = self.config;
         let bc1 = 1.0 - c.beta1.powi(self.step as i32);
         let bc2 = 1.0 - c.beta2.powi(self.step as i32);
-        let step_size = c.lr / bc1;
+        let step_size = c.lr_at(self.step) / bc1;
         let inv_bc2_sqrt = 1.0 / bc2.sqrt();
         let grads: Vec<&Vec<f32>> = grad.layers.iter().flat_map(|g| [&g.weight, &g.bias]).collect();
         const CHUNK: usize = 1 << 14;
@@ -436,5 +468,59 @@ mod tests {
         opt.step(&mut net, &g);
         // First Adam step moves each parameter by lr * sign(g) (up to eps).
         assert!((net.layers[0].weight[0] - (w0 - 0.1)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_cosine_schedule_starts_at_lr_halves_midway_and_ends_at_final_lr() {
+        let c =
+            AdamConfig { lr: 1e-3, cosine: Some(CosineDecay { steps: 100, final_lr: 1e-4 }), ..AdamConfig::default() };
+        assert_eq!(c.lr_at(1), 1e-3);
+        assert!((c.lr_at(51) - 5.5e-4).abs() < 1e-9, "{}", c.lr_at(51));
+        assert!((c.lr_at(101) - 1e-4).abs() < 1e-9);
+        assert_eq!(c.lr_at(101), c.lr_at(10_000));
+        assert_eq!(AdamConfig::default().lr_at(7), AdamConfig::default().lr);
+    }
+
+    proptest::proptest! {
+        /// The cosine schedule never rises and stays between final_lr and lr.
+        #[test]
+        fn the_cosine_schedule_falls_from_lr_to_final_lr(
+            lr in 1e-6f32..1.0, frac in 0.0f32..=1.0, steps in 1u64..100_000, t in 1u64..200_000,
+        ) {
+            let final_lr = lr * frac;
+            let c = AdamConfig { lr, cosine: Some(CosineDecay { steps, final_lr }), ..AdamConfig::default() };
+            let (now, next) = (c.lr_at(t), c.lr_at(t + 1));
+            proptest::prop_assert!(next <= now, "step {t}: {now} then {next}");
+            proptest::prop_assert!(final_lr * (1.0 - 1e-6) <= now && now <= lr, "step {t}: {now} outside {final_lr}..{lr}");
+        }
+    }
+
+    /// In a config file the schedule is one inline table whose end defaults to 0; without it
+    /// the serialised config is what it was before the schedule existed.
+    #[test]
+    fn the_cosine_schedule_reads_from_toml_and_is_left_out_when_off() {
+        let c: AdamConfig = toml::from_str("lr = 1e-3\ncosine = { steps = 40000 }\n").unwrap();
+        assert_eq!(c.cosine, Some(CosineDecay { steps: 40_000, final_lr: 0.0 }));
+        assert!(toml::from_str::<AdamConfig>("cosine = { step = 4 }\n").is_err(), "unknown keys are refused");
+        let off = serde_json::to_value(AdamConfig::default()).unwrap();
+        assert_eq!(off.as_object().unwrap().keys().collect::<Vec<_>>(), ["beta1", "beta2", "eps", "lr"]);
+    }
+
+    /// Past its decay to 0 an Adam with the schedule leaves the weights where they are.
+    #[test]
+    fn adam_after_a_decay_to_zero_moves_nothing() {
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(1);
+        let mut net = Mlp::new(&[2, 3, 1], Output::Identity, &mut rng);
+        let config =
+            AdamConfig { lr: 0.1, cosine: Some(CosineDecay { steps: 3, final_lr: 0.0 }), ..AdamConfig::default() };
+        let mut opt = Adam::new(&net, config);
+        let mut g = net.zero_grad();
+        g.layers[0].weight[0] = 0.5;
+        for _ in 0..3 {
+            opt.step(&mut net, &g);
+        }
+        let before = net.clone();
+        opt.step(&mut net, &g);
+        assert_eq!(net, before);
     }
 }

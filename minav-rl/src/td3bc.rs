@@ -154,6 +154,11 @@ pub(crate) fn check_adam(field: &'static str, o: AdamConfig) -> Result<()> {
     {
         return Err(Error::config(field, o, "need lr > 0, betas in [0, 1), eps > 0"));
     }
+    if let Some(c) = o.cosine
+        && (c.steps == 0 || !(c.final_lr.is_finite() && (0.0..=o.lr).contains(&c.final_lr)))
+    {
+        return Err(Error::config(field, o, "need cosine.steps >= 1 and cosine.final_lr in [0, lr]"));
+    }
     Ok(())
 }
 

@@ -299,8 +299,10 @@ fn fqe_with_a_critic_on_pose_features() {
 
 #[test]
 fn fqe_config_names_its_bad_field() {
-    use minav_rl::nn::AdamConfig;
+    use minav_rl::nn::{AdamConfig, CosineDecay};
     assert!(FqeConfig::default().validate().is_ok());
+    let decaying = AdamConfig { cosine: Some(CosineDecay { steps: 10, final_lr: 0.0 }), ..AdamConfig::default() };
+    assert!(FqeConfig { optim: decaying, ..FqeConfig::default() }.validate().is_ok());
     let adam = |optim: AdamConfig| FqeConfig { optim, ..FqeConfig::default() };
     for (bad, field) in [
         (FqeConfig { gamma: 1.0, ..FqeConfig::default() }, "gamma"),
@@ -312,6 +314,13 @@ fn fqe_config_names_its_bad_field() {
         (adam(AdamConfig { beta1: 1.0, ..AdamConfig::default() }), "optim"),
         (adam(AdamConfig { beta2: f32::NAN, ..AdamConfig::default() }), "optim"),
         (adam(AdamConfig { eps: 0.0, ..AdamConfig::default() }), "optim"),
+        // And so is a learning-rate schedule: no steps, or an end above the start.
+        (adam(AdamConfig { cosine: Some(CosineDecay { steps: 0, final_lr: 0.0 }), ..AdamConfig::default() }), "optim"),
+        (adam(AdamConfig { cosine: Some(CosineDecay { steps: 10, final_lr: 1.0 }), ..AdamConfig::default() }), "optim"),
+        (
+            adam(AdamConfig { cosine: Some(CosineDecay { steps: 10, final_lr: f32::NAN }), ..AdamConfig::default() }),
+            "optim",
+        ),
     ] {
         let err = bad.validate().unwrap_err();
         assert!(matches!(err, minav_core::Error::InvalidConfig { .. }) && err.to_string().contains(field), "{err}");
