@@ -12,8 +12,8 @@
 //! 15 minutes on a 2-core CPU: 4 simulated hours of pink-uniform noise, strip colour
 //! histograms, every view looked up among the recorded frames (`minav_core::localize`, the
 //! dataset in `localized/`, so that the policy and the arrival test work on where each view was
-//! taken), and GCIVL with a critic and a teacher actor on the recorded poses (`minav_rl::gcivl`;
-//! the deployed actor sees only the features). `examples/configs/quickstart-1h-td3bc.toml` is
+//! taken), and GCIVL with a critic on the recorded poses (`minav_rl::gcivl`; the deployed actor
+//! sees only the features). `examples/configs/quickstart-1h-td3bc.toml` is
 //! the method's TD3+BC on 1 h of the histograms as encoded (the defaults before the thirtieth
 //! session).
 //!
@@ -50,7 +50,7 @@ use minav_noise::NoiseKind;
 use minav_rl::arrival::{ArrivalHead, ArrivalHeadConfig};
 use minav_rl::nn::AdamConfig;
 use minav_rl::train::{Algorithm, TrainConfig, list_checkpoints, train};
-use minav_rl::{Extraction, FqeConfig, GcivlConfig, PoseFeatureConfig, Td3BcConfig, TeacherConfig};
+use minav_rl::{Extraction, FqeConfig, GcivlConfig, PoseFeatureConfig, Td3BcConfig};
 use minav_robots::safety::SafetyConfig;
 use minav_robots::sim::eval::{EvalConfig, EvalSummary, EvalWorker, evaluate_parallel, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
@@ -59,13 +59,14 @@ use serde::{Deserialize, Serialize};
 #[derive(Parser, Debug)]
 #[command(about = "The whole minav pipeline on the simulator, with a report")]
 struct Args {
-    /// Simulator layout: simple, standard, complex or a layout file.
+    /// Simulator layout: simple, standard, complex or a layout file [default: simple, or the
+    /// config's].
     #[arg(long)]
     layout: Option<String>,
-    /// Simulated collection time, minutes.
+    /// Simulated collection time, minutes [default: 240, or the config's].
     #[arg(long)]
     minutes: Option<f64>,
-    /// Seed of everything (collection, training, evaluation pairs).
+    /// Seed of everything (collection, training, evaluation pairs) [default: 1, or the config's].
     #[arg(long)]
     seed: Option<u64>,
     /// Output directory.
@@ -75,7 +76,8 @@ struct Args {
     /// in order (a later one wins; command-line options win over all).
     #[arg(long)]
     config: Vec<PathBuf>,
-    /// Use DINOv3 instead of the pixel encoder: its config.json ...
+    /// Use DINOv3 instead of the weight-free encoder (`encoder`, strip colour histograms by
+    /// default): its config.json ...
     #[arg(long, requires = "dinov3_weights")]
     dinov3_config: Option<PathBuf>,
     /// ... and its model.safetensors.
@@ -129,12 +131,13 @@ struct QuickstartConfig {
 }
 
 /// The defaults are the best configuration measured within the 15 minutes on a 2-core CPU
-/// (docs/results.md, "A faster target network, and the localized recipe within 15 minutes"):
-/// 4 h of pink-uniform exploration, strip colour histograms whitened onto 64 components and
-/// looked up among the recorded frames, and GCIVL with DDPG+BC extraction, a critic on the
-/// recorded poses and a teacher actor on them, 40,000 updates at Adam lr 1e-3 with a target
+/// (docs/results.md, "A faster target network, and the localized recipe within 15 minutes" and
+/// "Without the teacher"): 4 h of pink-uniform exploration, strip colour histograms whitened
+/// onto 64 components and looked up among the recorded frames, and GCIVL with DDPG+BC
+/// extraction and a critic on the recorded poses, 40,000 updates at Adam lr 1e-3 with a target
 /// network four times as fast as OGBench's. `examples/configs/recipe-8h-localized.toml` is the
-/// same at 8 h and 90,000 updates (82% on `simple`, about 45 minutes);
+/// same at 8 h and 90,000 updates with a teacher actor on the poses (82% on `simple`, about 45
+/// minutes);
 /// `examples/configs/quickstart-1h-td3bc.toml` holds the defaults before the thirtieth session
 /// (1 h, the method's TD3+BC on the histograms: 2.5%).
 impl Default for QuickstartConfig {
@@ -174,7 +177,9 @@ impl Default for QuickstartConfig {
                     // Two threads: the products are exact at any count (the same weights), and
                     // two run 1.2 to 1.5 times as fast as one on a 2-core CPU.
                     threads: 2,
-                    teacher: Some(TeacherConfig::default()),
+                    // No teacher: at this budget the student learns as well without one, and
+                    // the updates cost a sixth less (docs/results.md, "Without the teacher").
+                    teacher: None,
                     ..GcivlConfig::default()
                 },
                 pose_critic: Some(PoseFeatureConfig::default()),
@@ -636,6 +641,7 @@ fn build_encoder(args: &Args, cfg: &QuickstartConfig, rec: &Path, processed: &Pa
 #[cfg(test)]
 mod tests {
     use super::*;
+    use minav_rl::TeacherConfig;
 
     fn args(extra: &[&str]) -> Args {
         Args::try_parse_from(std::iter::once("quickstart").chain(extra.iter().copied())).unwrap()
@@ -674,8 +680,8 @@ mod tests {
         assert_eq!(QuickstartConfig { localize: None, ..localized }, recipe);
     }
 
-    /// The defaults are the localized recipe with the six values cut to the 15 minutes, nothing
-    /// else.
+    /// The defaults are the localized recipe with six values cut to the 15 minutes and without
+    /// the teacher, nothing else.
     #[test]
     fn the_defaults_are_the_localized_recipe_cut_to_the_budget() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
@@ -692,6 +698,8 @@ mod tests {
         back.train.gcivl.tau = recipe.train.gcivl.tau;
         back.train.gcivl.actor_optim = recipe.train.gcivl.actor_optim;
         back.train.gcivl.value_optim = recipe.train.gcivl.value_optim;
+        assert_eq!((quick.train.gcivl.teacher, recipe.train.gcivl.teacher), (None, Some(TeacherConfig::default())));
+        back.train.gcivl.teacher = recipe.train.gcivl.teacher;
         assert_eq!(back, recipe);
     }
 
@@ -717,13 +725,15 @@ mod tests {
             std::fs::write(&p, text).unwrap();
             p
         };
-        let off = write("off.toml", "minutes = 30.0\nlocalize = false\n[train]\npose_critic = false\n");
+        let off = write("off.toml", "minutes = 30.0\nlocalize = false\n");
+        let critic_off = write("critic-off.toml", "[train]\npose_critic = false\n");
         let on = write("on.toml", "minutes = 45.0\n[localize]\nneighbours = 3\n");
         let both = |paths: &[&PathBuf]| minav_examples::load_configs_over(QuickstartConfig::default(), paths);
         let cfg = both(&[&off]).unwrap();
-        assert_eq!((cfg.minutes, cfg.localize, cfg.train.pose_critic), (30.0, None, None));
-        assert!(cfg.train.gcivl.teacher.is_some(), "a table the file does not name keeps its default");
-        let cfg = both(&[&off, &on]).unwrap();
+        assert_eq!((cfg.minutes, cfg.localize), (30.0, None));
+        assert!(cfg.train.pose_critic.is_some(), "a table the file does not name keeps its default");
+        assert_eq!(both(&[&critic_off]).unwrap().train.pose_critic, None);
+        let cfg = both(&[&off, &critic_off, &on]).unwrap();
         assert_eq!(cfg.minutes, 45.0);
         assert_eq!(cfg.localize, Some(LocalizeConfig { neighbours: 3, ..LocalizeConfig::default() }));
         assert_eq!(cfg.train.pose_critic, None);
@@ -810,6 +820,16 @@ mod tests {
         assert_eq!((cfg.seed, cfg.train.seed, cfg.eval.seed), (7, 7, 7));
         let err = settle(QuickstartConfig::default(), &args(&["--minutes", "0"])).unwrap_err();
         assert!(err.to_string().contains("--minutes"), "{err:#}");
+    }
+
+    /// The defaults `--help` names for the options that override the config are the config's.
+    #[test]
+    fn the_help_names_the_configs_defaults() {
+        let help = <Args as clap::CommandFactory>::command().render_long_help().to_string();
+        let d = QuickstartConfig::default();
+        for named in [&d.layout, &d.minutes.to_string(), &d.seed.to_string()] {
+            assert!(help.contains(&format!("[default: {named},")), "{named}: {help}");
+        }
     }
 
     /// A bad value anywhere is refused before any work, naming its table and field.
