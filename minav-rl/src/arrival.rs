@@ -44,7 +44,7 @@ use serde::{Deserialize, Serialize};
 use crate::checkpoint::{named_tensors, normalizer_of, read_tensors, restore, write_tensors};
 use crate::nn::{Adam, AdamConfig, Cache, Mlp, Output};
 use crate::normalizer::Normalizer;
-use crate::td3bc::par_for;
+use crate::td3bc::{check_adam, par_for};
 
 /// The `schema` of `arrival.json`.
 pub const ARRIVAL_SCHEMA: &str = "minav.arrival";
@@ -142,9 +142,7 @@ impl ArrivalHeadConfig {
         if self.batch_size == 0 {
             return Err(Error::config("batch_size", self.batch_size, "must be >= 1"));
         }
-        if !positive(self.optim.lr) {
-            return Err(Error::config("optim.lr", self.optim.lr, "must be finite and > 0"));
-        }
+        check_adam("optim", self.optim)?;
         if !(self.threshold > 0.0 && self.threshold < 1.0) {
             return Err(Error::config("threshold", self.threshold, "must be in (0, 1)"));
         }

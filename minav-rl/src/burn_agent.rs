@@ -195,10 +195,7 @@ impl DAdam {
     fn step(&mut self, net: &mut DMlp, grads: Vec<(Tensor<2>, Tensor<2>)>) {
         self.step += 1;
         let c = self.config;
-        let bc1 = 1.0 - c.beta1.powi(self.step as i32);
-        let bc2 = 1.0 - c.beta2.powi(self.step as i32);
-        let step_size = c.lr_at(self.step) / bc1;
-        let inv_bc2_sqrt = 1.0 / bc2.sqrt();
+        let (step_size, inv_bc2_sqrt) = c.step_scales(self.step);
         let params = net.layers.iter_mut().flat_map(|l| [&mut l.w, &mut l.b]);
         let grads = grads.into_iter().flat_map(|(w, b)| [w, b]);
         for (((p, g), m), v) in params.zip(grads).zip(&mut self.m).zip(&mut self.v) {

@@ -329,6 +329,15 @@ impl Default for AdamConfig {
 }
 
 impl AdamConfig {
+    /// Step `step`'s (counted from 1) multipliers of `torch.optim.Adam`: the step size
+    /// `lr_at(step) / (1 - beta1^step)` on the first moment and `1 / sqrt(1 - beta2^step)` on the
+    /// second moment's root. Both Adams ([`Adam`] and the burn devices') take them from here.
+    pub fn step_scales(&self, step: u64) -> (f32, f32) {
+        let bc1 = 1.0 - self.beta1.powi(step as i32);
+        let bc2 = 1.0 - self.beta2.powi(step as i32);
+        (self.lr_at(step) / bc1, 1.0 / bc2.sqrt())
+    }
+
     /// The learning rate of step `step` (counted from 1): `lr` without a schedule; with
     /// [`cosine`](Self::cosine), `final_lr + (lr - final_lr) (1 + cos(pi min(step - 1, steps) /
     /// steps)) / 2`, so `lr` at the first step and `final_lr` from step `steps + 1` on.
@@ -381,10 +390,7 @@ impl Adam {
         use rayon::prelude::*;
         self.step += 1;
         let c = self.config;
-        let bc1 = 1.0 - c.beta1.powi(self.step as i32);
-        let bc2 = 1.0 - c.beta2.powi(self.step as i32);
-        let step_size = c.lr_at(self.step) / bc1;
-        let inv_bc2_sqrt = 1.0 / bc2.sqrt();
+        let (step_size, inv_bc2_sqrt) = c.step_scales(self.step);
         let grads: Vec<&Vec<f32>> = grad.layers.iter().flat_map(|g| [&g.weight, &g.bias]).collect();
         const CHUNK: usize = 1 << 14;
         for (((p, g), m), v) in net.params_mut().into_iter().zip(grads).zip(&mut self.exp_avg).zip(&mut self.exp_avg_sq)

@@ -5,6 +5,7 @@
 use minav_core::{ArrivalTest, Error, SimilarityArrival, similarity};
 use minav_rl::Normalizer;
 use minav_rl::arrival::{ArrivalHead, ArrivalHeadConfig, ArrivalScores, at_goal, head_input};
+use minav_rl::nn::{AdamConfig, CosineDecay};
 use minav_rl::testing_data::{line_dataset, line_embedding};
 use proptest::prelude::*;
 
@@ -209,6 +210,16 @@ fn data_it_cannot_learn_from_is_refused() {
         ("threshold", ArrivalHeadConfig { threshold: 1.0, ..cfg }),
         ("holdout", ArrivalHeadConfig { holdout: 1.0, ..cfg }),
         ("steps", ArrivalHeadConfig { steps: 0, ..cfg }),
+        // The optimiser is checked as the agents' are, its schedule included.
+        ("optim", ArrivalHeadConfig { optim: AdamConfig { lr: 0.0, ..cfg.optim }, ..cfg }),
+        ("optim", ArrivalHeadConfig { optim: AdamConfig { beta1: 1.0, ..cfg.optim }, ..cfg }),
+        (
+            "optim",
+            ArrivalHeadConfig {
+                optim: AdamConfig { cosine: Some(CosineDecay { steps: 0, final_lr: 0.0 }), ..cfg.optim },
+                ..cfg
+            },
+        ),
     ] {
         let err = ArrivalHead::train(&line_dataset(6, 30, D), &bad, &mut |_| {}).unwrap_err();
         assert!(matches!(err, Error::InvalidConfig { field: f, .. } if f == field), "{field}: {err}");
