@@ -995,6 +995,51 @@ mod tests {
         assert!(e.contains("192 values") && e.contains("d = 768"), "{e}");
     }
 
+    #[test]
+    fn an_evaluation_report_holds_the_summary_the_bands_and_the_extra_keys() {
+        use minav_robots::sim::eval::{Ending, EpisodeReport, EvalConfig, sample_pairs};
+        let sim = minav_robots::sim::SimRobot::new(minav_robots::sim::SimConfig::default()).unwrap();
+        let config = EvalConfig { episodes: 6, ..EvalConfig::default() };
+        let episodes: Vec<EpisodeReport> = sample_pairs(&sim, &config)
+            .unwrap()
+            .into_iter()
+            .enumerate()
+            .map(|(i, pair)| {
+                let success = i % 2 == 0;
+                EpisodeReport {
+                    pair,
+                    ending: if success { Ending::Success } else { Ending::FalseArrival },
+                    outcome: minav_core::metrics::EpisodeOutcome {
+                        success,
+                        declared_arrival: true,
+                        time_s: 10.0,
+                        shortest_time_s: 5.0,
+                    },
+                    steps: 50,
+                    final_distance_m: if success { 0.2 } else { 0.9 },
+                    final_similarity: 0.9,
+                    path: vec![pair.start, pair.goal],
+                }
+            })
+            .collect();
+        let dir = tempfile::tempdir().unwrap();
+        let extra = serde_json::json!({ "fqe_spearman": 0.5 });
+        let summary = stages::write_eval_report(dir.path(), &sim, "t", &episodes, &config, extra, "\nmore\n").unwrap();
+        assert!((summary.success_rate - 0.5).abs() < 1e-12);
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap()).unwrap();
+        for key in ["success_rate", "false_arrival_rate", "mean_time_s", "stl", "timeouts", "by_distance", "episodes"] {
+            assert!(report.get(key).is_some(), "report.json lacks {key}");
+        }
+        assert_eq!(report["fqe_spearman"], 0.5);
+        let bands = report["by_distance"].as_array().unwrap();
+        let counted: u64 = bands.iter().map(|b| b["summary"]["episodes"].as_u64().unwrap()).sum();
+        assert_eq!(counted, 6);
+        let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
+        assert!(md.contains("| shortest path (m) | episodes |") && md.ends_with("\nmore\n"), "{md}");
+        assert!(dir.path().join("map.png").exists());
+    }
+
     /// A short simulator recording with 32x32 frames.
     fn tiny_recording(dir: &std::path::Path) {
         use minav_core::Robot;

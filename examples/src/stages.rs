@@ -161,7 +161,8 @@ pub fn train_arrival(
 }
 
 /// Writes an evaluation into `out`: `report.json` (schema, layout, success_rate,
-/// false_arrival_rate, mean_time_s, stl, eval, episodes, plus the keys of `extra`; its
+/// false_arrival_rate, mean_time_s, stl, timeouts, by_distance (the metrics per metre of
+/// shortest path, [`by_distance`](minav_robots::sim::eval::by_distance)), eval, episodes, plus the keys of `extra`; its
 /// `arrival_test`, if any, names the arrival test in `report.md`),
 /// `report.md` (the summary and per-episode tables, then `extra_md`) and `map.png`.
 ///
@@ -177,8 +178,9 @@ pub fn write_eval_report(
     extra: serde_json::Value,
     extra_md: &str,
 ) -> Result<minav_robots::sim::eval::EvalSummary> {
-    use minav_robots::sim::eval::{EvalSummary, render_map, report_markdown};
+    use minav_robots::sim::eval::{DISTANCE_BAND_M, EvalSummary, by_distance, render_map, report_markdown};
     let summary = EvalSummary::of(episodes);
+    let bands = by_distance(episodes, DISTANCE_BAND_M)?;
     // The arrival test, as the caller described it in `extra` (else the method's).
     let arrival = extra.get("arrival_test").and_then(|v| v.as_str()).map_or_else(
         || {
@@ -192,7 +194,7 @@ pub fn write_eval_report(
         "schema": "minav.report", "layout": sim.config().layout,
         "success_rate": summary.success_rate, "false_arrival_rate": summary.false_arrival_rate,
         "mean_time_s": summary.mean_time_s, "stl": summary.stl, "timeouts": summary.timeouts,
-        "eval": config, "episodes": episodes,
+        "by_distance": bands, "eval": config, "episodes": episodes,
     });
     if let (Some(map), serde_json::Value::Object(more)) = (report.as_object_mut(), extra) {
         map.extend(more);

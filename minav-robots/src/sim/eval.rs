@@ -300,6 +300,10 @@ impl std::fmt::Display for Timeouts {
 impl EvalSummary {
     /// The metrics over `episodes`.
     pub fn of(episodes: &[EpisodeReport]) -> Self {
+        Self::of_refs(&episodes.iter().collect::<Vec<_>>())
+    }
+
+    fn of_refs(episodes: &[&EpisodeReport]) -> Self {
         let outcomes: Vec<EpisodeOutcome> = episodes.iter().map(|e| e.outcome).collect();
         Self {
             episodes: outcomes.len(),
@@ -310,6 +314,48 @@ impl EvalSummary {
             timeouts: Timeouts::of(episodes.iter().map(|e| e.ending)),
         }
     }
+}
+
+/// The width (metres of shortest path) of the bands in evaluation reports.
+pub const DISTANCE_BAND_M: f64 = 1.0;
+
+/// The episodes whose task's shortest path lies in `[from_m, to_m)`, and their metrics.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DistanceBand {
+    /// The band's shortest shortest path, metres (inclusive).
+    pub from_m: f64,
+    /// Its end, metres (exclusive).
+    pub to_m: f64,
+    /// The metrics over its episodes.
+    pub summary: EvalSummary,
+}
+
+/// The metrics per band of the tasks' shortest-path length, bands `width_m` wide from 0 m
+/// (`[0, w)`, `[w, 2w)`, ...), in order; bands without episodes are left out. Near and far
+/// goals fail differently (near ones by false arrivals, far ones by timing out), which one rate
+/// over all distances hides.
+///
+/// # Errors
+///
+/// [`Error::InvalidConfig`] unless `width_m` is finite and > 0.
+pub fn by_distance(episodes: &[EpisodeReport], width_m: f64) -> Result<Vec<DistanceBand>> {
+    if !(width_m.is_finite() && width_m > 0.0) {
+        return Err(Error::config("width_m", width_m, "must be finite and > 0"));
+    }
+    let mut bands = std::collections::BTreeMap::<u64, Vec<&EpisodeReport>>::new();
+    for e in episodes {
+        // Shortest paths are finite and >= 0 by construction; a negative one would join band 0.
+        let k = (e.pair.shortest_path_m / width_m).floor().max(0.0) as u64;
+        bands.entry(k).or_default().push(e);
+    }
+    Ok(bands
+        .into_iter()
+        .map(|(k, eps)| DistanceBand {
+            from_m: k as f64 * width_m,
+            to_m: (k + 1) as f64 * width_m,
+            summary: EvalSummary::of_refs(&eps),
+        })
+        .collect())
 }
 
 /// The simulated robot behind its safety layer, keeping the ground-truth pose at every
@@ -582,6 +628,22 @@ pub fn report_markdown(
         summary.stl
     );
     let _ = writeln!(s, "Of the {} episodes, {}.\n", summary.episodes, summary.timeouts);
+    let _ = writeln!(s, "| shortest path (m) | episodes | success rate | false-arrival rate | timed out |");
+    let _ = writeln!(s, "|---|---:|---:|---:|---:|");
+    for band in by_distance(episodes, DISTANCE_BAND_M).expect("a valid width") {
+        let b = &band.summary;
+        let _ = writeln!(
+            s,
+            "| {:.0}-{:.0} | {} | {:.1}% | {:.1}% | {} |",
+            band.from_m,
+            band.to_m,
+            b.episodes,
+            100.0 * b.success_rate,
+            100.0 * b.false_arrival_rate,
+            b.timeouts.total()
+        );
+    }
+    let _ = writeln!(s);
     let _ = writeln!(
         s,
         "Success: arrival declared ({arrival}) within {} m of the goal. Time: steps / {} Hz, {} steps ({} s) \
@@ -942,6 +1004,68 @@ mod tests {
         let names: Vec<String> =
             Ending::ALL.iter().map(|e| serde_json::to_value(e).unwrap().as_str().unwrap().to_owned()).collect();
         assert_eq!(names, Ending::ALL.map(Ending::as_str));
+    }
+
+    fn episode_at(shortest_path_m: f64, success: bool, declared_arrival: bool) -> EpisodeReport {
+        let pose = Pose2 { x: 1.0, y: 1.0, yaw: 0.0 };
+        let ending = match (declared_arrival, success) {
+            (true, true) => Ending::Success,
+            (true, false) => Ending::FalseArrival,
+            _ => Ending::Wandered,
+        };
+        EpisodeReport {
+            pair: EvalPair { start: pose, goal: pose, shortest_path_m },
+            ending,
+            outcome: EpisodeOutcome { success, declared_arrival, time_s: 10.0, shortest_time_s: 5.0 },
+            steps: 50,
+            final_distance_m: 0.0,
+            final_similarity: 0.5,
+            path: vec![pose],
+        }
+    }
+
+    #[test]
+    fn episodes_band_by_shortest_path() {
+        let eps = [episode_at(1.2, true, true), episode_at(4.5, false, false), episode_at(1.99, false, true)];
+        let bands = by_distance(&eps, 1.0).unwrap();
+        assert_eq!(bands.len(), 2, "empty bands are left out: {bands:?}");
+        assert_eq!((bands[0].from_m, bands[0].to_m, bands[0].summary.episodes), (1.0, 2.0, 2));
+        assert_eq!((bands[0].summary.success_rate, bands[0].summary.false_arrival_rate), (0.5, 0.5));
+        assert_eq!((bands[1].from_m, bands[1].to_m, bands[1].summary.timeouts.total()), (4.0, 5.0, 1));
+        for w in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert!(by_distance(&eps, w).is_err(), "width {w}");
+        }
+        assert!(by_distance(&[], 1.0).unwrap().is_empty());
+        let md = report_markdown("t", &EvalSummary::of(&eps), &eps, &EvalConfig::default(), "similarity >= 0.8");
+        assert!(md.contains("| 1-2 | 2 | 50.0% | 50.0% | 0 |"), "{md}");
+        assert!(md.contains("| 4-5 | 1 | 0.0% | 0.0% | 1 |"), "{md}");
+    }
+
+    proptest::proptest! {
+        /// The bands partition the episodes: each lies in its band, the bands are in order,
+        /// and their episode-weighted rates are the overall ones.
+        #[test]
+        fn distance_bands_partition_the_episodes(
+            tasks in proptest::collection::vec((0.0f64..9.0, proptest::bool::ANY, proptest::bool::ANY), 1..60),
+            width in 0.25f64..3.0,
+        ) {
+            let eps: Vec<EpisodeReport> = tasks.iter().map(|&(l, s, d)| episode_at(l, s && d, d)).collect();
+            let all = EvalSummary::of(&eps);
+            let bands = by_distance(&eps, width).unwrap();
+            proptest::prop_assert_eq!(bands.iter().map(|b| b.summary.episodes).sum::<usize>(), eps.len());
+            proptest::prop_assert!(bands.windows(2).all(|w| w[0].to_m <= w[1].from_m));
+            for e in &eps {
+                let l = e.pair.shortest_path_m;
+                proptest::prop_assert_eq!(bands.iter().filter(|b| b.from_m <= l && l < b.to_m).count(), 1);
+            }
+            let weighted = |f: fn(&EvalSummary) -> f64| {
+                bands.iter().map(|b| f(&b.summary) * b.summary.episodes as f64).sum::<f64>() / eps.len() as f64
+            };
+            proptest::prop_assert!((weighted(|s| s.success_rate) - all.success_rate).abs() < 1e-12);
+            proptest::prop_assert!((weighted(|s| s.false_arrival_rate) - all.false_arrival_rate).abs() < 1e-12);
+            let timed_out: usize = bands.iter().map(|b| b.summary.timeouts.total()).sum();
+            proptest::prop_assert_eq!(timed_out, all.timeouts.total());
+        }
     }
 
     #[test]
