@@ -332,7 +332,7 @@ pub struct DistanceBand {
 
 /// The metrics per band of the tasks' shortest-path length, bands `width_m` wide from 0 m
 /// (`[0, w)`, `[w, 2w)`, ...), in order; bands without episodes are left out. Near and far
-/// goals fail differently (near ones by false arrivals, far ones by timing out), which one rate
+/// goals fail differently (on the simulator far goals time out far more often), which one rate
 /// over all distances hides.
 ///
 /// # Errors
