@@ -200,7 +200,7 @@ pub fn write_eval_report(
         map.extend(more);
     }
     write_json(&out.join("report.json"), &report)?;
-    let md = report_markdown(title, &summary, episodes, config, &arrival) + extra_md;
+    let md = report_markdown(title, &summary, &bands, episodes, config, &arrival) + extra_md;
     let md_path = out.join("report.md");
     std::fs::write(&md_path, md).with_context(|| format!("writing {}", md_path.display()))?;
     crate::write_png(&out.join("map.png"), &render_map(sim, episodes, 40.0)?)?;

@@ -604,11 +604,12 @@ fn run_episode(
     })
 }
 
-/// The evaluation as a Markdown report: the summary table, then one row per episode. `arrival`
-/// describes the arrival test ([`ArrivalTest::describe`]).
+/// The evaluation as a Markdown report: the summary table, the bands of [`by_distance`], then
+/// one row per episode. `arrival` describes the arrival test ([`ArrivalTest::describe`]).
 pub fn report_markdown(
     title: &str,
     summary: &EvalSummary,
+    bands: &[DistanceBand],
     episodes: &[EpisodeReport],
     config: &EvalConfig,
     arrival: &str,
@@ -630,7 +631,7 @@ pub fn report_markdown(
     let _ = writeln!(s, "Of the {} episodes, {}.\n", summary.episodes, summary.timeouts);
     let _ = writeln!(s, "| shortest path (m) | episodes | success rate | false-arrival rate | timed out |");
     let _ = writeln!(s, "|---|---:|---:|---:|---:|");
-    for band in by_distance(episodes, DISTANCE_BAND_M).expect("a valid width") {
+    for band in bands {
         let b = &band.summary;
         let _ = writeln!(
             s,
@@ -962,7 +963,7 @@ mod tests {
             assert_eq!(eps[1].steps, 20);
             assert!((eps[1].outcome.time_s - 4.0).abs() < 1e-12, "capped at 20 steps / 5 Hz");
         }
-        let md = report_markdown("t", &summary, &eps, &cfg, "similarity >= 0.8");
+        let md = report_markdown("t", &summary, &by_distance(&eps, 1.0).unwrap(), &eps, &cfg, "similarity >= 0.8");
         assert_eq!(md.lines().filter(|l| l.starts_with("| 0 |") || l.starts_with("| 1 |")).count(), 2);
         assert!(md.contains("arrival declared (similarity >= 0.8) within 0.5 m"), "{md}");
     }
@@ -1036,7 +1037,8 @@ mod tests {
             assert!(by_distance(&eps, w).is_err(), "width {w}");
         }
         assert!(by_distance(&[], 1.0).unwrap().is_empty());
-        let md = report_markdown("t", &EvalSummary::of(&eps), &eps, &EvalConfig::default(), "similarity >= 0.8");
+        let md =
+            report_markdown("t", &EvalSummary::of(&eps), &bands, &eps, &EvalConfig::default(), "similarity >= 0.8");
         assert!(md.contains("| 1-2 | 2 | 50.0% | 50.0% | 0 |"), "{md}");
         assert!(md.contains("| 4-5 | 1 | 0.0% | 0.0% | 1 |"), "{md}");
     }
