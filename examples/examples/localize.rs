@@ -1,6 +1,7 @@
 //! Localizes a processed dataset in itself (`minav_core::localize`): every frame's embedding is
 //! looked up among the other frames' (those more than `exclude_records` away in recorded
-//! order), and replaced by the pose features of the mean recorded pose of the nearest ones.
+//! order), and replaced by the pose features of the pose read off the nearest ones (by default
+//! a local linear fit from their embeddings to their recorded poses; `--fit mean` averages them).
 //! The result is a processed dataset of its own, which `train`, `select`, `evaluate` and
 //! `navigate` take as any other: its encoder (the base encoder looked up in the map, the base
 //! dataset's embeddings at its recorded poses, kept beside it) is rebuilt from the directory.
@@ -11,15 +12,15 @@
 //! cargo run --release -p minav-examples --example localize -- --data processed/ --out localized/ --config l.toml
 //! ```
 //!
-//! The config file is a `LocalizeConfig` in TOML (`neighbours`, `exclude_records`, and a
-//! `[features]` table of `PoseFeatureConfig`); `--neighbours` and `--exclude-records` override
-//! it. Run again with the same dataset and settings, it keeps the localized dataset.
+//! The config file is a `LocalizeConfig` in TOML (`neighbours`, `fit`, `ridge`,
+//! `exclude_records`, and a `[features]` table of `PoseFeatureConfig`); `--neighbours`, `--fit`
+//! and `--exclude-records` override it. Run again with the same dataset and settings, it keeps the localized dataset.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use minav_core::localize::LocalizeConfig;
+use minav_core::localize::{LocalizeConfig, PoseFit};
 use minav_core::processed::ProcessedDataset;
 use minav_examples::stages;
 
@@ -37,12 +38,24 @@ struct Args {
     /// A TOML `LocalizeConfig`; its defaults otherwise.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Recorded frames averaged per estimate (overrides the config).
+    /// Recorded frames per estimate (overrides the config).
     #[arg(long)]
     neighbours: Option<usize>,
+    /// How the estimate is read off them: linear (a local linear fit) or mean (overrides the
+    /// config).
+    #[arg(long, value_parser = parse_fit)]
+    fit: Option<PoseFit>,
     /// Records either side of a frame left out when it is looked up (overrides the config).
     #[arg(long)]
     exclude_records: Option<usize>,
+}
+
+fn parse_fit(s: &str) -> std::result::Result<PoseFit, String> {
+    match s {
+        "linear" => Ok(PoseFit::Linear),
+        "mean" => Ok(PoseFit::Mean),
+        _ => Err(format!("{s:?}: expected linear or mean")),
+    }
 }
 
 fn main() {
@@ -53,6 +66,9 @@ fn real_main(args: Args) -> Result<()> {
     let mut config: LocalizeConfig = minav_examples::load_config(args.config.as_deref())?;
     if let Some(n) = args.neighbours {
         config.neighbours = n;
+    }
+    if let Some(f) = args.fit {
+        config.fit = f;
     }
     if let Some(w) = args.exclude_records {
         config.exclude_records = w;

@@ -1148,6 +1148,20 @@ mod tests {
         // A map of another encoder's embeddings is refused by name.
         let e = format!("{:#}", stages::load_localized(pixels(), &localized).err().unwrap());
         assert!(e.contains("localizer_map.npy") && e.contains("whitened16-"), "{e}");
+        // A localizer.json written before the fit existed (no `fit`, no `ridge`) averaged its
+        // neighbours: it is read as the mean, so the dataset keeps its encoder and is kept.
+        let mean = LocalizeConfig { fit: minav_core::localize::PoseFit::Mean, ..config };
+        let (old, _, _) = stages::localized_dataset(&base, &processed, &localized, &mean).unwrap();
+        assert_ne!(old.meta.encoder, ds.meta.encoder);
+        let path = localized.join(stages::LOCALIZER_CONFIG);
+        let mut file: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        let fields = file["config"].as_object_mut().unwrap();
+        assert!(fields.remove("fit").is_some() && fields.remove("ridge").is_some());
+        std::fs::write(&path, serde_json::to_vec(&file).unwrap()).unwrap();
+        let (legacy, _) = stages::dataset_encoder(&encoder_args(&[]), &localized).unwrap();
+        assert_eq!(legacy.identity(), old.meta.encoder);
+        let (_, _, kept) = stages::localized_dataset(&base, &processed, &localized, &mean).unwrap();
+        assert!(kept);
     }
 
     #[test]

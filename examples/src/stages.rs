@@ -760,6 +760,17 @@ struct LocalizerFile {
     report: minav_core::localize::LocalizationReport,
 }
 
+/// A [`LOCALIZER_CONFIG`] file. One written before the config had a `fit` averaged its
+/// neighbours, and says so by leaving the field out: it is read as `"mean"` (the config's
+/// default is now the linear fit), so that a dataset localized then keeps its encoder.
+fn read_localizer_file(bytes: &[u8]) -> Result<LocalizerFile> {
+    let mut value: serde_json::Value = serde_json::from_slice(bytes)?;
+    if let Some(config) = value.get_mut("config").and_then(serde_json::Value::as_object_mut) {
+        config.entry("fit").or_insert_with(|| serde_json::json!("mean"));
+    }
+    Ok(serde_json::from_value(value)?)
+}
+
 /// `base` (the processed dataset in `base_dir`) localized in itself
 /// ([`minav_core::localize::localize_dataset`]), as a processed dataset of its own in `out`:
 /// the pose features of each frame's estimate as its embeddings, the map ([`LOCALIZER_MAP`]),
@@ -780,13 +791,13 @@ pub fn localized_dataset(
 ) -> Result<(minav_core::processed::ProcessedDataset, minav_core::localize::LocalizationReport, bool)> {
     use minav_core::localize::{Localizer, localized_identity};
     if let Ok(bytes) = std::fs::read(out.join(LOCALIZER_CONFIG))
-        && let Ok(file) = serde_json::from_slice::<LocalizerFile>(&bytes)
+        && let Ok(file) = read_localizer_file(&bytes)
         && file.config == *config
         && file.inner == base.meta.encoder
         && let Ok(kept) = minav_core::processed::ProcessedDataset::load(out)
     {
         let poses = base.poses.as_ref().context("the base dataset has no poses.npy")?;
-        let localizer = Localizer::new(base.embeddings.clone(), poses.view(), config.neighbours)?;
+        let localizer = Localizer::of_config(base.embeddings.clone(), poses.view(), config)?;
         if kept.meta.encoder == localized_identity(&localizer, &config.features, &base.meta.encoder)
             && kept.len() == base.len()
         {
@@ -821,8 +832,7 @@ pub fn localized_dataset(
 pub fn load_localized(inner: Box<dyn Encoder>, processed: &Path) -> Result<Box<dyn Encoder>> {
     let path = processed.join(LOCALIZER_CONFIG);
     let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-    let file: LocalizerFile =
-        serde_json::from_slice(&bytes).with_context(|| format!("{}: not a localizer config", path.display()))?;
+    let file = read_localizer_file(&bytes).with_context(|| format!("{}: not a localizer config", path.display()))?;
     if inner.identity() != file.inner {
         bail!(
             "{} maps embeddings of {}, but the encoder is {}",
@@ -833,7 +843,7 @@ pub fn load_localized(inner: Box<dyn Encoder>, processed: &Path) -> Result<Box<d
     }
     let map: ndarray::Array2<f32> = read_npy(&processed.join(LOCALIZER_MAP), "a 2-D float32 .npy")?;
     let poses: ndarray::Array2<f32> = read_npy(&processed.join("poses.npy"), "a 2-D float32 .npy")?;
-    let localizer = minav_core::localize::Localizer::new(map, poses.view(), file.config.neighbours)
+    let localizer = minav_core::localize::Localizer::of_config(map, poses.view(), &file.config)
         .with_context(|| format!("the map in {}", processed.display()))?;
     let enc = minav_core::localize::LocalizedEncoder::new(inner, localizer, &file.config.features)
         .with_context(|| format!("the map in {}", processed.display()))?;

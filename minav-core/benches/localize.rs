@@ -1,16 +1,18 @@
 //! Bench binary: the time to look one view up in a map (`minav_core::localize`): a
-//! `Localizer`'s lookup (one pass over the map per query, its norms computed once), and the two
+//! `Localizer`'s lookup (one pass over the map per query, its norms computed once) averaging
+//! `--k` neighbours, the same reading its pose off a linear fit over `--k-linear` neighbours
+//! (the default `LocalizeConfig`), and the two
 //! free functions `nearest_indices` (the same pass, norms computed per call) and
 //! `nearest_indices_batched` (a matrix product), side by side on the same map and queries in
 //! one run.
 //!
 //! Prints one JSON line per (map size, way, batch): the median of 7 timed runs, in
-//! milliseconds per query. `cargo bench -p minav-core --bench localize -- --dim 64 --k 5`
+//! milliseconds per query. `cargo bench -p minav-core --bench localize -- --dim 64 --k 5 --k-linear 64`
 //! (maps of 18,000 and 144,000 frames: the quickstart's hour and the recipe's 8 h).
 
 use std::time::Instant;
 
-use minav_core::localize::{Localizer, nearest_indices, nearest_indices_batched};
+use minav_core::localize::{Localizer, PoseFit, nearest_indices, nearest_indices_batched};
 use ndarray::Array2;
 use rand::{RngExt, SeedableRng};
 
@@ -22,18 +24,23 @@ fn arg(name: &str, default: usize) -> usize {
 fn main() {
     let dim = arg("--dim", 64);
     let k = arg("--k", 5);
+    let k_linear = arg("--k-linear", 64);
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(1);
     for frames in [18_000usize, 144_000] {
         let map = Array2::from_shape_fn((frames, dim), |_| rng.random_range(-1.0f32..1.0));
         let poses = Array2::from_shape_fn((frames, 3), |_| rng.random_range(-1.0f32..1.0));
         let localizer = Localizer::new(map.clone(), poses.view(), k).expect("a valid map");
+        let linear = Localizer::new(map.clone(), poses.view(), k_linear)
+            .and_then(|l| l.with_fit(PoseFit::Linear, 0.01))
+            .expect("a valid map");
         for batch in [1usize, 256] {
             let queries = Array2::from_shape_fn((batch, dim), |_| rng.random_range(-1.0f32..1.0));
             let mut first: Option<Vec<Vec<usize>>> = None;
-            for way in ["localizer", "pass", "product"] {
+            for way in ["localizer", "linear", "pass", "product"] {
                 let run = || match way {
-                    "localizer" => {
-                        std::hint::black_box(localizer.locate(queries.view()).expect("valid queries"));
+                    "localizer" | "linear" => {
+                        let l = if way == "linear" { &linear } else { &localizer };
+                        std::hint::black_box(l.locate(queries.view()).expect("valid queries"));
                         Vec::new()
                     }
                     "pass" => nearest_indices(map.view(), queries.view(), k, |_, _| false),
@@ -41,7 +48,7 @@ fn main() {
                 };
                 let got = run();
                 // Random maps have no near ties: the two free functions must agree.
-                if way != "localizer" {
+                if !matches!(way, "localizer" | "linear") {
                     assert_eq!(first.get_or_insert_with(|| got.clone()), &got, "the two ways disagree");
                 }
                 let reps = (200_000 / frames / batch).max(1);
@@ -55,8 +62,11 @@ fn main() {
                 }
                 ms.sort_by(f64::total_cmp);
                 println!(
-                    "{{\"frames\":{frames},\"dim\":{dim},\"k\":{k},\"batch\":{batch},\"way\":\"{way}\",\"ms_per_query\":{:.4},\"min\":{:.4},\"max\":{:.4}}}",
-                    ms[3], ms[0], ms[6]
+                    "{{\"frames\":{frames},\"dim\":{dim},\"k\":{},\"batch\":{batch},\"way\":\"{way}\",\"ms_per_query\":{:.4},\"min\":{:.4},\"max\":{:.4}}}",
+                    if way == "linear" { k_linear } else { k },
+                    ms[3],
+                    ms[0],
+                    ms[6]
                 );
             }
         }

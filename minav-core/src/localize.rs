@@ -1,6 +1,8 @@
 //! Reading the robot's pose out of a view by looking it up in the exploration: a view's
-//! embedding is compared with every recorded frame's, and the recorded poses of the nearest
-//! ones are averaged. The result is an encoder ([`LocalizedEncoder`]) whose features are the
+//! embedding is compared with every recorded frame's, and its pose is read off the recorded
+//! poses of the nearest ones: by default through a local linear fit from their embeddings to
+//! their poses ([`linear_pose`]), which places the view between its neighbours, or as their
+//! mean ([`mean_pose`]). The result is an encoder ([`LocalizedEncoder`]) whose features are the
 //! [`PoseFeatures`] of that estimate, so the policy, the goal similarity and the arrival test
 //! all work on where the two views were taken rather than on how alike they look.
 //!
@@ -10,8 +12,10 @@
 //! nearby pairs share), and a few hundred hidden units do not learn it. The lookup itself is
 //! cheap and accurate on the simulator's recordings: with the default histograms, a frame of
 //! the 8 h recording looked up among the others (its own 50 s of path left out) lands 0.156 m
-//! rms from where it was taken, and the recipe trained on these features reaches 82% of its
-//! goals (docs/results.md, "Looking the view up in the exploration").
+//! rms from where it was taken by the mean of its 5 nearest, and the recipe trained on these
+//! features reaches 82% of its goals (docs/results.md, "Looking the view up in the
+//! exploration"); on the quickstart's 4 h recording the linear fit over 64 neighbours halves
+//! the mean's 0.209 m to 0.100 m ("A linear fit over the neighbours").
 //!
 //! What it needs: the recorded poses of the exploration (odometry on a robot, which drifts;
 //! views of one place taken far apart in time then carry different poses) and a map as large
@@ -36,13 +40,35 @@ use crate::pose_features::{PoseFeatureConfig, PoseFeatures};
 use crate::processed::ProcessedDataset;
 use crate::types::{Pose2, RgbImage};
 
+/// How a view's pose is read off the poses of its nearest recorded frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PoseFit {
+    /// Their mean pose ([`mean_pose`]): where the nearest frames were recorded, on average.
+    Mean,
+    /// A local linear fit from their embeddings to their poses, read at the view's embedding
+    /// ([`linear_pose`]): how the pose changes with the embedding around the view, so the
+    /// estimate lands between the neighbours where the view lies between them rather than at
+    /// their centre. Halves the error of the mean on the simulator's recordings.
+    Linear,
+}
+
 /// How views are looked up and what the features of the estimate are.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LocalizeConfig {
-    /// Recorded frames averaged per estimate. Default 5 (on the 8 h recording: 0.161 m rms with
-    /// 5, 0.170 m with 10, 0.188 m with 20).
+    /// Recorded frames per estimate: averaged ([`PoseFit::Mean`]) or fitted
+    /// ([`PoseFit::Linear`]). Default 64, for the linear fit (the mean does best with 5: on the
+    /// 8 h recording 0.161 m rms with 5, 0.170 m with 10, 0.188 m with 20).
     pub neighbours: usize,
+    /// How the estimate is read off the neighbours. Default [`PoseFit::Linear`] (on the 4 h
+    /// quickstart recording, each frame looked up among the others: 0.10 m rms against 0.21 m
+    /// for the mean of 5; docs/results.md, "A linear fit over the neighbours").
+    pub fit: PoseFit,
+    /// The linear fit's ridge: added to the diagonal of its normal equations, except the
+    /// intercept's, so that a fit over fewer neighbours than the embedding has values is still
+    /// determined. Unused by the mean. Default 0.01 (for unit-norm embeddings).
+    pub ridge: f64,
     /// When a dataset is localized for training, each frame is looked up among the frames more
     /// than this many records away from it (250: 50 s at 5 Hz). Default 250.
     pub exclude_records: usize,
@@ -52,7 +78,13 @@ pub struct LocalizeConfig {
 
 impl Default for LocalizeConfig {
     fn default() -> Self {
-        Self { neighbours: 5, exclude_records: 250, features: PoseFeatureConfig::default() }
+        Self {
+            neighbours: 64,
+            fit: PoseFit::Linear,
+            ridge: 0.01,
+            exclude_records: 250,
+            features: PoseFeatureConfig::default(),
+        }
     }
 }
 
@@ -66,6 +98,7 @@ impl LocalizeConfig {
         if self.neighbours == 0 {
             return Err(Error::config("neighbours", self.neighbours, "must be >= 1"));
         }
+        check_ridge(self.ridge)?;
         self.features.validate()
     }
 }
@@ -202,6 +235,103 @@ pub fn mean_pose(poses: &[Pose2], indices: &[usize]) -> Pose2 {
     Pose2 { x: x / n, y: y / n, yaw: s.atan2(c) }
 }
 
+fn check_ridge(ridge: f64) -> Result<()> {
+    if ridge.is_finite() && ridge > 0.0 { Ok(()) } else { Err(Error::config("ridge", ridge, "must be finite and > 0")) }
+}
+
+/// The pose of `query` read off a linear fit over its nearest frames `indices` of `map`
+/// (recorded at `poses`): the least-squares map, with ridge `ridge` on its slopes, from an
+/// embedding's offset `e - query` to the pose's `x`, `y`, `cos yaw` and `sin yaw`, taken at
+/// offset 0 (its intercept). The heading is the angle of the fitted `(cos, sin)`. Where the
+/// pose is a smooth function of the embedding around the query, this interpolates between the
+/// neighbours; their mean ([`mean_pose`]) only averages them, and is off by wherever the
+/// query sits among them.
+///
+/// # Panics
+///
+/// If `indices` is empty or one is out of range, `query` is not as wide as `map`, or `ridge` is
+/// not positive (without it a fit over fewer neighbours than unknowns is not determined).
+pub fn linear_pose(map: ArrayView2<'_, f32>, poses: &[Pose2], indices: &[usize], query: &[f32], ridge: f64) -> Pose2 {
+    assert!(!indices.is_empty(), "linear_pose needs at least one neighbour");
+    assert_eq!(map.ncols(), query.len(), "linear_pose: the query as wide as the map");
+    assert!(ridge > 0.0, "linear_pose: the ridge must be positive, not {ridge}");
+    let n = query.len() + 1;
+    // The normal equations (X^T X + R) c = X^T Y, with rows x = [1, e - query] and
+    // y = [x, y, cos yaw, sin yaw]; R is the ridge on every slope.
+    let mut a = vec![0.0f64; n * n];
+    let mut b = vec![0.0f64; n * 4];
+    let mut x = vec![0.0f64; n];
+    x[0] = 1.0;
+    for &i in indices {
+        for (xi, (&e, &q)) in x[1..].iter_mut().zip(map.row(i).iter().zip(query)) {
+            *xi = f64::from(e) - f64::from(q);
+        }
+        let p = &poses[i];
+        let y = [p.x, p.y, p.yaw.cos(), p.yaw.sin()];
+        for r in 0..n {
+            let xr = x[r];
+            for (acc, &xc) in a[r * n..r * n + r + 1].iter_mut().zip(&x[..=r]) {
+                *acc += xr * xc;
+            }
+            for (acc, &yc) in b[r * 4..r * 4 + 4].iter_mut().zip(&y) {
+                *acc += xr * yc;
+            }
+        }
+    }
+    for r in 1..n {
+        a[r * n + r] += ridge;
+    }
+    match cholesky_solve(&mut a, &mut b, n, 4) {
+        Some(()) => Pose2 { x: b[0], y: b[1], yaw: b[3].atan2(b[2]) },
+        // With a positive ridge the equations are positive definite; only values beyond
+        // `f64`'s range break the factorisation, and the mean is then the estimate.
+        None => mean_pose(poses, indices),
+    }
+}
+
+/// Solves `A X = B` in place for a symmetric positive definite `A` (`n x n`, its lower
+/// triangle read, row-major) and `B` (`n x m`, row-major), by Cholesky factorisation; `B`
+/// becomes `X`. `None` if `A` is not positive definite.
+fn cholesky_solve(a: &mut [f64], b: &mut [f64], n: usize, m: usize) -> Option<()> {
+    for j in 0..n {
+        let mut d = a[j * n + j];
+        for k in 0..j {
+            d -= a[j * n + k] * a[j * n + k];
+        }
+        // Not positive, or NaN: not positive definite.
+        if d.is_nan() || d <= 0.0 {
+            return None;
+        }
+        let d = d.sqrt();
+        a[j * n + j] = d;
+        for i in j + 1..n {
+            let mut v = a[i * n + j];
+            for k in 0..j {
+                v -= a[i * n + k] * a[j * n + k];
+            }
+            a[i * n + j] = v / d;
+        }
+    }
+    // L Y = B, then L^T X = Y.
+    for c in 0..m {
+        for i in 0..n {
+            let mut v = b[i * m + c];
+            for k in 0..i {
+                v -= a[i * n + k] * b[k * m + c];
+            }
+            b[i * m + c] = v / a[i * n + i];
+        }
+        for i in (0..n).rev() {
+            let mut v = b[i * m + c];
+            for k in i + 1..n {
+                v -= a[k * n + i] * b[k * m + c];
+            }
+            b[i * m + c] = v / a[i * n + i];
+        }
+    }
+    Some(())
+}
+
 /// A map of recorded frames: one embedding and one pose each.
 #[derive(Debug, Clone)]
 pub struct Localizer {
@@ -209,11 +339,15 @@ pub struct Localizer {
     norms: Vec<f32>,
     poses: Vec<Pose2>,
     neighbours: usize,
+    fit: PoseFit,
+    ridge: f64,
 }
 
 impl Localizer {
     /// A map of `embeddings` (`[N, d]`) taken at `poses` (`[N, 3]`: `x, y, yaw`, a processed
-    /// dataset's `poses.npy`), estimating from `neighbours` frames.
+    /// dataset's `poses.npy`), estimating the mean pose of `neighbours` frames
+    /// ([`PoseFit::Mean`]; [`with_fit`](Self::with_fit) for another, [`of_config`](Self::of_config)
+    /// for a [`LocalizeConfig`]'s).
     ///
     /// # Errors
     ///
@@ -245,7 +379,43 @@ impl Localizer {
             .map(|r| Pose2 { x: f64::from(r[0]), y: f64::from(r[1]), yaw: f64::from(r[2]) })
             .collect();
         let map = embeddings.as_standard_layout().into_owned();
-        Ok(Self { norms: row_norms(map.view()), map, poses, neighbours })
+        Ok(Self { norms: row_norms(map.view()), map, poses, neighbours, fit: PoseFit::Mean, ridge: 0.0 })
+    }
+
+    /// The map of [`new`](Self::new), estimating as `config` says (its `neighbours`, `fit`
+    /// and `ridge`).
+    ///
+    /// # Errors
+    ///
+    /// As [`new`](Self::new) and [`with_fit`](Self::with_fit).
+    pub fn of_config(embeddings: Array2<f32>, poses: ArrayView2<'_, f32>, config: &LocalizeConfig) -> Result<Self> {
+        Self::new(embeddings, poses, config.neighbours)?.with_fit(config.fit, config.ridge)
+    }
+
+    /// The same map, reading its estimates off the neighbours with `fit` (`ridge` is the linear
+    /// fit's, unused by the mean).
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] for a linear fit whose ridge is not finite and positive.
+    pub fn with_fit(mut self, fit: PoseFit, ridge: f64) -> Result<Self> {
+        self.ridge = match fit {
+            PoseFit::Mean => 0.0,
+            PoseFit::Linear => {
+                check_ridge(ridge)?;
+                ridge
+            }
+        };
+        self.fit = fit;
+        Ok(self)
+    }
+
+    /// The estimate of `query` from its nearest frames `near`.
+    fn estimate(&self, near: &[usize], query: &[f32]) -> Pose2 {
+        match self.fit {
+            PoseFit::Mean => mean_pose(&self.poses, near),
+            PoseFit::Linear => linear_pose(self.map.view(), &self.poses, near, query, self.ridge),
+        }
     }
 
     /// The map's frames.
@@ -268,13 +438,19 @@ impl Localizer {
         self.map.view()
     }
 
-    /// The first 12 hex digits of the SHA-256 of the map's embeddings, its poses and the
-    /// neighbour count: two localizers with the same digest give the same estimates.
+    /// The first 12 hex digits of the SHA-256 of the map's embeddings, its poses, the
+    /// neighbour count and (for a linear fit: the mean's digests are those of the maps made
+    /// before the fit existed) the fit and its ridge: two localizers with the same digest give
+    /// the same estimates.
     pub fn digest(&self) -> String {
         let mut h = Sha256::new();
         h.update((self.map.nrows() as u64).to_le_bytes());
         h.update((self.map.ncols() as u64).to_le_bytes());
         h.update((self.neighbours as u64).to_le_bytes());
+        if self.fit == PoseFit::Linear {
+            h.update(b"linear");
+            h.update(self.ridge.to_le_bytes());
+        }
         for v in &self.map {
             h.update(v.to_le_bytes());
         }
@@ -304,7 +480,7 @@ impl Localizer {
             return Err(Error::NonFinite { what: "localizer queries".into(), index });
         }
         let near = nearest_with_norms(self.map.view(), &self.norms, queries, self.neighbours, |_, _| false);
-        Ok(near.iter().map(|n| mean_pose(&self.poses, n)).collect())
+        Ok(near.iter().zip(queries.rows()).map(|(n, q)| self.estimate(n, &q.to_vec())).collect())
     }
 
     /// The estimated pose of each of the map's own frames, looked up among the frames more than
@@ -328,7 +504,7 @@ impl Localizer {
         let near = nearest_indices_batched(self.map.view(), self.map.view(), self.neighbours, |q, r| {
             q.abs_diff(r) <= exclude_records
         });
-        Ok(near.iter().map(|n| mean_pose(&self.poses, n)).collect())
+        Ok(near.iter().zip(self.map.rows()).map(|(n, q)| self.estimate(n, &q.to_vec())).collect())
     }
 }
 
@@ -475,7 +651,7 @@ pub fn localize_dataset(
 ) -> Result<(ProcessedDataset, Localizer, LocalizationReport)> {
     config.validate()?;
     let poses = ds.poses.as_ref().ok_or_else(|| Error::shape("localizing poses.npy", "recorded poses", "none"))?;
-    let localizer = Localizer::new(ds.embeddings.clone(), poses.view(), config.neighbours)?;
+    let localizer = Localizer::of_config(ds.embeddings.clone(), poses.view(), config)?;
     let estimates = localizer.locate_own(config.exclude_records)?;
     let features = PoseFeatures::new(&config.features)?;
     let mut out = ds.clone();
@@ -685,5 +861,93 @@ mod tests {
             prop_assert_eq!(nearest_indices(refs.view(), qs.view(), k, skip), want.clone());
             prop_assert_eq!(nearest_indices_batched(refs.view(), qs.view(), k, skip), want);
         }
+
+        /// Neighbours all recorded at one pose give that pose, whatever their embeddings and
+        /// the query's: the intercept alone fits them exactly, at no cost in ridge.
+        #[test]
+        fn neighbours_at_one_pose_give_that_pose(
+            emb in proptest::collection::vec(-1.0f32..1.0, 6 * 4),
+            query in proptest::collection::vec(-1.0f32..1.0, 4),
+            (x, y, yaw) in (-5.0f64..5.0, -5.0f64..5.0, -3.1f64..3.1),
+            k in 1usize..7,
+            ridge in 1e-4f64..1.0,
+        ) {
+            let map = Array2::from_shape_vec((6, 4), emb).unwrap();
+            let poses = vec![Pose2 { x, y, yaw }; 6];
+            let idx: Vec<usize> = (0..k).collect();
+            let p = linear_pose(map.view(), &poses, &idx, &query, ridge);
+            prop_assert!((p.x - x).abs() < 1e-9 && (p.y - y).abs() < 1e-9 && (p.yaw - yaw).abs() < 1e-9, "{:?}", p);
+        }
+
+        /// The fit does not depend on the order its neighbours come in.
+        #[test]
+        fn the_linear_fit_ignores_the_neighbours_order(
+            emb in proptest::collection::vec(-1.0f32..1.0, 8 * 3),
+            pos in proptest::collection::vec(-2.0f64..2.0, 8 * 3),
+            query in proptest::collection::vec(-1.0f32..1.0, 3),
+            seed in any::<u64>(),
+        ) {
+            let map = Array2::from_shape_vec((8, 3), emb).unwrap();
+            let poses: Vec<Pose2> = pos.chunks(3).map(|c| Pose2::new(c[0], c[1], c[2])).collect();
+            let idx: Vec<usize> = (0..8).collect();
+            let mut shuffled = idx.clone();
+            let mut rng = <rand::rngs::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
+            rand::seq::SliceRandom::shuffle(&mut shuffled[..], &mut rng);
+            let (a, b) = (linear_pose(map.view(), &poses, &idx, &query, 0.01), linear_pose(map.view(), &poses, &shuffled, &query, 0.01));
+            prop_assert!(a.distance(&b) < 1e-9 && (a.yaw - b.yaw).abs() < 1e-9, "{:?} {:?}", a, b);
+        }
+    }
+
+    /// Poses that are an affine function of the embedding: the linear fit reads the pose of a
+    /// query off its neighbours wherever it lies among them, the mean only at their centre.
+    #[test]
+    fn the_linear_fit_interpolates_where_the_mean_averages() {
+        // 3-D embeddings on a grid; x = 2 e0 - e1 + 0.5, y = e2, yaw = 0.3 e0.
+        let mut rows = Vec::new();
+        for i in 0..5 {
+            for j in 0..5 {
+                for k in 0..5 {
+                    rows.extend([i as f32 * 0.1, j as f32 * 0.1, k as f32 * 0.1]);
+                }
+            }
+        }
+        let map = Array2::from_shape_vec((125, 3), rows).unwrap();
+        let pose_of = |e: &[f32]| {
+            let e: Vec<f64> = e.iter().map(|&v| f64::from(v)).collect();
+            Pose2::new(2.0 * e[0] - e[1] + 0.5, e[2], 0.3 * e[0])
+        };
+        let poses: Vec<Pose2> = map.rows().into_iter().map(|r| pose_of(r.as_slice().unwrap())).collect();
+        // A query off the grid's points, and its 20 nearest frames: not centred on it.
+        let query = [0.07f32, 0.33, 0.11];
+        let near = nearest_indices(map.view(), ndarray::aview2(&[query]), 20, |_, _| false).remove(0);
+        let want = pose_of(&query);
+        let lin = linear_pose(map.view(), &poses, &near, &query, 1e-6);
+        assert!(lin.distance(&want) < 1e-4 && (lin.yaw - want.yaw).abs() < 1e-4, "{lin:?} against {want:?}");
+        let mean = mean_pose(&poses, &near);
+        assert!(mean.distance(&want) > 0.01, "{mean:?} against {want:?}");
+        // Fewer neighbours than the fit has unknowns: the ridge keeps it determined and near.
+        let few = linear_pose(map.view(), &poses, &near[..2], &query, 0.01);
+        assert!(few.x.is_finite() && few.distance(&want) < 0.3, "{few:?}");
+        // Through a Localizer: its estimate is the fit's; the config's ridge is checked.
+        let flat = Array2::from_shape_fn((125, 3), |(i, c)| match c {
+            0 => poses[i].x as f32,
+            1 => poses[i].y as f32,
+            _ => poses[i].yaw as f32,
+        });
+        let loc = Localizer::new(map.clone(), flat.view(), 20).unwrap().with_fit(PoseFit::Linear, 1e-6).unwrap();
+        let p = loc.locate(ndarray::aview2(&[query])).unwrap()[0];
+        assert!(p.distance(&want) < 1e-3, "{p:?}");
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let err = Localizer::new(map.clone(), flat.view(), 20).unwrap().with_fit(PoseFit::Linear, bad).unwrap_err();
+            assert!(err.to_string().contains("ridge"), "{err}");
+            assert!(LocalizeConfig { ridge: bad, ..Default::default() }.validate().is_err());
+        }
+        // The mean ignores the ridge; the digest tells the fits apart, and a mean's is the one
+        // it had before the fit existed (so datasets localized then keep their identity).
+        let mean_loc = Localizer::new(map.clone(), flat.view(), 20).unwrap();
+        assert_eq!(mean_loc.digest(), mean_loc.clone().with_fit(PoseFit::Mean, f64::NAN).unwrap().digest());
+        assert_ne!(mean_loc.digest(), loc.digest());
+        let config = LocalizeConfig { neighbours: 20, ridge: 1e-6, ..Default::default() };
+        assert_eq!(Localizer::of_config(map, flat.view(), &config).unwrap().digest(), loc.digest());
     }
 }
