@@ -27,7 +27,7 @@
 //!
 //! Distances are taken in `f32` as `|r|^2 - 2 r . q`: of unit-norm embeddings, two frames whose
 //! distances differ by less than about `1e-7` may be ordered either way by the two ways of
-//! computing them (and by builds that sum in another order), and the estimate then averages
+//! computing them (and by builds that sum in another order), and the estimate then uses
 //! the other, equally near frame. The same build gives the same bytes.
 
 use ndarray::{Array2, ArrayView2, Axis};
@@ -484,7 +484,9 @@ impl Localizer {
     }
 
     /// The estimated pose of each of the map's own frames, looked up among the frames more than
-    /// `exclude_records` away from it in the map's order.
+    /// `exclude_records` away from it in the map's order. The frames are shared among the
+    /// cores in runs of 256 (the batches of [`nearest_indices_batched`], so the estimates are
+    /// the same, to the byte, on any number of cores).
     ///
     /// # Errors
     ///
@@ -501,10 +503,22 @@ impl Localizer {
                 format!("leaves the middle frame of the {n}-frame map no frame to be looked up among"),
             ));
         }
-        let near = nearest_indices_batched(self.map.view(), self.map.view(), self.neighbours, |q, r| {
-            q.abs_diff(r) <= exclude_records
+        let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+        let per = n.div_ceil(cores).div_ceil(256).max(1) * 256;
+        let part = |from: usize| {
+            let rows = self.map.slice(ndarray::s![from..(from + per).min(n), ..]);
+            let near = nearest_indices_batched(self.map.view(), rows, self.neighbours, |q, r| {
+                (from + q).abs_diff(r) <= exclude_records
+            });
+            near.iter().zip(rows.rows()).map(|(nb, q)| self.estimate(nb, &q.to_vec())).collect::<Vec<_>>()
+        };
+        let parts: Vec<Vec<Pose2>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = (per..n).step_by(per).map(|from| scope.spawn(move || part(from))).collect();
+            let mut parts = vec![part(0)];
+            parts.extend(handles.into_iter().map(|h| h.join().expect("a localizing thread panicked")));
+            parts
         });
-        Ok(near.iter().zip(self.map.rows()).map(|(n, q)| self.estimate(n, &q.to_vec())).collect())
+        Ok(parts.concat())
     }
 }
 
