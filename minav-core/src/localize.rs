@@ -135,7 +135,6 @@ fn nearest_with_norms(
     assert_eq!(references.ncols(), queries.ncols(), "nearest_indices: queries as wide as the references");
     let flat = references.as_standard_layout();
     let flat = flat.as_slice().expect("a standard-layout array is contiguous");
-    let mut best = Vec::with_capacity(k + 1);
     let d = references.ncols().max(1);
     queries
         .rows()
@@ -143,7 +142,7 @@ fn nearest_with_norms(
         .enumerate()
         .map(|(q, row)| {
             let row = row.to_vec();
-            nearest_of(q, flat.chunks_exact(d).map(|r| dot(r, &row)), norms, k, &skip, &mut best)
+            nearest_of(q, flat.chunks_exact(d).map(|r| dot(r, &row)), norms, k, &skip)
         })
         .collect()
 }
@@ -163,12 +162,11 @@ pub fn nearest_indices_batched(
 ) -> Vec<Vec<usize>> {
     assert_eq!(references.ncols(), queries.ncols(), "nearest_indices: queries as wide as the references");
     let norms = row_norms(references);
-    let mut best = Vec::with_capacity(k + 1);
     let mut out = Vec::with_capacity(queries.nrows());
     for (c, chunk) in queries.axis_chunks_iter(Axis(0), 256).enumerate() {
         let dots = chunk.dot(&references.t());
         for (j, row) in dots.rows().into_iter().enumerate() {
-            out.push(nearest_of(c * 256 + j, row.iter().copied(), &norms, k, &skip, &mut best));
+            out.push(nearest_of(c * 256 + j, row.iter().copied(), &norms, k, &skip));
         }
     }
     out
@@ -187,19 +185,45 @@ fn nearest_of(
     norms: &[f32],
     k: usize,
     skip: &impl Fn(usize, usize) -> bool,
-    best: &mut Vec<(f32, usize)>,
 ) -> Vec<usize> {
-    best.clear();
+    // A max-heap of the k nearest so far, the farthest (and of equally far ones the latest) on
+    // top: a nearer reference replaces it in log k steps, however many do.
+    let mut best = std::collections::BinaryHeap::with_capacity(k + 1);
     for (r, (p, &nr)) in dots.zip(norms).enumerate() {
         let d = nr - 2.0 * p;
         // Strictly nearer than the k-th so far: an equal distance keeps the earlier one.
-        if (best.len() < k || d < best[best.len() - 1].0) && !skip(q, r) {
-            let at = best.partition_point(|b| b.0 <= d);
-            best.insert(at, (d, r));
-            best.truncate(k);
+        if (best.len() < k || best.peek().is_some_and(|b: &Near| d < b.0)) && !skip(q, r) {
+            best.push(Near(d, r));
+            if best.len() > k {
+                best.pop();
+            }
         }
     }
-    best.iter().map(|b| b.1).collect()
+    best.into_sorted_vec().into_iter().map(|b| b.1).collect()
+}
+
+/// A reference's distance and index, ordered by distance and then index (the earlier first).
+#[derive(Debug, Clone, Copy)]
+struct Near(f32, usize);
+
+impl PartialEq for Near {
+    fn eq(&self, other: &Self) -> bool {
+        self.cmp(other) == std::cmp::Ordering::Equal
+    }
+}
+
+impl Eq for Near {}
+
+impl PartialOrd for Near {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for Near {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.0.total_cmp(&other.0).then(self.1.cmp(&other.1))
+    }
 }
 
 /// The dot product of two equally long slices, in eight lanes (which the compiler vectorises).
@@ -504,7 +528,13 @@ impl Localizer {
             ));
         }
         let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
-        let per = n.div_ceil(cores).div_ceil(256).max(1) * 256;
+        Ok(self.locate_own_on(exclude_records, cores))
+    }
+
+    /// [`locate_own`](Self::locate_own) on `cores` threads (a window already checked).
+    fn locate_own_on(&self, exclude_records: usize, cores: usize) -> Vec<Pose2> {
+        let n = self.len();
+        let per = n.div_ceil(cores.max(1)).div_ceil(256).max(1) * 256;
         let part = |from: usize| {
             let rows = self.map.slice(ndarray::s![from..(from + per).min(n), ..]);
             let near = nearest_indices_batched(self.map.view(), rows, self.neighbours, |q, r| {
@@ -518,7 +548,7 @@ impl Localizer {
             parts.extend(handles.into_iter().map(|h| h.join().expect("a localizing thread panicked")));
             parts
         });
-        Ok(parts.concat())
+        parts.concat()
     }
 }
 
@@ -715,6 +745,27 @@ mod tests {
         assert_eq!(nearest_indices(refs.view(), q.view(), 2, |q, r| q == 0 && r == 1), vec![vec![2, 0], vec![3, 1]]);
         // More neighbours asked for than there are: all of them.
         assert_eq!(nearest_indices(refs.view(), q.view(), 9, |_, r| r > 1)[0], vec![1, 0]);
+    }
+
+    #[test]
+    fn a_map_localized_in_itself_is_the_same_on_any_number_of_cores() {
+        // 700 frames: three runs of 256 on three cores, two on two.
+        let emb = Array2::from_shape_fn((700, 3), |(i, c)| ((i * (c + 3)) as f32 * 0.37).sin());
+        let poses = Array2::from_shape_fn((700, 3), |(i, c)| ((i * (c + 1)) as f32 * 0.11).cos());
+        for fit in [PoseFit::Mean, PoseFit::Linear] {
+            let loc = Localizer::new(emb.clone(), poses.view(), 6).unwrap().with_fit(fit, 0.01).unwrap();
+            let one = loc.locate_own_on(20, 1);
+            // Each frame on its own: its nearest beyond the window, read off as the fit says.
+            for q in [0, 255, 256, 300, 511, 512, 699] {
+                let row = emb.row(q).to_owned().insert_axis(Axis(0));
+                let near = nearest_indices(emb.view(), row.view(), 6, |_, r| q.abs_diff(r) <= 20).remove(0);
+                let want = loc.estimate(&near, emb.row(q).as_slice().unwrap());
+                assert!(one[q].distance(&want) < 1e-9 && (one[q].yaw - want.yaw).abs() < 1e-9, "{fit:?} frame {q}");
+            }
+            for cores in [2, 3, 16] {
+                assert_eq!(loc.locate_own_on(20, cores), one, "{fit:?} on {cores} cores");
+            }
+        }
     }
 
     #[test]
