@@ -67,7 +67,7 @@ pub struct LocalizeConfig {
     pub fit: PoseFit,
     /// The linear fit's ridge: added to the diagonal of its normal equations, except the
     /// intercept's, so that a fit over fewer neighbours than the embedding has values is still
-    /// determined. Unused by the mean. Default 0.01 (for unit-norm embeddings).
+    /// determined. Unused (and not checked) by the mean. Default 0.01 (for unit-norm embeddings).
     pub ridge: f64,
     /// When a dataset is localized for training, each frame is looked up among the frames more
     /// than this many records away from it (250: 50 s at 5 Hz). Default 250.
@@ -98,7 +98,9 @@ impl LocalizeConfig {
         if self.neighbours == 0 {
             return Err(Error::config("neighbours", self.neighbours, "must be >= 1"));
         }
-        check_ridge(self.ridge)?;
+        if self.fit == PoseFit::Linear {
+            check_ridge(self.ridge)?;
+        }
         self.features.validate()
     }
 }
@@ -1006,6 +1008,8 @@ mod tests {
             let err = Localizer::new(map.clone(), flat.view(), 20).unwrap().with_fit(PoseFit::Linear, bad).unwrap_err();
             assert!(err.to_string().contains("ridge"), "{err}");
             assert!(LocalizeConfig { ridge: bad, ..Default::default() }.validate().is_err());
+            // The mean does not use it.
+            assert!(LocalizeConfig { ridge: bad, fit: PoseFit::Mean, ..Default::default() }.validate().is_ok());
         }
         // The mean ignores the ridge; the digest tells the fits apart, and a mean's is the one
         // it had before the fit existed (so datasets localized then keep their identity).
