@@ -63,6 +63,7 @@ fn every_committed_config_is_checked() {
             "evaluate-best.toml",
             "navigate-best.toml",
             "quickstart-1h-td3bc.toml",
+            "quickstart-mean-lookup.toml",
             "quickstart-teacher.toml",
             "recipe-8h-localized.toml",
             "recipe-8h.toml",
