@@ -670,18 +670,22 @@ mod tests {
         assert_eq!(cfg.eval.navigate, defaults.eval.navigate);
     }
 
-    /// The localized recipe is the 8 h recipe plus `[localize]` at its defaults, nothing else.
+    /// The localized recipe is the 8 h recipe plus `[localize]` with the mean of 5 it was
+    /// measured with, nothing else.
     #[test]
     fn the_localized_recipe_is_the_8h_recipe_looked_up() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
         let recipe = settle(load(&dir.join("recipe-8h.toml")).unwrap(), &args(&[])).unwrap();
         let localized = settle(load(&dir.join("recipe-8h-localized.toml")).unwrap(), &args(&[])).unwrap();
-        assert_eq!(localized.localize, Some(LocalizeConfig::default()));
+        let mean =
+            LocalizeConfig { fit: minav_core::localize::PoseFit::Mean, neighbours: 5, ..LocalizeConfig::default() };
+        assert_eq!(localized.localize, Some(mean));
         assert_eq!(QuickstartConfig { localize: None, ..localized }, recipe);
     }
 
-    /// The defaults are the localized recipe with six values cut to the 15 minutes and without
-    /// the teacher, nothing else.
+    /// The defaults are the localized recipe with six values cut to the 15 minutes, without the
+    /// teacher and with the lookup's linear fit, nothing else; `quickstart-mean-lookup.toml` is
+    /// the defaults with the mean of 5.
     #[test]
     fn the_defaults_are_the_localized_recipe_cut_to_the_budget() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
@@ -700,7 +704,12 @@ mod tests {
         back.train.gcivl.value_optim = recipe.train.gcivl.value_optim;
         assert_eq!((quick.train.gcivl.teacher, recipe.train.gcivl.teacher), (None, Some(TeacherConfig::default())));
         back.train.gcivl.teacher = recipe.train.gcivl.teacher;
+        assert_eq!(quick.localize, Some(LocalizeConfig::default()));
+        back.localize = recipe.localize;
         assert_eq!(back, recipe);
+        let mean = settle(load(&dir.join("quickstart-mean-lookup.toml")).unwrap(), &args(&[])).unwrap();
+        assert_eq!(QuickstartConfig { localize: quick.localize, ..mean }, quick);
+        assert_eq!(mean.localize, recipe.localize);
     }
 
     /// The old defaults' file is the method's TD3+BC on 1 h of the histograms as encoded.
