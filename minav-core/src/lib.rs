@@ -111,6 +111,7 @@ pub mod switch;
 #[cfg(feature = "testing")]
 pub mod testing;
 pub mod types;
+pub mod waypoints;
 
 pub use agent::{Batch, Metrics, OfflineAgent};
 pub use arrival::{ArrivalTest, Both, Either, SimilarityArrival};
