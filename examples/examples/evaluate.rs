@@ -9,6 +9,9 @@
 //! `--run` takes the best checkpoint of the run's `ranking.json` (from `select`); `--checkpoint`
 //! names one instead. The encoder options must be those the dataset was processed with (checked
 //! against the dataset). `--config FILE` reads any fields of `EvalConfig` from TOML.
+//! `--data quickstart/localized --config examples/configs/evaluate-quickstart.toml` drives a
+//! quickstart checkpoint as the quickstart's own evaluation does (its pairs, safety layer and
+//! waypoints).
 
 use std::path::{Path, PathBuf};
 
@@ -55,6 +58,11 @@ struct Args {
     /// A TOML file with EvalConfig fields.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Guide the policy along the exploration's routes to a far goal, as the quickstart's
+    /// evaluation does (`[waypoints]` at its defaults unless the config file sets the table;
+    /// `minav_core::waypoints`). Needs a localized dataset (the quickstart's `localized/`).
+    #[arg(long)]
+    waypoints: bool,
     /// Episodes run at once, each thread with its own encoder and policy (0: one per core).
     /// The report is the same at any count.
     #[arg(long, default_value_t = 0)]
@@ -81,6 +89,9 @@ fn real_main(args: Args) -> Result<()> {
     if let Some(s) = args.seed {
         config.seed = s;
     }
+    if args.waypoints && config.waypoints.is_none() {
+        config.waypoints = Some(minav_core::waypoints::WaypointConfig::default());
+    }
     config.validate()?;
     let (height, width) = match &args.camera {
         Some(text) => minav_examples::parse_size(text).context("--camera")?,
@@ -101,12 +112,13 @@ fn real_main(args: Args) -> Result<()> {
     let bar = std::sync::Mutex::new(minav_examples::Progress::new("evaluate", pairs.len() as u64));
     let test =
         minav_examples::arrival_test(arrival.as_ref().map(|a| &a.1), arrival_with, config.navigate.reward.delta_done);
+    let routes = config.waypoints.as_ref().map(|w| stages::route_map(&args.policy.data, w)).transpose()?;
     // Each thread's own encoder (the dataset's, as loaded above) and policy.
     let make_worker = || -> minav_core::Result<EvalWorker> {
         let built = stages::dataset_encoder(&args.encoder, &args.policy.data)
             .map_err(|e| minav_core::Error::plugin("building an evaluation thread's encoder", e))?;
         let agent = minav_rl::checkpoint::load_agent(&checkpoint, Some(1))?;
-        Ok((built.0, agent))
+        Ok((built.0, stages::guided(agent, routes.as_ref())))
     };
     let progress = |i: usize, _: usize| minav_examples::lock(&bar).update(i as u64);
     let episodes = evaluate_parallel(&sim_config, &pairs, &make_worker, &*test, &config, args.threads, &progress)?;

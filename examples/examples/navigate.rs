@@ -14,7 +14,9 @@
 //!
 //! `--run` takes the best checkpoint of the run's `ranking.json`; `--checkpoint` names one. The
 //! encoder options must be those the dataset was processed with (checked against the dataset).
-//! The goal image must have the camera's size. Ctrl-C stops the robot at once.
+//! The goal image must have the camera's size. Ctrl-C stops the robot at once. On a localized
+//! dataset (the quickstart's `localized/`), `--waypoints` guides the policy along the
+//! exploration's routes to a far goal, as the quickstart's evaluation does by default.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -24,6 +26,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use minav_core::Robot;
 use minav_core::loops::{NavigateConfig, encode_goal, navigate_until};
+use minav_core::waypoints::WaypointConfig;
 use minav_examples::{EncoderArgs, Policy, PolicyArgs};
 use minav_robots::safety::{SafetyConfig, SafetyLayer};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
@@ -64,6 +67,15 @@ struct Args {
     /// configuration measured in the simulator.
     #[arg(long)]
     safety: Option<PathBuf>,
+    /// Drive through waypoints along the exploration's routes (`minav_core::waypoints`): the
+    /// policy is given a point `lookahead_m` along the shortest route through the places the
+    /// recording visited until the goal is that near. Needs a localized dataset (`--data`).
+    #[arg(long)]
+    waypoints: bool,
+    /// A TOML file with WaypointConfig fields (cell_m, lookahead_m, heading = "goal" or
+    /// "travel"); implies --waypoints.
+    #[arg(long)]
+    waypoints_config: Option<PathBuf>,
     /// Where the outcome goes (JSON).
     #[arg(long, default_value = "outcome.json")]
     out: PathBuf,
@@ -80,6 +92,15 @@ fn real_main(args: Args) -> Result<()> {
     safety.validate().context("--safety")?;
     let goal_image = minav_examples::read_image(&args.goal)?;
     let Policy { checkpoint, agent, mut encoder, meta, arrival, arrival_with } = args.policy.load(&args.encoder)?;
+    let waypoints = if args.waypoints || args.waypoints_config.is_some() {
+        let w: WaypointConfig = minav_examples::load_config(args.waypoints_config.as_deref())?;
+        w.validate().context("--waypoints-config")?;
+        Some(w)
+    } else {
+        None
+    };
+    let routes = waypoints.as_ref().map(|w| minav_examples::stages::route_map(&args.policy.data, w)).transpose()?;
+    let agent = minav_examples::stages::guided(agent, routes.as_ref());
     let robot: Box<dyn Robot> = match args.robot.hardware()? {
         Some(robot) => robot,
         None => {
@@ -115,6 +136,7 @@ fn real_main(args: Args) -> Result<()> {
     let text = serde_json::to_string_pretty(&serde_json::json!({
         "schema": "minav.navigate", "goal": args.goal, "checkpoint": checkpoint, "outcome": outcome,
         "arrival_test": test.describe(), "arrival_head": arrival.as_ref().map(|a| &a.0), "safety": safety,
+        "waypoints": waypoints,
     }))?;
     std::fs::write(&args.out, text + "\n").with_context(|| format!("writing {}", args.out.display()))?;
     println!(

@@ -13,7 +13,9 @@
 //! histograms, every view looked up among the recorded frames (`minav_core::localize`, the
 //! dataset in `localized/`, so that the policy and the arrival test work on where each view was
 //! taken), and GCIVL with a critic on the recorded poses (`minav_rl::gcivl`; the deployed actor
-//! sees only the features). `examples/configs/quickstart-1h-td3bc.toml` is
+//! sees only the features); the evaluation guides the policy along the exploration's routes to
+//! a far goal (`[eval.waypoints]`, `minav_core::waypoints`; `navigate --waypoints` does the same
+//! on a robot). `examples/configs/quickstart-1h-td3bc.toml` is
 //! the method's TD3+BC on 1 h of the histograms as encoded (the defaults before the thirtieth
 //! session).
 //!
@@ -43,6 +45,7 @@ use minav_core::localize::LocalizeConfig;
 use minav_core::process::{ProcessConfig, process_recording};
 use minav_core::processed::ProcessedDataset;
 use minav_core::readout::{ReadoutConfig, ReadoutReport, pose_readout_dataset};
+use minav_core::waypoints::WaypointConfig;
 use minav_core::{Encoder, GoalFilterConfig, PixelGoalFilter};
 use minav_encoders::{HistogramEncoderConfig, PixelEncoderConfig, WhiteningConfig};
 use minav_examples::stages;
@@ -188,6 +191,9 @@ impl Default for QuickstartConfig {
             fqe: FqeConfig { hidden: 256, steps: 2_000, ..FqeConfig::default() },
             eval: EvalConfig {
                 safety: SafetyConfig { slide_distance_m: 0.4, ..SafetyConfig::default() },
+                // The policy is guided along the exploration's routes to a far goal
+                // (docs/results.md, "Waypoints along the exploration").
+                waypoints: Some(WaypointConfig::default()),
                 ..EvalConfig::default()
             },
             arrival: None,
@@ -243,6 +249,12 @@ fn settle(mut cfg: QuickstartConfig, args: &Args) -> Result<QuickstartConfig> {
     }
     if let Some(l) = &cfg.localize {
         l.validate().context("[localize]")?;
+    }
+    if cfg.eval.waypoints.is_some() && cfg.localize.is_none() {
+        bail!(
+            "[eval.waypoints] needs [localize]: waypoints read places out of the pose features of the looked-up \
+             views; with localize = false, set waypoints = false in [eval]"
+        );
     }
     cfg.train.validate().context("[train]")?;
     cfg.fqe.validate().context("[fqe]")?;
@@ -407,6 +419,8 @@ fn real_main(args: Args) -> Result<()> {
         "pairs": pairs,
         "minav_version": env!("CARGO_PKG_VERSION"),
     });
+    // `settle` has checked that waypoints come with the localized dataset they read.
+    let routes = cfg.eval.waypoints.as_ref().map(|w| stages::route_map(&out.join("localized"), w)).transpose()?;
     let mut rows = Vec::new();
     let mut chosen = None;
     let mut reused = 0;
@@ -424,7 +438,7 @@ fn real_main(args: Args) -> Result<()> {
             let make_worker = || -> minav_core::Result<EvalWorker> {
                 let e =
                     make_encoder().map_err(|e| minav_core::Error::plugin("building the evaluation's encoder", e))?;
-                Ok((e, minav_rl::checkpoint::load_agent(&r.checkpoint, Some(1))?))
+                Ok((e, stages::guided(minav_rl::checkpoint::load_agent(&r.checkpoint, Some(1))?, routes.as_ref())))
             };
             let progress = |i: usize, _: usize| minav_examples::lock(&bar).update((k * pairs.len() + i) as u64);
             Ok(evaluate_parallel(
@@ -684,8 +698,8 @@ mod tests {
     }
 
     /// The defaults are the localized recipe with six values cut to the 15 minutes, without the
-    /// teacher and with the lookup's linear fit, nothing else; `quickstart-mean-lookup.toml` is
-    /// the defaults with the mean of 5.
+    /// teacher, with the lookup's linear fit and with waypoints, nothing else;
+    /// `quickstart-mean-lookup.toml` is the defaults with the mean of 5 and no waypoints.
     #[test]
     fn the_defaults_are_the_localized_recipe_cut_to_the_budget() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
@@ -706,10 +720,23 @@ mod tests {
         back.train.gcivl.teacher = recipe.train.gcivl.teacher;
         assert_eq!(quick.localize, Some(LocalizeConfig::default()));
         back.localize = recipe.localize;
+        assert_eq!((quick.eval.waypoints, recipe.eval.waypoints), (Some(WaypointConfig::default()), None));
+        back.eval.waypoints = None;
         assert_eq!(back, recipe);
         let mean = settle(load(&dir.join("quickstart-mean-lookup.toml")).unwrap(), &args(&[])).unwrap();
-        assert_eq!(QuickstartConfig { localize: quick.localize, ..mean }, quick);
+        let mut plain = quick.clone();
+        plain.eval.waypoints = None;
+        assert_eq!(QuickstartConfig { localize: quick.localize, ..mean }, plain);
         assert_eq!(mean.localize, recipe.localize);
+    }
+
+    /// `evaluate-quickstart.toml` is the defaults' evaluation, so `evaluate` with it reproduces
+    /// the quickstart's numbers.
+    #[test]
+    fn the_evaluate_config_is_the_defaults_evaluation() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/evaluate-quickstart.toml");
+        let eval: EvalConfig = minav_examples::load_config(Some(&path)).unwrap();
+        assert_eq!(eval, settle(QuickstartConfig::default(), &args(&[])).unwrap().eval);
     }
 
     /// The old defaults' file is the method's TD3+BC on 1 h of the histograms as encoded.
@@ -851,6 +878,8 @@ mod tests {
             ("[eval]\nepisodes = 0\n", ["[eval]", "episodes"]),
             ("[train.reward]\ndelta_done = 0.9\n", ["[train.reward]", "[eval.navigate.reward]"]),
             ("[localize]\nneighbours = 0\n", ["[localize]", "neighbours"]),
+            ("[eval.waypoints]\nlookahead_m = 0\n", ["[eval]", "waypoints.lookahead_m"]),
+            ("localize = false\n", ["[eval.waypoints]", "waypoints = false"]),
         ] {
             let path = dir.path().join("q.toml");
             std::fs::write(&path, text).unwrap();

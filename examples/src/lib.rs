@@ -1284,4 +1284,30 @@ mod tests {
         let err = stages::cached_evaluation(&failing, &key, true, || anyhow::bail!("simulator gone")).unwrap_err();
         assert!(err.to_string().contains("simulator gone") && !failing.exists());
     }
+
+    #[test]
+    fn waypoints_are_switched_on_by_a_table_and_need_a_localized_dataset() {
+        use minav_core::waypoints::{WaypointConfig, WaypointHeading};
+        use minav_robots::sim::eval::EvalConfig;
+        let dir = tempfile::tempdir().unwrap();
+        let load = |text: &str| {
+            let path = dir.path().join("eval.toml");
+            std::fs::write(&path, text).unwrap();
+            load_config_over(EvalConfig::default(), Some(&path))
+        };
+        assert_eq!(load("seed = 4").unwrap().waypoints, None);
+        assert_eq!(load("[waypoints]").unwrap().waypoints, Some(WaypointConfig::default()));
+        let travel = load("[waypoints]\nheading = \"travel\"\nlookahead_m = 1.0").unwrap().waypoints.unwrap();
+        assert_eq!((travel.heading, travel.lookahead_m), (WaypointHeading::Travel, 1.0));
+        let on = EvalConfig { waypoints: Some(WaypointConfig::default()), ..EvalConfig::default() };
+        let path = dir.path().join("off.toml");
+        std::fs::write(&path, "waypoints = false").unwrap();
+        assert_eq!(load_config_over(on, Some(&path)).unwrap().waypoints, None);
+        assert!(load("[waypoints]\nlook_ahead = 1.0").is_err());
+        let bad = load("[waypoints]\nlookahead_m = -1.0").unwrap();
+        assert!(bad.validate().unwrap_err().to_string().contains("waypoints.lookahead_m"));
+        // A dataset of image features has no places to read.
+        let err = stages::route_map(dir.path(), &WaypointConfig::default()).unwrap_err();
+        assert!(err.to_string().contains("waypoints need a localized dataset"), "{err}");
+    }
 }

@@ -771,6 +771,45 @@ fn read_localizer_file(bytes: &[u8]) -> Result<LocalizerFile> {
     Ok(serde_json::from_value(value)?)
 }
 
+/// `agent`, guided through the waypoints of `routes` when there are any.
+pub fn guided(
+    agent: Box<dyn minav_core::OfflineAgent>,
+    routes: Option<&std::sync::Arc<minav_core::waypoints::RouteMap>>,
+) -> Box<dyn minav_core::OfflineAgent> {
+    match routes {
+        Some(map) => Box::new(minav_core::waypoints::Guided::new(agent, std::sync::Arc::clone(map))),
+        None => agent,
+    }
+}
+
+/// The routes through the cells the localized dataset in `processed` visited, for waypoints
+/// ([`minav_core::waypoints::RouteMap`]): its recorded poses, binned as `config` says, with the
+/// pose features its localizer gives.
+///
+/// # Errors
+///
+/// If `processed` is not a localized dataset (waypoints read places out of pose features), or
+/// its files cannot be read.
+pub fn route_map(
+    processed: &Path,
+    config: &minav_core::waypoints::WaypointConfig,
+) -> Result<std::sync::Arc<minav_core::waypoints::RouteMap>> {
+    let path = processed.join(LOCALIZER_CONFIG);
+    if !path.exists() {
+        bail!(
+            "waypoints need a localized dataset (its features say where a view was taken), but {} has no {}",
+            processed.display(),
+            LOCALIZER_CONFIG
+        );
+    }
+    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    let file = read_localizer_file(&bytes).with_context(|| format!("{}: not a localizer config", path.display()))?;
+    let poses: ndarray::Array2<f32> = read_npy(&processed.join("poses.npy"), "a 2-D float32 .npy")?;
+    let map = minav_core::waypoints::RouteMap::new(poses.view(), &file.config.features, config)
+        .with_context(|| format!("the recorded poses in {}", processed.display()))?;
+    Ok(std::sync::Arc::new(map))
+}
+
 /// `base` (the processed dataset in `base_dir`) localized in itself
 /// ([`minav_core::localize::localize_dataset`]), as a processed dataset of its own in `out`:
 /// the pose features of each frame's estimate as its embeddings, the map ([`LOCALIZER_MAP`]),

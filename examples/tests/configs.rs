@@ -61,6 +61,7 @@ fn every_committed_config_is_checked() {
         names,
         [
             "evaluate-best.toml",
+            "evaluate-quickstart.toml",
             "navigate-best.toml",
             "quickstart-1h-td3bc.toml",
             "quickstart-mean-lookup.toml",

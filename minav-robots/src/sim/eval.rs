@@ -8,6 +8,7 @@ use std::rc::Rc;
 
 use minav_core::loops::{NavigateConfig, encode_goal, navigate_until};
 use minav_core::metrics::{self, EpisodeOutcome};
+use minav_core::waypoints::WaypointConfig;
 use minav_core::{
     Action, ArrivalTest, Encoder, Error, Observation, OfflineAgent, Pose2, Result, RgbImage, Robot, SimilarityArrival,
     VelocityLimits,
@@ -41,6 +42,13 @@ pub struct EvalConfig {
     pub navigate: NavigateConfig,
     /// The safety layer around the simulated robot.
     pub safety: SafetyConfig,
+    /// Waypoints along the exploration's routes for the policy on the way to a far goal
+    /// ([`minav_core::waypoints`]): applied by whoever builds the evaluation's agents (the
+    /// `evaluate` and `quickstart` examples wrap theirs in
+    /// [`Guided`](minav_core::waypoints::Guided) on a localized dataset). Default: none. In TOML,
+    /// an empty `[waypoints]` table selects its defaults, `waypoints = false` switches it off.
+    #[serde(skip_serializing_if = "Option::is_none", deserialize_with = "minav_core::switch::table")]
+    pub waypoints: Option<WaypointConfig>,
 }
 
 impl Default for EvalConfig {
@@ -54,6 +62,7 @@ impl Default for EvalConfig {
             success_radius_m: 0.5,
             navigate: NavigateConfig::default(),
             safety: SafetyConfig::default(),
+            waypoints: None,
         }
     }
 }
@@ -81,6 +90,9 @@ impl EvalConfig {
             return Err(Error::config("success_radius_m", self.success_radius_m, "must be finite and > 0"));
         }
         self.navigate.validate()?;
+        if let Some(w) = &self.waypoints {
+            w.validate()?;
+        }
         self.safety.validate()
     }
 }
