@@ -1139,6 +1139,19 @@ mod tests {
             let sim = minav_core::similarity(got.row(0).as_slice().unwrap(), &truth).unwrap();
             assert!(sim > 0.9, "frame {i}: similarity {sim} to its recorded pose's features");
         }
+        // Waypoints read the dataset's recorded poses with its localizer's features: a view's
+        // cell is where it was recorded. The base dataset has no places to read.
+        let routes = stages::route_map(&localized, &minav_core::waypoints::WaypointConfig::default()).unwrap();
+        assert!(routes.dim() == 34 && !routes.is_empty());
+        for i in [5, 120] {
+            let got = rebuilt.encode(&[records[i].frame.decode().unwrap()]).unwrap();
+            let (x, y) = routes.cell_centre(routes.nearest_cell(got.row(0).as_slice().unwrap()).unwrap());
+            let p = records[i].pose.unwrap();
+            let off = (x - p.x).hypot(y - p.y);
+            assert!(off < 0.5, "frame {i}: cell ({x:.2}, {y:.2}) is {off:.2} m from its pose ({:.2}, {:.2})", p.x, p.y);
+        }
+        let e = format!("{:#}", stages::route_map(&processed, &Default::default()).unwrap_err());
+        assert!(e.contains("localized dataset"), "{e}");
         // The same base and config: kept; another config: localized again.
         let (again, _, kept) = stages::localized_dataset(&base, &processed, &localized, &config).unwrap();
         assert!(kept && again.embeddings == ds.embeddings);
