@@ -102,6 +102,12 @@ pub struct RouteMap {
 /// More cells than this is a cell size far too small for the recording's extent.
 const MAX_SQUARES: usize = 50_000_000;
 
+/// The centre of grid square `(row, col)` of side `side` whose square (0, 0) has its corner at
+/// `origin`, metres.
+fn centre_of(origin: (f64, f64), side: f64, (row, col): (usize, usize)) -> (f64, f64) {
+    (origin.0 + (col as f64 + 0.5) * side, origin.1 + (row as f64 + 0.5) * side)
+}
+
 impl RouteMap {
     /// The map of the recorded `poses` (`[N, 3]`: x, y, yaw; a processed dataset's
     /// `poses.npy`), for features made by `features` (the localizer's).
@@ -147,25 +153,15 @@ impl RouteMap {
             cells.push((i / cols, i % cols));
         }
         let position_dim = 2 * features.frequencies;
-        let mut centres = Array2::zeros((cells.len(), position_dim));
-        let mut map = Self {
-            config: *config,
-            features: pose_features,
-            position_dim,
-            origin,
-            rows,
-            cols,
-            slot,
-            cells,
-            centres: Array2::zeros((0, 0)),
-        };
-        for (i, &cell) in map.cells.iter().enumerate() {
-            let (x, y) = map.centre(cell);
-            let f = map.features.of(&Pose2 { x, y, yaw: 0.0 });
-            centres.row_mut(i).assign(&ndarray::ArrayView1::from(&f[..position_dim]));
-        }
-        map.centres = centres;
-        Ok(map)
+        let centre_poses: Vec<Pose2> = cells
+            .iter()
+            .map(|&cell| {
+                let (x, y) = centre_of(origin, c, cell);
+                Pose2 { x, y, yaw: 0.0 }
+            })
+            .collect();
+        let centres = pose_features.of_each(&centre_poses).slice_move(ndarray::s![.., ..position_dim]);
+        Ok(Self { config: *config, features: pose_features, position_dim, origin, rows, cols, slot, cells, centres })
     }
 
     /// The config it was built with.
@@ -189,9 +185,8 @@ impl RouteMap {
     }
 
     /// The centre of a cell, metres.
-    fn centre(&self, (row, col): (usize, usize)) -> (f64, f64) {
-        let c = self.config.cell_m;
-        (self.origin.0 + (col as f64 + 0.5) * c, self.origin.1 + (row as f64 + 0.5) * c)
+    fn centre(&self, cell: (usize, usize)) -> (f64, f64) {
+        centre_of(self.origin, self.config.cell_m, cell)
     }
 
     /// The visited cell nearest a feature vector's position (the largest dot product of the
@@ -304,14 +299,39 @@ impl RouteMap {
     ///
     /// [`Error::Shape`] unless both have [`dim`](Self::dim) values.
     pub fn subgoal(&self, latest: &[f32], goal: &[f32]) -> Result<Option<Vec<f32>>> {
+        self.subgoal_on(latest, goal, &self.routes_to(goal)?)
+    }
+
+    /// The lengths of the shortest routes from every visited cell to the cell of the goal
+    /// features `goal` ([`distances_to`](Self::distances_to) its
+    /// [`nearest_cell`](Self::nearest_cell)): what [`subgoal_on`](Self::subgoal_on) reads, for a
+    /// caller that asks for the subgoals of one goal from many views.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] unless `goal` has [`dim`](Self::dim) values.
+    pub fn routes_to(&self, goal: &[f32]) -> Result<Vec<f64>> {
         self.check(goal, "goal features")?;
+        Ok(self.distances_to(self.nearest_cell(goal)?))
+    }
+
+    /// [`subgoal`](Self::subgoal) with the routes to the goal already found (`dist`, from
+    /// [`routes_to`](Self::routes_to) of the same `goal`).
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Shape`] unless both feature vectors have [`dim`](Self::dim) values and `dist`
+    /// one per visited cell.
+    pub fn subgoal_on(&self, latest: &[f32], goal: &[f32], dist: &[f64]) -> Result<Option<Vec<f32>>> {
+        self.check(goal, "goal features")?;
+        if dist.len() != self.len() {
+            return Err(Error::shape("route lengths", self.len(), dist.len()));
+        }
         let here = self.nearest_cell(latest)?;
-        let there = self.nearest_cell(goal)?;
-        let dist = self.distances_to(there);
         if !(dist[here].is_finite() && dist[here] > self.config.lookahead_m) {
             return Ok(None);
         }
-        let w = self.along(&dist, here, self.config.lookahead_m);
+        let w = self.along(dist, here, self.config.lookahead_m);
         let (x, y) = self.cell_centre(w);
         let yaw = match self.config.heading {
             WaypointHeading::Travel => {
@@ -336,17 +356,20 @@ impl RouteMap {
 
 /// An agent driven through waypoints: [`act`](OfflineAgent::act) gives the inner agent the
 /// [`RouteMap::subgoal`] of its latest view in place of the goal (the last `goal.len()` values
-/// of the state are the latest view's features). Everything else is the inner agent's.
+/// of the state are the latest view's features). The routes to the latest goal are kept, so
+/// that an episode's actions find them once. Everything else is the inner agent's.
 #[derive(Debug)]
 pub struct Guided<A> {
     agent: A,
     map: std::sync::Arc<RouteMap>,
+    /// The goal last acted for and the routes to it ([`RouteMap::routes_to`]).
+    routes: std::sync::Mutex<Option<(Vec<f32>, Vec<f64>)>>,
 }
 
 impl<A: OfflineAgent> Guided<A> {
     /// `agent` guided by `map`.
     pub fn new(agent: A, map: std::sync::Arc<RouteMap>) -> Self {
-        Self { agent, map }
+        Self { agent, map, routes: std::sync::Mutex::new(None) }
     }
 
     /// The agent inside.
@@ -365,7 +388,16 @@ impl<A: OfflineAgent> OfflineAgent for Guided<A> {
             return Err(Error::shape("state", format!(">= {} values", goal.len()), state.len()));
         }
         let latest = &state[state.len() - goal.len()..];
-        match self.map.subgoal(latest, goal)? {
+        let subgoal = {
+            // The cache holds no invariant a panic elsewhere could break.
+            let mut routes = self.routes.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            if routes.as_ref().is_none_or(|(cached, _)| cached.as_slice() != goal) {
+                *routes = Some((goal.to_vec(), self.map.routes_to(goal)?));
+            }
+            let (_, dist) = routes.as_ref().expect("the routes were just found");
+            self.map.subgoal_on(latest, goal, dist)?
+        };
+        match subgoal {
             Some(waypoint) => self.agent.act(state, &waypoint),
             None => self.agent.act(state, goal),
         }
@@ -501,6 +533,8 @@ mod tests {
         let map = RouteMap::new(poses.view(), &features, &config).unwrap();
         assert!(matches!(map.subgoal(&[0.0; 3], &vec![0.0; map.dim()]), Err(Error::Shape { .. })));
         assert!(matches!(map.subgoal(&vec![0.0; map.dim()], &[0.0; 3]), Err(Error::Shape { .. })));
+        let goal = vec![0.0; map.dim()];
+        assert!(matches!(map.subgoal_on(&goal, &goal, &[0.0; 2]), Err(Error::Shape { .. })));
     }
 
     /// An agent that remembers the goal it was asked to act for.
@@ -538,9 +572,12 @@ mod tests {
         let mut near = features_at(&map, 0.5, 3.5, 0.0);
         near.extend(features_at(&map, 2.5, 2.5, 0.0));
         guided.act(&near, &goal).unwrap();
+        // Another goal: its own routes, not the kept ones (from which the view is near).
+        let other = features_at(&map, 0.5, 3.5, 2.0);
+        guided.act(&near, &other).unwrap();
         assert_eq!(guided.steps(), 7);
         let asked = guided.into_inner().0.into_inner();
-        assert_eq!(asked, vec![features_at(&map, 0.5, 1.5, 1.0), goal]);
+        assert_eq!(asked, vec![features_at(&map, 0.5, 1.5, 1.0), goal, features_at(&map, 2.5, 0.5, 2.0)]);
     }
 
     /// Bellman-Ford over the same graph: the shortest routes, without a heap.
