@@ -771,6 +771,13 @@ fn read_localizer_file(bytes: &[u8]) -> Result<LocalizerFile> {
     Ok(serde_json::from_value(value)?)
 }
 
+/// The localizer config of the localized dataset in `processed`.
+fn localizer_file(processed: &Path) -> Result<LocalizerFile> {
+    let path = processed.join(LOCALIZER_CONFIG);
+    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    read_localizer_file(&bytes).with_context(|| format!("{}: not a localizer config", path.display()))
+}
+
 /// `agent`, guided through the waypoints of `routes` when there are any.
 pub fn guided(
     agent: Box<dyn minav_core::OfflineAgent>,
@@ -794,16 +801,14 @@ pub fn route_map(
     processed: &Path,
     config: &minav_core::waypoints::WaypointConfig,
 ) -> Result<std::sync::Arc<minav_core::waypoints::RouteMap>> {
-    let path = processed.join(LOCALIZER_CONFIG);
-    if !path.exists() {
+    if !processed.join(LOCALIZER_CONFIG).exists() {
         bail!(
             "waypoints need a localized dataset (its features say where a view was taken), but {} has no {}",
             processed.display(),
             LOCALIZER_CONFIG
         );
     }
-    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-    let file = read_localizer_file(&bytes).with_context(|| format!("{}: not a localizer config", path.display()))?;
+    let file = localizer_file(processed)?;
     let poses: ndarray::Array2<f32> = read_npy(&processed.join("poses.npy"), "a 2-D float32 .npy")?;
     let map = minav_core::waypoints::RouteMap::new(poses.view(), &file.config.features, config)
         .with_context(|| format!("the recorded poses in {}", processed.display()))?;
@@ -869,9 +874,7 @@ pub fn localized_dataset(
 ///
 /// If a file is missing or unreadable, or the map does not match `inner`.
 pub fn load_localized(inner: Box<dyn Encoder>, processed: &Path) -> Result<Box<dyn Encoder>> {
-    let path = processed.join(LOCALIZER_CONFIG);
-    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-    let file = read_localizer_file(&bytes).with_context(|| format!("{}: not a localizer config", path.display()))?;
+    let file = localizer_file(processed)?;
     if inner.identity() != file.inner {
         bail!(
             "{} maps embeddings of {}, but the encoder is {}",
