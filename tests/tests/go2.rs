@@ -192,8 +192,18 @@ impl FakeGo2 {
         Self { requests, control, quit, thread: Some(thread), domain }
     }
 
+    /// A driver config for this fake. These tests check the protocol, not the clock: a shared
+    /// 2-core CI machine can hold a thread back for seconds (one run saw a 2.3 s gap in the
+    /// state stream), so the freshness timeouts are generous here. The silence test puts the
+    /// defaults back to check the timeout itself.
     fn config(&self) -> Go2Config {
-        Go2Config { domain: self.domain, ..Go2Config::default() }
+        Go2Config {
+            domain: self.domain,
+            state_timeout_s: 5.0,
+            range_timeout_s: 5.0,
+            startup_timeout_s: 30.0,
+            ..Go2Config::default()
+        }
     }
 
     fn requests_since(&self, t: Instant) -> Vec<Request> {
@@ -228,6 +238,18 @@ fn sleep_s(s: f64) {
     std::thread::sleep(Duration::from_secs_f64(s));
 }
 
+/// Polls `done` every 20 ms until it holds or 10 s have passed; returns whether it held.
+fn eventually(mut done: impl FnMut() -> bool) -> bool {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < deadline {
+        if done() {
+            return true;
+        }
+        sleep_s(0.02);
+    }
+    done()
+}
+
 #[test]
 fn lifecycle_moves_odometry_and_camera() {
     let fake = FakeGo2::start(61);
@@ -257,10 +279,8 @@ fn lifecycle_moves_odometry_and_camera() {
     assert!(fake.requests.lock().unwrap().iter().all(|(_, r)| r.lease_id == 0 && r.priority == 0));
     let t2 = Instant::now();
     robot.stop().unwrap();
-    sleep_s(0.3);
-    let after = fake.requests_since(t2);
-    assert!(after.iter().any(|r| r.api_id == api::STOP_MOVE), "StopMove sent");
-    assert_eq!(fake.last_move().unwrap(), [0.0; 3]);
+    assert!(eventually(|| fake.requests_since(t2).iter().any(|r| r.api_id == api::STOP_MOVE)), "StopMove sent");
+    assert!(eventually(|| fake.last_move() == Some([0.0; 3])), "the last Move is zero: {:?}", fake.last_move());
     let t3 = Instant::now();
     robot.shutdown().unwrap();
     let ids: Vec<i64> = fake.requests_since(t3).iter().filter(|r| r.api_id != api::MOVE).map(|r| r.api_id).collect();
@@ -275,13 +295,14 @@ fn the_range_stop_engages() {
     assert!((obs.nearest_obstacle_m.unwrap() - 2.0).abs() < 1e-6);
     assert_eq!(safe.command(Action::new(1.0, 0.0, 0.0).unwrap()).unwrap().vx(), 1.0);
     fake.control.lock().unwrap().front_m = 0.25;
-    sleep_s(0.4);
-    safe.observe().unwrap();
+    assert!(
+        eventually(|| safe.observe().unwrap().nearest_obstacle_m.is_some_and(|d| d < 0.3)),
+        "the new range reached the driver"
+    );
     let executed = safe.command(Action::new(1.0, 0.0, 0.5).unwrap()).unwrap();
     assert_eq!(executed.vx(), 0.0, "no translation towards the obstacle");
     assert_eq!(executed.wz(), 0.5, "rotation allowed");
-    sleep_s(0.3);
-    assert_eq!(fake.last_move().unwrap()[0], 0.0);
+    assert!(eventually(|| fake.last_move().is_some_and(|m| m[0] == 0.0)), "streamed: {:?}", fake.last_move());
     assert_eq!(safe.command(Action::new(-0.5, 0.0, 0.0).unwrap()).unwrap().vx(), -0.5, "retreat allowed");
 }
 
@@ -305,7 +326,14 @@ fn the_cloud_stands_in_for_range_info() {
 #[test]
 fn silence_stops_and_reports() {
     let fake = FakeGo2::start(64);
-    let mut robot = Go2Robot::open(fake.config(), None).unwrap();
+    let defaults = Go2Config::default();
+    let config = Go2Config {
+        state_timeout_s: defaults.state_timeout_s,
+        range_timeout_s: defaults.range_timeout_s,
+        ..fake.config()
+    };
+    assert!(config.state_timeout_s < 0.8, "the silence below outlasts the state timeout");
+    let mut robot = Go2Robot::open(config, None).unwrap();
     robot.command(Action::new(1.0, 0.0, 0.0).unwrap()).unwrap();
     sleep_s(0.4);
     fake.control.lock().unwrap().silent = true;
@@ -314,12 +342,9 @@ fn silence_stops_and_reports() {
     let e = robot.observe().unwrap_err().to_string();
     assert!(e.contains("rt/sportmodestate") && e.contains("stopped"), "{e}");
     assert!(robot.command(Action::new(1.0, 0.0, 0.0).unwrap()).is_err());
-    sleep_s(0.4);
+    assert!(eventually(|| !fake.moves_since(t).is_empty()), "a Move after the silence");
     let later = fake.moves_since(t);
-    assert!(
-        !later.is_empty() && later.iter().all(|(_, m)| *m == [0.0; 3]),
-        "only zero Moves after the silence: {later:?}"
-    );
+    assert!(later.iter().all(|(_, m)| *m == [0.0; 3]), "only zero Moves after the silence: {later:?}");
 }
 
 #[test]
@@ -363,6 +388,5 @@ fn a_named_interface_is_used() {
     let config = Go2Config { iface: Some("lo".into()), ..fake.config() };
     let mut robot = Go2Robot::open(config, None).unwrap();
     robot.command(Action::new(0.5, 0.0, 0.0).unwrap()).unwrap();
-    sleep_s(0.5);
-    assert!(fake.last_move().unwrap()[0] > 0.0);
+    assert!(eventually(|| fake.last_move().is_some_and(|m| m[0] > 0.0)), "a forward Move reached the fake");
 }
