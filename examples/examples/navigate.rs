@@ -68,12 +68,13 @@ struct Args {
     #[arg(long)]
     safety: Option<PathBuf>,
     /// Drive through waypoints along the exploration's routes (`minav_core::waypoints`): the
-    /// policy is given a point `lookahead_m` along the shortest route through the places the
-    /// recording visited until the goal is that near. Needs a localized dataset (`--data`).
+    /// policy is given a point `lookahead_m` along the cheapest route through the places the
+    /// recording visited (kept off their edge) until the goal is that near. Needs a localized
+    /// dataset (`--data`).
     #[arg(long)]
     waypoints: bool,
     /// A TOML file with WaypointConfig fields (cell_m, lookahead_m, heading = "goal" or
-    /// "travel"); implies --waypoints.
+    /// "travel", clearance_m, clearance_cost); implies --waypoints.
     #[arg(long)]
     waypoints_config: Option<PathBuf>,
     /// Where the outcome goes (JSON).

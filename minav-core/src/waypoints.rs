@@ -54,11 +54,22 @@ pub struct WaypointConfig {
     pub lookahead_m: f64,
     /// The waypoint's heading. Default [`WaypointHeading::Goal`].
     pub heading: WaypointHeading,
+    /// How far from the explored area's edge a route keeps where it can, metres. A cell's
+    /// clearance is the distance from its centre to the nearest unvisited cell's (or to the
+    /// nearest cell beyond the recording's extent), at most this; a metre through a cell of
+    /// clearance `c` costs `1 + clearance_cost * (clearance_m - c) / clearance_m` (a step, the
+    /// mean of its two cells'). The edge of where the robot went is where the walls stopped
+    /// it, so a route along it leads the policy into the safety layer's stop zone. 0 (or
+    /// `clearance_cost` 0) leaves every metre at cost 1. Default 0.6 (docs/results.md,
+    /// "Routes that keep off the edge").
+    pub clearance_m: f64,
+    /// What a metre at the edge costs beyond 1 (see `clearance_m`). Default 2.
+    pub clearance_cost: f64,
 }
 
 impl Default for WaypointConfig {
     fn default() -> Self {
-        Self { cell_m: 0.2, lookahead_m: 1.5, heading: WaypointHeading::Goal }
+        Self { cell_m: 0.2, lookahead_m: 1.5, heading: WaypointHeading::Goal, clearance_m: 0.6, clearance_cost: 2.0 }
     }
 }
 
@@ -74,6 +85,12 @@ impl WaypointConfig {
         }
         if !(self.lookahead_m.is_finite() && self.lookahead_m > 0.0) {
             return Err(Error::config("waypoints.lookahead_m", self.lookahead_m, "must be finite and > 0"));
+        }
+        if !(self.clearance_m.is_finite() && self.clearance_m >= 0.0) {
+            return Err(Error::config("waypoints.clearance_m", self.clearance_m, "must be finite and >= 0"));
+        }
+        if !(self.clearance_cost.is_finite() && self.clearance_cost >= 0.0) {
+            return Err(Error::config("waypoints.clearance_cost", self.clearance_cost, "must be finite and >= 0"));
         }
         Ok(())
     }
@@ -97,10 +114,36 @@ pub struct RouteMap {
     cells: Vec<(usize, usize)>,
     /// The position part of each visited cell centre's features, one row per cell.
     centres: Array2<f32>,
+    /// What a metre through each visited cell costs (1 with the clearance off).
+    weight: Vec<f64>,
 }
 
 /// More cells than this is a cell size far too small for the recording's extent.
 const MAX_SQUARES: usize = 50_000_000;
+
+/// The distance from the centre of grid square `(row, col)` to the nearest unvisited square's
+/// centre (a square beyond the grid counts as unvisited), at most `limit`: squares of side `side`,
+/// `visited` row-major over `rows` x `cols`.
+fn clearance_of(visited: &[bool], rows: usize, cols: usize, (row, col): (usize, usize), side: f64, limit: f64) -> f64 {
+    let reach = (limit / side).ceil() as isize;
+    let mut nearest = limit;
+    for dr in -reach..=reach {
+        for dc in -reach..=reach {
+            let d = side * ((dr * dr + dc * dc) as f64).sqrt();
+            if d >= nearest || (dr == 0 && dc == 0) {
+                continue;
+            }
+            let free = match (row.checked_add_signed(dr), col.checked_add_signed(dc)) {
+                (Some(r), Some(c)) if r < rows && c < cols => visited[r * cols + c],
+                _ => false,
+            };
+            if !free {
+                nearest = d;
+            }
+        }
+    }
+    nearest
+}
 
 /// The centre of grid square `(row, col)` of side `side` whose square (0, 0) has its corner at
 /// `origin`, metres.
@@ -161,7 +204,29 @@ impl RouteMap {
             })
             .collect();
         let centres = pose_features.of_each(&centre_poses).slice_move(ndarray::s![.., ..position_dim]);
-        Ok(Self { config: *config, features: pose_features, position_dim, origin, rows, cols, slot, cells, centres })
+        let (limit, cost) = (config.clearance_m, config.clearance_cost);
+        let weight = cells
+            .iter()
+            .map(|&cell| {
+                if limit > 0.0 && cost > 0.0 {
+                    1.0 + cost * (limit - clearance_of(&visited, rows, cols, cell, c, limit)) / limit
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        Ok(Self {
+            config: *config,
+            features: pose_features,
+            position_dim,
+            origin,
+            rows,
+            cols,
+            slot,
+            cells,
+            centres,
+            weight,
+        })
     }
 
     /// The config it was built with.
@@ -243,8 +308,15 @@ impl RouteMap {
         )
     }
 
-    /// The length of the shortest route through visited cells from every visited cell to cell
-    /// `to`, metres (infinite where none joins them): Dijkstra's, ties broken by cell index.
+    /// What the step of `metres` between neighbouring cells `i` and `n` costs: its length, times
+    /// the mean of the two cells' weights (1 each with the clearance off).
+    fn step_cost(&self, i: usize, n: usize, metres: f64) -> f64 {
+        metres * 0.5 * (self.weight[i] + self.weight[n])
+    }
+
+    /// The cost of the cheapest route through visited cells from every visited cell to cell
+    /// `to` (infinite where none joins them): Dijkstra's, ties broken by cell index. With the
+    /// clearance off ([`WaypointConfig::clearance_m`]) the cost is the route's length, metres.
     ///
     /// # Panics
     ///
@@ -260,7 +332,7 @@ impl RouteMap {
                 continue;
             }
             for (n, step) in self.neighbours(i) {
-                let nd = d + step;
+                let nd = d + self.step_cost(i, n, step);
                 if nd < dist[n] {
                     dist[n] = nd;
                     heap.push(Reverse((nd.to_bits(), n)));
@@ -270,24 +342,31 @@ impl RouteMap {
         dist
     }
 
-    /// The cell `lookahead` metres along the shortest route from `from` (as `dist`, from
-    /// [`distances_to`](Self::distances_to), measures it), following each cell's nearest
-    /// neighbour to the goal (ties to the earlier cell); the goal's own cell when the route is
-    /// shorter.
+    /// The first cell at least `lookahead` metres along the cheapest route from `from` to the
+    /// cell `dist` was found for (by [`distances_to`](Self::distances_to)); the goal's own cell
+    /// when the route is shorter, and `from` when no route joins them.
     pub fn along(&self, dist: &[f64], from: usize, lookahead: f64) -> usize {
-        let stop = dist[from] - lookahead;
-        let mut at = from;
-        while dist[at] > stop.max(0.0) {
-            let next = self
-                .neighbours(at)
-                .map(|(n, _)| n)
-                .fold(at, |best, n| if dist[n] < dist[best] || (dist[n] == dist[best] && n < best) { n } else { best });
-            if next == at {
-                break;
+        self.walk(dist, from, lookahead).0
+    }
+
+    /// Follows the cheapest route from `from`, one step at a time to the neighbour through
+    /// which `dist` is cheapest (ties to the earlier cell), until `lookahead` metres are behind
+    /// or the goal's cell is reached. Returns the cell, the metres and the cost walked.
+    fn walk(&self, dist: &[f64], from: usize, lookahead: f64) -> (usize, f64, f64) {
+        let (mut at, mut metres, mut cost) = (from, 0.0, 0.0);
+        while dist[at] > 0.0 && metres < lookahead {
+            let mut next: Option<(f64, usize, f64, f64)> = None;
+            for (n, step) in self.neighbours(at) {
+                let c = self.step_cost(at, n, step);
+                let via = dist[n] + c;
+                if dist[n] < dist[at] && next.is_none_or(|(best, m, _, _)| via < best || (via == best && n < m)) {
+                    next = Some((via, n, step, c));
+                }
             }
-            at = next;
+            let Some((_, n, step, c)) = next else { break };
+            (at, metres, cost) = (n, metres + step, cost + c);
         }
-        at
+        (at, metres, cost)
     }
 
     /// The goal to give the policy instead of `goal`, seen from the features `latest` of the
@@ -328,10 +407,13 @@ impl RouteMap {
             return Err(Error::shape("route lengths", self.len(), dist.len()));
         }
         let here = self.nearest_cell(latest)?;
-        if !(dist[here].is_finite() && dist[here] > self.config.lookahead_m) {
+        if !dist[here].is_finite() {
             return Ok(None);
         }
-        let w = self.along(dist, here, self.config.lookahead_m);
+        let (w, metres, _) = self.walk(dist, here, self.config.lookahead_m);
+        if dist[w] == 0.0 && metres <= self.config.lookahead_m {
+            return Ok(None);
+        }
         let (x, y) = self.cell_centre(w);
         let yaw = match self.config.heading {
             WaypointHeading::Travel => {
@@ -441,7 +523,7 @@ mod tests {
     }
 
     fn map_of(picture: &[&str], lookahead_m: f64) -> RouteMap {
-        let config = WaypointConfig { cell_m: 1.0, lookahead_m, heading: WaypointHeading::Goal };
+        let config = WaypointConfig { cell_m: 1.0, lookahead_m, ..WaypointConfig::default() };
         RouteMap::new(poses_of(picture, 1.0).view(), &PoseFeatureConfig::default(), &config).unwrap()
     }
 
@@ -470,6 +552,58 @@ mod tests {
         // The waypoint 1 m along is down the left arm, not across the wall.
         assert_eq!(map.cell_centre(map.along(&dist, from, 1.0)), (0.5, 2.5));
         assert_eq!(map.cell_centre(map.along(&dist, from, 100.0)), (2.5, 3.5));
+    }
+
+    #[test]
+    fn routes_keep_off_the_edge_where_there_is_room() {
+        // A 5 x 9 hall, start and goal at the two ends of its bottom row.
+        let hall = [".........", ".........", ".........", ".........", "........."];
+        let poses = poses_of(&hall, 1.0);
+        let features = PoseFeatureConfig::default();
+        let plain = WaypointConfig { cell_m: 1.0, lookahead_m: 3.0, clearance_cost: 0.0, ..WaypointConfig::default() };
+        let kept = WaypointConfig { clearance_m: 2.0, clearance_cost: 4.0, ..plain };
+        let rows_walked = |config: &WaypointConfig| {
+            let map = RouteMap::new(poses.view(), &features, config).unwrap();
+            let dist = map.distances_to(cell_at(&map, 8.5, 0.5));
+            let mut at = cell_at(&map, 0.5, 0.5);
+            let mut ys = vec![map.cell_centre(at).1];
+            while dist[at] > 0.0 {
+                at = map.along(&dist, at, 1.0);
+                ys.push(map.cell_centre(at).1);
+            }
+            (ys, map.cell_centre(map.along(&dist, cell_at(&map, 0.5, 0.5), 3.0)))
+        };
+        // Without the clearance the route runs along the bottom edge.
+        let (ys, waypoint) = rows_walked(&plain);
+        assert!(ys.iter().all(|&y| y == 0.5), "{ys:?}");
+        assert_eq!(waypoint, (3.5, 0.5));
+        // With it, the bottom row (1 m from the edge of the grid) costs 3 per metre and the row
+        // above it (2 m) 1, so the route steps up, along, and back down to the goal; the
+        // waypoint 3 m along (a diagonal and two sides: 3.41 m) is in the second row.
+        let (ys, waypoint) = rows_walked(&kept);
+        assert_eq!(ys.first(), Some(&0.5));
+        assert_eq!(ys.last(), Some(&0.5));
+        assert!(ys[1..ys.len() - 1].iter().all(|&y| y == 1.5), "{ys:?}");
+        assert_eq!(waypoint, (3.5, 1.5));
+        let map = RouteMap::new(poses.view(), &features, &kept).unwrap();
+        let dist = map.distances_to(cell_at(&map, 8.5, 0.5));
+        let want = 2.0 * std::f64::consts::SQRT_2 * 2.0 + 6.0;
+        assert!((dist[cell_at(&map, 0.5, 0.5)] - want).abs() < 1e-12, "{}", dist[cell_at(&map, 0.5, 0.5)]);
+    }
+
+    #[test]
+    fn clearance_counts_unvisited_cells_and_the_grid_edge() {
+        let mut visited = vec![true; 25];
+        visited[2 * 5 + 4] = false; // (row 2, col 4)
+        // The middle cell: the unvisited one is 2 cells away, the grid's edge 3.
+        assert!((clearance_of(&visited, 5, 5, (2, 2), 0.5, 5.0) - 1.0).abs() < 1e-12);
+        // Capped at the limit.
+        assert_eq!(clearance_of(&visited, 5, 5, (2, 2), 0.5, 0.7), 0.7);
+        // A corner cell: the squares beyond the grid, one side away.
+        assert!((clearance_of(&visited, 5, 5, (0, 0), 0.5, 5.0) - 0.5).abs() < 1e-12);
+        // Diagonal: (row 1, col 3) is one diagonal from (2, 4).
+        let d = clearance_of(&visited, 5, 5, (1, 3), 0.5, 5.0);
+        assert!((d - 0.5 * std::f64::consts::SQRT_2).abs() < 1e-12, "{d}");
     }
 
     #[test]
@@ -512,6 +646,10 @@ mod tests {
             (WaypointConfig { cell_m: f64::NAN, ..WaypointConfig::default() }, "waypoints.cell_m"),
             (WaypointConfig { lookahead_m: -1.0, ..WaypointConfig::default() }, "waypoints.lookahead_m"),
             (WaypointConfig { cell_m: 1e-6, ..WaypointConfig::default() }, "waypoints.cell_m"),
+            (WaypointConfig { clearance_m: -0.1, ..WaypointConfig::default() }, "waypoints.clearance_m"),
+            (WaypointConfig { clearance_m: f64::INFINITY, ..WaypointConfig::default() }, "waypoints.clearance_m"),
+            (WaypointConfig { clearance_cost: f64::NAN, ..WaypointConfig::default() }, "waypoints.clearance_cost"),
+            (WaypointConfig { clearance_cost: -1.0, ..WaypointConfig::default() }, "waypoints.clearance_cost"),
         ] {
             match RouteMap::new(poses.view(), &features, &config) {
                 Err(Error::InvalidConfig { field: f, .. }) => assert_eq!(f, field),
@@ -580,14 +718,14 @@ mod tests {
         assert_eq!(asked, vec![features_at(&map, 0.5, 1.5, 1.0), goal, features_at(&map, 2.5, 0.5, 2.0)]);
     }
 
-    /// Bellman-Ford over the same graph: the shortest routes, without a heap.
+    /// Bellman-Ford over the same graph: the cheapest routes, without a heap.
     fn relaxed(map: &RouteMap, to: usize) -> Vec<f64> {
         let mut dist = vec![f64::INFINITY; map.len()];
         dist[to] = 0.0;
         for _ in 0..map.len() {
             for i in 0..map.len() {
                 for (n, step) in map.neighbours(i) {
-                    dist[i] = dist[i].min(dist[n] + step);
+                    dist[i] = dist[i].min(dist[n] + map.step_cost(i, n, step));
                 }
             }
         }
@@ -601,6 +739,8 @@ mod tests {
             to in 0usize..42,
             from in 0usize..42,
             lookahead in 0.1f64..6.0,
+            clearance_m in 0.0f64..3.0,
+            clearance_cost in 0.0f64..5.0,
         ) {
             let picture: Vec<String> = free
                 .chunks(7)
@@ -608,7 +748,8 @@ mod tests {
                 .collect();
             let picture: Vec<&str> = picture.iter().map(String::as_str).collect();
             prop_assume!(free.iter().any(|&f| f));
-            let map = map_of(&picture, lookahead);
+            let config = WaypointConfig { cell_m: 1.0, lookahead_m: lookahead, clearance_m, clearance_cost, ..WaypointConfig::default() };
+            let map = RouteMap::new(poses_of(&picture, 1.0).view(), &PoseFeatureConfig::default(), &config).unwrap();
             let (to, from) = (to % map.len(), from % map.len());
             let dist = map.distances_to(to);
             let want = relaxed(&map, to);
@@ -619,11 +760,16 @@ mod tests {
             let (x, y) = map.cell_centre(from);
             prop_assert_eq!(map.nearest_cell(&features_at(&map, x, y, 0.3)).unwrap(), from);
             if dist[from].is_finite() {
-                let w = map.along(&dist, from, lookahead);
-                let travelled = dist[from] - dist[w];
-                prop_assert!(dist[w] == 0.0 || travelled >= lookahead - 1e-9, "{travelled} short of {lookahead}");
-                prop_assert!(travelled <= lookahead + std::f64::consts::SQRT_2 + 1e-9, "{travelled} past {lookahead}");
-                prop_assert!(dist[w] <= dist[from]);
+                let (w, travelled, cost) = map.walk(&dist, from, lookahead);
+                prop_assert_eq!(w, map.along(&dist, from, lookahead));
+                prop_assert!(dist[w] == 0.0 || travelled >= lookahead, "{travelled} short of {lookahead}");
+                prop_assert!(travelled < lookahead + std::f64::consts::SQRT_2 + 1e-9, "{travelled} past {lookahead}");
+                // The walk is on a cheapest route: what it cost is what the routes say it saves.
+                prop_assert!((cost - (dist[from] - dist[w])).abs() < 1e-9, "{cost} against {}", dist[from] - dist[w]);
+                // With the clearance off, a route's cost is its length.
+                if clearance_m == 0.0 || clearance_cost == 0.0 {
+                    prop_assert!((cost - travelled).abs() < 1e-9);
+                }
             } else {
                 prop_assert_eq!(map.along(&dist, from, lookahead), from);
             }
