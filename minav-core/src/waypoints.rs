@@ -764,6 +764,7 @@ mod tests {
                 prop_assert_eq!(w, map.along(&dist, from, lookahead));
                 prop_assert!(dist[w] == 0.0 || travelled >= lookahead, "{travelled} short of {lookahead}");
                 prop_assert!(travelled < lookahead + std::f64::consts::SQRT_2 + 1e-9, "{travelled} past {lookahead}");
+                prop_assert!(dist[w] <= dist[from]);
                 // The walk is on a cheapest route: what it cost is what the routes say it saves.
                 prop_assert!((cost - (dist[from] - dist[w])).abs() < 1e-9, "{cost} against {}", dist[from] - dist[w]);
                 // With the clearance off, a route's cost is its length.

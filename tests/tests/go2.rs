@@ -192,10 +192,11 @@ impl FakeGo2 {
         Self { requests, control, quit, thread: Some(thread), domain }
     }
 
-    /// A driver config for this fake. These tests check the protocol, not the clock: a shared
-    /// 2-core CI machine can hold a thread back for seconds (one run saw a 2.3 s gap in the
-    /// state stream), so the freshness timeouts are generous here. The silence test puts the
-    /// defaults back to check the timeout itself.
+    /// A driver config for this fake. These tests check the protocol, not the clock: RustDDS
+    /// delivers the first state sample and then none for 1-2 s while discovery completes, longer
+    /// on a loaded machine (a CI run saw 2.3 s at the end of the 10 s startup wait, a loaded run
+    /// here 7.8 s), so the freshness and startup timeouts are generous here. The silence test
+    /// puts the default freshness timeouts back to check the timeout itself.
     fn config(&self) -> Go2Config {
         Go2Config {
             domain: self.domain,
