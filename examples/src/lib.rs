@@ -889,6 +889,7 @@ mod tests {
             ssd_threshold: 0.02,
             action_rate_hz: 5.0,
             actions: minav_core::processed::ActionSource::Executed,
+            codec: None,
             source: serde_json::Value::Null,
             config: serde_json::Value::Null,
         };

@@ -4,7 +4,8 @@
 //! (the default `LocalizeConfig`), and the two
 //! free functions `nearest_indices` (the same pass, norms computed per call) and
 //! `nearest_indices_batched` (a matrix product), side by side on the same map and queries in
-//! one run.
+//! one run; and the JPEG round trip a live view goes through first (`JpegRoundTrip` at quality
+//! 90) on images of 64x64 and 224x224.
 //!
 //! Prints one JSON line per (map size, way, batch): the median of 7 timed runs, in
 //! milliseconds per query. `cargo bench -p minav-core --bench localize -- --dim 64 --k 5 --k-linear 64`
@@ -70,5 +71,26 @@ fn main() {
                 );
             }
         }
+    }
+    // What a live view adds to its lookup when it goes through the recording's codec first
+    // (`JpegRoundTrip`, quality 90): one JPEG encode and decode.
+    for side in [64u32, 224] {
+        let bytes: Vec<u8> = (0..side * side * 3).map(|_| rng.random_range(0..=255u8)).collect();
+        let image = minav_core::RgbImage::new(side, side, bytes).expect("a valid image");
+        let reps = (2_000_000 / (side * side) as usize).max(1);
+        let mut ms = Vec::new();
+        for _ in 0..7 {
+            let t = Instant::now();
+            for _ in 0..reps {
+                let jpeg = image.to_jpeg(90).expect("encodes");
+                std::hint::black_box(minav_core::RgbImage::from_jpeg(&jpeg).expect("decodes"));
+            }
+            ms.push(t.elapsed().as_secs_f64() * 1e3 / reps as f64);
+        }
+        ms.sort_by(f64::total_cmp);
+        println!(
+            "{{\"image\":\"{side}x{side}\",\"way\":\"jpeg-90-round-trip\",\"ms_per_image\":{:.4},\"min\":{:.4},\"max\":{:.4}}}",
+            ms[3], ms[0], ms[6]
+        );
     }
 }

@@ -94,6 +94,67 @@ impl<E: Encoder + ?Sized> Encoder for Box<E> {
     }
 }
 
+/// `inner` on images that have been through a JPEG round trip at `quality` first: what it saw
+/// of a recording whose frames were stored as JPEG. A live camera image or a goal photo
+/// differs from a stored frame of the same view by the codec's loss, and features of frames
+/// that all went through the codec are nearer to each other than to a view that did not (on
+/// the simulator's 64x64 frames at quality 90, a view looked up among the recording's frames
+/// lands about three times as far from where it was taken without the round trip).
+/// The identity is `inner`'s: the features are the same function of the frames as stored.
+#[derive(Debug, Clone)]
+pub struct JpegRoundTrip<E> {
+    inner: E,
+    quality: u8,
+}
+
+impl<E: Encoder> JpegRoundTrip<E> {
+    /// `inner` behind a round trip at `quality` (1 to 100).
+    ///
+    /// # Errors
+    ///
+    /// [`Error::InvalidConfig`] for a quality outside 1..=100.
+    pub fn new(inner: E, quality: u8) -> Result<Self> {
+        if !(1..=100).contains(&quality) {
+            return Err(Error::config("jpeg_quality", quality, "must be in 1..=100"));
+        }
+        Ok(Self { inner, quality })
+    }
+
+    /// The quality of the round trip.
+    pub fn quality(&self) -> u8 {
+        self.quality
+    }
+
+    /// The wrapped encoder.
+    pub fn into_inner(self) -> E {
+        self.inner
+    }
+
+    fn round_trip(&self, images: &[RgbImage]) -> Result<Vec<RgbImage>> {
+        images.iter().map(|image| RgbImage::from_jpeg(&image.to_jpeg(self.quality)?)).collect()
+    }
+}
+
+impl<E: Encoder> Encoder for JpegRoundTrip<E> {
+    fn dim(&self) -> usize {
+        self.inner.dim()
+    }
+    fn identity(&self) -> String {
+        self.inner.identity()
+    }
+    fn encode(&mut self, images: &[RgbImage]) -> Result<Array2<f32>> {
+        let stored = self.round_trip(images)?;
+        self.inner.encode(&stored)
+    }
+    fn encode_with_patches(&mut self, images: &[RgbImage]) -> Result<Encoded> {
+        let stored = self.round_trip(images)?;
+        self.inner.encode_with_patches(&stored)
+    }
+    fn preferred_batch_size(&self) -> usize {
+        self.inner.preferred_batch_size()
+    }
+}
+
 /// Decides whether a frame may be a goal: its spatial standard deviation sigma_spa must exceed
 /// the threshold delta_ssd (default 0.02, given). Frames of a blank wall fail it.
 pub trait GoalFilter {
@@ -265,6 +326,32 @@ impl GoalFilter for PatchGoalFilter {
 mod tests {
     use super::*;
     use ndarray::array;
+
+    use crate::testing::MeanColourEncoder as MeanColour;
+
+    fn textured(w: u32, h: u32, seed: u32) -> RgbImage {
+        RgbImage::new(w, h, (0..w * h * 3).map(|i| ((i * 97 + seed * 31) % 253) as u8).collect()).unwrap()
+    }
+
+    #[test]
+    fn a_round_trip_encodes_what_the_codec_stores() {
+        let images = [textured(16, 8, 1), textured(16, 8, 2), textured(16, 8, 3)];
+        let mut wrapped = JpegRoundTrip::new(MeanColour, 90).unwrap();
+        crate::testing::check_encoder(&mut wrapped, &images).unwrap();
+        assert_eq!((wrapped.dim(), wrapped.identity(), wrapped.quality()), (3, "mean-colour".to_string(), 90));
+        // Each image is encoded as its JPEG decodes, not as it came.
+        let stored: Vec<RgbImage> =
+            images.iter().map(|i| RgbImage::from_jpeg(&i.to_jpeg(90).unwrap()).unwrap()).collect();
+        let got = wrapped.encode(&images).unwrap();
+        assert_eq!(got, MeanColour.encode(&stored).unwrap());
+        assert_ne!(got, MeanColour.encode(&images).unwrap(), "the codec changes these images");
+        assert_eq!(wrapped.encode_with_patches(&images).unwrap().embeddings, got);
+        assert_eq!(wrapped.encode(&[]).unwrap().dim(), (0, 3));
+        for q in [0, 101] {
+            let e = JpegRoundTrip::new(MeanColour, q).unwrap_err().to_string();
+            assert!(e.contains("jpeg_quality"), "{e}");
+        }
+    }
 
     #[test]
     fn pixel_std_of_flat_and_checkerboard_images() {

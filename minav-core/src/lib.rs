@@ -116,7 +116,7 @@ pub mod waypoints;
 pub use agent::{Batch, Metrics, OfflineAgent};
 pub use arrival::{ArrivalTest, Both, Either, SimilarityArrival};
 pub use device::ComputeDevice;
-pub use encoder::{Encoded, Encoder, GoalFilter, GoalFilterConfig, PatchGoalFilter, PixelGoalFilter};
+pub use encoder::{Encoded, Encoder, GoalFilter, GoalFilterConfig, JpegRoundTrip, PatchGoalFilter, PixelGoalFilter};
 pub use error::{BoxError, Error, Result};
 pub use frame_stack::{FrameStack, STACK_LEN};
 pub use goal::{DatasetIndex, GoalRole, GoalSampler};

@@ -852,29 +852,7 @@ mod tests {
         assert!(LocalizationReport::of(&[], &[]).is_err());
     }
 
-    /// An inner encoder: an image's mean colour.
-    #[derive(Debug)]
-    struct MeanColour;
-    impl Encoder for MeanColour {
-        fn dim(&self) -> usize {
-            3
-        }
-        fn identity(&self) -> String {
-            "mean-colour".into()
-        }
-        fn encode(&mut self, images: &[RgbImage]) -> Result<Array2<f32>> {
-            let mut out = Array2::zeros((images.len(), 3));
-            for (mut row, img) in out.rows_mut().into_iter().zip(images) {
-                let px = img.as_bytes().len() / 3;
-                for (c, v) in row.iter_mut().enumerate() {
-                    *v = img.as_bytes().iter().skip(c).step_by(3).map(|&b| f32::from(b)).sum::<f32>()
-                        / px as f32
-                        / 255.0;
-                }
-            }
-            Ok(out)
-        }
-    }
+    use crate::testing::MeanColourEncoder as MeanColour;
 
     #[test]
     fn the_localized_encoder_keeps_the_encoder_contract_and_names_its_map() {

@@ -236,6 +236,10 @@ pub fn process_recording(
         "robot": reader.meta().robot, "noise": reader.meta().noise, "seed": reader.meta().seed,
         "torn_tail_bytes": summary.torn_tail.map(|t| t.bytes),
     });
+    let codec = match reader.records().next() {
+        Some(first) => Some(crate::processed::FrameCodec::of(&first?.frame)),
+        None => None,
+    };
     let made_of = MadeOf {
         recording_sha256: &recording_sha256,
         records: summary.records,
@@ -246,9 +250,10 @@ pub fn process_recording(
         actions: config.actions,
     };
     if let Some(mut ds) = finished(out, &made_of) {
-        if ds.meta.config != config_json || ds.meta.source != source {
+        if ds.meta.config != config_json || ds.meta.source != source || ds.meta.codec != codec {
             ds.meta.config = config_json;
             ds.meta.source = source;
+            ds.meta.codec = codec;
             crate::files::write_json(&out.join("meta.json"), &ds.meta)?;
         }
         let total = summary.records;
@@ -364,6 +369,7 @@ pub fn process_recording(
             ssd_threshold: threshold,
             action_rate_hz: reader.meta().action_rate_hz,
             actions: config.actions,
+            codec,
             source,
             config: config_json,
         },

@@ -62,12 +62,63 @@ pub struct ProcessedMeta {
     /// field existed hold the executed ones.
     #[serde(default = "executed")]
     pub actions: ActionSource,
+    /// How the recording stored the frames the embeddings were made of (as processing found
+    /// its first record): what a live image must go through to be encoded as they were
+    /// ([`FrameCodec::round_trip_quality`]). `None` for a dataset processed before the field
+    /// existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub codec: Option<FrameCodec>,
     /// Where the frames came from (the recording directory) and its fingerprint, free-form.
     #[serde(default)]
     pub source: serde_json::Value,
     /// The processing stage's configuration, free-form.
     #[serde(default)]
     pub config: serde_json::Value,
+}
+
+/// How a recording stored its frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum FrameCodec {
+    /// Uncompressed.
+    Raw,
+    /// JPEG, at `quality` where its tables are a standard quality's
+    /// ([`jpeg_quality`](crate::recording::jpeg_quality)), `None` where they are not.
+    Jpeg {
+        /// The quality, 1 to 100.
+        quality: Option<u8>,
+    },
+}
+
+impl FrameCodec {
+    /// How `frame` is stored.
+    pub fn of(frame: &crate::recording::Frame) -> Self {
+        match frame {
+            crate::recording::Frame::Raw(_) => Self::Raw,
+            crate::recording::Frame::Jpeg { .. } => Self::Jpeg { quality: frame.jpeg_quality() },
+        }
+    }
+
+    /// The JPEG quality a live image should be compressed at before it is encoded, so that its
+    /// features are those of a stored frame of the same view
+    /// ([`JpegRoundTrip`](crate::encoder::JpegRoundTrip)): `Some` for JPEG frames of a known
+    /// quality, `None` for raw frames (nothing to match) and for JPEG of unknown tables.
+    pub fn round_trip_quality(&self) -> Option<u8> {
+        match self {
+            Self::Jpeg { quality } => *quality,
+            Self::Raw => None,
+        }
+    }
+}
+
+impl std::fmt::Display for FrameCodec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Raw => write!(f, "raw"),
+            Self::Jpeg { quality: Some(q) } => write!(f, "JPEG at quality {q}"),
+            Self::Jpeg { quality: None } => write!(f, "JPEG of unknown quality"),
+        }
+    }
 }
 
 /// Which action of each record a processed dataset trains on.

@@ -155,6 +155,15 @@ impl Frame {
         }
     }
 
+    /// The quality a JPEG frame was compressed at ([`jpeg_quality`]); `None` for a raw frame or
+    /// a JPEG whose quantization tables are not a quality's standard ones.
+    pub fn jpeg_quality(&self) -> Option<u8> {
+        match self {
+            Frame::Jpeg { bytes, .. } => jpeg_quality(bytes),
+            Frame::Raw(_) => None,
+        }
+    }
+
     /// The decoded RGB image.
     ///
     /// # Errors
@@ -176,6 +185,62 @@ impl Frame {
             }
         }
     }
+}
+
+/// The quality (1 to 100) a JPEG was compressed at: the one whose quantization tables, the
+/// standard tables of the JPEG specification's Annex K scaled as libjpeg scales them (which
+/// [`RgbImage::to_jpeg`] and most cameras' encoders use), are the file's, byte for byte.
+/// `None` if the bytes are not a JPEG with quantization tables, or its tables are no quality's
+/// (an encoder with tables of its own).
+///
+/// What it is for: features of frames that all went through the codec differ from those of a
+/// live image of the same view by the codec's loss; a navigate loop that compresses its live
+/// images at the recording's quality first ([`JpegRoundTrip`](crate::encoder::JpegRoundTrip))
+/// sees what the training saw.
+pub fn jpeg_quality(bytes: &[u8]) -> Option<u8> {
+    let tables = quantization_tables(bytes)?;
+    let blank = RgbImage::filled(8, 8, [0, 0, 0]).ok()?;
+    (1..=100u8).rev().find(|&q| {
+        blank.to_jpeg(q).ok().and_then(|reference| quantization_tables(&reference)).as_deref() == Some(&tables[..])
+    })
+}
+
+/// The payloads of a JPEG's DQT segments before its first scan, concatenated (so one segment
+/// with two tables reads as two segments with one each); `None` if the bytes are not a JPEG,
+/// end early, or hold no table.
+fn quantization_tables(bytes: &[u8]) -> Option<Vec<u8>> {
+    const SOI: u8 = 0xD8;
+    const DQT: u8 = 0xDB;
+    const SOS: u8 = 0xDA;
+    if bytes.get(..2)? != [0xFF, SOI] {
+        return None;
+    }
+    let mut tables = Vec::new();
+    let mut at = 2;
+    loop {
+        // Markers may be padded with any number of 0xFF bytes.
+        while *bytes.get(at)? == 0xFF && *bytes.get(at + 1)? == 0xFF {
+            at += 1;
+        }
+        if *bytes.get(at)? != 0xFF {
+            return None;
+        }
+        let marker = *bytes.get(at + 1)?;
+        if marker == SOS {
+            break;
+        }
+        if marker == 0x01 || (0xD0..=0xD7).contains(&marker) {
+            at += 2; // standalone markers carry no length
+            continue;
+        }
+        let len = usize::from(u16::from_be_bytes([*bytes.get(at + 2)?, *bytes.get(at + 3)?]));
+        let payload = bytes.get(at + 4..(at + 2 + len).max(at + 4))?;
+        if marker == DQT {
+            tables.extend_from_slice(payload);
+        }
+        at += 2 + len.max(2);
+    }
+    (!tables.is_empty()).then_some(tables)
 }
 
 /// One control step.

@@ -1,6 +1,7 @@
 //! The conformance kit: checks any implementation of the five traits and of [`ArrivalTest`]
 //! against their contracts, a fake robot ([`FakeRobot`]) to test loops, agents and arrival tests
-//! against, and proptest strategies for the shared types. Enabled by the `testing` feature.
+//! against, an encoder as small as one can be ([`MeanColourEncoder`]) to test encoder wrappers
+//! with, and proptest strategies for the shared types. Enabled by the `testing` feature.
 //!
 //! Every built-in implementation in the minav crates passes these checks in its own tests; run
 //! them on yours:
@@ -361,6 +362,33 @@ pub fn check_robot(robot: &mut dyn Robot, steps: usize) -> Result<(), Violation>
 
 /// What a [`FakeRobot`] sees from a pose.
 pub type View = Box<dyn FnMut(&Pose2) -> crate::Result<RgbImage>>;
+
+/// An encoder for tests: each image's mean red, green and blue, in [0, 1]. Deterministic, of
+/// any image size, and changed by anything that changes the pixels (a codec's loss, a shift of
+/// colour), which makes it the smallest stand-in for a real encoder in wrappers' tests.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MeanColourEncoder;
+
+impl Encoder for MeanColourEncoder {
+    fn dim(&self) -> usize {
+        3
+    }
+
+    fn identity(&self) -> String {
+        "mean-colour".into()
+    }
+
+    fn encode(&mut self, images: &[RgbImage]) -> crate::Result<Array2<f32>> {
+        let mut out = Array2::zeros((images.len(), 3));
+        for (mut row, img) in out.rows_mut().into_iter().zip(images) {
+            let px = img.as_bytes().len() / 3;
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = img.as_bytes().iter().skip(c).step_by(3).map(|&b| f32::from(b)).sum::<f32>() / px as f32 / 255.0;
+            }
+        }
+        Ok(out)
+    }
+}
 
 /// A robot made of plain kinematics, to test loops, agents, finishes and arrival tests without a
 /// simulator: a body at [`pose`](FakeRobot::pose) that each command moves by the executed

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
 use minav_core::process::{ProcessConfig, Processed, process_recording};
-use minav_core::processed::{ActionSource, ProcessedDataset};
+use minav_core::processed::{ActionSource, FrameCodec, ProcessedDataset};
 use minav_core::recording::{EpisodeEnd, Frame, Record, RecordingMeta, RecordingReader, RecordingWriter};
 use minav_core::{Action, Encoder, Error, GoalFilterConfig, PixelGoalFilter, Pose2, Result, RgbImage, VelocityLimits};
 use ndarray::Array2;
@@ -180,6 +180,45 @@ fn a_finished_dataset_of_the_same_inputs_is_reused() {
     let on_disk = ProcessedDataset::load(&out).unwrap();
     assert_eq!(on_disk.meta.config, serde_json::json!({"run": 2}));
     assert_eq!(on_disk.meta.source["recording"], moved.display().to_string());
+}
+
+#[test]
+fn the_dataset_says_how_its_frames_were_stored() {
+    let (dir, _rec, out, first) = processed_once(30);
+    assert_eq!(first.meta.codec, Some(FrameCodec::Raw));
+    assert_eq!(ProcessedDataset::load(&out).unwrap().meta.codec, Some(FrameCodec::Raw));
+
+    // JPEG frames at quality 75: the quality is read off the first frame's tables.
+    let jpeg = dir.path().join("jpeg");
+    let meta = RecordingMeta::new("test-robot", "test-noise", 5.0, VelocityLimits::default());
+    let mut w = RecordingWriter::create(&jpeg, &meta).unwrap();
+    for i in 0..30 {
+        let mut r = record(i, plain);
+        let Frame::Raw(img) = &r.frame else { unreachable!() };
+        r.frame = Frame::jpeg(img, 75).unwrap();
+        w.append(&r).unwrap();
+    }
+    w.finish().unwrap();
+    let jout = dir.path().join("jout");
+    let ds = run(&jpeg, &mut Counting::new("count"), &jout, serde_json::Value::Null).unwrap();
+    assert_eq!(ds.meta.codec, Some(FrameCodec::Jpeg { quality: Some(75) }));
+    assert_eq!(ds.meta.codec.unwrap().round_trip_quality(), Some(75));
+    assert_eq!(FrameCodec::Raw.round_trip_quality(), None);
+
+    // A dataset processed before the field existed is kept, and gains it.
+    let path = jout.join("meta.json");
+    let mut json: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    assert_eq!(json["codec"], serde_json::json!({"kind": "jpeg", "quality": 75}));
+    json.as_object_mut().unwrap().remove("codec");
+    std::fs::write(&path, serde_json::to_vec(&json).unwrap()).unwrap();
+    assert_eq!(ProcessedDataset::load(&jout).unwrap().meta.codec, None);
+    let mut enc = Counting::new("count");
+    let again = process_recording(&jpeg, &mut enc, &filter(), &jout, &CHUNKS, serde_json::Value::Null, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    assert!(again.kept && enc.encoded.get() == 0, "{again:?}");
+    assert_eq!(ProcessedDataset::load(&jout).unwrap().meta.codec, Some(FrameCodec::Jpeg { quality: Some(75) }));
 }
 
 /// A recording of `frames` plain records in a new directory, processed once into `out`.

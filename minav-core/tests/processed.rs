@@ -44,6 +44,7 @@ fn dataset() -> ProcessedDataset {
             ssd_threshold: threshold,
             action_rate_hz: 5.0,
             actions: minav_core::processed::ActionSource::Executed,
+            codec: None,
             source: serde_json::json!({"recording": "rec/"}),
             config: serde_json::Value::Null,
         },

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use minav_core::recording::{
     EpisodeEnd, Frame, ReadOptions, Record, RecordingMeta, RecordingReader, RecordingWriter, WriterOptions,
-    segment_name,
+    jpeg_quality, segment_name,
 };
 use minav_core::{Action, Error, Pose2, RgbImage, VelocityLimits};
 use proptest::prelude::*;
@@ -211,8 +211,56 @@ fn damaged_read_never_panics(flips: &[(usize, u8)], cut: Option<usize>) {
     }
 }
 
+#[test]
+fn a_jpegs_quality_is_read_off_its_tables() {
+    let img = RgbImage::new(16, 8, (0..16 * 8 * 3).map(|i| (i * 37 % 251) as u8).collect()).unwrap();
+    for q in [1, 10, 50, 75, 90, 95, 100] {
+        assert_eq!(jpeg_quality(&img.to_jpeg(q).unwrap()), Some(q), "quality {q}");
+    }
+    assert_eq!(Frame::jpeg(&img, 90).unwrap().jpeg_quality(), Some(90));
+    assert_eq!(Frame::Raw(img.clone()).jpeg_quality(), None, "a raw frame has no quality");
+    // A table of no quality's (one value changed), and bytes that are not a JPEG.
+    let mut odd = img.to_jpeg(90).unwrap();
+    let dqt = odd.windows(2).position(|w| w == [0xFF, 0xDB]).unwrap();
+    odd[dqt + 10] ^= 0x01;
+    assert_eq!(jpeg_quality(&odd), None);
+    assert_eq!(jpeg_quality(b"\x89PNG\r\n\x1a\n"), None);
+    assert_eq!(jpeg_quality(&[]), None);
+    // Cut before the first scan: the tables may be incomplete, so no quality.
+    let whole = img.to_jpeg(90).unwrap();
+    assert_eq!(jpeg_quality(&whole[..dqt + 20]), None);
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+    /// The quality read back compresses any image to the same bytes as the quality it was
+    /// compressed at (two qualities whose scaled tables agree are one codec).
+    #[test]
+    fn the_quality_read_back_compresses_as_the_original(
+        w in 1u32..24, h in 1u32..24, q in 1u8..=100, seed in any::<u64>(),
+    ) {
+        let n = (w * h * 3) as usize;
+        let bytes: Vec<u8> = (0..n).map(|i| (seed.wrapping_mul(6364136223846793005).wrapping_add(i as u64 * 1442695040888963407) >> 56) as u8).collect();
+        let img = RgbImage::new(w, h, bytes).unwrap();
+        let jpeg = img.to_jpeg(q).unwrap();
+        let read = jpeg_quality(&jpeg);
+        prop_assert!(read.is_some(), "quality {} not read back", q);
+        prop_assert_eq!(img.to_jpeg(read.unwrap()).unwrap(), jpeg);
+    }
+
+    #[test]
+    fn random_and_cut_bytes_never_panic_the_quality_reader(
+        bytes in proptest::collection::vec(any::<u8>(), 0..256), cut in 0usize..2000,
+    ) {
+        let _ = jpeg_quality(&bytes);
+        let mut prefixed = vec![0xFF, 0xD8];
+        prefixed.extend_from_slice(&bytes);
+        let _ = jpeg_quality(&prefixed);
+        let whole = RgbImage::filled(8, 8, [9, 99, 199]).unwrap().to_jpeg(80).unwrap();
+        let _ = jpeg_quality(&whole[..cut.min(whole.len())]);
+    }
+
     #[test]
     fn random_flips_and_truncations_never_panic_the_reader(
         flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 0..6),

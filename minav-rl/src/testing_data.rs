@@ -69,6 +69,7 @@ pub fn line_dataset(episodes: usize, len: usize, d: usize) -> ProcessedDataset {
             ssd_threshold: 0.02,
             action_rate_hz: 5.0,
             actions: minav_core::processed::ActionSource::Executed,
+            codec: None,
             source: serde_json::Value::Null,
             config: serde_json::Value::Null,
         },

@@ -1,6 +1,7 @@
 //! A miniature pipeline through the public APIs of every crate: collect in the simulator behind
 //! the safety layer, process with the pixel encoder, train TD3+BC, rank checkpoints with FQE, and
-//! navigate to image goals, against a random policy on the same goals.
+//! navigate to image goals (the live images through the recording's JPEG codec), against a
+//! random policy on the same goals.
 
 use std::ops::ControlFlow;
 use std::path::Path;
@@ -9,7 +10,9 @@ use minav_core::loops::{CollectConfig, NavigateConfig, collect};
 use minav_core::process::{ProcessConfig, process_recording};
 use minav_core::processed::{ActionSource, ProcessedDataset};
 use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
-use minav_core::{Action, Batch, GoalFilterConfig, Metrics, OfflineAgent, PixelGoalFilter, Result, RgbImage, Robot};
+use minav_core::{
+    Action, Batch, GoalFilterConfig, JpegRoundTrip, Metrics, OfflineAgent, PixelGoalFilter, Result, RgbImage, Robot,
+};
 use minav_encoders::{CenteredEncoder, PixelEncoder, PixelEncoderConfig};
 use minav_noise::{DimRange, NoiseKind};
 use minav_rl::train::{TrainConfig, list_checkpoints, train};
@@ -73,7 +76,11 @@ struct Outcome {
     final_similarity: f64,
 }
 
-fn outcome(agent: &dyn OfflineAgent, pairs: &[EvalPair], encoder: &CenteredEncoder<PixelEncoder>) -> Outcome {
+fn outcome(
+    agent: &dyn OfflineAgent,
+    pairs: &[EvalPair],
+    encoder: &JpegRoundTrip<CenteredEncoder<PixelEncoder>>,
+) -> Outcome {
     let cfg = eval_config();
     let eps = evaluate(&sim_config(), pairs, &mut encoder.clone(), agent, &cfg, &mut |_, _| {}).unwrap();
     assert_eq!(eps.len(), pairs.len());
@@ -201,7 +208,11 @@ fn a_miniature_pipeline_runs_end_to_end() {
     assert!(ranking.ranking.windows(2).all(|w| w[0].score >= w[1].score));
     assert!(run.join("ranking.json").exists());
 
-    // Navigate to image goals 0.8 to 2.0 m away, the chosen policy against a random one.
+    // Navigate to image goals 0.8 to 2.0 m away, the chosen policy against a random one, the
+    // live views and goal photos encoded as the recording stored its frames.
+    let quality = ds.meta.codec.and_then(|c| c.round_trip_quality());
+    assert_eq!(quality, Some(CollectConfig::default().jpeg_quality), "{:?}", ds.meta.codec);
+    let encoder = JpegRoundTrip::new(encoder, quality.unwrap()).unwrap();
     let chosen = minav_rl::checkpoint::load(&ranking.ranking[0].checkpoint, None).unwrap();
     let pairs = sample_pairs(&SimRobot::new(sim_config()).unwrap(), &eval_config()).unwrap();
     let trained = outcome(&chosen, &pairs, &encoder);
