@@ -183,10 +183,13 @@ fn real_main(args: Args) -> Result<()> {
     reloaded.load(&dir)?;
     println!("trained {} updates (bc_mse {:.4}), saved to {}", reloaded.steps(), last["bc_mse"], dir.display());
 
-    // 4. Evaluate like any checkpoint.
+    // 4. Evaluate like any checkpoint, the live views and goal photos through the recording's
+    //    codec before the encoder and its saved fit (as `evaluate` does).
     let sim = SimRobot::new(sim_config.clone())?;
     let eval = EvalConfig { episodes: args.episodes, seed: 1, ..EvalConfig::default() };
     let pairs = sample_pairs(&sim, &eval)?;
+    let live_pixels = stages::as_stored(minav_examples::EncoderArgs::default().build()?.0, ds.meta.codec)?;
+    let mut encoder = stages::fitted_encoder(live_pixels, &rec, &processed, 2000, Some(Default::default()))?;
     let eps = evaluate(&sim_config, &pairs, &mut *encoder, &reloaded, &eval, &mut |_, _| {})?;
     let s = EvalSummary::of(&eps);
     println!(

@@ -148,12 +148,15 @@ fn real_main(args: Args) -> Result<()> {
     })?;
     bar.finish();
 
-    // 4. Drive to image goals, encoded by the same encoder.
+    // 4. Drive to image goals, encoded by the same encoder, the live views and goal photos first
+    //    through the codec the recording stored its frames with (JPEG at the quality the
+    //    dataset's meta records), so that the encoder sees them as it saw the frames.
     let last = summary.checkpoints.last().ok_or_else(|| anyhow!("training wrote no checkpoint"))?;
     let agent = minav_rl::checkpoint::load(last, None)?;
     let eval = EvalConfig { episodes: args.episodes, seed: 1, ..EvalConfig::default() };
     let pairs = sample_pairs(&sim, &eval)?;
-    let eps = evaluate(&sim_config, &pairs, &mut encoder, &agent, &eval, &mut |_, _| {})?;
+    let mut live = stages::as_stored(Box::new(encoder), ds.meta.codec)?;
+    let eps = evaluate(&sim_config, &pairs, &mut live, &agent, &eval, &mut |_, _| {})?;
     let s = EvalSummary::of(&eps);
     println!(
         "{} episodes: success {:.0}%, false arrivals {:.0}%, STL {:.3}",

@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Parser;
 use minav_examples::{EncoderArgs, Policy, PolicyArgs, stages};
-use minav_robots::sim::eval::{EvalConfig, EvalWorker, evaluate_parallel, sample_pairs};
+use minav_robots::sim::eval::{EvalConfig, EvalWorker, LiveImages, evaluate_parallel, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 
 #[derive(Parser, Debug)]
@@ -113,9 +113,13 @@ fn real_main(args: Args) -> Result<()> {
     let test =
         minav_examples::arrival_test(arrival.as_ref().map(|a| &a.1), arrival_with, config.navigate.reward.delta_done);
     let routes = config.waypoints.as_ref().map(|w| stages::route_map(&args.policy.data, w)).transpose()?;
+    let codec = match config.live_images {
+        LiveImages::AsStored => stages::stored_codec(&meta),
+        LiveImages::AsTaken => None,
+    };
     // Each thread's own encoder (the dataset's, as loaded above) and policy.
     let make_worker = || -> minav_core::Result<EvalWorker> {
-        let built = stages::dataset_encoder(&args.encoder, &args.policy.data)
+        let built = stages::dataset_encoder_seeing(&args.encoder, &args.policy.data, codec)
             .map_err(|e| minav_core::Error::plugin("building an evaluation thread's encoder", e))?;
         let agent = minav_rl::checkpoint::load_agent(&checkpoint, Some(1))?;
         Ok((built.0, stages::guided(agent, routes.as_ref())))
@@ -136,6 +140,7 @@ fn real_main(args: Args) -> Result<()> {
         "eval": config, "layout": layout, "world_seed": world_seed, "camera": [height, width], "encoder": args.encoder.to_json(),
         "odometry_drift": args.odometry_drift, "actuation_noise": args.actuation_noise,
         "checkpoint": checkpoint, "arrival_head": arrival.as_ref().map(|a| &a.0), "arrival_test": test.describe(),
+        "live_images_through": codec.and_then(|c| c.round_trip_quality()).map(|q| format!("jpeg-{q}")),
     });
     stages::write_meta(&args.out, "evaluate", &stage_config, &inputs)?;
     println!(
@@ -152,5 +157,6 @@ fn real_main(args: Args) -> Result<()> {
         summary.stl
     );
     println!("  {}; arrival: {}", summary.timeouts, test.describe());
+    println!("  live views and goal photos encoded {}", stages::describe_live(codec));
     Ok(())
 }

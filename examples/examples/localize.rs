@@ -48,6 +48,15 @@ struct Args {
     /// Records either side of a frame left out when it is looked up (overrides the config).
     #[arg(long)]
     exclude_records: Option<usize>,
+    /// Then look up this many new views at random free poses of the simulated world the
+    /// dataset was recorded in (as evaluation goals are drawn), once as the recording stored its
+    /// frames (what `evaluate` and `navigate` encode) and once as rendered, and print how far
+    /// each lands from where it was taken. 0: none.
+    #[arg(long, default_value_t = 0)]
+    sim_views: usize,
+    /// Seed of those poses.
+    #[arg(long, default_value_t = 0)]
+    views_seed: u64,
 }
 
 fn parse_fit(s: &str) -> std::result::Result<PoseFit, String> {
@@ -102,5 +111,42 @@ fn real_main(args: Args) -> Result<()> {
         config.neighbours,
         report.summary()
     );
+    if args.sim_views > 0 {
+        new_views(&args)?;
+    }
     Ok(())
+}
+
+/// `--sim-views`: new views of the dataset's simulated world looked up in the localized map,
+/// as stored and as rendered.
+fn new_views(args: &Args) -> Result<()> {
+    use minav_core::processed::FrameCodec;
+    use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
+    use rand::SeedableRng;
+    let meta = stages::processed_meta(&args.data)?;
+    let (layout, seed) = stages::sim_world(&meta, None, None).context("--sim-views needs a simulator dataset")?;
+    let (height, width) = stages::recorded_frame_size(&meta)?;
+    let camera = CameraConfig { width, height, ..CameraConfig::default() };
+    let sim = SimRobot::new(SimConfig { layout, camera, seed, ..SimConfig::default() })?;
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(args.views_seed);
+    let margin = minav_robots::sim::eval::EvalConfig::default().clearance_m;
+    let poses: Vec<minav_core::Pose2> = (0..args.sim_views).map(|_| sim.random_free_pose(&mut rng, margin)).collect();
+    let images: Vec<minav_core::RgbImage> = poses.iter().map(|p| sim.render(p)).collect();
+    let stored = stages::stored_codec(&meta);
+    let mut seen = vec![(stored, format!("as the recording stored its frames ({})", describe(stored)))];
+    if stored.and_then(|c| c.round_trip_quality()).is_some() {
+        seen.push((Some(FrameCodec::Raw), "as rendered".to_string()));
+    }
+    for (codec, how) in seen {
+        let (inner, _) = stages::dataset_encoder_seeing(&minav_examples::EncoderArgs::default(), &args.data, codec)?;
+        let mut encoder = stages::localized_encoder(inner, &args.out)?;
+        let estimates = encoder.locate(&images)?;
+        let report = minav_core::localize::LocalizationReport::of(&estimates, &poses)?;
+        println!("  {} new views at random free poses, {how}: {}", poses.len(), report.summary());
+    }
+    Ok(())
+}
+
+fn describe(codec: Option<minav_core::processed::FrameCodec>) -> String {
+    codec.map_or_else(|| "unknown".to_string(), |c| c.to_string())
 }

@@ -14,7 +14,10 @@
 //!
 //! `--run` takes the best checkpoint of the run's `ranking.json`; `--checkpoint` names one. The
 //! encoder options must be those the dataset was processed with (checked against the dataset).
-//! The goal image must have the camera's size. Ctrl-C stops the robot at once. On a localized
+//! The goal image must have the camera's size. The camera's frames and the goal photo are
+//! encoded as the recording stored its frames: through its JPEG codec at its quality, which the
+//! processed dataset's `meta.json` records (`codec`), so that they look to the encoder as the
+//! frames it was trained on did. Ctrl-C stops the robot at once. On a localized
 //! dataset (the quickstart's `localized/`), `--waypoints` guides the policy along the
 //! exploration's routes to a far goal, as the quickstart's evaluation does by default.
 

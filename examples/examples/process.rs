@@ -122,5 +122,13 @@ fn real_main(args: Args) -> Result<()> {
         100.0 * valid as f64 / ds.len().max(1) as f64,
         args.ssd_threshold
     );
+    match ds.meta.codec {
+        Some(c @ minav_core::processed::FrameCodec::Jpeg { quality: None }) => println!(
+            "  frames stored as {c}: navigate and evaluate will encode live images as they come, not as the \
+             frames were stored"
+        ),
+        Some(c) => println!("  frames stored as {c}; live images are encoded {}", stages::describe_live(Some(c))),
+        None => {}
+    }
     Ok(())
 }

@@ -55,7 +55,7 @@ use minav_rl::nn::AdamConfig;
 use minav_rl::train::{Algorithm, TrainConfig, list_checkpoints, train};
 use minav_rl::{Extraction, FqeConfig, GcivlConfig, PoseFeatureConfig, Td3BcConfig};
 use minav_robots::safety::SafetyConfig;
-use minav_robots::sim::eval::{EvalConfig, EvalSummary, EvalWorker, evaluate_parallel, sample_pairs};
+use minav_robots::sim::eval::{EvalConfig, EvalSummary, EvalWorker, LiveImages, evaluate_parallel, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 use serde::{Deserialize, Serialize};
 
@@ -287,7 +287,7 @@ fn real_main(args: Args) -> Result<()> {
     // 2. Process.
     let t = Instant::now();
     let processed = out.join("processed");
-    let mut encoder = build_encoder(&args, &cfg, &rec, &processed)?;
+    let mut encoder = build_encoder(&args, &cfg, &rec, &processed, None)?;
     let filter = PixelGoalFilter::new(GoalFilterConfig::default())?;
     let mut bar = minav_examples::Progress::new("process", 0);
     let done = process_recording(
@@ -306,6 +306,12 @@ fn real_main(args: Args) -> Result<()> {
     bar.finish();
     let how = done.summary();
     let mut ds = done.dataset;
+    // The evaluation's live views and goal photos go through the codec the recording's frames
+    // went through (unless `[eval] live_images = "as-taken"`).
+    let codec = match cfg.eval.live_images {
+        LiveImages::AsStored => ds.meta.codec,
+        LiveImages::AsTaken => None,
+    };
     println!("processed: {} frames, d = {}, encoder {}; {how}", ds.len(), ds.dim(), ds.meta.encoder);
     let mut localized = None;
     if let Some(l) = &cfg.localize {
@@ -397,13 +403,14 @@ fn real_main(args: Args) -> Result<()> {
     //    run/evaluations/ under everything it depends on, and read back when run again.
     let t = Instant::now();
     let pairs = sample_pairs(&sim, &cfg.eval)?;
+    println!("evaluate: live views and goal photos encoded {}", stages::describe_live(codec));
     let bar =
         std::sync::Mutex::new(minav_examples::Progress::new("evaluate", (pairs.len() * ranking.ranking.len()) as u64));
     // Each evaluation thread's own encoder, built as above (the fit and the map are read back
     // from where they were saved), and checked to be the same.
     let identity = encoder.identity();
     let make_encoder = || -> Result<Box<dyn Encoder>> {
-        let mut e = build_encoder(&args, &cfg, &rec, &processed)?;
+        let mut e = build_encoder(&args, &cfg, &rec, &processed, codec)?;
         if cfg.localize.is_some() {
             e = stages::load_localized(e, &out.join("localized"))?;
         }
@@ -412,6 +419,7 @@ fn real_main(args: Args) -> Result<()> {
     };
     let common_key = serde_json::json!({
         "encoder": &identity,
+        "live_images": codec.and_then(|c| c.round_trip_quality()).map(|q| format!("jpeg-{q}")),
         "arrival": arrival.describe(),
         "arrival_head": head.as_ref().map(|_| minav_core::files::sha256_of_dir(&run.join("arrival"))).transpose()?,
         "eval": cfg.eval,
@@ -630,9 +638,17 @@ fn stop_requested(stop: &AtomicBool) -> ControlFlow<()> {
     if stop.load(Ordering::SeqCst) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
 }
 
-/// The encoder: DINOv3 when given, else the configured weight-free one; centred on the recording's mean and
-/// whitened (fitted once, saved beside the processed dataset, reused after).
-fn build_encoder(args: &Args, cfg: &QuickstartConfig, rec: &Path, processed: &Path) -> Result<Box<dyn Encoder>> {
+/// The encoder: DINOv3 when given, else the configured weight-free one; seeing its images as
+/// `codec` stores them (the evaluation's live views and goal photos; `None` for the recording's
+/// own frames, already decoded); centred on the recording's mean and whitened (fitted once,
+/// saved beside the processed dataset, reused after).
+fn build_encoder(
+    args: &Args,
+    cfg: &QuickstartConfig,
+    rec: &Path,
+    processed: &Path,
+    codec: Option<minav_core::processed::FrameCodec>,
+) -> Result<Box<dyn Encoder>> {
     let inner: Box<dyn Encoder> = match (&args.dinov3_config, &args.dinov3_weights) {
         (Some(c), Some(w)) => {
             let options = minav_encoders::Dinov3Options::default();
@@ -646,6 +662,7 @@ fn build_encoder(args: &Args, cfg: &QuickstartConfig, rec: &Path, processed: &Pa
             SimEncoder::Histogram => Box::new(minav_encoders::HistogramEncoder::new(cfg.histogram)?),
         },
     };
+    let inner = stages::as_stored(inner, codec)?;
     if cfg.fit_frames == 0 {
         return Ok(inner);
     }
@@ -698,8 +715,9 @@ mod tests {
     }
 
     /// The defaults are the localized recipe with six values cut to the 15 minutes, without the
-    /// teacher, with the lookup's linear fit and with waypoints, nothing else;
-    /// `quickstart-mean-lookup.toml` is the defaults with the mean of 5 and no waypoints.
+    /// teacher, with the lookup's linear fit, with waypoints and with live images as stored,
+    /// nothing else; `quickstart-mean-lookup.toml` is the defaults with the mean of 5, no
+    /// waypoints and live images as rendered.
     #[test]
     fn the_defaults_are_the_localized_recipe_cut_to_the_budget() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
@@ -722,10 +740,13 @@ mod tests {
         back.localize = recipe.localize;
         assert_eq!((quick.eval.waypoints, recipe.eval.waypoints), (Some(WaypointConfig::default()), None));
         back.eval.waypoints = None;
+        assert_eq!((quick.eval.live_images, recipe.eval.live_images), (LiveImages::AsStored, LiveImages::AsTaken));
+        back.eval.live_images = LiveImages::AsTaken;
         assert_eq!(back, recipe);
         let mean = settle(load(&dir.join("quickstart-mean-lookup.toml")).unwrap(), &args(&[])).unwrap();
         let mut plain = quick.clone();
         plain.eval.waypoints = None;
+        plain.eval.live_images = LiveImages::AsTaken;
         assert_eq!(QuickstartConfig { localize: quick.localize, ..mean }, plain);
         assert_eq!(mean.localize, recipe.localize);
     }

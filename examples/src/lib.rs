@@ -481,6 +481,20 @@ impl PolicyArgs {
             (None, None) => anyhow::bail!("give --run RUN (its ranking.json's best checkpoint) or --checkpoint DIR"),
         };
         let (encoder, meta) = stages::dataset_encoder(encoder, &self.data)?;
+        match stages::stored_codec(&meta) {
+            Some(minav_core::processed::FrameCodec::Jpeg { quality: None }) => eprintln!(
+                "warning: {} was made of JPEG frames of no standard quality; live images and the goal photo are \
+                 encoded as they come, not as the frames were stored",
+                self.data.display()
+            ),
+            None => eprintln!(
+                "warning: {}'s meta.json does not say how its frames were stored and its recording is not where it \
+                 names; live images and the goal photo are encoded as they come (process the recording again to \
+                 record it)",
+                self.data.display()
+            ),
+            Some(_) => {}
+        }
         let agent = minav_rl::checkpoint::load_agent(&checkpoint, None)
             .with_context(|| format!("loading the checkpoint {}", checkpoint.display()))?;
         let arrival_dir = match (&self.arrival, &self.run) {
@@ -914,6 +928,58 @@ mod tests {
         assert_eq!(stages::sim_world(&meta, Some("simple"), Some(1)).unwrap(), ("simple".into(), 1));
         meta.source = serde_json::Value::Null;
         assert!(stages::sim_world(&meta, None, None).unwrap_err().to_string().contains("unknown robot"));
+    }
+
+    #[test]
+    fn live_images_are_encoded_as_the_recording_stored_its_frames() {
+        use minav_core::RgbImage;
+        use minav_core::processed::FrameCodec;
+        let image = RgbImage::new(16, 16, (0..16 * 16 * 3).map(|i| (i * 53 % 241) as u8).collect()).unwrap();
+        let (mut plain, _) = encoder_args(&["--encoder", "pixel"]).build().unwrap();
+        let as_taken = plain.encode(std::slice::from_ref(&image)).unwrap();
+        let stored = RgbImage::from_jpeg(&image.to_jpeg(90).unwrap()).unwrap();
+        let as_stored = plain.encode(&[stored]).unwrap();
+        assert_ne!(as_taken, as_stored);
+        let dir = tempfile::tempdir().unwrap();
+        fake_dataset(dir.path(), &plain.identity(), plain.dim());
+        let encode = |dir: &std::path::Path| {
+            let (mut e, meta) = stages::dataset_encoder(&encoder_args(&[]), dir).unwrap();
+            assert_eq!(e.identity(), meta.encoder, "the round trip keeps the identity");
+            e.encode(std::slice::from_ref(&image)).unwrap()
+        };
+        let with_codec = |codec: Option<FrameCodec>| {
+            let mut meta = stages::processed_meta(dir.path()).unwrap();
+            meta.codec = codec;
+            std::fs::write(dir.path().join("meta.json"), serde_json::to_vec(&meta).unwrap()).unwrap();
+        };
+        with_codec(Some(FrameCodec::Jpeg { quality: Some(90) }));
+        assert_eq!(encode(dir.path()), as_stored);
+        for codec in [Some(FrameCodec::Raw), Some(FrameCodec::Jpeg { quality: None }), None] {
+            with_codec(codec);
+            assert_eq!(encode(dir.path()), as_taken, "{codec:?}: nothing to match");
+        }
+        // A dataset processed before the meta said: its recording's first frame does.
+        let rec = dir.path().join("rec");
+        let meta = minav_core::recording::RecordingMeta::new("r", "n", 5.0, minav_core::VelocityLimits::default());
+        let mut w = minav_core::recording::RecordingWriter::create(&rec, &meta).unwrap();
+        w.append(&minav_core::recording::Record {
+            timestamp_s: 0.0,
+            episode: 0,
+            step: 0,
+            commanded: minav_core::Action::ZERO,
+            executed: minav_core::Action::ZERO,
+            pose: None,
+            nearest_obstacle_m: None,
+            end: minav_core::recording::EpisodeEnd::Truncated,
+            frame: minav_core::recording::Frame::jpeg(&image, 90).unwrap(),
+        })
+        .unwrap();
+        w.finish().unwrap();
+        let mut meta = stages::processed_meta(dir.path()).unwrap();
+        meta.source = serde_json::json!({"recording": rec});
+        std::fs::write(dir.path().join("meta.json"), serde_json::to_vec(&meta).unwrap()).unwrap();
+        assert_eq!(stages::stored_codec(&meta), Some(FrameCodec::Jpeg { quality: Some(90) }));
+        assert_eq!(encode(dir.path()), as_stored);
     }
 
     #[test]

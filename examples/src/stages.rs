@@ -467,6 +467,44 @@ pub fn load_fitted(inner: Box<dyn Encoder>, processed: &Path) -> Result<Box<dyn 
     Ok(Box::new(enc))
 }
 
+/// How the frames of a processed dataset were stored: its meta's
+/// [`codec`](minav_core::processed::ProcessedMeta::codec), or, for a dataset processed before
+/// the field existed, its recording's first frame (when the recording its meta names is still
+/// there); `None` when neither says.
+pub fn stored_codec(meta: &minav_core::processed::ProcessedMeta) -> Option<minav_core::processed::FrameCodec> {
+    meta.codec.or_else(|| {
+        let rec = meta.source.get("recording")?.as_str()?;
+        let first = RecordingReader::open(Path::new(rec)).ok()?.records().next()?.ok()?;
+        Some(minav_core::processed::FrameCodec::of(&first.frame))
+    })
+}
+
+/// `inner` (a base encoder, before any fit) seeing live images as the recording stored its
+/// frames: behind a [`JpegRoundTrip`](minav_core::encoder::JpegRoundTrip) at the recording's
+/// quality for JPEG frames, unchanged for raw frames or an unknown codec.
+///
+/// # Errors
+///
+/// None in practice (a detected quality is always valid).
+pub fn as_stored(
+    inner: Box<dyn Encoder>,
+    codec: Option<minav_core::processed::FrameCodec>,
+) -> Result<Box<dyn Encoder>> {
+    Ok(match codec.and_then(|c| c.round_trip_quality()) {
+        Some(q) => Box::new(minav_core::encoder::JpegRoundTrip::new(inner, q)?),
+        None => inner,
+    })
+}
+
+/// How [`as_stored`] treats live images for `codec`, for reports: "through JPEG at quality 90"
+/// or "as taken".
+pub fn describe_live(codec: Option<minav_core::processed::FrameCodec>) -> String {
+    match codec.and_then(|c| c.round_trip_quality()) {
+        Some(q) => format!("through JPEG at quality {q}, as the recording stored its frames"),
+        None => "as taken".into(),
+    }
+}
+
 /// The processed dataset's `meta.json`, without loading its arrays.
 ///
 /// # Errors
@@ -480,7 +518,9 @@ pub fn processed_meta(processed: &Path) -> Result<minav_core::processed::Process
 }
 
 /// The encoder a processed dataset was made with: built from `args` (or, when `args` names
-/// no encoder, from the dataset's own identity if that encoder needs no weights), with the
+/// no encoder, from the dataset's own identity if that encoder needs no weights), seeing
+/// images as the recording stored its frames ([`as_stored`]: a live image or goal photo goes
+/// through the recording's JPEG codec first, as every frame of the dataset did), with the
 /// dataset's saved fit (`encoder_mean.npy`, and `encoder_projection.npy` when whitened)
 /// when it has one, looked up in its map when it is localized ([`localized_dataset`]), and checked against the identity and dimension the dataset records, so
 /// a policy never sees embeddings of another encoder.
@@ -493,12 +533,28 @@ pub fn dataset_encoder(
     processed: &Path,
 ) -> Result<(Box<dyn Encoder>, minav_core::processed::ProcessedMeta)> {
     let meta = processed_meta(processed)?;
+    dataset_encoder_seeing(args, processed, stored_codec(&meta))
+}
+
+/// [`dataset_encoder`], seeing its images as `codec` stores them (`None`: as they come) rather
+/// than as the dataset's recording stored its frames: for diagnostics that compare the two.
+///
+/// # Errors
+///
+/// As [`dataset_encoder`].
+pub fn dataset_encoder_seeing(
+    args: &crate::EncoderArgs,
+    processed: &Path,
+    codec: Option<minav_core::processed::FrameCodec>,
+) -> Result<(Box<dyn Encoder>, minav_core::processed::ProcessedMeta)> {
+    let meta = processed_meta(processed)?;
     // No --encoder given: the dataset's own, if it needs no weights.
     let inferred = match args.encoder {
         None => crate::EncoderArgs::for_identity(&meta.encoder)?,
         Some(_) => None,
     };
-    let (mut encoder, _) = inferred.as_ref().unwrap_or(args).build()?;
+    let (encoder, _) = inferred.as_ref().unwrap_or(args).build()?;
+    let mut encoder = as_stored(encoder, codec)?;
     if processed.join(ENCODER_MEAN).exists() {
         encoder = load_fitted(encoder, processed)?;
     }
@@ -845,6 +901,12 @@ pub fn localized_dataset(
         if kept.meta.encoder == localized_identity(&localizer, &config.features, &base.meta.encoder)
             && kept.len() == base.len()
         {
+            let mut kept = kept;
+            if kept.meta.codec != base.meta.codec {
+                // Localized before the base recorded its codec: the base's, as it says now.
+                kept.meta.codec = base.meta.codec;
+                write_json(&out.join("meta.json"), &serde_json::to_value(&kept.meta)?)?;
+            }
             return Ok((kept, file.report, true));
         }
     }
@@ -874,6 +936,19 @@ pub fn localized_dataset(
 ///
 /// If a file is missing or unreadable, or the map does not match `inner`.
 pub fn load_localized(inner: Box<dyn Encoder>, processed: &Path) -> Result<Box<dyn Encoder>> {
+    Ok(Box::new(localized_encoder(inner, processed)?))
+}
+
+/// [`load_localized`]'s encoder as itself, which also tells the poses it reads off a view
+/// ([`LocalizedEncoder::locate`](minav_core::localize::LocalizedEncoder::locate)).
+///
+/// # Errors
+///
+/// As [`load_localized`].
+pub fn localized_encoder(
+    inner: Box<dyn Encoder>,
+    processed: &Path,
+) -> Result<minav_core::localize::LocalizedEncoder<Box<dyn Encoder>>> {
     let file = localizer_file(processed)?;
     if inner.identity() != file.inner {
         bail!(
@@ -887,7 +962,6 @@ pub fn load_localized(inner: Box<dyn Encoder>, processed: &Path) -> Result<Box<d
     let poses: ndarray::Array2<f32> = read_npy(&processed.join("poses.npy"), "a 2-D float32 .npy")?;
     let localizer = minav_core::localize::Localizer::of_config(map, poses.view(), &file.config)
         .with_context(|| format!("the map in {}", processed.display()))?;
-    let enc = minav_core::localize::LocalizedEncoder::new(inner, localizer, &file.config.features)
-        .with_context(|| format!("the map in {}", processed.display()))?;
-    Ok(Box::new(enc))
+    minav_core::localize::LocalizedEncoder::new(inner, localizer, &file.config.features)
+        .with_context(|| format!("the map in {}", processed.display()))
 }

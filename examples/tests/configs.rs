@@ -22,6 +22,7 @@ fn evaluate_best() -> EvalConfig {
 fn evaluate_best_sets_the_four_behaviours_at_0_93_on_seed_3s_pairs() {
     let cfg = evaluate_best();
     assert_eq!((cfg.seed, cfg.episodes), (3, 200));
+    assert_eq!(cfg.live_images, minav_robots::sim::eval::LiveImages::AsTaken, "measured as rendered");
     assert_eq!(cfg.safety.slide_distance_m, 0.4);
     let n = &cfg.navigate;
     assert_eq!(n.reward.delta_done, 0.93);

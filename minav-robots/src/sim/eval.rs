@@ -49,6 +49,25 @@ pub struct EvalConfig {
     /// an empty `[waypoints]` table selects its defaults, `waypoints = false` switches it off.
     #[serde(skip_serializing_if = "Option::is_none", deserialize_with = "minav_core::switch::table")]
     pub waypoints: Option<WaypointConfig>,
+    /// How the live views and goal photos are encoded: as the dataset's recording stored its
+    /// frames (through its JPEG codec, [`JpegRoundTrip`](minav_core::JpegRoundTrip); the
+    /// default) or as rendered. Applied, like `waypoints`, by whoever builds the evaluation's
+    /// encoders (the `evaluate` and `quickstart` examples); the harness encodes what it is given.
+    pub live_images: LiveImages,
+}
+
+/// How an evaluation encodes the images it renders ([`EvalConfig::live_images`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LiveImages {
+    /// Through the codec the recording stored its frames with, so that a view's features are
+    /// those of a recorded frame of it (on the simulator's 64x64 frames at JPEG quality 90, a
+    /// view looked up in the exploration lands 0.09 m rms from where it was taken this way and
+    /// 0.32 m as rendered; docs/results.md, "Live images as the recording stored them").
+    #[default]
+    AsStored,
+    /// As rendered (every evaluation before the thirty-seventh session).
+    AsTaken,
 }
 
 impl Default for EvalConfig {
@@ -63,6 +82,7 @@ impl Default for EvalConfig {
             navigate: NavigateConfig::default(),
             safety: SafetyConfig::default(),
             waypoints: None,
+            live_images: LiveImages::AsStored,
         }
     }
 }
