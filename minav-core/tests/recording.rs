@@ -241,7 +241,8 @@ proptest! {
         w in 1u32..24, h in 1u32..24, q in 1u8..=100, seed in any::<u64>(),
     ) {
         let n = (w * h * 3) as usize;
-        let bytes: Vec<u8> = (0..n).map(|i| (seed.wrapping_mul(6364136223846793005).wrapping_add(i as u64 * 1442695040888963407) >> 56) as u8).collect();
+        let pixel = |i: usize| (seed.wrapping_mul(6364136223846793005).wrapping_add((i as u64).wrapping_mul(1442695040888963407)) >> 56) as u8;
+        let bytes: Vec<u8> = (0..n).map(pixel).collect();
         let img = RgbImage::new(w, h, bytes).unwrap();
         let jpeg = img.to_jpeg(q).unwrap();
         let read = jpeg_quality(&jpeg);
