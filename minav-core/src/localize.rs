@@ -138,15 +138,45 @@ fn nearest_with_norms(
     let flat = references.as_standard_layout();
     let flat = flat.as_slice().expect("a standard-layout array is contiguous");
     let d = references.ncols().max(1);
+    let mut dots = Vec::with_capacity(references.nrows());
     queries
         .rows()
         .into_iter()
         .enumerate()
         .map(|(q, row)| {
             let row = row.to_vec();
-            nearest_of(q, flat.chunks_exact(d).map(|r| dot(r, &row)), norms, k, &skip)
+            dots_into(flat, d, &row, &mut dots);
+            nearest_of(q, dots.iter().copied(), norms, k, &skip)
         })
         .collect()
+}
+
+/// The [`dot`] of every `d`-wide row of `flat` with `query`, into `out`: the pass over the
+/// map that every lookup makes, compiled for the widest SIMD the CPU offers (pulp's runtime
+/// dispatch, once per pass). The same lanes are summed in the same order at any width, and no
+/// multiply and add are fused, so every CPU gives the same bits.
+fn dots_into(flat: &[f32], d: usize, query: &[f32], out: &mut Vec<f32>) {
+    /// The pass as a `WithSimd` operation: `with_simd` is inlined into pulp's target-feature
+    /// function, so the loop and [`dot`] are compiled for AVX2 where the CPU has it.
+    struct Pass<'a> {
+        flat: &'a [f32],
+        d: usize,
+        query: &'a [f32],
+        out: &'a mut Vec<f32>,
+    }
+    impl pulp::WithSimd for Pass<'_> {
+        type Output = ();
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, _simd: S) {
+            let rows = self.flat.len() / self.d;
+            self.out.clear();
+            self.out.resize(rows, 0.0);
+            for (i, o) in self.out.iter_mut().enumerate() {
+                *o = dot(&self.flat[i * self.d..(i + 1) * self.d], self.query);
+            }
+        }
+    }
+    pulp::Arch::new().dispatch(Pass { flat, d, query, out });
 }
 
 /// [`nearest_indices`] through one matrix product per 256 queries: for many queries at once
@@ -229,6 +259,7 @@ impl Ord for Near {
 }
 
 /// The dot product of two equally long slices, in eight lanes (which the compiler vectorises).
+#[inline(always)]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut lanes = [0.0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
