@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Parser;
 use minav_examples::{EncoderArgs, Policy, PolicyArgs, stages};
-use minav_robots::sim::eval::{EvalConfig, EvalWorker, LiveImages, evaluate_parallel, sample_pairs};
+use minav_robots::sim::eval::{EvalConfig, EvalWorker, evaluate_parallel, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 
 #[derive(Parser, Debug)]
@@ -113,10 +113,7 @@ fn real_main(args: Args) -> Result<()> {
     let test =
         minav_examples::arrival_test(arrival.as_ref().map(|a| &a.1), arrival_with, config.navigate.reward.delta_done);
     let routes = config.waypoints.as_ref().map(|w| stages::route_map(&args.policy.data, w)).transpose()?;
-    let codec = match config.live_images {
-        LiveImages::AsStored => stages::stored_codec(&meta),
-        LiveImages::AsTaken => None,
-    };
+    let codec = config.live_images.codec(stages::stored_codec(&meta));
     // Each thread's own encoder (the dataset's, as loaded above) and policy.
     let make_worker = || -> minav_core::Result<EvalWorker> {
         let built = stages::dataset_encoder_seeing(&args.encoder, &args.policy.data, codec)

@@ -55,7 +55,7 @@ use minav_rl::nn::AdamConfig;
 use minav_rl::train::{Algorithm, TrainConfig, list_checkpoints, train};
 use minav_rl::{Extraction, FqeConfig, GcivlConfig, PoseFeatureConfig, Td3BcConfig};
 use minav_robots::safety::SafetyConfig;
-use minav_robots::sim::eval::{EvalConfig, EvalSummary, EvalWorker, LiveImages, evaluate_parallel, sample_pairs};
+use minav_robots::sim::eval::{EvalConfig, EvalSummary, EvalWorker, evaluate_parallel, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 use serde::{Deserialize, Serialize};
 
@@ -308,10 +308,7 @@ fn real_main(args: Args) -> Result<()> {
     let mut ds = done.dataset;
     // The evaluation's live views and goal photos go through the codec the recording's frames
     // went through (unless `[eval] live_images = "as-taken"`).
-    let codec = match cfg.eval.live_images {
-        LiveImages::AsStored => ds.meta.codec,
-        LiveImages::AsTaken => None,
-    };
+    let codec = cfg.eval.live_images.codec(ds.meta.codec);
     println!("processed: {} frames, d = {}, encoder {}; {how}", ds.len(), ds.dim(), ds.meta.encoder);
     let mut localized = None;
     if let Some(l) = &cfg.localize {
@@ -673,6 +670,7 @@ fn build_encoder(
 mod tests {
     use super::*;
     use minav_rl::TeacherConfig;
+    use minav_robots::sim::eval::LiveImages;
 
     fn args(extra: &[&str]) -> Args {
         Args::try_parse_from(std::iter::once("quickstart").chain(extra.iter().copied())).unwrap()

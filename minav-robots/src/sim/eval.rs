@@ -70,6 +70,17 @@ pub enum LiveImages {
     AsTaken,
 }
 
+impl LiveImages {
+    /// The codec live images go through, given the one the recording stored its frames with:
+    /// that one [`AsStored`](Self::AsStored), none [`AsTaken`](Self::AsTaken).
+    pub fn codec(self, stored: Option<minav_core::processed::FrameCodec>) -> Option<minav_core::processed::FrameCodec> {
+        match self {
+            Self::AsStored => stored,
+            Self::AsTaken => None,
+        }
+    }
+}
+
 impl Default for EvalConfig {
     fn default() -> Self {
         Self {
