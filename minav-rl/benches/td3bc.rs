@@ -12,6 +12,13 @@
 //! (the quickstart's whitened histograms), the values, critic and teacher on the pose features.
 //! `--recipe-config FILE` reads another quickstart config; `--threads N` overrides its thread
 //! count.
+//!
+//! `--loop` times the recipe's whole training step instead, batches drawn from a synthetic
+//! 18,000-frame dataset (d = 34, with poses) through the real samplers, two ways side by side:
+//! drawing each step's batches and then updating on them, and `minav_rl::train::train` itself,
+//! which draws the next step's batches on a thread of its own while the current step updates.
+//! `--rounds R` rounds of each (default 7), alternated, `--updates N` updates per round; one
+//! JSON line with the median rates and the median of the rounds' ratios.
 
 use std::time::Instant;
 
@@ -80,6 +87,70 @@ fn random_batch(b: usize, d: usize, rng: &mut rand::rngs::ChaCha8Rng) -> Batch {
     }
 }
 
+/// The recipe's training step with its batches drawn (`--loop`): drawn and then updated on, in
+/// turn, against `train`'s loop, which draws one step ahead on another thread. Both give the
+/// same networks (`train` is checked against the sequential loop here, bit for bit).
+fn training_loop(threads: Option<usize>, updates: usize, rounds: usize) {
+    use minav_rl::train::{critic_sampler, pose_dataset, step_seed, train};
+    use minav_rl::{BatchSampler, Gcivl, GcivlConfig, HindsightGoalSampler};
+    let (train_config, pose) = recipe_config();
+    let config = minav_rl::TrainConfig {
+        gcivl: GcivlConfig { threads: threads.unwrap_or(train_config.gcivl.threads), ..train_config.gcivl },
+        steps: updates as u64,
+        checkpoint_every: updates as u64,
+        log_every: updates as u64,
+        ..train_config
+    };
+    let data = minav_rl::testing_data::line_dataset(40, 450, 34);
+    let poses = pose_dataset(&data, &pose).expect("pose features");
+    let sampler = HindsightGoalSampler::new(config.hindsight).expect("hindsight");
+    let batches = BatchSampler::new(&data, &sampler, config.reward).expect("dataset");
+    let critic = critic_sampler(&data, &poses, &sampler, &config).expect("critic dataset");
+    let normalizer = |d: &minav_core::processed::ProcessedDataset| Normalizer::fit(d.embeddings.view()).expect("fit");
+    let (n, p) = (normalizer(&data), normalizer(&poses));
+    let sequential = || {
+        let mut agent = Gcivl::with_privileged_critic(config.gcivl, n.clone(), p.clone()).expect("config");
+        let t = Instant::now();
+        for step in 0..config.steps {
+            let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(step_seed(config.seed, step));
+            let (batch, critic_batch) = batches.sample_paired(&critic, config.batch_size, &mut rng).expect("batch");
+            agent.step_privileged(&batch, &critic_batch).expect("update");
+        }
+        (updates as f64 / t.elapsed().as_secs_f64(), agent)
+    };
+    let looped = || {
+        let dir = tempfile::tempdir().expect("temporary directory");
+        let mut rate = f64::NAN;
+        train(&data, dir.path(), &config, &mut |p| {
+            rate = p.steps_per_s;
+            std::ops::ControlFlow::Continue(())
+        })
+        .expect("train");
+        let step = minav_rl::train::checkpoint_dir(dir.path(), config.steps);
+        (rate, minav_rl::checkpoint::load_gcivl(&step, None).expect("checkpoint"))
+    };
+    let (mut a, mut b, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..rounds.max(1) {
+        let (rate, agent) = sequential();
+        let (looped_rate, trained) = looped();
+        assert!(agent.state() == trained.state(), "train's loop and the sequential loop trained the same networks");
+        a.push(rate);
+        b.push(looped_rate);
+        ratios.push(looped_rate / rate);
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (a, b, ratio) = (median(&mut a), median(&mut b), median(&mut ratios));
+    println!(
+        "{{\"impl\":\"minav-rl-gcivl-recipe-loop\",\"frames\":{},\"threads\":{},\"rounds\":{},\"draw_then_update_per_s\":{a:.2},\"train_loop_per_s\":{b:.2},\"ratio\":{ratio:.3}}}",
+        data.len(),
+        config.gcivl.threads,
+        ratios.len()
+    );
+}
+
 /// Median, min and max of 5 timed runs of `updates` calls of `update`, after 4 untimed ones.
 fn rates(updates: usize, update: &mut dyn FnMut()) -> [f64; 3] {
     for _ in 0..4 {
@@ -142,6 +213,11 @@ fn recipe(threads: Option<usize>, updates: usize) {
 fn main() {
     if std::env::args().any(|a| a == "--memory") {
         memory();
+        return;
+    }
+    if std::env::args().any(|a| a == "--loop") {
+        let threads = arg_value("--threads").map(|t| t.parse().expect("--threads: a count"));
+        training_loop(threads, arg("--updates", 150), arg("--rounds", 7));
         return;
     }
     if std::env::args().any(|a| a == "--recipe") {

@@ -19,18 +19,24 @@ pub struct BatchSampler<'a> {
     data: &'a ProcessedDataset,
     index: DatasetIndex,
     transitions: Vec<usize>,
-    sampler: &'a dyn GoalSampler,
+    sampler: &'a (dyn GoalSampler + Sync),
     reward: RewardConfig,
     reward_data: Option<&'a ProcessedDataset>,
 }
 
 impl<'a> BatchSampler<'a> {
-    /// A batch sampler over `data`.
+    /// A batch sampler over `data`. The goal sampler is `Sync` so that the sampler can draw
+    /// from another thread ([`train`](crate::train::train) draws the next step's batch while
+    /// the current one updates).
     ///
     /// # Errors
     ///
     /// [`Error::Inconsistent`] if the dataset has no transition or no valid goal.
-    pub fn new(data: &'a ProcessedDataset, sampler: &'a dyn GoalSampler, reward: RewardConfig) -> Result<Self> {
+    pub fn new(
+        data: &'a ProcessedDataset,
+        sampler: &'a (dyn GoalSampler + Sync),
+        reward: RewardConfig,
+    ) -> Result<Self> {
         reward.validate()?;
         let index = data.index()?;
         let transitions = index.transitions();

@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use minav_core::files::{read_json, write_json};
 use minav_core::processed::ProcessedDataset;
-use minav_core::{ComputeDevice, Error, GoalSampler, Metrics, OfflineAgent, Result, RewardConfig};
+use minav_core::{Batch, ComputeDevice, Error, GoalSampler, Metrics, OfflineAgent, Result, RewardConfig};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
@@ -394,9 +394,10 @@ pub fn train(
                     format!("{theirs:?}"),
                 ));
             }
-            match critic_batches {
-                None => Learner::Plain(Box::new(agent)),
-                Some(critic) => Learner::Privileged(Box::new(agent), critic),
+            if critic_batches.is_some() {
+                Learner::Privileged(Box::new(agent))
+            } else {
+                Learner::Plain(Box::new(agent))
             }
         }
     };
@@ -418,31 +419,49 @@ pub fn train(
         summary.checkpoints.push(dir);
         Ok(())
     };
-    while agent.steps() < config.steps {
-        let step = agent.steps();
-        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(step_seed(config.seed, step));
-        let metrics = agent.update(&batches, config.batch_size, &mut rng)?;
-        let done = agent.steps();
-        if done.is_multiple_of(config.log_every) || done == config.steps {
-            let rate = (done - resumed_from) as f64 / started.elapsed().as_secs_f64().max(1e-9);
-            let mut line = serde_json::Map::new();
-            line.insert("step".into(), done.into());
-            for (k, v) in &metrics {
-                line.insert(k.clone(), serde_json::Value::from(*v));
+    // Each step's batches come from its own seed, so the next step's are drawn on a thread of
+    // their own while this step updates (one step ahead): the same bytes, less time waiting.
+    std::thread::scope(|scope| -> Result<()> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Draws>>(1);
+        let (batches, critic) = (&batches, critic_batches.as_ref());
+        scope.spawn(move || {
+            for step in resumed_from..config.steps {
+                let draws = draw(batches, critic, config.batch_size, config.seed, step);
+                let failed = draws.is_err();
+                if tx.send(draws).is_err() || failed {
+                    break;
+                }
             }
-            line.insert("steps_per_s".into(), serde_json::Value::from(rate));
-            writeln!(log, "{}", serde_json::Value::Object(line)).map_err(|e| Error::io(&log_path, e))?;
-            let p = TrainProgress { step: done, total: config.steps, steps_per_s: rate, metrics };
-            if progress(&p).is_break() {
-                summary.stopped_early = done < config.steps;
+        });
+        while agent.steps() < config.steps {
+            let draws = rx.recv().map_err(|_| {
+                Error::config("train", agent.steps(), "the thread drawing the batches stopped before this step")
+            })??;
+            debug_assert_eq!(draws.step, agent.steps(), "the draws are the next step's");
+            let metrics = agent.update(draws)?;
+            let done = agent.steps();
+            if done.is_multiple_of(config.log_every) || done == config.steps {
+                let rate = (done - resumed_from) as f64 / started.elapsed().as_secs_f64().max(1e-9);
+                let mut line = serde_json::Map::new();
+                line.insert("step".into(), done.into());
+                for (k, v) in &metrics {
+                    line.insert(k.clone(), serde_json::Value::from(*v));
+                }
+                line.insert("steps_per_s".into(), serde_json::Value::from(rate));
+                writeln!(log, "{}", serde_json::Value::Object(line)).map_err(|e| Error::io(&log_path, e))?;
+                let p = TrainProgress { step: done, total: config.steps, steps_per_s: rate, metrics };
+                if progress(&p).is_break() {
+                    summary.stopped_early = done < config.steps;
+                    save(agent.agent(), &mut summary)?;
+                    break;
+                }
+            }
+            if done.is_multiple_of(config.checkpoint_every) || done == config.steps {
                 save(agent.agent(), &mut summary)?;
-                break;
             }
         }
-        if done.is_multiple_of(config.checkpoint_every) || done == config.steps {
-            save(agent.agent(), &mut summary)?;
-        }
-    }
+        Ok(())
+    })?;
     log.sync_data().map_err(|e| Error::io(&log_path, e))?;
     drop(log);
     summary.plots = crate::plot::write_curves(run)?;
@@ -451,17 +470,17 @@ pub fn train(
 }
 
 /// What [`train`] updates: any agent on the dataset's batches, or GCIVL with a privileged critic
-/// and its batch sampler over the critic's dataset.
-enum Learner<'a> {
+/// on its own batches of the same transitions.
+enum Learner {
     Plain(Box<dyn OfflineAgent>),
-    Privileged(Box<Gcivl>, BatchSampler<'a>),
+    Privileged(Box<Gcivl>),
 }
 
-impl Learner<'_> {
+impl Learner {
     fn agent(&self) -> &dyn OfflineAgent {
         match self {
             Learner::Plain(agent) => &**agent,
-            Learner::Privileged(agent, _) => &**agent,
+            Learner::Privileged(agent) => &**agent,
         }
     }
 
@@ -469,20 +488,48 @@ impl Learner<'_> {
         self.agent().steps()
     }
 
-    /// One update on `size` transitions drawn from `rng`; the privileged critic's batch holds
-    /// the same transitions and goals (both drawn from one seed taken from `rng`).
-    fn update(&mut self, batches: &BatchSampler<'_>, size: usize, rng: &mut rand::rngs::ChaCha8Rng) -> Result<Metrics> {
-        match self {
-            Learner::Plain(agent) => {
-                let batch = batches.sample(size, rng)?;
-                agent.update(&batch, rng)
-            }
-            Learner::Privileged(agent, critic) => {
-                let (batch, critic_batch) = batches.sample_paired(critic, size, rng)?;
-                agent.step_privileged(&batch, &critic_batch)
-            }
+    /// One update on a step's draws (the privileged critic's batch with a privileged learner).
+    fn update(&mut self, draws: Draws) -> Result<Metrics> {
+        let Draws { batch, critic, mut rng, .. } = draws;
+        match (self, critic) {
+            (Learner::Plain(agent), None) => agent.update(&batch, &mut rng),
+            (Learner::Privileged(agent), Some(critic_batch)) => agent.step_privileged(&batch, &critic_batch),
+            (_, critic) => Err(Error::config(
+                "pose_critic",
+                critic.is_some(),
+                "the draws and the learner disagree on whether the critic is privileged",
+            )),
         }
     }
+}
+
+/// One step's draws, all from the RNG seeded by [`step_seed`]: `size` transitions with their
+/// goals (and, with a privileged critic, its batch of the same transitions and goals, both from
+/// one seed taken from the RNG), and the RNG as drawing left it, from which TD3+BC draws its
+/// target noise.
+struct Draws {
+    step: u64,
+    batch: Batch,
+    critic: Option<Batch>,
+    rng: rand::rngs::ChaCha8Rng,
+}
+
+fn draw(
+    batches: &BatchSampler<'_>,
+    critic: Option<&BatchSampler<'_>>,
+    size: usize,
+    seed: u64,
+    step: u64,
+) -> Result<Draws> {
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(step_seed(seed, step));
+    let (batch, critic) = match critic {
+        None => (batches.sample(size, &mut rng)?, None),
+        Some(critic) => {
+            let (batch, critic_batch) = batches.sample_paired(critic, size, &mut rng)?;
+            (batch, Some(critic_batch))
+        }
+    };
+    Ok(Draws { step, batch, critic, rng })
 }
 
 /// The privileged critic's batch sampler for a run trained with `config` on `data`: over
@@ -495,7 +542,7 @@ impl Learner<'_> {
 pub fn critic_sampler<'a>(
     data: &'a ProcessedDataset,
     critic_data: &'a ProcessedDataset,
-    sampler: &'a dyn GoalSampler,
+    sampler: &'a (dyn GoalSampler + Sync),
     config: &TrainConfig,
 ) -> Result<BatchSampler<'a>> {
     let batches = BatchSampler::new(critic_data, sampler, config.reward)?;

@@ -405,3 +405,31 @@ fn a_critic_rewarded_on_the_embeddings_judges_arrival_as_they_do() {
     let err = TrainConfig { pose_critic: None, ..judged_cfg }.validate().unwrap_err().to_string();
     assert!(err.contains("critic_reward") && err.contains("pose_critic"), "{err}");
 }
+
+/// With a privileged critic (and a teacher) the networks are the same, bit for bit, at one, two
+/// and three threads, for either extraction.
+#[test]
+fn privileged_updates_do_not_depend_on_the_thread_count() {
+    let (n, p, pairs) = batches(6, &PoseFeatureConfig::default(), 6);
+    let run = |threads: usize, cfg: GcivlConfig| {
+        let cfg = GcivlConfig { hidden: 64, threads, ..cfg };
+        let mut agent = Gcivl::with_privileged_critic(cfg, n.clone(), p.clone()).unwrap();
+        let metrics: Vec<_> = pairs.iter().map(|(b, c)| agent.step_privileged(b, c).unwrap()).collect();
+        (agent.state().clone(), metrics)
+    };
+    let teacher =
+        GcivlConfig { teacher: Some(TeacherConfig { blend: 0.5, student_alpha: None }), ..config(Extraction::DdpgBc) };
+    for cfg in [config(Extraction::Awr), config(Extraction::DdpgBc), teacher] {
+        let one = run(1, cfg);
+        for threads in [2, 3] {
+            let other = run(threads, cfg);
+            assert!(
+                one.0 == other.0,
+                "{:?} (teacher {}): networks differ at {threads} threads",
+                cfg.extraction,
+                cfg.teacher.is_some()
+            );
+            assert_eq!(one.1, other.1, "metrics at {threads} threads");
+        }
+    }
+}
