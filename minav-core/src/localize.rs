@@ -156,27 +156,39 @@ fn nearest_with_norms(
 /// dispatch, once per pass). The same lanes are summed in the same order at any width, and no
 /// multiply and add are fused, so every CPU gives the same bits.
 fn dots_into(flat: &[f32], d: usize, query: &[f32], out: &mut Vec<f32>) {
+    dots_of(flat, d, query, None, out);
+}
+
+/// As [`dots_into`], for the rows `rows` only (every row with `None`), in their order: the same
+/// bits for each row as the whole pass gives it.
+fn dots_of(flat: &[f32], d: usize, query: &[f32], rows: Option<&[usize]>, out: &mut Vec<f32>) {
     /// The pass as a `WithSimd` operation: `with_simd` is inlined into pulp's target-feature
     /// function, so the loop and [`dot`] are compiled for AVX2 where the CPU has it.
     struct Pass<'a> {
         flat: &'a [f32],
         d: usize,
         query: &'a [f32],
+        rows: Option<&'a [usize]>,
         out: &'a mut Vec<f32>,
     }
     impl pulp::WithSimd for Pass<'_> {
         type Output = ();
         #[inline(always)]
         fn with_simd<S: pulp::Simd>(self, _simd: S) {
-            let rows = self.flat.len() / self.d;
+            let d = self.d;
             self.out.clear();
-            self.out.resize(rows, 0.0);
-            for (i, o) in self.out.iter_mut().enumerate() {
-                *o = dot(&self.flat[i * self.d..(i + 1) * self.d], self.query);
+            match self.rows {
+                None => {
+                    self.out.resize(self.flat.len() / d, 0.0);
+                    for (i, o) in self.out.iter_mut().enumerate() {
+                        *o = dot(&self.flat[i * d..(i + 1) * d], self.query);
+                    }
+                }
+                Some(rows) => self.out.extend(rows.iter().map(|&i| dot(&self.flat[i * d..(i + 1) * d], self.query))),
             }
         }
     }
-    pulp::Arch::new().dispatch(Pass { flat, d, query, out });
+    pulp::Arch::new().dispatch(Pass { flat, d, query, rows, out });
 }
 
 /// [`nearest_indices`] through one matrix product per 256 queries: for many queries at once
@@ -218,11 +230,23 @@ fn nearest_of(
     k: usize,
     skip: &impl Fn(usize, usize) -> bool,
 ) -> Vec<usize> {
+    nearest_among(q, dots.enumerate(), norms, k, skip)
+}
+
+/// [`nearest_of`] over some references only: `dots` gives `(reference, dot)` in increasing
+/// reference order.
+fn nearest_among(
+    q: usize,
+    dots: impl Iterator<Item = (usize, f32)>,
+    norms: &[f32],
+    k: usize,
+    skip: &impl Fn(usize, usize) -> bool,
+) -> Vec<usize> {
     // A max-heap of the k nearest so far, the farthest (and of equally far ones the latest) on
     // top: a nearer reference replaces it in log k steps, however many do.
     let mut best = std::collections::BinaryHeap::with_capacity(k + 1);
-    for (r, (p, &nr)) in dots.zip(norms).enumerate() {
-        let d = nr - 2.0 * p;
+    for (r, p) in dots {
+        let d = norms[r] - 2.0 * p;
         // Strictly nearer than the k-th so far: an equal distance keeps the earlier one.
         if (best.len() < k || best.peek().is_some_and(|b: &Near| d < b.0)) && !skip(q, r) {
             best.push(Near(d, r));
@@ -389,11 +413,55 @@ fn cholesky_solve(a: &mut [f64], b: &mut [f64], n: usize, m: usize) -> Option<()
     Some(())
 }
 
+/// What [`Localizer::locate_next`] keeps from one lookup for the next: the last query looked up
+/// over the whole map (the anchor), a lower bound on every frame's distance to it, and the last
+/// neighbours found. It serves one map (another map's lookups start afresh); its lookups are
+/// exact whatever it holds.
+#[derive(Debug, Clone, Default)]
+pub struct LookupMemory {
+    /// The map's key, width and neighbour count the memory was made with.
+    key: Option<(u64, usize, usize)>,
+    anchor: Vec<f32>,
+    far: Vec<f32>,
+    last: Vec<usize>,
+    dots: Vec<f32>,
+    rows: Vec<usize>,
+    full: u64,
+    pruned: u64,
+}
+
+impl LookupMemory {
+    /// How many lookups went over the whole map, and how many over the frames near the anchor.
+    pub fn lookups(&self) -> (u64, u64) {
+        (self.full, self.pruned)
+    }
+
+    fn serves(&self, key: u64, d: usize, k: usize) -> bool {
+        self.key == Some((key, d, k)) && self.last.len() == k
+    }
+}
+
+/// A 64-bit hash of a map's shape and bits (splitmix64 steps over the values).
+fn map_key(map: &Array2<f32>) -> u64 {
+    let mix = |mut z: u64| {
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    };
+    let mut h = mix(map.nrows() as u64 ^ ((map.ncols() as u64) << 32));
+    for v in map {
+        h = mix(h ^ u64::from(v.to_bits()));
+    }
+    h
+}
+
 /// A map of recorded frames: one embedding and one pose each.
 #[derive(Debug, Clone)]
 pub struct Localizer {
     map: Array2<f32>,
     norms: Vec<f32>,
+    /// A hash of the map's bits: a [`LookupMemory`] serves the map it was made on only.
+    key: u64,
     poses: Vec<Pose2>,
     neighbours: usize,
     fit: PoseFit,
@@ -436,7 +504,8 @@ impl Localizer {
             .map(|r| Pose2 { x: f64::from(r[0]), y: f64::from(r[1]), yaw: f64::from(r[2]) })
             .collect();
         let map = embeddings.as_standard_layout().into_owned();
-        Ok(Self { norms: row_norms(map.view()), map, poses, neighbours, fit: PoseFit::Mean, ridge: 0.0 })
+        let key = map_key(&map);
+        Ok(Self { norms: row_norms(map.view()), map, key, poses, neighbours, fit: PoseFit::Mean, ridge: 0.0 })
     }
 
     /// The map of [`new`](Self::new), estimating as `config` says (its `neighbours`, `fit`
@@ -538,6 +607,88 @@ impl Localizer {
         }
         let near = nearest_with_norms(self.map.view(), &self.norms, queries, self.neighbours, |_, _| false);
         Ok(near.iter().zip(queries.rows()).map(|(n, q)| self.estimate(n, &q.to_vec())).collect())
+    }
+
+    /// The estimated pose of one query, exactly as [`locate`](Self::locate) gives it, sped up
+    /// for a stream of nearby queries (a robot's views, one per step) by what `memory` kept
+    /// from the lookups before (start with `LookupMemory::default()`; one memory per stream).
+    ///
+    /// A lookup over the whole map leaves every frame's distance to its query (the anchor) in
+    /// `memory`. The next query is `e` from the anchor and its previous neighbours lie within
+    /// `t` of it, so by the triangle inequality only frames within `t + e` of the anchor can be
+    /// among its neighbours: their distances are computed (with the same arithmetic, so the
+    /// same bits) and every other frame is left out. When more than a quarter of the map is
+    /// that close, the query is looked up over the whole map and becomes the anchor. The
+    /// bounds allow a thousand times the rounding error of the distances, so the neighbours,
+    /// and the estimate, are those of [`locate`](Self::locate) to the bit.
+    ///
+    /// # Errors
+    ///
+    /// As [`locate`](Self::locate).
+    pub fn locate_next(&self, query: &[f32], memory: &mut LookupMemory) -> Result<Pose2> {
+        if query.len() != self.dim() {
+            return Err(Error::shape("localizer query", self.dim(), query.len()));
+        }
+        if let Some(index) = query.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite { what: "localizer query".into(), index });
+        }
+        let near = self.nearest_next(query, memory);
+        Ok(self.estimate(&near, query))
+    }
+
+    /// [`locate_next`](Self::locate_next)'s neighbours.
+    fn nearest_next(&self, query: &[f32], memory: &mut LookupMemory) -> Vec<usize> {
+        let flat = self.map.as_slice().expect("the map is kept in standard layout");
+        let (n, d, k) = (self.len(), self.dim(), self.neighbours.min(self.len()));
+        let q2: f64 = query.iter().map(|&v| f64::from(v) * f64::from(v)).sum();
+        // A bound on the rounding error of any frame's computed distance |r|^2 - 2 r.q: the
+        // error of a d-term sum of products is below d u (|r|^2 + 2 |r| |q|), u = 2^-24; this
+        // allows a thousand times that (and never less than 1e-30).
+        let max_norm = f64::from(self.norms.iter().copied().fold(0.0f32, f32::max));
+        let slack =
+            1e-30 + 1000.0 * (d as f64 + 2.0) * f64::from(f32::EPSILON) * (max_norm + 2.0 * (max_norm * q2).sqrt());
+        if memory.serves(self.key, d, k) {
+            // The previous neighbours' distances bound the k-th nearest from above.
+            dots_of(flat, d, query, Some(&memory.last), &mut memory.dots);
+            let t = memory
+                .last
+                .iter()
+                .zip(&memory.dots)
+                .map(|(&r, &p)| f64::from(self.norms[r] - 2.0 * p))
+                .fold(f64::MIN, f64::max);
+            let e: f64 = memory.anchor.iter().zip(query).map(|(&a, &b)| (f64::from(a) - f64::from(b)).powi(2)).sum();
+            let radius = (e.sqrt() + (t + q2 + 2.0 * slack).max(0.0).sqrt()) * (1.0 + 1e-9);
+            memory.rows.clear();
+            memory.rows.extend((0..n).filter(|&r| f64::from(memory.far[r]) <= radius));
+            if memory.rows.len() <= n / 4 {
+                dots_of(flat, d, query, Some(&memory.rows), &mut memory.dots);
+                let near = nearest_among(
+                    0,
+                    memory.rows.iter().copied().zip(memory.dots.iter().copied()),
+                    &self.norms,
+                    k,
+                    &|_, _| false,
+                );
+                memory.pruned += 1;
+                memory.last.clone_from(&near);
+                return near;
+            }
+        }
+        // Over the whole map: the query becomes the anchor, every frame's distance to it kept
+        // as a lower bound (its computed square less the slack, rounded down).
+        dots_into(flat, d, query, &mut memory.dots);
+        let near = nearest_of(0, memory.dots.iter().copied(), &self.norms, k, &|_, _| false);
+        memory.far.clear();
+        memory.far.extend(memory.dots.iter().zip(&self.norms).map(|(&p, &nr)| {
+            let lower = (f64::from(nr - 2.0 * p) + q2 - slack).max(0.0).sqrt() * (1.0 - 1e-9);
+            (lower as f32).next_down().max(0.0)
+        }));
+        memory.anchor.clear();
+        memory.anchor.extend_from_slice(query);
+        memory.key = Some((self.key, d, k));
+        memory.full += 1;
+        memory.last.clone_from(&near);
+        near
     }
 
     /// The estimated pose of each of the map's own frames, looked up among the frames more than
@@ -655,6 +806,9 @@ pub struct LocalizedEncoder<E> {
     localizer: Localizer,
     features: PoseFeatures,
     identity: String,
+    /// The lookups' memory: the views an encoder sees come one step apart
+    /// ([`Localizer::locate_next`]; the estimates are [`Localizer::locate`]'s).
+    memory: LookupMemory,
 }
 
 impl<E: Encoder> LocalizedEncoder<E> {
@@ -673,7 +827,7 @@ impl<E: Encoder> LocalizedEncoder<E> {
             ));
         }
         let identity = localized_identity(&localizer, features, &inner.identity());
-        Ok(Self { features: PoseFeatures::new(features)?, inner, localizer, identity })
+        Ok(Self { features: PoseFeatures::new(features)?, inner, localizer, identity, memory: LookupMemory::default() })
     }
 
     /// The map it looks views up in.
@@ -688,7 +842,18 @@ impl<E: Encoder> LocalizedEncoder<E> {
     /// The inner encoder's errors and [`Localizer::locate`]'s.
     pub fn locate(&mut self, images: &[RgbImage]) -> Result<Vec<Pose2>> {
         let inner = self.inner.encode(images)?;
-        self.localizer.locate(inner.view())
+        if inner.ncols() != self.localizer.dim() {
+            return self.localizer.locate(inner.view());
+        }
+        let rows = inner.as_standard_layout();
+        let rows = rows.as_slice().expect("a standard-layout array is contiguous");
+        rows.chunks_exact(self.localizer.dim()).map(|q| self.localizer.locate_next(q, &mut self.memory)).collect()
+    }
+
+    /// How many of its lookups went over the whole map, and how many over part of it
+    /// ([`LookupMemory::lookups`]).
+    pub fn lookups(&self) -> (u64, u64) {
+        self.memory.lookups()
     }
 }
 
@@ -921,6 +1086,30 @@ mod tests {
         assert!(e.to_string().contains("inner encoder's width"), "{e}");
     }
 
+    /// Along a smooth path through a large map most lookups leave most of the map out, and
+    /// each gives `locate`'s estimate; a query of the wrong width or with a NaN is refused.
+    #[test]
+    fn locate_next_leaves_most_of_the_map_out_along_a_path() {
+        // A map along a curve in 8 dimensions, 4,000 frames, and 200 queries along it between
+        // its frames.
+        let point = |t: f32| -> Vec<f32> { (0..8).map(|j| (t * (1.0 + j as f32 * 0.37)).sin() * 3.0).collect() };
+        let emb = Array2::from_shape_fn((4000, 8), |(i, j)| point(i as f32 * 0.005)[j]);
+        let poses = Array2::from_shape_fn((4000, 3), |(i, j)| if j == 0 { i as f32 * 0.01 } else { 0.0 });
+        let loc = Localizer::new(emb, poses.view(), 16).unwrap().with_fit(PoseFit::Linear, 0.01).unwrap();
+        let mut memory = LookupMemory::default();
+        for s in 0..200 {
+            let q = point(5.0 + s as f32 * 0.0123);
+            let want = loc.locate(ndarray::aview2(&[[q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7]]])).unwrap()[0];
+            assert_eq!(loc.locate_next(&q, &mut memory).unwrap(), want, "step {s}");
+        }
+        let (full, pruned) = memory.lookups();
+        assert!(pruned >= 150 && full + pruned == 200, "{full} over the whole map, {pruned} over part of it");
+        assert!(loc.locate_next(&[0.0; 7], &mut memory).unwrap_err().to_string().contains('8'));
+        let mut nan = vec![0.0f32; 8];
+        nan[3] = f32::NAN;
+        assert!(matches!(loc.locate_next(&nan, &mut memory), Err(Error::NonFinite { index: 3, .. })));
+    }
+
     proptest! {
         #[test]
         fn nearest_indices_matches_brute_force(
@@ -936,6 +1125,41 @@ mod tests {
             let want = brute(refs.view(), qs.view(), k, skip);
             prop_assert_eq!(nearest_indices(refs.view(), qs.view(), k, skip), want.clone());
             prop_assert_eq!(nearest_indices_batched(refs.view(), qs.view(), k, skip), want);
+        }
+
+        /// A stream of queries (a random walk through the map's space with jumps, small
+        /// integer maps full of exact ties, fits mean and linear) gets from `locate_next` the
+        /// neighbours and the estimates of `locate`, to the bit, whichever map the memory last
+        /// served.
+        #[test]
+        fn locate_next_is_locate(
+            map in proptest::collection::vec(-3i8..3, 60 * 3),
+            other in proptest::collection::vec(-3i8..3, 60 * 3),
+            steps in proptest::collection::vec((proptest::collection::vec(-0.3f32..0.3, 3), proptest::bool::weighted(0.1)), 1..40),
+            k in 1usize..9,
+            linear: bool,
+        ) {
+            let build = |m: Vec<i8>| {
+                let emb = Array2::from_shape_vec((60, 3), m.into_iter().map(f32::from).collect()).unwrap();
+                let poses = Array2::from_shape_fn((60, 3), |(i, j)| (i * (j + 1)) as f32 * 0.1);
+                let fit = if linear { PoseFit::Linear } else { PoseFit::Mean };
+                Localizer::new(emb, poses.view(), k).unwrap().with_fit(fit, 0.01).unwrap()
+            };
+            let (loc, other) = (build(map), build(other));
+            let mut memory = LookupMemory::default();
+            let mut q = vec![0.0f32; 3];
+            for (i, (step, jump)) in steps.iter().enumerate() {
+                for (v, s) in q.iter_mut().zip(step) {
+                    *v = if *jump { 10.0 * s } else { *v + s };
+                }
+                // Every seventh query goes to the other map through the same memory.
+                let l = if i % 7 == 6 { &other } else { &loc };
+                let want = l.locate(ndarray::aview2(&[[q[0], q[1], q[2]]])).unwrap()[0];
+                let got = l.locate_next(&q, &mut memory).unwrap();
+                prop_assert_eq!((got.x.to_bits(), got.y.to_bits(), got.yaw.to_bits()), (want.x.to_bits(), want.y.to_bits(), want.yaw.to_bits()));
+                let full = nearest_with_norms(l.map(), &l.norms, ndarray::aview2(&[[q[0], q[1], q[2]]]), k, |_, _| false);
+                prop_assert_eq!(&memory.last, &full[0]);
+            }
         }
 
         /// Neighbours all recorded at one pose give that pose, whatever their embeddings and
