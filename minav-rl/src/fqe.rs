@@ -268,24 +268,16 @@ impl Fqe {
             check_same_frames("FQE critic dataset", batches.data(), c.data())?;
         }
         let mut last = f64::NAN;
-        for t in 0..self.config.steps {
-            let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(crate::train::step_seed(self.config.seed, t));
-            last = match critic_batches {
-                None => {
-                    let batch = batches.sample(self.config.batch_size, &mut rng)?;
-                    let next = policy.act_batch(batch.next_states.view(), batch.goals.view())?;
-                    self.update_with(&batch, &flat(&next))?
-                }
-                Some(critic) => {
-                    let (batch, critic_batch) = batches.sample_paired(critic, self.config.batch_size, &mut rng)?;
-                    let next = policy.act_batch(batch.next_states.view(), batch.goals.view())?;
-                    self.update_with(&critic_batch, &flat(&next))?
-                }
-            };
-            if t % 100 == 0 {
-                progress(t, last);
+        let (size, seed) = (self.config.batch_size, self.config.seed);
+        crate::train::each_step_drawn(batches, critic_batches, size, seed, 0..self.config.steps, &mut |draws| {
+            let next = policy.act_batch(draws.batch.next_states.view(), draws.batch.goals.view())?;
+            // The critic learns on its own batch of the same transitions where it has one.
+            last = self.update_with(draws.critic.as_ref().unwrap_or(&draws.batch), &flat(&next))?;
+            if draws.step % 100 == 0 {
+                progress(draws.step, last);
             }
-        }
+            Ok(std::ops::ControlFlow::Continue(()))
+        })?;
         Ok(last)
     }
 

@@ -419,48 +419,31 @@ pub fn train(
         summary.checkpoints.push(dir);
         Ok(())
     };
-    // Each step's batches come from its own seed, so the next step's are drawn on a thread of
-    // their own while this step updates (one step ahead): the same bytes, less time waiting.
-    std::thread::scope(|scope| -> Result<()> {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Draws>>(1);
-        let (batches, critic) = (&batches, critic_batches.as_ref());
-        scope.spawn(move || {
-            for step in resumed_from..config.steps {
-                let draws = draw(batches, critic, config.batch_size, config.seed, step);
-                let failed = draws.is_err();
-                if tx.send(draws).is_err() || failed {
-                    break;
-                }
+    let critic = critic_batches.as_ref();
+    each_step_drawn(&batches, critic, config.batch_size, config.seed, resumed_from..config.steps, &mut |draws| {
+        debug_assert_eq!(draws.step, agent.steps(), "the draws are the next step's");
+        let metrics = agent.update(draws)?;
+        let done = agent.steps();
+        if done.is_multiple_of(config.log_every) || done == config.steps {
+            let rate = (done - resumed_from) as f64 / started.elapsed().as_secs_f64().max(1e-9);
+            let mut line = serde_json::Map::new();
+            line.insert("step".into(), done.into());
+            for (k, v) in &metrics {
+                line.insert(k.clone(), serde_json::Value::from(*v));
             }
-        });
-        while agent.steps() < config.steps {
-            let draws = rx.recv().map_err(|_| {
-                Error::config("train", agent.steps(), "the thread drawing the batches stopped before this step")
-            })??;
-            debug_assert_eq!(draws.step, agent.steps(), "the draws are the next step's");
-            let metrics = agent.update(draws)?;
-            let done = agent.steps();
-            if done.is_multiple_of(config.log_every) || done == config.steps {
-                let rate = (done - resumed_from) as f64 / started.elapsed().as_secs_f64().max(1e-9);
-                let mut line = serde_json::Map::new();
-                line.insert("step".into(), done.into());
-                for (k, v) in &metrics {
-                    line.insert(k.clone(), serde_json::Value::from(*v));
-                }
-                line.insert("steps_per_s".into(), serde_json::Value::from(rate));
-                writeln!(log, "{}", serde_json::Value::Object(line)).map_err(|e| Error::io(&log_path, e))?;
-                let p = TrainProgress { step: done, total: config.steps, steps_per_s: rate, metrics };
-                if progress(&p).is_break() {
-                    summary.stopped_early = done < config.steps;
-                    save(agent.agent(), &mut summary)?;
-                    break;
-                }
-            }
-            if done.is_multiple_of(config.checkpoint_every) || done == config.steps {
+            line.insert("steps_per_s".into(), serde_json::Value::from(rate));
+            writeln!(log, "{}", serde_json::Value::Object(line)).map_err(|e| Error::io(&log_path, e))?;
+            let p = TrainProgress { step: done, total: config.steps, steps_per_s: rate, metrics };
+            if progress(&p).is_break() {
+                summary.stopped_early = done < config.steps;
                 save(agent.agent(), &mut summary)?;
+                return Ok(ControlFlow::Break(()));
             }
         }
-        Ok(())
+        if done.is_multiple_of(config.checkpoint_every) || done == config.steps {
+            save(agent.agent(), &mut summary)?;
+        }
+        Ok(ControlFlow::Continue(()))
     })?;
     log.sync_data().map_err(|e| Error::io(&log_path, e))?;
     drop(log);
@@ -507,11 +490,47 @@ impl Learner {
 /// goals (and, with a privileged critic, its batch of the same transitions and goals, both from
 /// one seed taken from the RNG), and the RNG as drawing left it, from which TD3+BC draws its
 /// target noise.
-struct Draws {
-    step: u64,
-    batch: Batch,
-    critic: Option<Batch>,
-    rng: rand::rngs::ChaCha8Rng,
+pub(crate) struct Draws {
+    pub(crate) step: u64,
+    pub(crate) batch: Batch,
+    pub(crate) critic: Option<Batch>,
+    pub(crate) rng: rand::rngs::ChaCha8Rng,
+}
+
+/// Calls `each` on the draws of every step in `steps`, in order, until it breaks or fails.
+/// Each step's batches come from its own seed ([`draw`]), so the next step's are drawn on a
+/// thread of their own while `each` works on this step's (one step ahead): the same bytes as
+/// drawing them in turn, with less time waiting.
+pub(crate) fn each_step_drawn(
+    batches: &BatchSampler<'_>,
+    critic: Option<&BatchSampler<'_>>,
+    size: usize,
+    seed: u64,
+    steps: std::ops::Range<u64>,
+    each: &mut dyn FnMut(Draws) -> Result<ControlFlow<()>>,
+) -> Result<()> {
+    std::thread::scope(|scope| {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Draws>>(1);
+        let ahead = steps.clone();
+        scope.spawn(move || {
+            for step in ahead {
+                let draws = draw(batches, critic, size, seed, step);
+                let failed = draws.is_err();
+                if tx.send(draws).is_err() || failed {
+                    break;
+                }
+            }
+        });
+        for step in steps {
+            let draws = rx.recv().map_err(|_| {
+                Error::config("step", step, "the thread drawing the batches stopped before this step")
+            })??;
+            if each(draws)?.is_break() {
+                break;
+            }
+        }
+        Ok(())
+    })
 }
 
 fn draw(
