@@ -462,6 +462,8 @@ pub struct Localizer {
     norms: Vec<f32>,
     /// A hash of the map's bits: a [`LookupMemory`] serves the map it was made on only.
     key: u64,
+    /// The largest of `norms` (for [`locate_next`](Self::locate_next)'s rounding bound).
+    max_norm: f32,
     poses: Vec<Pose2>,
     neighbours: usize,
     fit: PoseFit,
@@ -504,8 +506,9 @@ impl Localizer {
             .map(|r| Pose2 { x: f64::from(r[0]), y: f64::from(r[1]), yaw: f64::from(r[2]) })
             .collect();
         let map = embeddings.as_standard_layout().into_owned();
-        let key = map_key(&map);
-        Ok(Self { norms: row_norms(map.view()), map, key, poses, neighbours, fit: PoseFit::Mean, ridge: 0.0 })
+        let (key, norms) = (map_key(&map), row_norms(map.view()));
+        let max_norm = norms.iter().copied().fold(0.0f32, f32::max);
+        Ok(Self { norms, map, key, max_norm, poses, neighbours, fit: PoseFit::Mean, ridge: 0.0 })
     }
 
     /// The map of [`new`](Self::new), estimating as `config` says (its `neighbours`, `fit`
@@ -644,7 +647,7 @@ impl Localizer {
         // A bound on the rounding error of any frame's computed distance |r|^2 - 2 r.q: the
         // error of a d-term sum of products is below d u (|r|^2 + 2 |r| |q|), u = 2^-24; this
         // allows a thousand times that (and never less than 1e-30).
-        let max_norm = f64::from(self.norms.iter().copied().fold(0.0f32, f32::max));
+        let max_norm = f64::from(self.max_norm);
         let slack =
             1e-30 + 1000.0 * (d as f64 + 2.0) * f64::from(f32::EPSILON) * (max_norm + 2.0 * (max_norm * q2).sqrt());
         if memory.serves(self.key, d, k) {
