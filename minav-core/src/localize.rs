@@ -598,16 +598,7 @@ impl Localizer {
     /// [`Error::Shape`] if `queries` is not as wide as the map; [`Error::NonFinite`] for a NaN
     /// or infinite value.
     pub fn locate(&self, queries: ArrayView2<'_, f32>) -> Result<Vec<Pose2>> {
-        if queries.ncols() != self.dim() {
-            return Err(Error::shape(
-                "localizer queries",
-                format!("[B, {}]", self.dim()),
-                format!("{:?}", queries.dim()),
-            ));
-        }
-        if let Some(index) = queries.iter().position(|v| !v.is_finite()) {
-            return Err(Error::NonFinite { what: "localizer queries".into(), index });
-        }
+        self.check_queries(queries)?;
         let near = nearest_with_norms(self.map.view(), &self.norms, queries, self.neighbours, |_, _| false);
         Ok(near.iter().zip(queries.rows()).map(|(n, q)| self.estimate(n, &q.to_vec())).collect())
     }
@@ -629,14 +620,31 @@ impl Localizer {
     ///
     /// As [`locate`](Self::locate).
     pub fn locate_next(&self, query: &[f32], memory: &mut LookupMemory) -> Result<Pose2> {
-        if query.len() != self.dim() {
-            return Err(Error::shape("localizer query", self.dim(), query.len()));
-        }
-        if let Some(index) = query.iter().position(|v| !v.is_finite()) {
-            return Err(Error::NonFinite { what: "localizer query".into(), index });
-        }
+        self.check_queries(ArrayView2::from_shape((1, query.len()), query).expect("one row"))?;
+        Ok(self.locate_checked_next(query, memory))
+    }
+
+    /// [`locate_next`](Self::locate_next) of a query [`check_queries`](Self::check_queries)
+    /// passed.
+    fn locate_checked_next(&self, query: &[f32], memory: &mut LookupMemory) -> Pose2 {
         let near = self.nearest_next(query, memory);
-        Ok(self.estimate(&near, query))
+        self.estimate(&near, query)
+    }
+
+    /// [`Error::Shape`] unless `queries` is as wide as the map; [`Error::NonFinite`] for a NaN
+    /// or infinite value (its index in `queries`, row-major).
+    fn check_queries(&self, queries: ArrayView2<'_, f32>) -> Result<()> {
+        if queries.ncols() != self.dim() {
+            return Err(Error::shape(
+                "localizer queries",
+                format!("[B, {}]", self.dim()),
+                format!("{:?}", queries.dim()),
+            ));
+        }
+        if let Some(index) = queries.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite { what: "localizer queries".into(), index });
+        }
+        Ok(())
     }
 
     /// [`locate_next`](Self::locate_next)'s neighbours.
@@ -845,18 +853,13 @@ impl<E: Encoder> LocalizedEncoder<E> {
     /// The inner encoder's errors and [`Localizer::locate`]'s.
     pub fn locate(&mut self, images: &[RgbImage]) -> Result<Vec<Pose2>> {
         let inner = self.inner.encode(images)?;
-        if inner.ncols() != self.localizer.dim() {
-            return self.localizer.locate(inner.view());
-        }
+        self.localizer.check_queries(inner.view())?;
         let rows = inner.as_standard_layout();
         let rows = rows.as_slice().expect("a standard-layout array is contiguous");
-        rows.chunks_exact(self.localizer.dim()).map(|q| self.localizer.locate_next(q, &mut self.memory)).collect()
-    }
-
-    /// How many of its lookups went over the whole map, and how many over part of it
-    /// ([`LookupMemory::lookups`]).
-    pub fn lookups(&self) -> (u64, u64) {
-        self.memory.lookups()
+        Ok(rows
+            .chunks_exact(self.localizer.dim())
+            .map(|q| self.localizer.locate_checked_next(q, &mut self.memory))
+            .collect())
     }
 }
 
