@@ -56,6 +56,17 @@ pub trait Encoder {
     fn preferred_batch_size(&self) -> usize {
         16
     }
+
+    /// How to build this encoder's base model again, as a value the crate that made it reads
+    /// back (`minav_encoders::EncoderSpec` for minav's own). Processing records it in the
+    /// dataset's `meta.json` (`encoder_spec`), so that the stages after it rebuild the encoder
+    /// from the dataset alone. A wrapper that adds only what the dataset keeps in files of its
+    /// own (a fitted mean or whitening, a codec round trip, a localizer) reports its inner
+    /// encoder's. Default `None`: the encoder cannot say, and whoever reads the dataset passes
+    /// it in again.
+    fn spec(&self) -> Option<serde_json::Value> {
+        None
+    }
 }
 
 impl<E: Encoder + ?Sized> Encoder for &mut E {
@@ -74,6 +85,9 @@ impl<E: Encoder + ?Sized> Encoder for &mut E {
     fn preferred_batch_size(&self) -> usize {
         (**self).preferred_batch_size()
     }
+    fn spec(&self) -> Option<serde_json::Value> {
+        (**self).spec()
+    }
 }
 
 impl<E: Encoder + ?Sized> Encoder for Box<E> {
@@ -91,6 +105,9 @@ impl<E: Encoder + ?Sized> Encoder for Box<E> {
     }
     fn preferred_batch_size(&self) -> usize {
         (**self).preferred_batch_size()
+    }
+    fn spec(&self) -> Option<serde_json::Value> {
+        (**self).spec()
     }
 }
 
@@ -152,6 +169,9 @@ impl<E: Encoder> Encoder for JpegRoundTrip<E> {
     }
     fn preferred_batch_size(&self) -> usize {
         self.inner.preferred_batch_size()
+    }
+    fn spec(&self) -> Option<serde_json::Value> {
+        self.inner.spec()
     }
 }
 

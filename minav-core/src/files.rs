@@ -105,6 +105,104 @@ pub fn sha256_of_dir(dir: &Path) -> Result<String> {
     sha256_of_files(&files)
 }
 
+/// The SHA-256 of one file's bytes, hex (the digest `sha256sum` prints), streamed.
+///
+/// # Errors
+///
+/// [`Error::Io`] naming the file.
+pub fn sha256_of_file(path: &Path) -> Result<String> {
+    use sha2::Digest;
+    let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut hasher = sha2::Sha256::new();
+    std::io::copy(&mut file, &mut hasher).map_err(|e| Error::io(path, e))?;
+    Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// [`StageMeta::schema`].
+pub const STAGE_SCHEMA: &str = "minav.stage";
+
+/// A stage's `meta.json`: which stage wrote the directory, with what configuration, from which
+/// inputs (each file's SHA-256) and with which version of minav, so that any output can be
+/// traced and made again.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageMeta {
+    /// Always [`STAGE_SCHEMA`].
+    pub schema: String,
+    /// The stage's name (`collect`, `train`, ...).
+    pub stage: String,
+    /// The version of `minav-core` that wrote it.
+    pub minav_version: String,
+    /// The stage's configuration, as it serialises.
+    pub config: serde_json::Value,
+    /// Each input file's path, as given, and the SHA-256 of its bytes.
+    pub inputs_sha256: std::collections::BTreeMap<String, String>,
+}
+
+impl StageMeta {
+    /// The meta of `stage` run with `config` on the files `inputs`, hashing each.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Io`] naming an input that cannot be read, [`Error::Json`] when `config` does
+    /// not serialise.
+    pub fn new<C: Serialize + ?Sized>(stage: &str, config: &C, inputs: &[&Path]) -> Result<Self> {
+        let config = serde_json::to_value(config)
+            .map_err(|reason| Error::Json { path: PathBuf::from(format!("<{stage} config>")), reason })?;
+        let inputs_sha256 =
+            inputs.iter().map(|p| Ok((p.display().to_string(), sha256_of_file(p)?))).collect::<Result<_>>()?;
+        Ok(Self {
+            schema: STAGE_SCHEMA.into(),
+            stage: stage.into(),
+            minav_version: crate::VERSION.into(),
+            config,
+            inputs_sha256,
+        })
+    }
+
+    /// Writes `dir/meta.json`, atomically, creating `dir` if needed.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Io`] naming the directory or file.
+    pub fn write(&self, dir: &Path) -> Result<()> {
+        fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        write_json(&dir.join("meta.json"), self)
+    }
+
+    /// Reads `dir/meta.json`.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Io`] when it cannot be read, [`Error::Json`] when it is not a stage's meta,
+    /// [`Error::Schema`] for another schema.
+    pub fn read(dir: &Path) -> Result<Self> {
+        let path = dir.join("meta.json");
+        let meta: Self = read_json(&path)?;
+        if meta.schema != STAGE_SCHEMA {
+            return Err(Error::Schema { path, found: meta.schema, expected: STAGE_SCHEMA.into() });
+        }
+        Ok(meta)
+    }
+
+    /// The inputs whose bytes differ from what was recorded, or that are gone.
+    ///
+    /// # Errors
+    ///
+    /// None for a missing input (it is listed); [`Error::Io`] for one that exists but cannot
+    /// be read.
+    pub fn changed_inputs(&self) -> Result<Vec<String>> {
+        let mut changed = Vec::new();
+        for (path, sha) in &self.inputs_sha256 {
+            let p = Path::new(path);
+            if !p.is_file() || sha256_of_file(p)? != *sha {
+                changed.push(path.clone());
+            }
+        }
+        Ok(changed)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -129,6 +227,43 @@ mod tests {
         assert_eq!(read_json::<Meta>(&path).unwrap().steps, 8);
         let names: Vec<_> = fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(names, ["meta.json"]);
+    }
+
+    #[test]
+    fn a_stage_meta_round_trips_and_tells_which_inputs_changed() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a.bin"), dir.path().join("b.bin"));
+        fs::write(&a, b"abc").unwrap();
+        fs::write(&b, b"").unwrap();
+        let config = Meta { name: "run".into(), steps: 7 };
+        let meta = StageMeta::new("train", &config, &[&a, &b]).unwrap();
+        // `sha256sum` of "abc" and of nothing.
+        assert_eq!(
+            meta.inputs_sha256[&a.display().to_string()],
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
+        assert_eq!(
+            meta.inputs_sha256[&b.display().to_string()],
+            "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855"
+        );
+        let out = dir.path().join("stage");
+        meta.write(&out).unwrap();
+        let back = StageMeta::read(&out).unwrap();
+        assert_eq!(back, meta);
+        assert_eq!(serde_json::from_value::<Meta>(back.config).unwrap(), config);
+        assert!(meta.changed_inputs().unwrap().is_empty());
+        fs::write(&a, b"abd").unwrap();
+        fs::remove_file(&b).unwrap();
+        let changed = meta.changed_inputs().unwrap();
+        assert_eq!(changed, [a.display().to_string(), b.display().to_string()]);
+        // A missing input, another schema: errors that name the file.
+        let e = StageMeta::new("train", &config, &[&b]).unwrap_err().to_string();
+        assert!(e.contains("b.bin"), "{e}");
+        let mut other = meta.clone();
+        other.schema = "minav.other".into();
+        write_json(&out.join("meta.json"), &other).unwrap();
+        let e = StageMeta::read(&out).unwrap_err().to_string();
+        assert!(e.contains("minav.other") && e.contains("meta.json"), "{e}");
     }
 
     #[test]

@@ -185,6 +185,57 @@ pub fn collect(
     result
 }
 
+/// Explores with `noise` into a new recording in `dir`, as [`collect`] does, and finishes it:
+/// the recording's meta names the robot, the noise (`noise_name`), the rate, the robot's limits
+/// and `seed`, and keeps `config_json` (the settings that made it) as its `config`. The noise
+/// draws from a ChaCha8 generator seeded with `seed`, so the same robot, noise and seed give
+/// the same recording.
+///
+/// A complete recording of `config.total_steps` steps already in `dir` is kept and `None`
+/// returned, so a pipeline run again does not drive again.
+///
+/// # Errors
+///
+/// [`Error::Inconsistent`] when `dir` holds a recording of another length (or an unfinished
+/// one); [`collect`]'s and the writer's.
+#[allow(clippy::too_many_arguments)]
+pub fn collect_recording(
+    robot: &mut dyn Robot,
+    noise: &mut dyn NoiseProcess,
+    noise_name: &str,
+    dir: &std::path::Path,
+    config: &CollectConfig,
+    seed: u64,
+    config_json: serde_json::Value,
+    progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
+) -> Result<Option<CollectSummary>> {
+    use rand::SeedableRng;
+    config.validate()?;
+    if dir.join("meta.json").exists() {
+        let held = crate::recording::RecordingReader::open(dir)?.summary()?.records;
+        if held == config.total_steps {
+            return Ok(None);
+        }
+        return Err(Error::Inconsistent {
+            path: dir.to_owned(),
+            field: "records".into(),
+            reason: format!(
+                "holds a recording of {held} steps, not the {} asked for; remove it or choose another directory",
+                config.total_steps
+            ),
+        });
+    }
+    let mut meta =
+        crate::recording::RecordingMeta::new(robot.name(), noise_name, config.action_rate_hz, robot.limits());
+    meta.seed = Some(seed);
+    meta.config = config_json;
+    let mut writer = RecordingWriter::create(dir, &meta)?;
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(seed);
+    let summary = collect(robot, noise, &mut writer, config, &mut rng, progress)?;
+    writer.finish()?;
+    Ok(Some(summary))
+}
+
 /// What the navigate loop does.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -198,7 +198,7 @@ fn finished(out: &Path, made_of: &MadeOf) -> Option<ProcessedDataset> {
 /// content ([`RecordingReader::content_sha256`]), the same encoder identity, goal filter,
 /// threshold and [`ActionSource`], it is returned without encoding anything (`progress` is
 /// called once, with every frame done, and [`Processed::kept`] is set); its `meta.json` takes
-/// this call's `config_json` and recording path if they differ. One that does not match, or does
+/// this call's `config_json`, recording path, codec and [`Encoder::spec`] if they differ. One that does not match, or does
 /// not load, is replaced. [`Processed::encoded`] and [`Processed::resumed`] say how many frames
 /// this call encoded and how many it read back from an interrupted run.
 ///
@@ -249,11 +249,17 @@ pub fn process_recording(
         threshold: filter.threshold(),
         actions: config.actions,
     };
+    let encoder_spec = encoder.spec();
     if let Some(mut ds) = finished(out, &made_of) {
-        if ds.meta.config != config_json || ds.meta.source != source || ds.meta.codec != codec {
+        if ds.meta.config != config_json
+            || ds.meta.source != source
+            || ds.meta.codec != codec
+            || ds.meta.encoder_spec != encoder_spec
+        {
             ds.meta.config = config_json;
             ds.meta.source = source;
             ds.meta.codec = codec;
+            ds.meta.encoder_spec = encoder_spec;
             crate::files::write_json(&out.join("meta.json"), &ds.meta)?;
         }
         let total = summary.records;
@@ -370,6 +376,7 @@ pub fn process_recording(
             action_rate_hz: reader.meta().action_rate_hz,
             actions: config.actions,
             codec,
+            encoder_spec,
             source,
             config: config_json,
         },

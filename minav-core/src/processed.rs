@@ -68,6 +68,11 @@ pub struct ProcessedMeta {
     /// existed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub codec: Option<FrameCodec>,
+    /// How to build the base encoder again ([`Encoder::spec`](crate::Encoder::spec) of the
+    /// encoder that made the embeddings; `minav_encoders::EncoderSpec` reads minav's own).
+    /// `None` for an encoder that cannot say, or a dataset processed before the field existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub encoder_spec: Option<serde_json::Value>,
     /// Where the frames came from (the recording directory) and its fingerprint, free-form.
     #[serde(default)]
     pub source: serde_json::Value,
@@ -171,10 +176,23 @@ fn inconsistent(path: &Path, field: &str, reason: impl Into<String>) -> Error {
     Error::Inconsistent { path: path.to_owned(), field: field.to_owned(), reason: reason.into() }
 }
 
+/// The file a dataset keeps its encoder's fitted mean in (`[d]` f32), when the embeddings were
+/// centred (`minav_encoders::CenteredEncoder`) or whitened: what rebuilds the encoder's fit.
+pub const ENCODER_MEAN: &str = "encoder_mean.npy";
+
+/// The file a dataset keeps its encoder's whitening projection in (`[k, d]` f32), beside
+/// [`ENCODER_MEAN`], when the embeddings were whitened (`minav_encoders::WhitenedEncoder`).
+pub const ENCODER_PROJECTION: &str = "encoder_projection.npy";
+
 /// Reads an `.npy` file into an owned array of dimension `D`, naming the file in every error.
 /// The file is read once into an 8-byte-aligned buffer and parsed as a view, so a damaged
 /// header can never make the reader allocate more than the file's size.
-fn read_npy<T, D>(path: &Path) -> Result<ndarray::Array<T, D>>
+///
+/// # Errors
+///
+/// [`Error::Io`] if the file cannot be read, [`Error::Corrupt`] if it is not an `.npy` of `T`
+/// and `D`'s dimension.
+pub fn read_npy<T, D>(path: &Path) -> Result<ndarray::Array<T, D>>
 where
     T: ndarray_npy::ViewElement + Clone,
     D: Dimension,
@@ -195,12 +213,48 @@ where
     Ok(view.to_owned())
 }
 
-fn write_npy<A: WriteNpyExt>(path: &Path, array: &A) -> Result<()> {
+/// Writes `array` to `path` as `.npy` and syncs it to disk.
+///
+/// # Errors
+///
+/// [`Error::Io`] naming the file.
+pub fn write_npy<A: WriteNpyExt>(path: &Path, array: &A) -> Result<()> {
     let f = fs::File::create(path).map_err(|e| Error::io(path, e))?;
     let mut w = std::io::BufWriter::new(f);
     array.write_npy(&mut w).map_err(|e| Error::Io { path: path.to_owned(), source: std::io::Error::other(e) })?;
     let f = w.into_inner().map_err(|e| Error::io(path, e.into_error()))?;
     f.sync_all().map_err(|e| Error::io(path, e))
+}
+
+impl ProcessedMeta {
+    /// The `meta.json` of the processed dataset in `dir`, without loading its arrays.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Io`] when there is no `dir/meta.json` (the message asks whether `dir` is a
+    /// processed dataset), [`Error::Json`] when it is not a dataset's meta, [`Error::Schema`]
+    /// for another schema or version.
+    pub fn read(dir: &Path) -> Result<Self> {
+        let path = dir.join("meta.json");
+        let bytes = fs::read(&path).map_err(|e| {
+            let what = format!("{e} (is {} a processed dataset?)", dir.display());
+            Error::io(&path, std::io::Error::new(e.kind(), what))
+        })?;
+        let meta: Self = serde_json::from_slice(&bytes).map_err(|reason| Error::Json { path: path.clone(), reason })?;
+        if meta.schema != PROCESSED_SCHEMA || meta.version != PROCESSED_VERSION {
+            return Err(Error::Schema {
+                path,
+                found: format!("{} v{}", meta.schema, meta.version),
+                expected: format!("{PROCESSED_SCHEMA} v{PROCESSED_VERSION}"),
+            });
+        }
+        Ok(meta)
+    }
+
+    /// The recording directory the dataset was processed from, as its `source` names it.
+    pub fn recording(&self) -> Option<PathBuf> {
+        self.source.get("recording")?.as_str().map(PathBuf::from)
+    }
 }
 
 impl ProcessedDataset {

@@ -33,6 +33,7 @@ use std::fmt;
 use std::marker::PhantomData;
 
 use serde::de::{self, Deserialize, Deserializer, MapAccess, Visitor};
+use serde::{Serialize, Serializer};
 
 /// Reads an optional table: a table is `Some` of it, `true` is `Some(T::default())`, `false`
 /// and `null` are `None`. The table's own errors (an unknown field, a wrong type) pass through.
@@ -46,6 +47,31 @@ where
     T: Deserialize<'de> + Default,
 {
     deserializer.deserialize_any(Switch(PhantomData))
+}
+
+/// Writes an optional table as [`table`] reads it back: `Some` as the table, `None` as `false`.
+/// Formats without a null (TOML) would otherwise leave the field out, and reading it back
+/// would take the default, which may be on. Apply it with
+/// `#[serde(serialize_with = "minav_core::switch::write")]` beside `deserialize_with`.
+///
+/// ```
+/// #[derive(Debug, PartialEq, serde::Serialize)]
+/// struct Config {
+///     #[serde(serialize_with = "minav_core::switch::write")]
+///     extra: Option<u32>,
+/// }
+/// assert_eq!(serde_json::to_string(&Config { extra: None }).unwrap(), r#"{"extra":false}"#);
+/// assert_eq!(serde_json::to_string(&Config { extra: Some(3) }).unwrap(), r#"{"extra":3}"#);
+/// ```
+///
+/// # Errors
+///
+/// The serializer's.
+pub fn write<S: Serializer, T: Serialize>(value: &Option<T>, serializer: S) -> Result<S::Ok, S::Error> {
+    match value {
+        Some(v) => v.serialize(serializer),
+        None => serializer.serialize_bool(false),
+    }
 }
 
 struct Switch<T>(PhantomData<T>);

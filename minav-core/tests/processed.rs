@@ -45,6 +45,7 @@ fn dataset() -> ProcessedDataset {
             action_rate_hz: 5.0,
             actions: minav_core::processed::ActionSource::Executed,
             codec: None,
+            encoder_spec: None,
             source: serde_json::json!({"recording": "rec/"}),
             config: serde_json::Value::Null,
         },

@@ -240,6 +240,10 @@ impl Encoder for HistogramEncoder {
     fn preferred_batch_size(&self) -> usize {
         64
     }
+
+    fn spec(&self) -> Option<serde_json::Value> {
+        crate::stack::EncoderSpec::Histogram(self.config).to_json()
+    }
 }
 
 #[cfg(test)]

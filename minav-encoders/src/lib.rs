@@ -45,6 +45,7 @@ mod histogram;
 pub mod onnx;
 mod pixel;
 pub mod preprocess;
+pub mod stack;
 mod whitened;
 
 pub use centered::CenteredEncoder;
@@ -58,6 +59,7 @@ pub use minav_core::encoder::{
 pub use onnx::{OnnxConfig, OnnxEncoder, find_onnxruntime};
 pub use pixel::{PixelEncoder, PixelEncoderConfig};
 pub use preprocess::{PreprocessConfig, Preprocessor};
+pub use stack::{DatasetEncoder, EncoderSpec};
 pub use whitened::{WhitenedEncoder, WhiteningConfig, whitening};
 
 /// One row per image, each written by `embed` (the per-image encoders' batch loop).

@@ -285,4 +285,8 @@ impl Encoder for OnnxEncoder {
     fn preferred_batch_size(&self) -> usize {
         self.config.batch_size
     }
+
+    fn spec(&self) -> Option<serde_json::Value> {
+        crate::stack::EncoderSpec::Onnx(self.config.clone()).to_json()
+    }
 }

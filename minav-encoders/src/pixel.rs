@@ -95,6 +95,10 @@ impl Encoder for PixelEncoder {
     fn preferred_batch_size(&self) -> usize {
         64
     }
+
+    fn spec(&self) -> Option<serde_json::Value> {
+        crate::stack::EncoderSpec::Pixel(self.config).to_json()
+    }
 }
 
 #[cfg(test)]

@@ -219,6 +219,10 @@ impl<E: Encoder> Encoder for WhitenedEncoder<E> {
     fn preferred_batch_size(&self) -> usize {
         self.inner.preferred_batch_size()
     }
+
+    fn spec(&self) -> Option<serde_json::Value> {
+        self.inner.spec()
+    }
 }
 
 #[cfg(test)]

@@ -5,7 +5,8 @@
 //! implicit V-learning ([`Gcivl`], optionally with a privileged critic that learns on
 //! [`PoseFeatures`] of the recorded poses while the actor sees images), their checkpoints in
 //! PyTorch layout ([`checkpoint`]), the training loop ([`train()`]), and fitted Q-evaluation with
-//! checkpoint selection ([`fqe`]).
+//! checkpoint selection ([`fqe`]). A run directory's checkpoints are ranked once and the best
+//! policy loaded back, checked against its dataset, by [`run`].
 //!
 //! The networks are small MLPs with hand-written gradients on faer matrix products ([`nn`]):
 //! the method's actor and critics are three- and four-layer ReLU MLPs, for which a direct
@@ -49,6 +50,7 @@ pub mod gcivl;
 pub mod nn;
 pub mod normalizer;
 pub mod plot;
+pub mod run;
 /// Pose features, defined in `minav-core` (where the localizing encoder uses them too) and
 /// re-exported here under their old path.
 pub use minav_core::pose_features;

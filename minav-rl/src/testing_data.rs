@@ -70,6 +70,7 @@ pub fn line_dataset(episodes: usize, len: usize, d: usize) -> ProcessedDataset {
             action_rate_hz: 5.0,
             actions: minav_core::processed::ActionSource::Executed,
             codec: None,
+            encoder_spec: None,
             source: serde_json::Value::Null,
             config: serde_json::Value::Null,
         },

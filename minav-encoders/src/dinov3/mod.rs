@@ -61,6 +61,8 @@ pub struct Dinov3Encoder {
     batch_size: usize,
     identity: String,
     weights_sha256: String,
+    /// Where it was loaded from, when from files: [`Encoder::spec`].
+    spec: Option<serde_json::Value>,
 }
 
 impl Dinov3Encoder {
@@ -71,12 +73,20 @@ impl Dinov3Encoder {
 
     /// Loads a `config.json` and a safetensors weight file.
     pub fn from_files(config: &Path, weights: &Path, options: Dinov3Options) -> Result<Self> {
+        let config_path = config;
         let config = Dinov3Config::from_file(config)?;
         let bytes = std::fs::read(weights).map_err(|e| Error::io(weights, e))?;
         let weights_sha256 = crate::sha256_hex(&bytes);
         let tensors = parse_tensors(&bytes, weights, &config)?;
         drop(bytes);
-        Self::from_tensors(config, &tensors, weights_sha256, options)
+        let mut encoder = Self::from_tensors(config, &tensors, weights_sha256, options)?;
+        encoder.spec = crate::stack::EncoderSpec::Dinov3 {
+            config: std::path::absolute(config_path).map_err(|e| Error::io(config_path, e))?,
+            weights: std::path::absolute(weights).map_err(|e| Error::io(weights, e))?,
+            options,
+        }
+        .to_json();
+        Ok(encoder)
     }
 
     /// Builds the encoder from checked tensors (see [`load_tensors`]); `weights_id` names the
@@ -113,7 +123,15 @@ impl Dinov3Encoder {
             None => Backend::Native(Box::new(NativeModel::new(config.clone(), tensors))),
             Some(device) => Backend::Burn(Box::new(Dinov3Model::new(config.clone(), tensors, device))),
         };
-        Ok(Self { model, config, preprocessor, batch_size: options.batch_size, identity, weights_sha256: weights_id })
+        Ok(Self {
+            model,
+            config,
+            preprocessor,
+            batch_size: options.batch_size,
+            identity,
+            weights_sha256: weights_id,
+            spec: None,
+        })
     }
 
     /// The architecture.
@@ -184,6 +202,10 @@ impl Encoder for Dinov3Encoder {
 
     fn preferred_batch_size(&self) -> usize {
         self.batch_size
+    }
+
+    fn spec(&self) -> Option<serde_json::Value> {
+        self.spec.clone()
     }
 }
 

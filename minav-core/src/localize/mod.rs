@@ -30,6 +30,8 @@
 //! computing them (and by builds that sum in another order), and the estimate then uses
 //! the other, equally near frame. The same build gives the same bytes.
 
+pub mod store;
+
 use ndarray::{Array2, ArrayView2, Axis};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -879,6 +881,10 @@ impl<E: Encoder> Encoder for LocalizedEncoder<E> {
 
     fn preferred_batch_size(&self) -> usize {
         self.inner.preferred_batch_size()
+    }
+
+    fn spec(&self) -> Option<serde_json::Value> {
+        self.inner.spec()
     }
 }
 
