@@ -6,7 +6,9 @@
 //! [`PoseFeatures`] of the recorded poses while the actor sees images), their checkpoints in
 //! PyTorch layout ([`checkpoint`]), the training loop ([`train()`]), and fitted Q-evaluation with
 //! checkpoint selection ([`fqe`]). A run directory's checkpoints are ranked once and the best
-//! policy loaded back, checked against its dataset, by [`run`].
+//! policy loaded back, checked against its dataset, by [`run`]; every setting of the pipeline
+//! from exploration to navigation is one value, [`recipe::Recipe`], with the quickstart's
+//! configuration and the paper's method as presets.
 //!
 //! The networks are small MLPs with hand-written gradients on faer matrix products ([`nn`]):
 //! the method's actor and critics are three- and four-layer ReLU MLPs, for which a direct
@@ -50,6 +52,7 @@ pub mod gcivl;
 pub mod nn;
 pub mod normalizer;
 pub mod plot;
+pub mod recipe;
 pub mod run;
 /// Pose features, defined in `minav-core` (where the localizing encoder uses them too) and
 /// re-exported here under their old path.

@@ -203,7 +203,12 @@ pub fn checkpoint_dir(run: &Path, step: u64) -> PathBuf {
     run.join("checkpoints").join(format!("step-{step:07}"))
 }
 
-/// Every checkpoint of a run, ascending by step.
+/// What marks a checkpoint of an agent other than the built-in ones complete (written by
+/// [`train_agent`] after the agent's own `save`); the built-in agents' is their `agent.json`.
+pub const CHECKPOINT_DONE: &str = "checkpoint.json";
+
+/// Every complete checkpoint of a run (`checkpoints/step-N/` holding `agent.json` or
+/// [`CHECKPOINT_DONE`]), ascending by step.
 ///
 /// # Errors
 ///
@@ -218,7 +223,7 @@ pub fn list_checkpoints(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
         let e = e.map_err(|e| Error::io(&dir, e))?;
         if let Some(step) =
             e.file_name().to_str().and_then(|n| n.strip_prefix("step-")).and_then(|n| n.parse::<u64>().ok())
-            && e.path().join("agent.json").exists()
+            && (e.path().join("agent.json").exists() || e.path().join(CHECKPOINT_DONE).exists())
         {
             out.push((step, e.path()));
         }
@@ -369,7 +374,7 @@ pub fn train(
                 None => Td3Bc::new(config.agent, Normalizer::fit(data.embeddings.view())?)?,
             };
             fits(agent.dim())?;
-            Learner::Plain(match burn_device(config.device)? {
+            Built::Plain(match burn_device(config.device)? {
                 None => Box::new(agent),
                 Some(device) => Box::new(BurnTd3Bc::from_cpu(&agent, &device)),
             })
@@ -394,13 +399,88 @@ pub fn train(
                     format!("{theirs:?}"),
                 ));
             }
-            if critic_batches.is_some() {
-                Learner::Privileged(Box::new(agent))
-            } else {
-                Learner::Plain(Box::new(agent))
-            }
+            if critic_batches.is_some() { Built::Privileged(Box::new(agent)) } else { Built::Plain(Box::new(agent)) }
         }
     };
+    run_steps(agent.as_learner(), &batches, critic_batches.as_ref(), run, config, progress)
+}
+
+/// Trains your own agent (any [`OfflineAgent`]) on `data` into the run directory `run`,
+/// exactly as [`train`] trains the built-in ones: batches of `sampler`'s goals, judged by
+/// `config.reward`, drawn one step ahead on a thread of their own from per-step seeds (the
+/// same bytes at any speed); `metrics.jsonl`, `checkpoints/step-N/` (through
+/// [`OfflineAgent::save`]) every `checkpoint_every` steps and at the end, `dataset.json`
+/// ([`DatasetStamp`]) and `plots/<metric>.png`. Only `config`'s `steps`, `batch_size`,
+/// `checkpoint_every`, `log_every`, `seed` and `reward` are read.
+///
+/// If `run` holds checkpoints, `agent` is loaded from the last one ([`OfflineAgent::load`])
+/// and training resumes from its step count; `progress` is called every `log_every` steps, and
+/// returning [`ControlFlow::Break`] stops with a final checkpoint (run again to resume).
+///
+/// ```
+/// use std::ops::ControlFlow;
+/// use minav_rl::train::{TrainConfig, train_agent};
+/// use minav_rl::{HindsightConfig, HindsightGoalSampler, Normalizer, Td3Bc, Td3BcConfig};
+/// # let data = minav_rl::testing_data::line_dataset(4, 30, 8);
+/// # let dir = tempfile::tempdir().unwrap();
+/// # let run = dir.path();
+/// let sampler = HindsightGoalSampler::new(HindsightConfig::default())?;
+/// // Any OfflineAgent: here a small TD3+BC built by hand.
+/// let mut agent = Td3Bc::new(Td3BcConfig { hidden: 16, ..Default::default() }, Normalizer::fit(data.embeddings.view())?)?;
+/// let config = TrainConfig { steps: 20, batch_size: 16, checkpoint_every: 10, log_every: 5, ..TrainConfig::default() };
+/// let summary = train_agent(&data, &sampler, &mut agent, run, &config, &mut |_| ControlFlow::Continue(()))?;
+/// assert_eq!((summary.steps, summary.checkpoints.len()), (20, 2));
+/// # Ok::<(), minav_core::Error>(())
+/// ```
+///
+/// # Errors
+///
+/// [`Error::InvalidConfig`] for a bad loop setting or another dataset than the run's; the
+/// sampler's (no valid goals); the agent's own errors from `update`, `save` and `load`;
+/// [`Error::Io`] naming a file of the run that cannot be written.
+pub fn train_agent(
+    data: &ProcessedDataset,
+    sampler: &(dyn GoalSampler + Sync),
+    agent: &mut dyn OfflineAgent,
+    run: &Path,
+    config: &TrainConfig,
+    progress: &mut dyn FnMut(&TrainProgress) -> ControlFlow<()>,
+) -> Result<TrainSummary> {
+    validate_loop(config)?;
+    std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
+    let stamp = check_dataset(run, data)?;
+    write_json(&run.join(DATASET_STAMP), &stamp)?;
+    let batches = BatchSampler::new(data, sampler, config.reward)?;
+    if let Some((_, last)) = list_checkpoints(run)?.last() {
+        agent.load(last)?;
+    }
+    run_steps(Learner::Plain(agent), &batches, None, run, config, progress)
+}
+
+/// The loop settings [`train_agent`] reads, checked as [`TrainConfig::validate`] checks them.
+fn validate_loop(config: &TrainConfig) -> Result<()> {
+    TrainConfig {
+        steps: config.steps,
+        batch_size: config.batch_size,
+        checkpoint_every: config.checkpoint_every,
+        log_every: config.log_every,
+        seed: config.seed,
+        reward: config.reward,
+        ..TrainConfig::default()
+    }
+    .validate()
+}
+
+/// The steps from the learner's own count to `config.steps`, with the log, the checkpoints and
+/// the plots: the loop [`train`] and [`train_agent`] share.
+fn run_steps(
+    mut agent: Learner<'_>,
+    batches: &BatchSampler<'_>,
+    critic: Option<&BatchSampler<'_>>,
+    run: &Path,
+    config: &TrainConfig,
+    progress: &mut dyn FnMut(&TrainProgress) -> ControlFlow<()>,
+) -> Result<TrainSummary> {
     let resumed_from = agent.steps();
     let log_path = run.join("metrics.jsonl");
     let mut log =
@@ -416,11 +496,14 @@ pub fn train(
     let save = |agent: &dyn OfflineAgent, summary: &mut TrainSummary| -> Result<()> {
         let dir = checkpoint_dir(run, agent.steps());
         agent.save(&dir)?;
+        if !dir.join("agent.json").exists() {
+            // Another agent than the built-in ones: mark the checkpoint complete once saved.
+            write_json(&dir.join(CHECKPOINT_DONE), &serde_json::json!({"step": agent.steps()}))?;
+        }
         summary.checkpoints.push(dir);
         Ok(())
     };
-    let critic = critic_batches.as_ref();
-    each_step_drawn(&batches, critic, config.batch_size, config.seed, resumed_from..config.steps, &mut |draws| {
+    each_step_drawn(batches, critic, config.batch_size, config.seed, resumed_from..config.steps, &mut |draws| {
         debug_assert_eq!(draws.step, agent.steps(), "the draws are the next step's");
         let metrics = agent.update(draws)?;
         let done = agent.steps();
@@ -452,14 +535,29 @@ pub fn train(
     Ok(summary)
 }
 
-/// What [`train`] updates: any agent on the dataset's batches, or GCIVL with a privileged critic
-/// on its own batches of the same transitions.
-enum Learner {
+/// The agent [`train`] builds: any agent on the dataset's batches, or GCIVL with a privileged
+/// critic on its own batches of the same transitions.
+enum Built {
     Plain(Box<dyn OfflineAgent>),
     Privileged(Box<Gcivl>),
 }
 
-impl Learner {
+impl Built {
+    fn as_learner(&mut self) -> Learner<'_> {
+        match self {
+            Built::Plain(agent) => Learner::Plain(&mut **agent),
+            Built::Privileged(agent) => Learner::Privileged(agent),
+        }
+    }
+}
+
+/// What the training loop updates.
+enum Learner<'a> {
+    Plain(&'a mut dyn OfflineAgent),
+    Privileged(&'a mut Gcivl),
+}
+
+impl Learner<'_> {
     fn agent(&self) -> &dyn OfflineAgent {
         match self {
             Learner::Plain(agent) => &**agent,
