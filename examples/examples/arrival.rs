@@ -61,7 +61,7 @@ fn real_main(args: Args) -> Result<()> {
     head.save(&args.out).with_context(|| format!("writing {}", args.out.display()))?;
     let inputs = [args.data.join("meta.json")];
     let inputs: Vec<&std::path::Path> = inputs.iter().map(PathBuf::as_path).filter(|p| p.exists()).collect();
-    stages::write_meta(&args.out, "arrival", &serde_json::to_value(config)?, &inputs)?;
+    minav_core::files::StageMeta::new("arrival", &config, &inputs)?.write(&args.out)?;
     println!("wrote {}", args.out.display());
     for (t, v) in &head.meta().validation_sweep {
         println!("  held-out episodes at p >= {t}: {v}");

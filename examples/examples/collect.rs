@@ -22,12 +22,11 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use minav_core::Robot;
-use minav_core::loops::{CollectConfig, collect};
-use minav_core::recording::{RecordingMeta, RecordingReader, RecordingWriter};
+use minav_core::loops::{CollectConfig, collect_recording};
+use minav_core::recording::RecordingReader;
 use minav_noise::{DimRange, NoiseKind};
 use minav_robots::safety::{SafetyConfig, SafetyLayer};
 use minav_robots::sim::{SimConfig, SimRobot};
-use rand::SeedableRng;
 
 #[derive(Parser, Debug)]
 #[command(about = "Collect an exploration recording")]
@@ -90,33 +89,34 @@ fn real_main(args: Args) -> Result<()> {
     };
     config.validate()?;
     let mut noise = args.noise.build(DimRange::unit(3), args.steps_per_episode.max(2) as usize)?;
-    let mut meta = RecordingMeta::new(robot.name(), args.noise.as_str(), args.action_rate_hz, robot.limits());
-    meta.seed = Some(args.seed);
-    meta.config = serde_json::json!({
+    let made = serde_json::json!({
         "robot": args.robot.robot, "layout": args.layout, "minutes": args.minutes, "noise": args.noise.as_str(),
         "steps_per_episode": args.steps_per_episode, "action_rate_hz": args.action_rate_hz, "seed": args.seed,
         "safety": SafetyConfig::default(), "collect": config,
     });
-    let mut writer = RecordingWriter::create(&args.out, &meta)
-        .with_context(|| format!("creating the recording in {}", args.out.display()))?;
-    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(args.seed);
     let started = Instant::now();
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     minav_examples::on_ctrl_c(move || flag.store(true, Ordering::Relaxed));
     let mut progress = minav_examples::Progress::new("collect", total_steps);
-    let summary = collect(&mut robot, &mut *noise, &mut writer, &config, &mut rng, &mut |p| {
-        progress.update(p.done);
-        // Ctrl-C ends the collection after this step; the robot is stopped and the recording
-        // finished as at the end of the budget.
-        if stop.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
-    })?;
+    let noise_name = args.noise.as_str();
+    let collected =
+        collect_recording(&mut robot, &mut *noise, noise_name, &args.out, &config, args.seed, made, &mut |p| {
+            progress.update(p.done);
+            // Ctrl-C ends the collection after this step; the robot is stopped and the recording
+            // finished as at the end of the budget.
+            if stop.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+        })
+        .with_context(|| format!("collecting into {}", args.out.display()))?;
     progress.finish();
-    writer.finish()?;
+    let Some(summary) = collected else {
+        println!("{} already holds a complete recording of {total_steps} steps; kept", args.out.display());
+        return Ok(());
+    };
     let wall = started.elapsed().as_secs_f64();
     let s = RecordingReader::open(&args.out)?.summary()?;
     println!("recording {}", args.out.display());
-    println!("  robot {}, noise {}, seed {}", meta.robot, meta.noise, args.seed);
+    println!("  robot {}, noise {noise_name}, seed {}", robot.name(), args.seed);
     println!(
         "  {} steps in {} episodes, {:.1} min of robot time, collected in {wall:.1} s",
         s.records,

@@ -1,21 +1,24 @@
 //! Your own learner in minav's pipeline: an `OfflineAgent` written here (a goal-conditioned
 //! linear policy, a = tanh(W [s, g] + b), fitted by behaviour cloning on hindsight-relabelled
-//! batches), checked with minav's conformance kit, trained on batches from minav-rl's sampler,
-//! saved, reloaded and evaluated in the simulator like a TD3+BC checkpoint.
+//! batches), checked with minav's conformance kit, trained by minav-rl's training loop
+//! (`train_agent`: checkpoints, log, resume) on its hindsight sampler's batches, reloaded and
+//! evaluated in the simulator like a TD3+BC checkpoint.
 //!
 //! ```text
 //! cargo run --release -p minav-examples --example custom_agent -- --out custom-agent/ [--minutes 20 --steps 3000]
 //! ```
 
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use clap::Parser;
-use minav_core::process::{ProcessConfig, process_recording};
-use minav_core::{Action, Batch, Error, GoalFilterConfig, Metrics, OfflineAgent, PixelGoalFilter};
-use minav_examples::stages;
-use minav_noise::NoiseKind;
+use minav_core::{Action, Batch, Error, Metrics, OfflineAgent};
+use minav_encoders::DatasetEncoder;
+use minav_rl::recipe::Recipe;
+use minav_rl::train::{TrainConfig, train_agent};
 use minav_rl::{BatchSampler, HindsightConfig, HindsightGoalSampler};
+use minav_robots::safety::{SafetyConfig, SafetyLayer};
 use minav_robots::sim::eval::{EvalConfig, EvalSummary, evaluate, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 use rand::{Rng, SeedableRng};
@@ -130,34 +133,20 @@ struct Args {
     episodes: u32,
 }
 
-fn main() {
-    minav_examples::run(|| real_main(Args::parse()));
-}
-
-fn real_main(args: Args) -> Result<()> {
+fn main() -> Result<()> {
+    let args = Args::parse();
     if !(args.minutes.is_finite() && args.minutes > 0.0) {
         bail!("--minutes must be a positive number, got {}", args.minutes);
     }
     let camera = CameraConfig { width: 64, height: 64, ..CameraConfig::default() };
     let sim_config = SimConfig { camera, seed: 1, ..SimConfig::default() };
 
-    // 1. Data, as the quickstart makes it: pink noise, the whitened pixel encoder.
+    // 1. Data, with the quickstart recipe's exploration and features: pink noise, strip colour
+    //    histograms centred and whitened on the recording.
+    let recipe = Recipe { minutes: args.minutes, ..Recipe::quickstart() };
     let (rec, processed) = (args.out.join("recording"), args.out.join("processed"));
-    let steps = (args.minutes * 60.0 * sim_config.streamer.action_rate_hz).round() as u64;
-    stages::collect_sim(&rec, &sim_config, NoiseKind::PinkUniform, steps, 2048, 1)?;
-    let pixels = minav_examples::EncoderArgs::default().build()?.0;
-    let mut encoder = stages::fitted_encoder(pixels, &rec, &processed, 2000, Some(Default::default()))?;
-    let filter = PixelGoalFilter::new(GoalFilterConfig::default())?;
-    let ds = process_recording(
-        &rec,
-        &mut *encoder,
-        &filter,
-        &processed,
-        &ProcessConfig::default(),
-        serde_json::Value::Null,
-        &mut |_| std::ops::ControlFlow::Continue(()),
-    )?
-    .dataset;
+    collect_sim(&rec, &sim_config, &recipe)?;
+    let ds = recipe.process(&rec, &processed, &mut |_| ControlFlow::Continue(()))?.dataset;
 
     // 2. Batches from minav-rl's hindsight sampler; the conformance kit on one of them.
     let sampler = HindsightGoalSampler::new(HindsightConfig::default())?;
@@ -168,28 +157,31 @@ fn real_main(args: Args) -> Result<()> {
     minav_core::testing::check_agent(&mut || Box::new(LinearBc::new(sd, gd)), &probe, 3).map_err(|v| anyhow!("{v}"))?;
     println!("LinearBc over [s, g] of {sd} + {gd}: passes minav_core::testing::check_agent");
 
-    // 3. Train, save, reload.
+    // 3. Train through minav-rl's loop, as the built-in agents are: checkpoints, the log, and
+    //    resuming where a stopped run left off. Then reload the last checkpoint.
+    let run = args.out.join("run");
+    let config =
+        TrainConfig { steps: args.steps, checkpoint_every: args.steps, log_every: 500, ..TrainConfig::default() };
     let mut agent = LinearBc::new(sd, gd);
-    let mut bar = minav_examples::Progress::new("train", args.steps);
     let mut last = Metrics::new();
-    for step in 1..=args.steps {
-        last = agent.update(&batches.sample(256, &mut rng)?, &mut rng)?;
-        bar.update(step);
-    }
-    bar.finish();
-    let dir = args.out.join("agent");
-    agent.save(&dir)?;
+    let summary = train_agent(&ds, &sampler, &mut agent, &run, &config, &mut |p| {
+        eprintln!("train: {}/{} updates", p.step, p.total);
+        last.clone_from(&p.metrics);
+        ControlFlow::Continue(())
+    })?;
+    let dir = summary.checkpoints.last().context("no checkpoint written")?;
     let mut reloaded = LinearBc::new(sd, gd);
-    reloaded.load(&dir)?;
-    println!("trained {} updates (bc_mse {:.4}), saved to {}", reloaded.steps(), last["bc_mse"], dir.display());
+    reloaded.load(dir)?;
+    let mse = last.get("bc_mse").copied().unwrap_or(f64::NAN);
+    println!("trained {} updates (bc_mse {mse:.4}), saved to {}", reloaded.steps(), dir.display());
 
-    // 4. Evaluate like any checkpoint, the live views and goal photos through the recording's
-    //    codec before the encoder and its saved fit (as `evaluate` does).
+    // 4. Evaluate like any checkpoint, with the dataset's encoder rebuilt from its directory:
+    //    the live views and goal photos through the recording's codec, then the encoder and its
+    //    saved fit (as `evaluate` does).
     let sim = SimRobot::new(sim_config.clone())?;
     let eval = EvalConfig { episodes: args.episodes, seed: 1, ..EvalConfig::default() };
     let pairs = sample_pairs(&sim, &eval)?;
-    let live_pixels = stages::as_stored(minav_examples::EncoderArgs::default().build()?.0, ds.meta.codec)?;
-    let mut encoder = stages::fitted_encoder(live_pixels, &rec, &processed, 2000, Some(Default::default()))?;
+    let mut encoder = DatasetEncoder::open(&processed)?.build()?;
     let eps = evaluate(&sim_config, &pairs, &mut *encoder, &reloaded, &eval, &mut |_, _| {})?;
     let s = EvalSummary::of(&eps);
     println!(
@@ -199,5 +191,22 @@ fn real_main(args: Args) -> Result<()> {
         100.0 * s.false_arrival_rate,
         s.stl
     );
+    Ok(())
+}
+
+/// The recipe's exploration of the simulator behind the safety layer into the recording `rec`
+/// (kept when a complete one is already there).
+fn collect_sim(rec: &Path, sim_config: &SimConfig, recipe: &Recipe) -> Result<()> {
+    let mut robot = SafetyLayer::new(SimRobot::new(sim_config.clone())?, SafetyConfig::default())?;
+    let collected = recipe.collect(&mut robot, rec, sim_config.streamer.action_rate_hz, &mut |p| {
+        if p.done % 6000 == 0 {
+            eprintln!("collect: {}/{} steps", p.done, p.total);
+        }
+        ControlFlow::Continue(())
+    })?;
+    match collected {
+        Some(s) => println!("collected {} steps in {} episodes into {}", s.steps, s.episodes, rec.display()),
+        None => println!("kept the recording in {}", rec.display()),
+    }
     Ok(())
 }

@@ -8,15 +8,15 @@
 //! ```
 
 use std::ops::ControlFlow;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Result, anyhow};
 use clap::Parser;
 use minav_core::process::{ProcessConfig, process_recording};
 use minav_core::{Encoder, GoalFilterConfig, PixelGoalFilter, RgbImage};
-use minav_examples::stages;
-use minav_noise::NoiseKind;
+use minav_rl::recipe::Recipe;
 use minav_rl::{Td3BcConfig, TrainConfig};
+use minav_robots::safety::{SafetyConfig, SafetyLayer};
 use minav_robots::sim::eval::{EvalConfig, EvalSummary, evaluate, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 use ndarray::Array2;
@@ -95,11 +95,8 @@ struct Args {
     episodes: u32,
 }
 
-fn main() {
-    minav_examples::run(|| real_main(Args::parse()));
-}
-
-fn real_main(args: Args) -> Result<()> {
+fn main() -> Result<()> {
+    let args = Args::parse();
     if !(args.minutes.is_finite() && args.minutes > 0.0) {
         anyhow::bail!("--minutes must be a positive number, got {}", args.minutes);
     }
@@ -118,8 +115,7 @@ fn real_main(args: Args) -> Result<()> {
 
     // 2. Collect, then process with it.
     let rec = args.out.join("recording");
-    let steps = (args.minutes * 60.0 * sim_config.streamer.action_rate_hz).round() as u64;
-    stages::collect_sim(&rec, &sim_config, NoiseKind::PinkUniform, steps, 2048, 1)?;
+    collect_sim(&rec, &sim_config, &Recipe { minutes: args.minutes, ..Recipe::quickstart() })?;
     let filter = PixelGoalFilter::new(GoalFilterConfig::default())?;
     let stage_config = serde_json::json!({"encoder": encoder.identity()});
     let ds = process_recording(
@@ -141,12 +137,12 @@ fn real_main(args: Args) -> Result<()> {
         agent: Td3BcConfig { hidden: 256, alpha: 30.0, ..Td3BcConfig::default() },
         ..TrainConfig::default()
     };
-    let mut bar = minav_examples::Progress::new("train", config.steps);
     let summary = minav_rl::train(&ds, &args.out.join("run"), &config, &mut |p| {
-        bar.update(p.step);
+        if p.step % 1000 == 0 {
+            eprintln!("train: {}/{} updates", p.step, config.steps);
+        }
         ControlFlow::Continue(())
     })?;
-    bar.finish();
 
     // 4. Drive to image goals, encoded by the same encoder, the live views and goal photos first
     //    through the codec the recording stored its frames with (JPEG at the quality the
@@ -155,7 +151,7 @@ fn real_main(args: Args) -> Result<()> {
     let agent = minav_rl::checkpoint::load(last, None)?;
     let eval = EvalConfig { episodes: args.episodes, seed: 1, ..EvalConfig::default() };
     let pairs = sample_pairs(&sim, &eval)?;
-    let mut live = stages::as_stored(Box::new(encoder), ds.meta.codec)?;
+    let mut live = minav_encoders::stack::as_stored(Box::new(encoder), ds.meta.codec)?;
     let eps = evaluate(&sim_config, &pairs, &mut live, &agent, &eval, &mut |_, _| {})?;
     let s = EvalSummary::of(&eps);
     println!(
@@ -165,5 +161,22 @@ fn real_main(args: Args) -> Result<()> {
         100.0 * s.false_arrival_rate,
         s.stl
     );
+    Ok(())
+}
+
+/// The recipe's exploration of the simulator behind the safety layer into the recording `rec`
+/// (kept when a complete one is already there).
+fn collect_sim(rec: &Path, sim_config: &SimConfig, recipe: &Recipe) -> Result<()> {
+    let mut robot = SafetyLayer::new(SimRobot::new(sim_config.clone())?, SafetyConfig::default())?;
+    let collected = recipe.collect(&mut robot, rec, sim_config.streamer.action_rate_hz, &mut |p| {
+        if p.done % 6000 == 0 {
+            eprintln!("collect: {}/{} steps", p.done, p.total);
+        }
+        ControlFlow::Continue(())
+    })?;
+    match collected {
+        Some(s) => println!("collected {} steps in {} episodes into {}", s.steps, s.episodes, rec.display()),
+        None => println!("kept the recording in {}", rec.display()),
+    }
     Ok(())
 }

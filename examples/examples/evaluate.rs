@@ -14,9 +14,13 @@
 //! waypoints).
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use minav_core::files::StageMeta;
+use minav_core::localize::store::route_map;
+use minav_encoders::stack;
 use minav_examples::{EncoderArgs, Policy, PolicyArgs, stages};
 use minav_robots::sim::eval::{EvalConfig, EvalWorker, evaluate_parallel, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
@@ -112,14 +116,18 @@ fn real_main(args: Args) -> Result<()> {
     let bar = std::sync::Mutex::new(minav_examples::Progress::new("evaluate", pairs.len() as u64));
     let test =
         minav_examples::arrival_test(arrival.as_ref().map(|a| &a.1), arrival_with, config.navigate.reward.delta_done);
-    let routes = config.waypoints.as_ref().map(|w| stages::route_map(&args.policy.data, w)).transpose()?;
-    let codec = config.live_images.codec(stages::stored_codec(&meta));
+    let routes = config.waypoints.as_ref().map(|w| route_map(&args.policy.data, w).map(Arc::new)).transpose()?;
+    let codec = config.live_images.codec(stack::stored_codec(&meta));
     // Each thread's own encoder (the dataset's, as loaded above) and policy.
     let make_worker = || -> minav_core::Result<EvalWorker> {
-        let built = stages::dataset_encoder_seeing(&args.encoder, &args.policy.data, codec)
-            .map_err(|e| minav_core::Error::plugin("building an evaluation thread's encoder", e))?;
+        let encoder = args
+            .encoder
+            .open_dataset(&args.policy.data)
+            .map_err(|e| minav_core::Error::plugin("building an evaluation thread's encoder", e))?
+            .seeing(codec)
+            .build()?;
         let agent = minav_rl::checkpoint::load_agent(&checkpoint, Some(1))?;
-        Ok((built.0, stages::guided(agent, routes.as_ref())))
+        Ok((encoder, stages::guided(agent, routes.as_ref())))
     };
     let progress = |i: usize, _: usize| minav_examples::lock(&bar).update(i as u64);
     let episodes = evaluate_parallel(&sim_config, &pairs, &make_worker, &*test, &config, args.threads, &progress)?;
@@ -139,7 +147,7 @@ fn real_main(args: Args) -> Result<()> {
         "checkpoint": checkpoint, "arrival_head": arrival.as_ref().map(|a| &a.0), "arrival_test": test.describe(),
         "live_images_through": codec.and_then(|c| c.round_trip_quality()).map(|q| format!("jpeg-{q}")),
     });
-    stages::write_meta(&args.out, "evaluate", &stage_config, &inputs)?;
+    StageMeta::new("evaluate", &stage_config, &inputs)?.write(&args.out)?;
     println!(
         "{}: {} episodes on {} (world seed {world_seed})",
         args.out.display(),
@@ -154,6 +162,6 @@ fn real_main(args: Args) -> Result<()> {
         summary.stl
     );
     println!("  {}; arrival: {}", summary.timeouts, test.describe());
-    println!("  live views and goal photos encoded {}", stages::describe_live(codec));
+    println!("  live views and goal photos encoded {}", stack::describe_live(codec));
     Ok(())
 }

@@ -20,6 +20,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use minav_core::localize::store::{self, Localized};
 use minav_core::localize::{LocalizeConfig, PoseFit};
 use minav_core::processed::ProcessedDataset;
 use minav_examples::stages;
@@ -96,7 +97,7 @@ fn real_main(args: Args) -> Result<()> {
     }
     let started = std::time::Instant::now();
     eprintln!("localizing {} frames among each other (one pass over the map per frame) ...", base.len());
-    let (ds, report, kept) = stages::localized_dataset(&base, &args.data, &args.out, &config)?;
+    let Localized { dataset: ds, report, kept } = store::localize_into(&base, &args.data, &args.out, &config)?;
     println!(
         "localized {} -> {}{} in {:.1} s",
         args.data.display(),
@@ -123,7 +124,7 @@ fn new_views(args: &Args) -> Result<()> {
     use minav_core::processed::FrameCodec;
     use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
     use rand::SeedableRng;
-    let meta = stages::processed_meta(&args.data)?;
+    let meta = minav_core::processed::ProcessedMeta::read(&args.data)?;
     let (layout, seed) = stages::sim_world(&meta, None, None).context("--sim-views needs a simulator dataset")?;
     let (height, width) = stages::recorded_frame_size(&meta)?;
     let camera = CameraConfig { width, height, ..CameraConfig::default() };
@@ -132,14 +133,13 @@ fn new_views(args: &Args) -> Result<()> {
     let margin = minav_robots::sim::eval::EvalConfig::default().clearance_m;
     let poses: Vec<minav_core::Pose2> = (0..args.sim_views).map(|_| sim.random_free_pose(&mut rng, margin)).collect();
     let images: Vec<minav_core::RgbImage> = poses.iter().map(|p| sim.render(p)).collect();
-    let stored = stages::stored_codec(&meta);
+    let stored = minav_encoders::stack::stored_codec(&meta);
     let mut seen = vec![(stored, format!("as the recording stored its frames ({})", describe(stored)))];
     if stored.and_then(|c| c.round_trip_quality()).is_some() {
         seen.push((Some(FrameCodec::Raw), "as rendered".to_string()));
     }
     for (codec, how) in seen {
-        let (inner, _) = stages::dataset_encoder_seeing(&minav_examples::EncoderArgs::default(), &args.data, codec)?;
-        let mut encoder = stages::localized_encoder(inner, &args.out)?;
+        let mut encoder = minav_encoders::DatasetEncoder::open(&args.out)?.seeing(codec).build_localized()?;
         let estimates = encoder.locate(&images)?;
         let report = minav_core::localize::LocalizationReport::of(&estimates, &poses)?;
         println!("  {} new views at random free poses, {how}: {}", poses.len(), report.summary());

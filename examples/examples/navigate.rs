@@ -103,7 +103,10 @@ fn real_main(args: Args) -> Result<()> {
     } else {
         None
     };
-    let routes = waypoints.as_ref().map(|w| minav_examples::stages::route_map(&args.policy.data, w)).transpose()?;
+    let routes = waypoints
+        .as_ref()
+        .map(|w| minav_core::localize::store::route_map(&args.policy.data, w).map(std::sync::Arc::new))
+        .transpose()?;
     let agent = minav_examples::stages::guided(agent, routes.as_ref());
     let robot: Box<dyn Robot> = match args.robot.hardware()? {
         Some(robot) => robot,

@@ -171,10 +171,9 @@ impl ImageWorld {
     /// the default field of view).
     fn of(processed: &std::path::Path, meta: &minav_core::processed::ProcessedMeta, layout: &str) -> Result<Self> {
         use minav_examples::stages;
-        let args = minav_examples::EncoderArgs::for_identity(&meta.encoder)?.with_context(|| {
-            format!("image_arrival: {} was made by {}, not a weight-free encoder", processed.display(), meta.encoder)
-        })?;
-        let (encoder, _) = stages::dataset_encoder(&args, processed)?;
+        let encoder = minav_encoders::DatasetEncoder::open(processed)?
+            .build()
+            .with_context(|| format!("image_arrival: the encoder {} of {}", meta.encoder, processed.display()))?;
         // The quickstart's camera, or one of the recording's frame size.
         let camera = match meta.config.get("quickstart").and_then(|q| q.get("camera")) {
             Some(c) => serde_json::from_value(c.clone())?,

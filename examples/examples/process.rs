@@ -19,8 +19,7 @@ use clap::Parser;
 use minav_core::process::{ProcessConfig, process_recording};
 use minav_core::processed::ActionSource;
 use minav_core::{GoalFilter, GoalFilterConfig, PatchGoalFilter, PixelGoalFilter};
-use minav_encoders::WhiteningConfig;
-use minav_examples::stages;
+use minav_encoders::{WhiteningConfig, stack};
 
 #[derive(Parser, Debug)]
 #[command(about = "Encode a recording into a processed dataset")]
@@ -73,7 +72,7 @@ fn real_main(args: Args) -> Result<()> {
     }
     let whiten = args.whiten.map(|components| WhiteningConfig { components, ..WhiteningConfig::default() });
     let mut encoder = if args.fit_frames > 0 {
-        stages::fitted_encoder(encoder, &args.recording, &args.out, args.fit_frames, whiten)?
+        stack::fit_encoder(encoder, &args.recording, &args.out, args.fit_frames, whiten.as_ref())?
     } else {
         encoder
     };
@@ -109,8 +108,8 @@ fn real_main(args: Args) -> Result<()> {
         println!(
             "  encoder fitted on up to {} frames ({}{})",
             args.fit_frames,
-            stages::ENCODER_MEAN,
-            if whiten.is_some() { format!(", {}", stages::ENCODER_PROJECTION) } else { String::new() }
+            minav_core::processed::ENCODER_MEAN,
+            if whiten.is_some() { format!(", {}", minav_core::processed::ENCODER_PROJECTION) } else { String::new() }
         );
     }
     let valid = ds.valid_goal.iter().filter(|&&v| v).count();
@@ -127,7 +126,7 @@ fn real_main(args: Args) -> Result<()> {
             "  frames stored as {c}: navigate and evaluate will encode live images as they come, not as the \
              frames were stored"
         ),
-        Some(c) => println!("  frames stored as {c}; live images are encoded {}", stages::describe_live(Some(c))),
+        Some(c) => println!("  frames stored as {c}; live images are encoded {}", stack::describe_live(Some(c))),
         None => {}
     }
     Ok(())

@@ -15,9 +15,9 @@
 //! taken), and GCIVL with a critic on the recorded poses (`minav_rl::gcivl`; the deployed actor
 //! sees only the features); the evaluation guides the policy along the exploration's routes to
 //! a far goal (`[eval.waypoints]`, `minav_core::waypoints`; `navigate --waypoints` does the same
-//! on a robot). `examples/configs/quickstart-1h-td3bc.toml` is
-//! the method's TD3+BC on 1 h of the histograms as encoded (the defaults before the thirtieth
-//! session).
+//! on a robot). These are the library's recipe, `minav_rl::recipe::Recipe::quickstart`;
+//! `--recipe method` runs the paper's TD3+BC on 1 h of the histograms as encoded instead
+//! (`Recipe::method`, the same as `examples/configs/quickstart-1h-td3bc.toml`).
 //!
 //! Everything goes under `--out` (default `quickstart/`): `recording/`, `processed/`,
 //! `localized/`, `run/` (checkpoints, metrics, plots, `ranking.json`), `report.json`,
@@ -41,19 +41,21 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe_dataset};
+use minav_core::files::StageMeta;
 use minav_core::localize::LocalizeConfig;
+use minav_core::localize::store::{self, Localized};
 use minav_core::process::{ProcessConfig, process_recording};
 use minav_core::processed::ProcessedDataset;
 use minav_core::readout::{ReadoutConfig, ReadoutReport, pose_readout_dataset};
-use minav_core::waypoints::WaypointConfig;
 use minav_core::{Encoder, GoalFilterConfig, PixelGoalFilter};
-use minav_encoders::{HistogramEncoderConfig, PixelEncoderConfig, WhiteningConfig};
+use minav_encoders::{EncoderSpec, HistogramEncoderConfig, PixelEncoderConfig, WhiteningConfig, stack};
 use minav_examples::stages;
 use minav_noise::NoiseKind;
+use minav_rl::FqeConfig;
 use minav_rl::arrival::{ArrivalHead, ArrivalHeadConfig};
-use minav_rl::nn::AdamConfig;
-use minav_rl::train::{Algorithm, TrainConfig, list_checkpoints, train};
-use minav_rl::{Extraction, FqeConfig, GcivlConfig, PoseFeatureConfig, Td3BcConfig};
+use minav_rl::recipe::Recipe;
+use minav_rl::run::{RANKING, rank_run};
+use minav_rl::train::{TrainConfig, train};
 use minav_robots::safety::SafetyConfig;
 use minav_robots::sim::eval::{EvalConfig, EvalSummary, EvalWorker, evaluate_parallel, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
@@ -75,8 +77,12 @@ struct Args {
     /// Output directory.
     #[arg(long, default_value = "quickstart")]
     out: PathBuf,
-    /// A TOML file with any fields of the quickstart config; given again, the files are merged
-    /// in order (a later one wins; command-line options win over all).
+    /// The recipe the config starts from: quickstart (the defaults) or method (the paper's
+    /// TD3+BC on the features as encoded, 1 h).
+    #[arg(long, default_value = "quickstart")]
+    recipe: String,
+    /// A TOML file with any fields of the quickstart config, over the recipe's; given again,
+    /// the files are merged in order (a later one wins; command-line options win over all).
     #[arg(long)]
     config: Vec<PathBuf>,
     /// Use DINOv3 instead of the weight-free encoder (`encoder`, strip colour histograms by
@@ -133,71 +139,56 @@ struct QuickstartConfig {
     arrival: Option<ArrivalHeadConfig>,
 }
 
-/// The defaults are the best configuration measured within the 15 minutes on a 2-core CPU
-/// (docs/results.md, "A faster target network, and the localized recipe within 15 minutes" and
-/// "Without the teacher"): 4 h of pink-uniform exploration, strip colour histograms whitened
-/// onto 64 components and looked up among the recorded frames, and GCIVL with DDPG+BC
-/// extraction and a critic on the recorded poses, 40,000 updates at Adam lr 1e-3 with a target
-/// network four times as fast as OGBench's. `examples/configs/recipe-8h-localized.toml` is the
-/// same at 8 h and 90,000 updates with a teacher actor on the poses (82% on `simple`, about 45
-/// minutes);
-/// `examples/configs/quickstart-1h-td3bc.toml` holds the defaults before the thirtieth session
-/// (1 h, the method's TD3+BC on the histograms: 2.5%).
+/// The defaults are the library's quickstart recipe ([`Recipe::quickstart`]) on the simulator's
+/// `simple` layout with a 64x64 camera, evaluated behind a safety layer that slides off walls
+/// (`slide_distance_m = 0.4`). `--recipe method` starts from [`Recipe::method`] instead (the
+/// paper's TD3+BC on the histograms as encoded, 1 h: 2.5%); `examples/configs/recipe-8h-localized.toml`
+/// is the quickstart at 8 h and 90,000 updates with a teacher actor on the poses (82% on
+/// `simple`, about 45 minutes).
 impl Default for QuickstartConfig {
     fn default() -> Self {
-        let fast = AdamConfig { lr: 1e-3, ..AdamConfig::default() };
-        Self {
+        Self::of_recipe(Recipe::quickstart()).expect("the quickstart recipe's encoder is weight-free")
+    }
+}
+
+impl QuickstartConfig {
+    /// `recipe` on the simulator: the `simple` layout, a 64x64 camera, and the evaluation's
+    /// defaults with a safety layer that slides off walls.
+    fn of_recipe(recipe: Recipe) -> Result<Self> {
+        let pixel = PixelEncoderConfig { width: 8, height: 8, color: true };
+        let (encoder, pixel, histogram) = match recipe.encoder {
+            EncoderSpec::Pixel(p) => (SimEncoder::Pixel, p, HistogramEncoderConfig::default()),
+            EncoderSpec::Histogram(h) => (SimEncoder::Histogram, pixel, h),
+            other => bail!(
+                "the quickstart's recipe names the encoder {other:?}; the quickstart takes a weight-free encoder \
+                 (pixel or histogram) from its recipe, and DINOv3 from --dinov3-config and --dinov3-weights"
+            ),
+        };
+        Ok(Self {
             layout: "simple".into(),
-            minutes: 240.0,
-            seed: 1,
-            noise: NoiseKind::PinkUniform,
-            steps_per_episode: 2048,
+            minutes: recipe.minutes,
+            seed: recipe.seed,
+            noise: recipe.noise,
+            steps_per_episode: recipe.steps_per_episode,
             camera: CameraConfig { width: 64, height: 64, ..CameraConfig::default() },
-            // Strip colour histograms whitened onto 64 components: of the weight-free features
-            // measured (docs/results.md, "Features that tell places apart"), the fewest views
-            // far from a goal that match it, at a dimension that trains as fast as the pixels'.
-            encoder: SimEncoder::Histogram,
-            pixel: PixelEncoderConfig { width: 8, height: 8, color: true },
-            histogram: HistogramEncoderConfig::default(),
-            fit_frames: 2000,
-            whiten: true,
-            whitening: WhiteningConfig { components: 64, ..WhiteningConfig::default() },
-            process: ProcessConfig::default(),
-            localize: Some(LocalizeConfig::default()),
-            train: TrainConfig {
-                algorithm: Algorithm::Gcivl,
-                steps: 40_000,
-                checkpoint_every: 10_000,
-                agent: Td3BcConfig { hidden: 256, ..Td3BcConfig::default() },
-                gcivl: GcivlConfig {
-                    hidden: 256,
-                    expectile: 0.7,
-                    extraction: Extraction::DdpgBc,
-                    alpha: 30.0,
-                    tau: 0.02,
-                    actor_optim: fast,
-                    value_optim: fast,
-                    // Two threads: the products are exact at any count (the same weights), and
-                    // two run 1.2 to 1.5 times as fast as one on a 2-core CPU.
-                    threads: 2,
-                    // No teacher: at this budget the student learns as well without one, and
-                    // the updates cost a sixth less (docs/results.md, "Without the teacher").
-                    teacher: None,
-                    ..GcivlConfig::default()
-                },
-                pose_critic: Some(PoseFeatureConfig::default()),
-                ..TrainConfig::default()
-            },
-            fqe: FqeConfig { hidden: 256, steps: 2_000, ..FqeConfig::default() },
+            encoder,
+            pixel,
+            histogram,
+            fit_frames: recipe.fit_frames,
+            whiten: recipe.whitening.is_some(),
+            whitening: recipe.whitening.unwrap_or(WhiteningConfig { components: 64, ..WhiteningConfig::default() }),
+            process: recipe.process,
+            localize: recipe.localize,
+            train: recipe.train,
+            fqe: recipe.fqe,
             eval: EvalConfig {
                 safety: SafetyConfig { slide_distance_m: 0.4, ..SafetyConfig::default() },
-                // The policy is guided along the exploration's routes to a far goal
-                // (docs/results.md, "Waypoints along the exploration").
-                waypoints: Some(WaypointConfig::default()),
+                navigate: recipe.navigate,
+                waypoints: recipe.waypoints,
                 ..EvalConfig::default()
             },
             arrival: None,
-        }
+        })
     }
 }
 
@@ -264,7 +255,8 @@ fn settle(mut cfg: QuickstartConfig, args: &Args) -> Result<QuickstartConfig> {
 
 fn real_main(args: Args) -> Result<()> {
     let started = Instant::now();
-    let cfg = settle(minav_examples::load_configs_over(QuickstartConfig::default(), &args.config)?, &args)?;
+    let base = QuickstartConfig::of_recipe(Recipe::named(&args.recipe)?).context("--recipe")?;
+    let cfg = settle(minav_examples::load_configs_over(base, &args.config)?, &args)?;
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let sim_config =
@@ -313,14 +305,14 @@ fn real_main(args: Args) -> Result<()> {
     let mut localized = None;
     if let Some(l) = &cfg.localize {
         let dir = out.join("localized");
-        let (lds, report, kept) = stages::localized_dataset(&ds, &processed, &dir, l)?;
+        let Localized { dataset: lds, report, kept } = store::localize_into(&ds, &processed, &dir, l)?;
         println!(
             "localized{}: each frame looked up among the frames over {} records away: {}",
             if kept { " (kept)" } else { "" },
             l.exclude_records,
             report.summary()
         );
-        encoder = stages::load_localized(encoder, &dir)?;
+        encoder = Box::new(store::open(encoder, &dir)?);
         ds = lds;
         localized = Some((*l, report));
     }
@@ -380,19 +372,20 @@ fn real_main(args: Args) -> Result<()> {
 
     // 4. Select with FQE.
     let t = Instant::now();
-    let checkpoints: Vec<PathBuf> = list_checkpoints(&run)?.into_iter().map(|c| c.1).collect();
     // A ranking of these checkpoints with this FQE config is reused (FQE is seeded: it would
     // give the same scores), also when the run directory has moved since (its checkpoints are
     // found by name); any other, or an unreadable one, is fitted again and replaced. A run
     // whose critic learned on pose features is ranked by FQE critics on them too.
-    let ranking_path = run.join("ranking.json");
-    let ranking = match stages::kept_ranking(&ranking_path, &checkpoints, &cfg.fqe, cfg.train.pose_critic.is_some())? {
-        Some(r) => {
-            println!("select: reusing {} ({} checkpoints)", ranking_path.display(), r.ranking.len());
-            r
-        }
-        None => stages::fit_ranking(&ds, &cfg.train, &checkpoints, &cfg.fqe, None, &ranking_path)?,
-    };
+    let mut bar = minav_examples::Progress::new("fqe", 0);
+    let selection = rank_run(&ds, &run, &cfg.fqe, None, false, &mut |done, total| {
+        bar.set_total(total);
+        bar.update(done);
+    })?;
+    bar.finish();
+    let ranking = selection.ranking;
+    if selection.kept {
+        println!("select: reusing {} ({} checkpoints)", run.join(RANKING).display(), ranking.ranking.len());
+    }
     timings.insert("select_s".into(), t.elapsed().as_secs_f64().into());
 
     // 5. Evaluate every checkpoint on the same pairs (the chosen one for the report, all of them
@@ -400,7 +393,7 @@ fn real_main(args: Args) -> Result<()> {
     //    run/evaluations/ under everything it depends on, and read back when run again.
     let t = Instant::now();
     let pairs = sample_pairs(&sim, &cfg.eval)?;
-    println!("evaluate: live views and goal photos encoded {}", stages::describe_live(codec));
+    println!("evaluate: live views and goal photos encoded {}", stack::describe_live(codec));
     let bar =
         std::sync::Mutex::new(minav_examples::Progress::new("evaluate", (pairs.len() * ranking.ranking.len()) as u64));
     // Each evaluation thread's own encoder, built as above (the fit and the map are read back
@@ -409,7 +402,7 @@ fn real_main(args: Args) -> Result<()> {
     let make_encoder = || -> Result<Box<dyn Encoder>> {
         let mut e = build_encoder(&args, &cfg, &rec, &processed, codec)?;
         if cfg.localize.is_some() {
-            e = stages::load_localized(e, &out.join("localized"))?;
+            e = Box::new(store::open(e, &out.join("localized"))?);
         }
         anyhow::ensure!(e.identity() == identity, "an evaluation thread's encoder is {}, not {identity}", e.identity());
         Ok(e)
@@ -425,7 +418,8 @@ fn real_main(args: Args) -> Result<()> {
         "minav_version": env!("CARGO_PKG_VERSION"),
     });
     // `settle` has checked that waypoints come with the localized dataset they read.
-    let routes = cfg.eval.waypoints.as_ref().map(|w| stages::route_map(&out.join("localized"), w)).transpose()?;
+    let routes =
+        cfg.eval.waypoints.as_ref().map(|w| store::route_map(&out.join("localized"), w).map(Arc::new)).transpose()?;
     let mut rows = Vec::new();
     let mut chosen = None;
     let mut reused = 0;
@@ -578,7 +572,7 @@ fn real_main(args: Args) -> Result<()> {
     );
     let title = format!("minav quickstart: layout {}, {} min of {} noise", cfg.layout, cfg.minutes, cfg.noise.as_str());
     let summary = stages::write_eval_report(out, &sim, &title, &episodes, &cfg.eval, extra, &md)?;
-    stages::write_meta(out, "quickstart", &serde_json::to_value(&cfg)?, &[&rec.join("meta.json")])?;
+    StageMeta::new("quickstart", &cfg, &[&rec.join("meta.json")])?.write(out)?;
 
     println!("\n{}", out.join("report.md").display());
     println!("| layout | episodes | success | false arrivals | mean time (s) | STL | FQE Spearman |");
@@ -659,17 +653,20 @@ fn build_encoder(
             SimEncoder::Histogram => Box::new(minav_encoders::HistogramEncoder::new(cfg.histogram)?),
         },
     };
-    let inner = stages::as_stored(inner, codec)?;
+    let inner = stack::as_stored(inner, codec)?;
     if cfg.fit_frames == 0 {
         return Ok(inner);
     }
-    stages::fitted_encoder(inner, rec, processed, cfg.fit_frames, cfg.whiten.then_some(cfg.whitening))
+    let whitening = cfg.whiten.then_some(&cfg.whitening);
+    Ok(stack::fit_encoder(inner, rec, processed, cfg.fit_frames, whitening)?)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use minav_core::waypoints::WaypointConfig;
     use minav_rl::TeacherConfig;
+    use minav_rl::train::Algorithm;
     use minav_robots::sim::eval::LiveImages;
 
     fn args(extra: &[&str]) -> Args {
@@ -766,7 +763,7 @@ mod tests {
         assert_eq!((cfg.minutes, cfg.train.algorithm), (60.0, Algorithm::Td3bc));
         assert_eq!((cfg.train.steps, cfg.train.checkpoint_every), (20_000, 2_000));
         assert_eq!((cfg.localize, cfg.train.pose_critic, cfg.train.gcivl.teacher), (None, None, None));
-        assert_eq!(cfg.train.agent, Td3BcConfig { hidden: 256, ..Td3BcConfig::default() });
+        assert_eq!(cfg.train.agent, minav_rl::Td3BcConfig { hidden: 256, ..minav_rl::Td3BcConfig::default() });
         assert_eq!(cfg.eval.safety, SafetyConfig::default());
     }
 
@@ -803,6 +800,26 @@ mod tests {
         // And on the command line.
         let a = args(&["--config", "a.toml", "--config", "b.toml"]);
         assert_eq!(a.config, [PathBuf::from("a.toml"), PathBuf::from("b.toml")]);
+    }
+
+    /// `--recipe method` is the committed 1 h TD3+BC config in everything a recipe holds (the
+    /// file also evaluates the views as rendered, without sliding off walls).
+    #[test]
+    fn the_method_recipe_is_the_committed_1h_td3bc_config() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/quickstart-1h-td3bc.toml");
+        let file = settle(load(&path).unwrap(), &args(&[])).unwrap();
+        let method = QuickstartConfig::of_recipe(Recipe::named(&args(&["--recipe", "method"]).recipe).unwrap());
+        let method = settle(method.unwrap(), &args(&[])).unwrap();
+        let eval = EvalConfig { live_images: method.eval.live_images, safety: method.eval.safety, ..file.eval };
+        assert_eq!(QuickstartConfig { eval, ..file }, method);
+        assert_eq!(QuickstartConfig::of_recipe(Recipe::quickstart()).unwrap(), QuickstartConfig::default());
+        let dinov3 = EncoderSpec::Dinov3 {
+            config: "c.json".into(),
+            weights: "w.safetensors".into(),
+            options: minav_encoders::Dinov3Options::default(),
+        };
+        let e = QuickstartConfig::of_recipe(Recipe::quickstart().with_encoder(dinov3)).unwrap_err().to_string();
+        assert!(e.contains("--dinov3-config"), "{e}");
     }
 
     /// Each committed config, and the defaults, settle to the config recorded in

@@ -13,11 +13,11 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Parser;
 use minav_core::processed::ProcessedDataset;
 use minav_rl::FqeConfig;
-use minav_rl::train::{check_dataset, list_checkpoints};
+use minav_rl::run::rank_run;
 
 #[derive(Parser, Debug)]
 #[command(about = "Rank checkpoints by fitted Q-evaluation")]
@@ -54,44 +54,28 @@ fn real_main(args: Args) -> Result<()> {
     if let Some(s) = args.steps {
         config.steps = s;
     }
-    let data =
-        ProcessedDataset::load(&args.data).with_context(|| format!("loading the dataset {}", args.data.display()))?;
-    check_dataset(&args.run, &data)
-        .with_context(|| format!("--data {} with --run {}", args.data.display(), args.run.display()))?;
-    let checkpoints: Vec<PathBuf> = list_checkpoints(&args.run)?.into_iter().map(|c| c.1).collect();
-    if checkpoints.is_empty() {
-        bail!("{}: no checkpoints (checkpoints/step-N/agent.json) to rank", args.run.display());
-    }
-    let train_cfg = minav_rl::train::run_config(&args.run)?;
-    let out = args.run.join("ranking.json");
     if let Some(r) = args.repeats {
         config.repeats = r;
     }
-    let privileged = train_cfg.pose_critic.is_some();
-    let kept =
-        if args.refit { None } else { minav_examples::stages::kept_ranking(&out, &checkpoints, &config, privileged)? };
-    let ranking = match kept {
-        Some(r) => {
-            println!("{} already ranks these checkpoints with these settings (--refit fits again)", out.display());
-            r
-        }
-        None => {
-            // A run whose critic learned on pose features is ranked by an FQE critic on them too.
-            if privileged {
-                println!("the run's critic learned on pose features: FQE fits its Q on them too");
-            }
-            let ranking = minav_examples::stages::fit_ranking(
-                &data,
-                &train_cfg,
-                &checkpoints,
-                &config,
-                Some(config.threads),
-                &out,
-            )?;
-            println!("wrote {}", out.display());
-            ranking
-        }
-    };
+    let data =
+        ProcessedDataset::load(&args.data).with_context(|| format!("loading the dataset {}", args.data.display()))?;
+    if minav_rl::train::run_config(&args.run)?.pose_critic.is_some() {
+        // A run whose critic learned on pose features is ranked by an FQE critic on them too.
+        println!("the run's critic learned on pose features: FQE ranks it with a critic on them too");
+    }
+    let mut bar = minav_examples::Progress::new("fqe", 0);
+    let selection = rank_run(&data, &args.run, &config, Some(config.threads), args.refit, &mut |done, total| {
+        bar.set_total(total);
+        bar.update(done);
+    })
+    .with_context(|| format!("ranking {} on {}", args.run.display(), args.data.display()))?;
+    bar.finish();
+    let (out, ranking) = (args.run.join(minav_rl::run::RANKING), selection.ranking);
+    if selection.kept {
+        println!("{} already ranks these checkpoints with these settings (--refit fits again)", out.display());
+    } else {
+        println!("wrote {}", out.display());
+    }
     for (i, r) in ranking.ranking.iter().enumerate() {
         println!("  {}. {} (step {}): FQE score {:.4}", i + 1, r.checkpoint.display(), r.policy_steps, r.score);
     }

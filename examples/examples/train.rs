@@ -69,12 +69,8 @@ fn real_main(args: Args) -> Result<()> {
         if stop.load(Ordering::SeqCst) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
     })?;
     bar.finish();
-    minav_examples::stages::write_meta(
-        &args.out,
-        "train",
-        &serde_json::to_value(config)?,
-        &[&args.data.join("meta.json"), &args.data.join("embeddings.npy")],
-    )?;
+    let inputs = [args.data.join("meta.json"), args.data.join("embeddings.npy")];
+    minav_core::files::StageMeta::new("train", &config, &[&inputs[0], &inputs[1]])?.write(&args.out)?;
     println!(
         "run {}: {} steps ({} this time{}), {} checkpoints written",
         args.out.display(),

@@ -3,6 +3,8 @@
 pub mod figures;
 pub mod stages;
 
+pub use minav_encoders::{DatasetEncoder, EncoderSpec};
+
 /// Runs an example's `main`, printing any error as one line (`error: what: why: cause`) on
 /// standard error and exiting with status 1, without a backtrace even when `RUST_BACKTRACE` is set.
 pub fn run(main: impl FnOnce() -> anyhow::Result<()>) {
@@ -474,14 +476,9 @@ impl PolicyArgs {
     /// If neither option is given, the ranking or checkpoint cannot be read, or the encoder
     /// differs from the dataset's.
     pub fn load(&self, encoder: &EncoderArgs) -> anyhow::Result<Policy> {
-        use anyhow::Context;
-        let checkpoint = match (&self.run, &self.checkpoint) {
-            (_, Some(c)) => c.clone(),
-            (Some(run), None) => stages::best_checkpoint(run)?,
-            (None, None) => anyhow::bail!("give --run RUN (its ranking.json's best checkpoint) or --checkpoint DIR"),
-        };
-        let (encoder, meta) = stages::dataset_encoder(encoder, &self.data)?;
-        match stages::stored_codec(&meta) {
+        let opened = encoder.open_dataset(&self.data)?;
+        let meta = opened.meta().clone();
+        match opened.live_codec() {
             Some(minav_core::processed::FrameCodec::Jpeg { quality: None }) => eprintln!(
                 "warning: {} was made of JPEG frames of no standard quality; live images and the goal photo are \
                  encoded as they come, not as the frames were stored",
@@ -495,8 +492,12 @@ impl PolicyArgs {
             ),
             Some(_) => {}
         }
-        let agent = minav_rl::checkpoint::load_agent(&checkpoint, None)
-            .with_context(|| format!("loading the checkpoint {}", checkpoint.display()))?;
+        let encoder = opened.build()?;
+        let minav_rl::run::Policy { checkpoint, agent } = match (&self.run, &self.checkpoint) {
+            (_, Some(c)) => minav_rl::run::Policy::load(c, &meta)?,
+            (Some(run), None) => minav_rl::run::Policy::best_of(run, &meta)?,
+            (None, None) => anyhow::bail!("give --run RUN (its ranking.json's best checkpoint) or --checkpoint DIR"),
+        };
         let arrival_dir = match (&self.arrival, &self.run) {
             _ if self.no_arrival_head => None,
             (Some(dir), _) => Some(dir.clone()),
@@ -620,17 +621,6 @@ impl EncoderArgs {
         self.encoder.as_deref().unwrap_or(Self::DEFAULT_ENCODER)
     }
 
-    /// The options that rebuild the weight-free encoder a dataset's encoder identity names
-    /// ([`stages::encoder_flags`]), or `None` for an encoder that needs its weights named.
-    ///
-    /// # Errors
-    ///
-    /// If the identity's flags do not parse (a malformed identity).
-    pub fn for_identity(identity: &str) -> anyhow::Result<Option<Self>> {
-        let Some(flags) = stages::encoder_flags(identity) else { return Ok(None) };
-        Ok(Some(Self::parse_flags(&flags.split_whitespace().collect::<Vec<_>>())?))
-    }
-
     /// The options these command-line flags give (every other option at its default).
     fn parse_flags(flags: &[&str]) -> Result<Self, clap::Error> {
         #[derive(clap::Parser)]
@@ -642,29 +632,26 @@ impl EncoderArgs {
         Ok(cli.encoder)
     }
 
-    /// Builds the chosen encoder; the second value says whether it gives patch tokens.
+    /// The base encoder these options name, as the spec a processed dataset records.
     ///
     /// # Errors
     ///
-    /// If an option is missing or invalid, or the model cannot be loaded.
-    pub fn build(&self) -> anyhow::Result<(Box<dyn minav_core::Encoder>, bool)> {
+    /// If an option is missing or does not parse.
+    pub fn spec(&self) -> anyhow::Result<EncoderSpec> {
         use anyhow::{Context, bail};
-        use minav_encoders::{Dinov3Encoder, Dinov3Options, PixelEncoder, PixelEncoderConfig, PreprocessConfig};
+        use minav_encoders::{Dinov3Options, PixelEncoderConfig, PreprocessConfig};
         let (height, width) = parse_size(&self.size).context("--size")?;
         let preprocess = PreprocessConfig { height, width, ..Default::default() };
         Ok(match self.name() {
             "pixel" => {
                 let (height, width) = parse_size(&self.pixel_grid).context("--pixel-grid")?;
-                (Box::new(PixelEncoder::new(PixelEncoderConfig { width, height, color: true })?), false)
+                EncoderSpec::Pixel(PixelEncoderConfig { width, height, color: true })
             }
-            "histogram" => {
-                let config = minav_encoders::HistogramEncoderConfig {
-                    bands: self.histogram_bands,
-                    floor_line: self.floor_line,
-                    ..parse_histogram(&self.histogram)?
-                };
-                (Box::new(minav_encoders::HistogramEncoder::new(config)?), false)
-            }
+            "histogram" => EncoderSpec::Histogram(minav_encoders::HistogramEncoderConfig {
+                bands: self.histogram_bands,
+                floor_line: self.floor_line,
+                ..parse_histogram(&self.histogram)?
+            }),
             "dinov3" => {
                 let (config, weights) = match (&self.dinov3_dir, &self.dinov3_config, &self.dinov3_weights) {
                     (Some(dir), None, None) => (dir.join("config.json"), dir.join("model.safetensors")),
@@ -672,23 +659,51 @@ impl EncoderArgs {
                     _ => bail!("--encoder dinov3 needs --dinov3-config and --dinov3-weights, or --dinov3-dir"),
                 };
                 let options = Dinov3Options { preprocess, batch_size: self.batch, device: self.device.parse()? };
-                let enc = Dinov3Encoder::from_files(&config, &weights, options)
-                    .with_context(|| format!("loading DINOv3 from {} and {}", config.display(), weights.display()))?;
-                (Box::new(enc), true)
+                EncoderSpec::Dinov3 { config, weights, options }
             }
             "onnx" => {
                 let Some(model) = &self.onnx_model else { bail!("--encoder onnx needs --onnx-model FILE") };
-                let config = minav_encoders::OnnxConfig {
+                EncoderSpec::Onnx(minav_encoders::OnnxConfig {
                     model: model.clone(),
                     patches_output: self.onnx_patches_output.clone(),
                     preprocess,
                     batch_size: self.batch,
                     ..Default::default()
-                };
-                let patches = config.patches_output.is_some();
-                (Box::new(minav_encoders::OnnxEncoder::new(config)?), patches)
+                })
             }
             other => bail!("--encoder {other}: unknown encoder (pixel, histogram, dinov3 or onnx)"),
+        })
+    }
+
+    /// Builds the chosen encoder; the second value says whether it gives patch tokens.
+    ///
+    /// # Errors
+    ///
+    /// If an option is missing or invalid, or the model cannot be loaded.
+    pub fn build(&self) -> anyhow::Result<(Box<dyn minav_core::Encoder>, bool)> {
+        use anyhow::Context;
+        let spec = self.spec()?;
+        let encoder = spec.build().with_context(|| format!("building the {} encoder", self.name()))?;
+        Ok((encoder, spec.gives_patches()))
+    }
+
+    /// The encoder of the processed dataset in `data` ([`DatasetEncoder`]), as the dataset
+    /// records it, with the base these options name when `--encoder` is given, or with the
+    /// weights found where `--dinov3-dir`, `--dinov3-weights` or `--onnx-model` say when only
+    /// those are given.
+    ///
+    /// # Errors
+    ///
+    /// If `data` is not a processed dataset, or an option is missing or invalid.
+    pub fn open_dataset(&self, data: &std::path::Path) -> anyhow::Result<DatasetEncoder> {
+        let opened = DatasetEncoder::open(data)?;
+        if self.encoder.is_some() {
+            return Ok(opened.with_spec(self.spec()?));
+        }
+        let weights = self.dinov3_dir.as_deref().or(self.dinov3_weights.as_deref()).or(self.onnx_model.as_deref());
+        Ok(match weights {
+            Some(path) => opened.with_weights(path)?,
+            None => opened,
         })
     }
 
@@ -725,66 +740,6 @@ mod tests {
         assert!(e.contains("row 3 of 3"), "{e}");
         let e = format!("{:#}", checkpoint_charts(&[row(2000, f64::NAN, 0.1)], 0).unwrap_err());
         assert!(e.contains("checkpoint") && e.contains("NaN"), "{e}");
-    }
-
-    #[test]
-    fn a_kept_ranking_is_reused_for_the_same_checkpoints_and_settings_only() {
-        use std::path::PathBuf;
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("ranking.json");
-        // Two checkpoint directories per run, the same bytes in both runs.
-        let ckpts = |run: &str| -> Vec<PathBuf> {
-            [2000u64, 4000]
-                .iter()
-                .map(|s| {
-                    let c = dir.path().join(format!("{run}/checkpoints/step-{s:07}"));
-                    std::fs::create_dir_all(&c).unwrap();
-                    std::fs::write(c.join("model.safetensors"), s.to_le_bytes()).unwrap();
-                    c
-                })
-                .collect()
-        };
-        let config = minav_rl::FqeConfig::default();
-        let ranked = |c: &PathBuf, score| minav_rl::Ranked {
-            checkpoint: c.clone(),
-            policy_steps: 0,
-            score,
-            scores: vec![score],
-            final_loss: 0.0,
-            checkpoint_sha256: Some(minav_core::files::sha256_of_dir(c).unwrap()),
-        };
-        let old = ckpts("old");
-        let ranking = minav_rl::Ranking {
-            schema: "minav.ranking".into(),
-            config,
-            privileged_critic: false,
-            ranking: vec![ranked(&old[1], 0.5), ranked(&old[0], 0.4)],
-        };
-        // Nothing there yet, or not a ranking: fit.
-        assert!(stages::kept_ranking(&path, &old, &config, false).unwrap().is_none());
-        std::fs::write(&path, "{").unwrap();
-        assert!(stages::kept_ranking(&path, &old, &config, false).unwrap().is_none());
-        minav_core::files::write_json(&path, &ranking).unwrap();
-        assert_eq!(stages::kept_ranking(&path, &old, &config, false).unwrap().as_ref(), Some(&ranking));
-        // Other settings, another critic, another set of checkpoints: fit again.
-        let other = minav_rl::FqeConfig { steps: config.steps + 1, ..config };
-        assert!(stages::kept_ranking(&path, &old, &other, false).unwrap().is_none());
-        assert!(stages::kept_ranking(&path, &old, &config, true).unwrap().is_none());
-        assert!(stages::kept_ranking(&path, &old[..1], &config, false).unwrap().is_none());
-        // A moved run: the same ranking at the new paths, written back.
-        let new = ckpts("new");
-        let moved = stages::kept_ranking(&path, &new, &config, false).unwrap().unwrap();
-        assert_eq!(moved.ranking.iter().map(|r| &r.checkpoint).collect::<Vec<_>>(), [&new[1], &new[0]]);
-        assert_eq!(moved.ranking.iter().map(|r| r.score).collect::<Vec<_>>(), [0.5, 0.4]);
-        let on_disk: minav_rl::Ranking = minav_core::files::read_json(&path).unwrap();
-        assert_eq!(on_disk, moved);
-        // A checkpoint rewritten under its name, or a ranking that kept no contents: fit again.
-        std::fs::write(new[0].join("model.safetensors"), b"other").unwrap();
-        assert!(stages::kept_ranking(&path, &new, &config, false).unwrap().is_none());
-        let mut unkept = ranking.clone();
-        unkept.ranking[0].checkpoint_sha256 = None;
-        minav_core::files::write_json(&path, &unkept).unwrap();
-        assert!(stages::kept_ranking(&path, &old, &config, false).unwrap().is_none());
     }
 
     #[test]
@@ -904,6 +859,7 @@ mod tests {
             action_rate_hz: 5.0,
             actions: minav_core::processed::ActionSource::Executed,
             codec: None,
+            encoder_spec: None,
             source: serde_json::Value::Null,
             config: serde_json::Value::Null,
         };
@@ -914,7 +870,7 @@ mod tests {
     fn policies_are_evaluated_in_the_world_their_data_was_recorded_in() {
         let dir = tempfile::tempdir().unwrap();
         fake_dataset(dir.path(), "pixel", 3);
-        let mut meta = stages::processed_meta(dir.path()).unwrap();
+        let mut meta = minav_core::processed::ProcessedMeta::read(dir.path()).unwrap();
         meta.source = serde_json::json!({"robot": "sim:standard", "seed": 7});
         assert_eq!(stages::sim_world(&meta, None, None).unwrap(), ("standard".into(), 7));
         assert_eq!(stages::sim_world(&meta, Some("complex"), Some(2)).unwrap(), ("complex".into(), 2));
@@ -928,138 +884,6 @@ mod tests {
         assert_eq!(stages::sim_world(&meta, Some("simple"), Some(1)).unwrap(), ("simple".into(), 1));
         meta.source = serde_json::Value::Null;
         assert!(stages::sim_world(&meta, None, None).unwrap_err().to_string().contains("unknown robot"));
-    }
-
-    #[test]
-    fn live_images_are_encoded_as_the_recording_stored_its_frames() {
-        use minav_core::RgbImage;
-        use minav_core::processed::FrameCodec;
-        let image = RgbImage::new(16, 16, (0..16 * 16 * 3).map(|i| (i * 53 % 241) as u8).collect()).unwrap();
-        let (mut plain, _) = encoder_args(&["--encoder", "pixel"]).build().unwrap();
-        let as_taken = plain.encode(std::slice::from_ref(&image)).unwrap();
-        let stored = RgbImage::from_jpeg(&image.to_jpeg(90).unwrap()).unwrap();
-        let as_stored = plain.encode(&[stored]).unwrap();
-        assert_ne!(as_taken, as_stored);
-        let dir = tempfile::tempdir().unwrap();
-        fake_dataset(dir.path(), &plain.identity(), plain.dim());
-        let encode = |dir: &std::path::Path| {
-            let (mut e, meta) = stages::dataset_encoder(&encoder_args(&[]), dir).unwrap();
-            assert_eq!(e.identity(), meta.encoder, "the round trip keeps the identity");
-            e.encode(std::slice::from_ref(&image)).unwrap()
-        };
-        let with_codec = |codec: Option<FrameCodec>| {
-            let mut meta = stages::processed_meta(dir.path()).unwrap();
-            meta.codec = codec;
-            std::fs::write(dir.path().join("meta.json"), serde_json::to_vec(&meta).unwrap()).unwrap();
-        };
-        with_codec(Some(FrameCodec::Jpeg { quality: Some(90) }));
-        assert_eq!(encode(dir.path()), as_stored);
-        for codec in [Some(FrameCodec::Raw), Some(FrameCodec::Jpeg { quality: None }), None] {
-            with_codec(codec);
-            assert_eq!(encode(dir.path()), as_taken, "{codec:?}: nothing to match");
-        }
-        // A dataset processed before the meta said: its recording's first frame does.
-        let rec = dir.path().join("rec");
-        let meta = minav_core::recording::RecordingMeta::new("r", "n", 5.0, minav_core::VelocityLimits::default());
-        let mut w = minav_core::recording::RecordingWriter::create(&rec, &meta).unwrap();
-        w.append(&minav_core::recording::Record {
-            timestamp_s: 0.0,
-            episode: 0,
-            step: 0,
-            commanded: minav_core::Action::ZERO,
-            executed: minav_core::Action::ZERO,
-            pose: None,
-            nearest_obstacle_m: None,
-            end: minav_core::recording::EpisodeEnd::Truncated,
-            frame: minav_core::recording::Frame::jpeg(&image, 90).unwrap(),
-        })
-        .unwrap();
-        w.finish().unwrap();
-        let mut meta = stages::processed_meta(dir.path()).unwrap();
-        meta.source = serde_json::json!({"recording": rec});
-        std::fs::write(dir.path().join("meta.json"), serde_json::to_vec(&meta).unwrap()).unwrap();
-        assert_eq!(stages::stored_codec(&meta), Some(FrameCodec::Jpeg { quality: Some(90) }));
-        assert_eq!(encode(dir.path()), as_stored);
-    }
-
-    #[test]
-    fn the_dataset_encoder_must_be_the_one_the_dataset_was_made_with() {
-        let dir = tempfile::tempdir().unwrap();
-        let (enc, _) = encoder_args(&["--encoder", "pixel"]).build().unwrap();
-        fake_dataset(dir.path(), &enc.identity(), enc.dim());
-        let (got, meta) =
-            stages::dataset_encoder(&encoder_args(&["--encoder", "pixel", "--pixel-grid", "8x8"]), dir.path()).unwrap();
-        assert_eq!((got.identity(), got.dim()), (meta.encoder.clone(), 192));
-        // Another grid: a clear error naming both encoders.
-        let e = format!(
-            "{:#}",
-            stages::dataset_encoder(&encoder_args(&["--encoder", "pixel", "--pixel-grid", "16x16"]), dir.path())
-                .err()
-                .unwrap()
-        );
-        assert!(e.contains("pixel-8x8-rgb") && e.contains("pixel-16x16-rgb") && e.contains("d = 768"), "{e}");
-        assert!(e.contains("(--encoder pixel --pixel-grid 8x8)"), "the hint names the flags: {e}");
-        // No --encoder: the dataset's own weight-free encoder.
-        let (got, _) = stages::dataset_encoder(&encoder_args(&[]), dir.path()).unwrap();
-        assert_eq!(got.identity(), "pixel-8x8-rgb");
-        let other = tempfile::tempdir().unwrap();
-        fake_dataset(other.path(), "hist-2x8x1-b2", 32);
-        let (got, _) = stages::dataset_encoder(&encoder_args(&[]), other.path()).unwrap();
-        assert_eq!((got.identity(), got.dim()), ("hist-2x8x1-b2".to_string(), 32));
-        let e = format!(
-            "{:#}",
-            stages::dataset_encoder(&encoder_args(&["--encoder", "pixel"]), other.path()).err().unwrap()
-        );
-        assert!(e.contains("(--encoder histogram --histogram 2x8x1 --histogram-bands 2)"), "{e}");
-        // One that needs weights is not guessed: the default encoder mismatches, by name.
-        fake_dataset(other.path(), "dinov3-vits16", 384);
-        let e = format!("{:#}", stages::dataset_encoder(&encoder_args(&[]), other.path()).err().unwrap());
-        assert!(e.contains("dinov3-vits16") && e.contains("hist-4x16x3"), "{e}");
-        // A saved mean centres the encoder; one of the wrong length is refused.
-        let mean = ndarray::Array1::<f32>::from_elem(192, 0.01);
-        {
-            use ndarray_npy::WriteNpyExt;
-            mean.write_npy(std::fs::File::create(dir.path().join(stages::ENCODER_MEAN)).unwrap()).unwrap();
-        }
-        let e = format!(
-            "{:#}",
-            stages::dataset_encoder(&encoder_args(&["--encoder", "pixel", "--pixel-grid", "8x8"]), dir.path())
-                .err()
-                .unwrap()
-        );
-        assert!(e.contains("centered-"), "the identity now names the centring, so the plain one mismatches: {e}");
-        assert_eq!(
-            stages::encoder_flags("centered-4f41-hist-4x16x3").as_deref(),
-            Some("--encoder histogram --histogram 4x16x3")
-        );
-        assert_eq!(
-            stages::encoder_flags("whitened32-a4ba-pixel-8x8-rgb").as_deref(),
-            Some("--encoder pixel --pixel-grid 8x8")
-        );
-        assert_eq!(stages::encoder_flags("pixel-16x4-rgb").as_deref(), Some("--encoder pixel --pixel-grid 4x16"));
-        assert_eq!(stages::encoder_flags("dinov3-vits16"), None);
-        assert_eq!(
-            stages::encoder_flags("centered-4f41-hist-4x16x3-b2").as_deref(),
-            Some("--encoder histogram --histogram 4x16x3 --histogram-bands 2")
-        );
-        assert_eq!(
-            stages::encoder_flags("whitened64-09ab-hist-4x16x3-b2-f16").as_deref(),
-            Some("--encoder histogram --histogram 4x16x3 --histogram-bands 2 --floor-line 16")
-        );
-        assert_eq!(
-            stages::encoder_flags("hist-4x16x3-f8").as_deref(),
-            Some("--encoder histogram --histogram 4x16x3 --floor-line 8")
-        );
-        let e = format!(
-            "{:#}",
-            stages::load_centered(
-                encoder_args(&["--encoder", "pixel", "--pixel-grid", "16x16"]).build().unwrap().0,
-                &dir.path().join(stages::ENCODER_MEAN),
-            )
-            .err()
-            .unwrap()
-        );
-        assert!(e.contains("192 values") && e.contains("d = 768"), "{e}");
     }
 
     #[test]
@@ -1107,153 +931,11 @@ mod tests {
         assert!(dir.path().join("map.png").exists());
     }
 
-    /// A short simulator recording with 32x32 frames.
-    fn tiny_recording(dir: &std::path::Path) {
-        use minav_core::Robot;
-        use rand::SeedableRng;
-        let camera = minav_robots::sim::CameraConfig { width: 32, height: 32, ..Default::default() };
-        let mut robot =
-            minav_robots::sim::SimRobot::new(minav_robots::sim::SimConfig { camera, ..Default::default() }).unwrap();
-        let mut noise = minav_noise::NoiseKind::PinkUniform.build(minav_noise::DimRange::unit(3), 100).unwrap();
-        let meta = minav_core::recording::RecordingMeta::new(robot.name(), noise.name(), 5.0, robot.limits());
-        let mut w = minav_core::recording::RecordingWriter::create(dir, &meta).unwrap();
-        let cfg = minav_core::loops::CollectConfig { total_steps: 200, steps_per_episode: 100, ..Default::default() };
-        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(1);
-        minav_core::loops::collect(&mut robot, &mut *noise, &mut w, &cfg, &mut rng, &mut |_| {
-            std::ops::ControlFlow::Continue(())
-        })
-        .unwrap();
-        w.finish().unwrap();
-    }
-
-    #[test]
-    fn a_fitted_encoder_is_saved_once_and_reloaded_the_same() {
-        let dir = tempfile::tempdir().unwrap();
-        let (rec, processed) = (dir.path().join("rec"), dir.path().join("processed"));
-        tiny_recording(&rec);
-        let pixels = || encoder_args(&["--encoder", "pixel", "--pixel-grid", "8x8"]).build().unwrap().0;
-        let whiten = Some(minav_encoders::WhiteningConfig { components: 16, eps_rel: 0.1 });
-        let fitted = stages::fitted_encoder(pixels(), &rec, &processed, 50, whiten).unwrap();
-        assert_eq!(fitted.dim(), 16);
-        assert!(processed.join(stages::ENCODER_PROJECTION).exists());
-        // Fitted again: the saved fit is reused, not refitted on other frames.
-        let again = stages::fitted_encoder(pixels(), &rec, &processed, 7, whiten).unwrap();
-        assert_eq!(again.identity(), fitted.identity());
-        assert_eq!(stages::load_fitted(pixels(), &processed).unwrap().identity(), fitted.identity());
-        // Asking for another component count over the saved fit is refused too.
-        let eight = Some(minav_encoders::WhiteningConfig { components: 8, eps_rel: 0.1 });
-        let e = format!("{:#}", stages::fitted_encoder(pixels(), &rec, &processed, 50, eight).err().unwrap());
-        assert!(e.contains("onto 16 components") && e.contains("asks for 8"), "{e}");
-        // Asking for a centred-only encoder over a whitened fit is refused, with the reason.
-        let e = format!("{:#}", stages::fitted_encoder(pixels(), &rec, &processed, 50, None).err().unwrap());
-        assert!(e.contains("with whitening") && e.contains("without"), "{e}");
-        // Centred only, elsewhere.
-        let other = dir.path().join("centred");
-        let c = stages::fitted_encoder(pixels(), &rec, &other, 50, None).unwrap();
-        assert_eq!(c.dim(), 192);
-        assert!(c.identity().starts_with("centered-") && !other.join(stages::ENCODER_PROJECTION).exists());
-        // Coverage of the same recording: entropies in (0, 1].
-        let cov = stages::coverage(&rec, (10.0, 10.0), 2.0).unwrap();
-        for h in [cov.state, cov.action, cov.joint] {
-            assert!(h.normalized > 0.0 && h.normalized <= 1.0 && h.samples == 200, "{h:?}");
-        }
-        // 200 samples over 1,000 action bins or more: each entropy is printed with its limit.
-        let line = cov.summary();
-        for (name, h) in [("state", cov.state), ("action", cov.action), ("joint", cov.joint)] {
-            let limit = format!("{name} {:.3} (at most {:.3}: 200 samples over", h.normalized, h.sample_limit());
-            assert!(h.sample_limit() < 1.0 && line.contains(&limit), "{line}");
-        }
-        assert!(line.starts_with("state "), "{line}");
-        assert_eq!(cov.bins(), "x, y at 2 bins/m, yaw 12 bins; actions 10 bins each");
-    }
-
-    #[test]
-    fn a_localized_dataset_rebuilds_its_encoder_and_is_kept() {
-        use minav_core::localize::LocalizeConfig;
-        let dir = tempfile::tempdir().unwrap();
-        let (rec, processed, localized) =
-            (dir.path().join("rec"), dir.path().join("processed"), dir.path().join("localized"));
-        tiny_recording(&rec);
-        let pixels = || encoder_args(&["--encoder", "pixel", "--pixel-grid", "8x8"]).build().unwrap().0;
-        let whiten = Some(minav_encoders::WhiteningConfig { components: 16, eps_rel: 0.1 });
-        let mut enc = stages::fitted_encoder(pixels(), &rec, &processed, 50, whiten).unwrap();
-        let filter = minav_core::PixelGoalFilter::new(Default::default()).unwrap();
-        let base = minav_core::process::process_recording(
-            &rec,
-            &mut *enc,
-            &filter,
-            &processed,
-            &Default::default(),
-            serde_json::Value::Null,
-            &mut |_| std::ops::ControlFlow::Continue(()),
-        )
-        .unwrap()
-        .dataset;
-        let config = LocalizeConfig { neighbours: 3, exclude_records: 10, ..Default::default() };
-        let (ds, report, kept) = stages::localized_dataset(&base, &processed, &localized, &config).unwrap();
-        assert!(!kept && ds.meta.encoder.starts_with("localized-") && ds.meta.encoder.ends_with(&base.meta.encoder));
-        assert_eq!((ds.dim(), ds.len(), report.frames), (34, 200, 200));
-        // The encoder rebuilt from the localized directory alone (no options: the base is
-        // weight-free) is the dataset's; a recorded frame, which it finds in its map, is placed
-        // close to where it was recorded.
-        let (mut rebuilt, meta) = stages::dataset_encoder(&encoder_args(&[]), &localized).unwrap();
-        assert_eq!((rebuilt.identity(), rebuilt.dim()), (meta.encoder.clone(), 34));
-        let (records, _) = minav_core::recording::RecordingReader::open(&rec).unwrap().read_all().unwrap();
-        let features = minav_core::pose_features::PoseFeatures::new(&config.features).unwrap();
-        for i in [5, 120] {
-            let got = rebuilt.encode(&[records[i].frame.decode().unwrap()]).unwrap();
-            let truth = features.of(&records[i].pose.unwrap());
-            let sim = minav_core::similarity(got.row(0).as_slice().unwrap(), &truth).unwrap();
-            assert!(sim > 0.9, "frame {i}: similarity {sim} to its recorded pose's features");
-        }
-        // Waypoints read the dataset's recorded poses with its localizer's features: a view's
-        // cell is where it was recorded. The base dataset has no places to read.
-        let routes = stages::route_map(&localized, &minav_core::waypoints::WaypointConfig::default()).unwrap();
-        assert!(routes.dim() == 34 && !routes.is_empty());
-        for i in [5, 120] {
-            let got = rebuilt.encode(&[records[i].frame.decode().unwrap()]).unwrap();
-            let (x, y) = routes.cell_centre(routes.nearest_cell(got.row(0).as_slice().unwrap()).unwrap());
-            let p = records[i].pose.unwrap();
-            let off = (x - p.x).hypot(y - p.y);
-            assert!(off < 0.5, "frame {i}: cell ({x:.2}, {y:.2}) is {off:.2} m from its pose ({:.2}, {:.2})", p.x, p.y);
-        }
-        let e = format!("{:#}", stages::route_map(&processed, &Default::default()).unwrap_err());
-        assert!(e.contains("localized dataset"), "{e}");
-        // The same base and config: kept; another config: localized again.
-        let (again, _, kept) = stages::localized_dataset(&base, &processed, &localized, &config).unwrap();
-        assert!(kept && again.embeddings == ds.embeddings);
-        let five = LocalizeConfig { neighbours: 5, ..config };
-        let (other, _, kept) = stages::localized_dataset(&base, &processed, &localized, &five).unwrap();
-        assert!(!kept && other.meta.encoder != ds.meta.encoder);
-        // A map of another encoder's embeddings is refused by name.
-        let e = format!("{:#}", stages::load_localized(pixels(), &localized).err().unwrap());
-        assert!(e.contains("localizer_map.npy") && e.contains("whitened16-"), "{e}");
-        // A localizer.json written before the fit existed (no `fit`, no `ridge`) averaged its
-        // neighbours: it is read as the mean, so the dataset keeps its encoder and is kept.
-        let mean = LocalizeConfig { fit: minav_core::localize::PoseFit::Mean, ..config };
-        let (old, _, _) = stages::localized_dataset(&base, &processed, &localized, &mean).unwrap();
-        assert_ne!(old.meta.encoder, ds.meta.encoder);
-        let path = localized.join(stages::LOCALIZER_CONFIG);
-        let mut file: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
-        let fields = file["config"].as_object_mut().unwrap();
-        assert!(fields.remove("fit").is_some() && fields.remove("ridge").is_some());
-        std::fs::write(&path, serde_json::to_vec(&file).unwrap()).unwrap();
-        let (legacy, _) = stages::dataset_encoder(&encoder_args(&[]), &localized).unwrap();
-        assert_eq!(legacy.identity(), old.meta.encoder);
-        let (_, _, kept) = stages::localized_dataset(&base, &processed, &localized, &mean).unwrap();
-        assert!(kept);
-    }
-
     #[test]
     fn missing_datasets_rankings_and_bad_options_are_one_line_errors() {
         let dir = tempfile::tempdir().unwrap();
-        let e = format!("{:#}", stages::processed_meta(&dir.path().join("nope")).unwrap_err());
+        let e = format!("{:#}", encoder_args(&[]).open_dataset(&dir.path().join("nope")).unwrap_err());
         assert!(e.contains("is ") && e.contains("nope") && e.contains("processed dataset"), "{e}");
-        let e = format!("{:#}", stages::best_checkpoint(dir.path()).unwrap_err());
-        assert!(e.contains("ranking.json") && e.contains("select"), "{e}");
-        std::fs::write(dir.path().join("ranking.json"), b"{ not json").unwrap();
-        let e = format!("{:#}", stages::best_checkpoint(dir.path()).unwrap_err());
-        assert!(e.contains("not a ranking"), "{e}");
         let e = format!("{:#}", encoder_args(&["--encoder", "pixel", "--pixel-grid", "8"]).build().err().unwrap());
         assert!(e.contains("--pixel-grid") && e.contains("HEIGHTxWIDTH"), "{e}");
         let e = format!("{:#}", encoder_args(&["--encoder", "dinov3"]).build().err().unwrap());
@@ -1275,11 +957,26 @@ mod tests {
         let args = ["--encoder", "histogram", "--histogram", "2x8x1", "--histogram-bands", "3", "--floor-line", "8"];
         let (enc, _) = encoder_args(&args).build().unwrap();
         assert_eq!((enc.identity(), enc.dim()), ("hist-2x8x1-b3-f8".to_string(), 56));
-        // The flags that rebuild it are the ones it was built with.
-        assert_eq!(stages::encoder_flags(&enc.identity()).unwrap(), args.join(" "));
+        // Its identity names the spec the flags give.
+        assert_eq!(EncoderSpec::from_identity(&enc.identity()), Some(encoder_args(&args).spec().unwrap()));
         let e =
             format!("{:#}", encoder_args(&["--encoder", "histogram", "--floor-line", "300"]).build().err().unwrap());
         assert!(e.contains("floor_line"), "{e}");
+    }
+
+    #[test]
+    fn the_dataset_encoder_is_the_datasets_own_unless_the_options_name_another() {
+        let dir = tempfile::tempdir().unwrap();
+        fake_dataset(dir.path(), "centered-0123abcd-hist-2x8x1", 16);
+        let hist =
+            minav_encoders::HistogramEncoderConfig { strips: 2, hue_bins: 8, value_bins: 1, ..Default::default() };
+        let own = encoder_args(&[]).open_dataset(dir.path()).unwrap();
+        assert_eq!(own.spec(), Some(&EncoderSpec::Histogram(hist)));
+        let pixel = encoder_args(&["--encoder", "pixel", "--pixel-grid", "4x4"]);
+        assert_eq!(pixel.open_dataset(dir.path()).unwrap().spec(), Some(&pixel.spec().unwrap()));
+        // Weights for a weight-free dataset: refused, saying why.
+        let e = format!("{:#}", encoder_args(&["--onnx-model", "m.onnx"]).open_dataset(dir.path()).unwrap_err());
+        assert!(e.contains("weight-free"), "{e}");
     }
 
     #[test]
@@ -1387,7 +1084,7 @@ mod tests {
         let bad = load("[waypoints]\nlookahead_m = -1.0").unwrap();
         assert!(bad.validate().unwrap_err().to_string().contains("waypoints.lookahead_m"));
         // A dataset of image features has no places to read.
-        let err = stages::route_map(dir.path(), &WaypointConfig::default()).unwrap_err();
+        let err = minav_core::localize::store::route_map(dir.path(), &WaypointConfig::default()).unwrap_err();
         assert!(err.to_string().contains("waypoints need a localized dataset"), "{err}");
     }
 }
