@@ -277,9 +277,25 @@ impl RobotArgs {
     /// An unknown robot, a bad driver config, a missing camera or LiDAR port, or the driver's
     /// failure to reach the robot.
     pub fn hardware(&self) -> anyhow::Result<Option<Box<dyn minav_core::Robot>>> {
+        use anyhow::Context;
+        let Some(spec) = self.spec()? else { return Ok(None) };
+        if let minav_robots::spec::RobotSpec::Go2(config) = &spec {
+            println!("joining DDS domain {} for the Go2 (waiting for its state)...", config.domain);
+        }
+        Ok(Some(spec.open().with_context(|| format!("opening the {}", spec.kind()))?))
+    }
+
+    /// The hardware robot the options name, as data (`minav_robots::spec::RobotSpec`), or
+    /// `None` for `sim`.
+    ///
+    /// # Errors
+    ///
+    /// An unknown robot, a bad driver config, a missing camera or LiDAR port.
+    pub fn spec(&self) -> anyhow::Result<Option<minav_robots::spec::RobotSpec>> {
         use anyhow::{Context, bail};
-        use minav_robots::go2::{Go2Config, Go2Robot};
-        use minav_robots::limo::{LimoConfig, LimoRobot};
+        use minav_robots::go2::Go2Config;
+        use minav_robots::limo::LimoConfig;
+        use minav_robots::spec::{LimoSpec, RobotSpec};
         match self.robot.as_str() {
             "sim" => Ok(None),
             "go2" => {
@@ -287,18 +303,17 @@ impl RobotArgs {
                 if self.iface.is_some() {
                     config.iface = self.iface.clone();
                 }
-                println!("joining DDS domain {} for the Go2 (waiting for its state)...", config.domain);
-                Ok(Some(Box::new(Go2Robot::open(config, None)?)))
+                Ok(Some(RobotSpec::Go2(config)))
             }
             "limo" => {
-                let mut config: LimoConfig = load_config(self.robot_config.as_deref()).context("--robot-config")?;
+                let mut driver: LimoConfig = load_config(self.robot_config.as_deref()).context("--robot-config")?;
                 if let Some(p) = &self.port {
-                    config.port = p.clone();
+                    driver.port = p.clone();
                 }
                 if self.lidar_port.is_some() {
-                    config.lidar_port = self.lidar_port.clone();
+                    driver.lidar_port = self.lidar_port.clone();
                 }
-                if config.lidar_port.is_none() {
+                if driver.lidar_port.is_none() {
                     bail!(
                         "--robot limo needs --lidar-port (e.g. /dev/ydlidar): without the LiDAR the safety layer cannot stop before obstacles (set lidar_port in --robot-config to override)"
                     );
@@ -307,22 +322,11 @@ impl RobotArgs {
                     bail!("--robot limo needs --camera /dev/videoN (the colour camera streaming MJPEG)");
                 };
                 let (h, w) = parse_size(&self.capture_size).context("--capture-size")?;
-                let camera = open_v4l2(device, w, h)?;
-                Ok(Some(Box::new(LimoRobot::open(config, camera)?)))
+                Ok(Some(RobotSpec::Limo(LimoSpec { driver, camera: device.clone(), capture: [w, h] })))
             }
             other => bail!("--robot {other}: unknown robot (sim, go2 or limo)"),
         }
     }
-}
-
-#[cfg(all(target_os = "linux", target_pointer_width = "64"))]
-fn open_v4l2(device: &str, width: u32, height: u32) -> anyhow::Result<Box<dyn minav_robots::camera::FrameSource>> {
-    Ok(Box::new(minav_robots::v4l2::V4l2Camera::open(device, width, height)?))
-}
-
-#[cfg(not(all(target_os = "linux", target_pointer_width = "64")))]
-fn open_v4l2(device: &str, _: u32, _: u32) -> anyhow::Result<Box<dyn minav_robots::camera::FrameSource>> {
-    anyhow::bail!("--camera {device}: V4L2 capture is built only for 64-bit Linux")
 }
 
 /// The encoder options shared by the stages that turn images into embeddings.
@@ -374,6 +378,40 @@ pub struct EncoderArgs {
     /// nearness of the wall in each direction (0: none; `minav_encoders::floor_line`).
     #[arg(long, default_value_t = 0)]
     pub floor_line: u32,
+}
+
+/// The `--recipe` option the stages share: a stage given one takes its settings from it
+/// (`minav_rl::recipe::Recipe`), and options on the command line win over it.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct RecipeArgs {
+    /// Take this stage's settings from a recipe: quickstart (the configuration the quickstart
+    /// runs), method (the paper's TD3+BC on the features as encoded), or a TOML file of recipe
+    /// fields over the quickstart's. Default: the stage's own defaults.
+    #[arg(long)]
+    pub recipe: Option<String>,
+}
+
+impl RecipeArgs {
+    /// The recipe named, settled; `None` without `--recipe`.
+    ///
+    /// # Errors
+    ///
+    /// A file that cannot be read or is not a recipe, or a recipe that does not settle.
+    pub fn load(&self) -> anyhow::Result<Option<minav_rl::recipe::Recipe>> {
+        use anyhow::Context;
+        use minav_rl::recipe::{PRESETS, Recipe};
+        let Some(name) = &self.recipe else { return Ok(None) };
+        let recipe = if PRESETS.contains(&name.as_str()) {
+            Recipe::named(name)?
+        } else {
+            let path = std::path::Path::new(name);
+            if !path.is_file() {
+                anyhow::bail!("--recipe {name}: neither a preset ({}) nor a file", PRESETS.join(", "));
+            }
+            Recipe::quickstart().merged_file(path)?
+        };
+        Ok(Some(recipe.settled().with_context(|| format!("--recipe {name}"))?))
+    }
 }
 
 /// Which trained policy to run, and the dataset whose encoder it was trained on: the options
@@ -929,6 +967,28 @@ mod tests {
         let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
         assert!(md.contains("| shortest path (m) | episodes |") && md.ends_with("\nmore\n"), "{md}");
         assert!(dir.path().join("map.png").exists());
+    }
+
+    #[test]
+    fn a_recipe_is_a_preset_or_a_file_over_the_quickstart() {
+        use minav_rl::recipe::Recipe;
+        let load = |name: Option<&str>| RecipeArgs { recipe: name.map(str::to_owned) }.load();
+        assert_eq!(load(None).unwrap(), None);
+        assert_eq!(load(Some("method")).unwrap(), Some(Recipe::method().settled().unwrap()));
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("r.toml");
+        std::fs::write(&file, "seed = 9\n[train]\nsteps = 500\n").unwrap();
+        let r = load(Some(file.to_str().unwrap())).unwrap().unwrap();
+        assert_eq!((r.seed, r.train.seed, r.train.steps), (9, 9, 500), "settled: one seed");
+        assert_eq!(r.fqe, Recipe::quickstart().fqe, "the rest is the quickstart's");
+        let e = format!("{:#}", load(Some("fastest")).unwrap_err());
+        assert!(e.contains("fastest") && e.contains("quickstart, method"), "{e}");
+        std::fs::write(&file, "[train]\nstep = 500\n").unwrap();
+        let e = format!("{:#}", load(Some(file.to_str().unwrap())).unwrap_err());
+        assert!(e.contains("r.toml") && e.contains("step"), "{e}");
+        std::fs::write(&file, "localize = false\n").unwrap();
+        let e = format!("{:#}", load(Some(file.to_str().unwrap())).unwrap_err());
+        assert!(e.contains("waypoints"), "waypoints without the lookup are refused: {e}");
     }
 
     #[test]

@@ -52,6 +52,7 @@ pub mod go2;
 pub mod limo;
 pub mod safety;
 pub mod sim;
+pub mod spec;
 pub mod streamer;
 #[cfg(all(feature = "limo", target_os = "linux", target_pointer_width = "64"))]
 pub mod v4l2;
