@@ -11,7 +11,9 @@
 //!     --lidar-port /dev/ydlidar --camera /dev/video0 --minutes 60 --out rec/
 //! ```
 //!
-//! Ctrl-C stops the robot and finishes the recording with the steps so far.
+//! `--recipe quickstart` explores as the quickstart does (4 h of pink-uniform noise,
+//! `minav_rl::recipe::Recipe`); without it, the method's 1 h. Ctrl-C stops the robot and
+//! finishes the recording with the steps so far.
 
 use std::ops::ControlFlow;
 use std::path::PathBuf;
@@ -36,21 +38,25 @@ struct Args {
     /// Simulator layout: simple, standard, complex or a layout file.
     #[arg(long, default_value = "simple")]
     layout: String,
-    /// Collection budget in minutes of robot time (simulated time for the simulator).
-    #[arg(long, default_value_t = 60.0)]
-    minutes: f64,
-    /// Exploration noise: pink-uniform, pink-gaussian, white-uniform, white-gaussian or ou.
-    #[arg(long, default_value = "pink-uniform")]
-    noise: NoiseKind,
-    /// Steps per episode (one fresh noise sequence each).
-    #[arg(long, default_value_t = 2048)]
-    steps_per_episode: u32,
+    #[command(flatten)]
+    recipe: minav_examples::RecipeArgs,
+    /// Collection budget in minutes of robot time (simulated time for the simulator)
+    /// [default: 60, or the recipe's].
+    #[arg(long)]
+    minutes: Option<f64>,
+    /// Exploration noise: pink-uniform, pink-gaussian, white-uniform, white-gaussian or ou
+    /// [default: pink-uniform, or the recipe's].
+    #[arg(long)]
+    noise: Option<NoiseKind>,
+    /// Steps per episode (one fresh noise sequence each) [default: 2048, or the recipe's].
+    #[arg(long)]
+    steps_per_episode: Option<u32>,
     /// Action steps per second.
     #[arg(long, default_value_t = 5.0)]
     action_rate_hz: f64,
-    /// Seed of the noise and the simulator.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
+    /// Seed of the noise and the simulator [default: 1, or the recipe's].
+    #[arg(long)]
+    seed: Option<u64>,
     /// Output recording directory (must not hold a recording yet).
     #[arg(long, default_value = "rec")]
     out: PathBuf,
@@ -61,13 +67,19 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    if !(args.minutes.is_finite() && args.minutes > 0.0) {
-        bail!("--minutes must be a positive number, got {}", args.minutes);
+    // The recipe's exploration settings, or the method's without one; the options win.
+    let recipe = args.recipe.load()?.unwrap_or_else(minav_rl::recipe::Recipe::method);
+    let minutes = args.minutes.unwrap_or(recipe.minutes);
+    let noise_kind = args.noise.unwrap_or(recipe.noise);
+    let steps_per_episode = args.steps_per_episode.unwrap_or(recipe.steps_per_episode);
+    let seed = args.seed.unwrap_or(recipe.seed);
+    if !(minutes.is_finite() && minutes > 0.0) {
+        bail!("--minutes must be a positive number, got {minutes}");
     }
     let (robot, extent): (Box<dyn Robot>, _) = match args.robot.hardware()? {
         Some(robot) => (robot, None),
         None => {
-            let mut cfg = SimConfig { layout: args.layout.clone(), seed: args.seed, ..SimConfig::default() };
+            let mut cfg = SimConfig { layout: args.layout.clone(), seed, ..SimConfig::default() };
             if let Some(size) = &args.robot.camera {
                 let (height, width) = minav_examples::parse_size(size).context("--camera")?;
                 cfg.camera.width = width;
@@ -80,34 +92,33 @@ fn real_main(args: Args) -> Result<()> {
         }
     };
     let mut robot = SafetyLayer::new(robot, SafetyConfig::default())?;
-    let total_steps = (args.minutes * 60.0 * args.action_rate_hz).round() as u64;
+    let total_steps = (minutes * 60.0 * args.action_rate_hz).round() as u64;
     let config = CollectConfig {
         total_steps,
-        steps_per_episode: args.steps_per_episode,
+        steps_per_episode,
         action_rate_hz: args.action_rate_hz,
         ..CollectConfig::default()
     };
     config.validate()?;
-    let mut noise = args.noise.build(DimRange::unit(3), args.steps_per_episode.max(2) as usize)?;
+    let mut noise = noise_kind.build(DimRange::unit(3), steps_per_episode.max(2) as usize)?;
     let made = serde_json::json!({
-        "robot": args.robot.robot, "layout": args.layout, "minutes": args.minutes, "noise": args.noise.as_str(),
-        "steps_per_episode": args.steps_per_episode, "action_rate_hz": args.action_rate_hz, "seed": args.seed,
-        "safety": SafetyConfig::default(), "collect": config,
+        "robot": args.robot.robot, "layout": args.layout, "minutes": minutes, "noise": noise_kind.as_str(),
+        "steps_per_episode": steps_per_episode, "action_rate_hz": args.action_rate_hz, "seed": seed,
+        "recipe": args.recipe.recipe, "safety": SafetyConfig::default(), "collect": config,
     });
     let started = Instant::now();
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     minav_examples::on_ctrl_c(move || flag.store(true, Ordering::Relaxed));
     let mut progress = minav_examples::Progress::new("collect", total_steps);
-    let noise_name = args.noise.as_str();
-    let collected =
-        collect_recording(&mut robot, &mut *noise, noise_name, &args.out, &config, args.seed, made, &mut |p| {
-            progress.update(p.done);
-            // Ctrl-C ends the collection after this step; the robot is stopped and the recording
-            // finished as at the end of the budget.
-            if stop.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
-        })
-        .with_context(|| format!("collecting into {}", args.out.display()))?;
+    let noise_name = noise_kind.as_str();
+    let collected = collect_recording(&mut robot, &mut *noise, noise_name, &args.out, &config, seed, made, &mut |p| {
+        progress.update(p.done);
+        // Ctrl-C ends the collection after this step; the robot is stopped and the recording
+        // finished as at the end of the budget.
+        if stop.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+    })
+    .with_context(|| format!("collecting into {}", args.out.display()))?;
     progress.finish();
     let Some(summary) = collected else {
         println!("{} already holds a complete recording of {total_steps} steps; kept", args.out.display());
@@ -116,7 +127,7 @@ fn real_main(args: Args) -> Result<()> {
     let wall = started.elapsed().as_secs_f64();
     let s = RecordingReader::open(&args.out)?.summary()?;
     println!("recording {}", args.out.display());
-    println!("  robot {}, noise {noise_name}, seed {}", robot.name(), args.seed);
+    println!("  robot {}, noise {noise_name}, seed {seed}", robot.name());
     println!(
         "  {} steps in {} episodes, {:.1} min of robot time, collected in {wall:.1} s",
         s.records,

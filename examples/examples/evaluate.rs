@@ -74,6 +74,10 @@ struct Args {
     /// Output directory.
     #[arg(long, default_value = "eval")]
     out: PathBuf,
+    /// With --recipe, the navigation settings and the waypoints are the recipe's (under the
+    /// config file and the options).
+    #[command(flatten)]
+    recipe: minav_examples::RecipeArgs,
 }
 
 fn main() {
@@ -85,7 +89,10 @@ fn real_main(args: Args) -> Result<()> {
     let (layout, world_seed) = stages::sim_world(&meta, args.layout.as_deref(), args.world_seed)?;
     // The pairs' seed defaults to the world's, as in the quickstart (one seed for everything),
     // so that evaluating a quickstart's checkpoint drives the quickstart's pairs.
-    let defaults = EvalConfig { seed: world_seed, ..EvalConfig::default() };
+    let mut defaults = EvalConfig { seed: world_seed, ..EvalConfig::default() };
+    if let Some(r) = args.recipe.load()? {
+        (defaults.navigate, defaults.waypoints) = (r.navigate, r.waypoints);
+    }
     let mut config: EvalConfig = minav_examples::load_config_over(defaults, args.config.as_deref())?;
     if let Some(e) = args.episodes {
         config.episodes = e;

@@ -36,7 +36,9 @@ struct Args {
     /// Where the localized dataset goes (not the base's own directory).
     #[arg(long, default_value = "localized")]
     out: PathBuf,
-    /// A TOML `LocalizeConfig`; its defaults otherwise.
+    #[command(flatten)]
+    recipe: minav_examples::RecipeArgs,
+    /// A TOML `LocalizeConfig`, over the recipe's when --recipe is given; its defaults otherwise.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Recorded frames per estimate (overrides the config).
@@ -73,7 +75,11 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let mut config: LocalizeConfig = minav_examples::load_config(args.config.as_deref())?;
+    let base = match args.recipe.load()? {
+        Some(r) => r.localize.context("--recipe: the recipe does not localize (localize = false)")?,
+        None => LocalizeConfig::default(),
+    };
+    let mut config: LocalizeConfig = minav_examples::load_config_over(base, args.config.as_deref())?;
     if let Some(n) = args.neighbours {
         config.neighbours = n;
     }

@@ -83,6 +83,11 @@ struct Args {
     /// Where the outcome goes (JSON).
     #[arg(long, default_value = "outcome.json")]
     out: PathBuf,
+    /// With --recipe, the navigation settings are the recipe's (under --config), and a recipe
+    /// with waypoints drives through them (`--recipe quickstart` on the quickstart's
+    /// `localized/`).
+    #[command(flatten)]
+    recipe: minav_examples::RecipeArgs,
 }
 
 fn main() {
@@ -90,14 +95,18 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let config: NavigateConfig = minav_examples::load_config(args.config.as_deref())?;
+    let recipe = args.recipe.load()?;
+    let base = recipe.as_ref().map(|r| r.navigate).unwrap_or_default();
+    let config: NavigateConfig = minav_examples::load_config_over(base, args.config.as_deref())?;
     config.validate()?;
     let safety: SafetyConfig = minav_examples::load_config(args.safety.as_deref())?;
     safety.validate().context("--safety")?;
     let goal_image = minav_examples::read_image(&args.goal)?;
     let Policy { checkpoint, agent, mut encoder, meta, arrival, arrival_with } = args.policy.load(&args.encoder)?;
-    let waypoints = if args.waypoints || args.waypoints_config.is_some() {
-        let w: WaypointConfig = minav_examples::load_config(args.waypoints_config.as_deref())?;
+    let recipe_waypoints = recipe.as_ref().and_then(|r| r.waypoints);
+    let waypoints = if args.waypoints || args.waypoints_config.is_some() || recipe_waypoints.is_some() {
+        let base = recipe_waypoints.unwrap_or_default();
+        let w: WaypointConfig = minav_examples::load_config_over(base, args.waypoints_config.as_deref())?;
         w.validate().context("--waypoints-config")?;
         Some(w)
     } else {

@@ -1,7 +1,9 @@
 //! Turns a recording into a processed dataset: every frame through an encoder and the goal
 //! filter. Resumable: run it again after an interruption and it continues where it stopped; run
 //! it again after it finished, with the same recording (by content), encoder and goal filter,
-//! and it loads the dataset instead of encoding again.
+//! and it loads the dataset instead of encoding again. `--recipe quickstart` encodes as the
+//! quickstart does (strip colour histograms fitted on 2000 frames and whitened onto 64
+//! components; `minav_rl::recipe::Recipe`); options given win over the recipe.
 //!
 //! ```text
 //! cargo run --release -p minav-examples --example process -- --recording rec/ --encoder pixel --out processed/
@@ -29,29 +31,34 @@ struct Args {
     recording: PathBuf,
     #[command(flatten)]
     encoder: minav_examples::EncoderArgs,
+    #[command(flatten)]
+    recipe: minav_examples::RecipeArgs,
     /// The goal filter: auto (patch tokens when the encoder gives them, else pixels), pixel or patch.
     #[arg(long, default_value = "auto")]
     goal_filter: String,
     /// Fit the encoder to up to this many evenly spaced frames of the recording: subtract their
     /// mean embedding and L2-normalise again (`minav_encoders::CenteredEncoder`), saved as
     /// `encoder_mean.npy` beside the dataset; 0 turns it off. Recommended for the weight-free
-    /// encoders (histogram, pixel), whose raw embeddings are all alike.
-    #[arg(long, alias = "center-frames", default_value_t = 0)]
-    fit_frames: usize,
-    /// With --fit-frames: also PCA-whiten onto this many components (the embedding dimension
-    /// becomes K; `minav_encoders::WhitenedEncoder`), saved as `encoder_projection.npy`.
-    #[arg(long, requires = "fit_frames")]
+    /// encoders (histogram, pixel), whose raw embeddings are all alike [default: 0, or the
+    /// recipe's].
+    #[arg(long, alias = "center-frames")]
+    fit_frames: Option<usize>,
+    /// With a fit: also PCA-whiten onto this many components (the embedding dimension becomes
+    /// K; `minav_encoders::WhitenedEncoder`), saved as `encoder_projection.npy` [default: none,
+    /// or the recipe's].
+    #[arg(long)]
     whiten: Option<usize>,
     /// Goal filter threshold delta_ssd.
     #[arg(long, default_value_t = 0.02)]
     ssd_threshold: f32,
-    /// Frames per resumable chunk.
-    #[arg(long, default_value_t = 512)]
-    chunk_frames: usize,
+    /// Frames per resumable chunk [default: 512, or the recipe's].
+    #[arg(long)]
+    chunk_frames: Option<usize>,
     /// Which action of each record to train on: `commanded` (before the safety layer) or
-    /// `executed` (after it). See `minav_core::processed::ActionSource`.
-    #[arg(long, default_value = "executed", value_parser = ["commanded", "executed"])]
-    actions: String,
+    /// `executed` (after it) [default: executed, or the recipe's]. See
+    /// `minav_core::processed::ActionSource`.
+    #[arg(long, value_parser = ["commanded", "executed"])]
+    actions: Option<String>,
     /// Output directory.
     #[arg(long, default_value = "processed")]
     out: PathBuf,
@@ -62,17 +69,42 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let (encoder, has_patches) = args.encoder.build()?;
-    if args.fit_frames == 0 && matches!(args.encoder.name(), "histogram" | "pixel") {
+    let recipe = args.recipe.load()?;
+    // The encoder the options name, else the recipe's, else the options' default.
+    let (encoder, has_patches, encoder_json) = match &recipe {
+        Some(r) if args.encoder.encoder.is_none() => {
+            (r.encoder.build()?, r.encoder.gives_patches(), r.encoder.to_json())
+        }
+        _ => {
+            let (encoder, has_patches) = args.encoder.build()?;
+            (encoder, has_patches, Some(args.encoder.to_json()))
+        }
+    };
+    let fit_frames = args.fit_frames.or(recipe.as_ref().map(|r| r.fit_frames)).unwrap_or(0);
+    let whiten = match (args.whiten, &recipe) {
+        (Some(components), _) => Some(WhiteningConfig { components, ..WhiteningConfig::default() }),
+        (None, Some(r)) => r.whitening,
+        (None, None) => None,
+    };
+    if whiten.is_some() && fit_frames == 0 {
+        bail!("--whiten needs a fit: give --fit-frames N as well");
+    }
+    let process = recipe.as_ref().map(|r| r.process).unwrap_or_default();
+    let actions = match args.actions.as_deref() {
+        Some("commanded") => ActionSource::Commanded,
+        Some(_) => ActionSource::Executed,
+        None => process.actions,
+    };
+    let config = ProcessConfig { chunk_frames: args.chunk_frames.unwrap_or(process.chunk_frames), actions };
+    if fit_frames == 0 && recipe.is_none() && matches!(args.encoder.name(), "histogram" | "pixel") {
         eprintln!(
             "note: raw {} embeddings of far-apart views are alike (`inspect --alias` measures it); \
              --fit-frames 2000 centres them, and --whiten 64 whitens them as the quickstart does",
             args.encoder.name()
         );
     }
-    let whiten = args.whiten.map(|components| WhiteningConfig { components, ..WhiteningConfig::default() });
-    let mut encoder = if args.fit_frames > 0 {
-        stack::fit_encoder(encoder, &args.recording, &args.out, args.fit_frames, whiten.as_ref())?
+    let mut encoder = if fit_frames > 0 {
+        stack::fit_encoder(encoder, &args.recording, &args.out, fit_frames, whiten.as_ref())?
     } else {
         encoder
     };
@@ -87,15 +119,13 @@ fn real_main(args: Args) -> Result<()> {
     let flag = stop.clone();
     minav_examples::on_ctrl_c(move || flag.store(true, Ordering::SeqCst));
     let mut progress = minav_examples::Progress::new("process", 0);
-    let actions = if args.actions == "commanded" { ActionSource::Commanded } else { ActionSource::Executed };
-    let config = ProcessConfig { chunk_frames: args.chunk_frames, actions };
     let done = process_recording(
         &args.recording,
         &mut *encoder,
         &*filter,
         &args.out,
         &config,
-        serde_json::json!({"encoder": args.encoder.to_json(), "fit_frames": args.fit_frames, "whiten": whiten, "goal_filter": filter.name(), "ssd_threshold": args.ssd_threshold, "chunk_frames": args.chunk_frames}),
+        serde_json::json!({"encoder": encoder_json, "recipe": args.recipe.recipe, "fit_frames": fit_frames, "whiten": whiten, "goal_filter": filter.name(), "ssd_threshold": args.ssd_threshold, "chunk_frames": config.chunk_frames}),
         &mut |p| {
             progress.set_total(p.total);
             progress.update(p.done);
@@ -104,10 +134,10 @@ fn real_main(args: Args) -> Result<()> {
     )?;
     progress.finish();
     let ds = &done.dataset;
-    if args.fit_frames > 0 {
+    if fit_frames > 0 {
         println!(
             "  encoder fitted on up to {} frames ({}{})",
-            args.fit_frames,
+            fit_frames,
             minav_core::processed::ENCODER_MEAN,
             if whiten.is_some() { format!(", {}", minav_core::processed::ENCODER_PROJECTION) } else { String::new() }
         );

@@ -36,7 +36,9 @@ struct Args {
     /// twice its standard error.
     #[arg(long)]
     repeats: Option<usize>,
-    /// A TOML file with FqeConfig fields.
+    #[command(flatten)]
+    recipe: minav_examples::RecipeArgs,
+    /// A TOML file with FqeConfig fields, over the recipe's when --recipe is given.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Fit FQE again even when the run's ranking.json was made for these checkpoints with
@@ -50,7 +52,8 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let mut config: FqeConfig = minav_examples::load_config(args.config.as_deref())?;
+    let base = args.recipe.load()?.map_or_else(FqeConfig::default, |r| r.fqe);
+    let mut config: FqeConfig = minav_examples::load_config_over(base, args.config.as_deref())?;
     if let Some(s) = args.steps {
         config.steps = s;
     }

@@ -5,7 +5,9 @@
 //! cargo run --release -p minav-examples --example train -- --data processed/ --out run/ --steps 100000 --seed 1 [--config train.toml]
 //! ```
 //!
-//! `train.toml` holds any fields of `minav_rl::TrainConfig` (unknown keys are errors), e.g.
+//! `--recipe quickstart` trains as the quickstart does (GCIVL with a critic on the poses;
+//! `minav_rl::recipe::Recipe`); `train.toml` holds any fields of `minav_rl::TrainConfig` over
+//! the recipe's or the defaults (unknown keys are errors), e.g.
 //! `batch_size = 256` and `[agent]` `alpha = 2.5`, or `algorithm = "gcivl"` and `[gcivl]`
 //! `extraction = "ddpg-bc"`; command-line `--steps` and `--seed` win.
 
@@ -38,7 +40,10 @@ struct Args {
     /// with minav-rl's `wgpu` / `cuda` feature (overrides the config file).
     #[arg(long)]
     device: Option<minav_core::ComputeDevice>,
-    /// A TOML file with TrainConfig fields.
+    #[command(flatten)]
+    recipe: minav_examples::RecipeArgs,
+    /// A TOML file with TrainConfig fields, over the recipe's training settings when
+    /// --recipe is given.
     #[arg(long)]
     config: Option<PathBuf>,
 }
@@ -48,7 +53,8 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let mut config: TrainConfig = minav_examples::load_config(args.config.as_deref())?;
+    let base = args.recipe.load()?.map_or_else(TrainConfig::default, |r| r.train);
+    let mut config: TrainConfig = minav_examples::load_config_over(base, args.config.as_deref())?;
     if let Some(s) = args.steps {
         config.steps = s;
     }
