@@ -7,9 +7,8 @@
 //! - [`LOCALIZER_CONFIG`]: the [`LocalizeConfig`], the base encoder's identity and the
 //!   lookup's [`LocalizationReport`] ([`LocalizerFile`]); written last, so that its presence
 //!   says the rest is complete;
-//! - the base encoder's fit, copied from the base dataset
-//!   ([`ENCODER_MEAN`](crate::processed::ENCODER_MEAN),
-//!   [`ENCODER_PROJECTION`](crate::processed::ENCODER_PROJECTION)) when it has one.
+//! - the base encoder's fit, copied from the base dataset ([`ENCODER_MEAN`],
+//!   [`ENCODER_PROJECTION`]) when it has one.
 //!
 //! [`localize_into`] writes it (or keeps the one there), [`open`] wraps a base encoder in its
 //! map, and [`route_map`] reads its recorded poses into the routes waypoints follow.
