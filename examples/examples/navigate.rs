@@ -146,7 +146,7 @@ fn real_main(args: Args) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     minav_examples::on_ctrl_c(move || flag.store(true, Ordering::SeqCst));
-    let mut robot = StopOnFlag { inner: robot, stop };
+    let mut robot = minav_core::robot::Interruptible::new(robot, stop);
     let test = minav_examples::arrival_test(arrival.as_ref().map(|a| &a.1), arrival_with, config.reward.delta_done);
     let outcome = navigate_until(&mut robot, &mut *encoder, &*agent, &goal, &*test, &config)?;
     let text = serde_json::to_string_pretty(&serde_json::json!({
@@ -168,44 +168,4 @@ fn real_main(args: Args) -> Result<()> {
         println!("  final pose ({:.2}, {:.2}, {:.2} rad)", p.x, p.y, p.yaw);
     }
     Ok(())
-}
-
-/// Passes everything to the robot, but fails the next command once Ctrl-C was pressed, so the
-/// navigate loop ends (and stops the robot) at once.
-struct StopOnFlag<R> {
-    inner: R,
-    stop: Arc<AtomicBool>,
-}
-
-impl<R: Robot> Robot for StopOnFlag<R> {
-    fn name(&self) -> String {
-        self.inner.name()
-    }
-    fn limits(&self) -> minav_core::VelocityLimits {
-        self.inner.limits()
-    }
-    fn start(&mut self) -> minav_core::Result<()> {
-        self.inner.start()
-    }
-    fn observe(&mut self) -> minav_core::Result<minav_core::Observation> {
-        self.inner.observe()
-    }
-    fn command(&mut self, action: minav_core::Action) -> minav_core::Result<minav_core::Action> {
-        if self.stop.load(Ordering::SeqCst) {
-            return Err(minav_core::Error::Robot(format!("{}: stopped by Ctrl-C", self.inner.name())));
-        }
-        self.inner.command(action)
-    }
-    fn stop(&mut self) -> minav_core::Result<()> {
-        self.inner.stop()
-    }
-    fn shutdown(&mut self) -> minav_core::Result<()> {
-        self.inner.shutdown()
-    }
-    fn now_s(&self) -> f64 {
-        self.inner.now_s()
-    }
-    fn wait_until(&mut self, t_s: f64) -> minav_core::Result<()> {
-        self.inner.wait_until(t_s)
-    }
 }

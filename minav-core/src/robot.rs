@@ -139,3 +139,80 @@ impl<R: Robot + ?Sized> Robot for Box<R> {
         (**self).name()
     }
 }
+
+/// A robot that can be interrupted from another thread (a Ctrl-C handler, a watchdog): it
+/// passes everything through to `R`, but once its flag is set every command fails with
+/// [`Error::Robot`](crate::Error::Robot), so that the collect and navigate loops end at once
+/// and stop the robot on their way out.
+///
+/// ```
+/// use std::sync::Arc;
+/// use std::sync::atomic::{AtomicBool, Ordering};
+/// use minav_core::robot::Interruptible;
+/// use minav_core::testing::FakeRobot;
+/// use minav_core::{Action, Pose2, Robot};
+///
+/// let flag = Arc::new(AtomicBool::new(false));
+/// let mut robot = Interruptible::new(FakeRobot::new(Pose2::new(0.0, 0.0, 0.0)), flag.clone());
+/// robot.command(Action::new(1.0, 0.0, 0.0)?)?;
+/// flag.store(true, Ordering::SeqCst); // e.g. in a Ctrl-C handler
+/// let e = robot.command(Action::new(1.0, 0.0, 0.0)?).unwrap_err();
+/// assert!(e.to_string().contains("interrupted"));
+/// assert_eq!(robot.inner().commands.len(), 1, "the second command never reached the robot");
+/// # Ok::<(), minav_core::Error>(())
+/// ```
+#[derive(Debug)]
+pub struct Interruptible<R> {
+    inner: R,
+    flag: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl<R: Robot> Interruptible<R> {
+    /// `inner`, interrupted once `flag` is set.
+    pub fn new(inner: R, flag: std::sync::Arc<std::sync::atomic::AtomicBool>) -> Self {
+        Self { inner, flag }
+    }
+
+    /// The robot inside.
+    pub fn inner(&self) -> &R {
+        &self.inner
+    }
+
+    /// True once the flag is set.
+    pub fn interrupted(&self) -> bool {
+        self.flag.load(std::sync::atomic::Ordering::SeqCst)
+    }
+}
+
+impl<R: Robot> Robot for Interruptible<R> {
+    fn observe(&mut self) -> Result<Observation> {
+        self.inner.observe()
+    }
+    fn command(&mut self, action: Action) -> Result<Action> {
+        if self.interrupted() {
+            return Err(crate::Error::Robot(format!("{}: interrupted", self.inner.name())));
+        }
+        self.inner.command(action)
+    }
+    fn stop(&mut self) -> Result<()> {
+        self.inner.stop()
+    }
+    fn limits(&self) -> VelocityLimits {
+        self.inner.limits()
+    }
+    fn start(&mut self) -> Result<()> {
+        self.inner.start()
+    }
+    fn shutdown(&mut self) -> Result<()> {
+        self.inner.shutdown()
+    }
+    fn now_s(&self) -> f64 {
+        self.inner.now_s()
+    }
+    fn wait_until(&mut self, t_s: f64) -> Result<()> {
+        self.inner.wait_until(t_s)
+    }
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+}
