@@ -26,25 +26,7 @@ fn the_readme_shows_the_program_and_its_dependencies() {
 
 #[test]
 fn the_readme_program_runs_on_a_small_budget() {
-    let small = r#"
-        minutes = 2.0
-        steps_per_episode = 300
-        fit_frames = 100
-        whitening = { components = 16 }
-        [train]
-        steps = 200
-        batch_size = 64
-        checkpoint_every = 100
-        gcivl = { hidden = 32, threads = 1 }
-        [fqe]
-        hidden = 32
-        steps = 40
-        batch_size = 32
-        eval_pairs = 16
-        [navigate]
-        max_steps = 20
-    "#;
-    let recipe = Recipe::quickstart().merged_toml(small).unwrap().settled().unwrap();
+    let recipe = Recipe::quickstart().merged_toml(minav_tests::SMALL_RECIPE).unwrap().settled().unwrap();
     let dir = tempfile::tempdir().unwrap();
     own_crate::run(&recipe, dir.path()).unwrap();
     for made in ["rec/meta.json", "processed/meta.json", "localized/localizer.json", "run/ranking.json"] {

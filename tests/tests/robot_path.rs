@@ -74,30 +74,10 @@ fn go_on<T>(_: &T) -> ControlFlow<()> {
 /// The fake robot acts at 5 Hz (0.2 s a command).
 const RATE_HZ: f64 = 5.0;
 
-/// The quickstart's recipe on a small budget: 2 minutes (600 steps) of exploration, 16
-/// whitened components, 200 updates of a narrow GCIVL, a short FQE and 50 steps of driving.
+/// The quickstart's recipe on a small budget ([`minav_tests::SMALL_RECIPE`]), seed 7.
 fn small_recipe() -> Recipe {
-    let small = r#"
-        minutes = 2.0
-        seed = 7
-        steps_per_episode = 300
-        fit_frames = 200
-        whitening = { components = 16 }
-        [train]
-        steps = 200
-        batch_size = 64
-        checkpoint_every = 100
-        log_every = 50
-        gcivl = { hidden = 32, threads = 1 }
-        [fqe]
-        hidden = 32
-        steps = 40
-        batch_size = 32
-        eval_pairs = 16
-        [navigate]
-        max_steps = 50
-    "#;
-    Recipe::quickstart().merged_toml(small).unwrap().settled().unwrap()
+    let recipe = Recipe::quickstart().merged_toml(minav_tests::SMALL_RECIPE).unwrap();
+    recipe.merged_toml("seed = 7").unwrap().settled().unwrap()
 }
 
 #[test]
