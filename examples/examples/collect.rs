@@ -24,9 +24,9 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use minav_core::Robot;
-use minav_core::loops::{CollectConfig, collect_recording};
+use minav_core::loops::collect_recording;
 use minav_core::recording::RecordingReader;
-use minav_noise::{DimRange, NoiseKind};
+use minav_noise::NoiseKind;
 use minav_robots::safety::{SafetyConfig, SafetyLayer};
 use minav_robots::sim::{SimConfig, SimRobot};
 
@@ -68,11 +68,16 @@ fn main() {
 
 fn real_main(args: Args) -> Result<()> {
     // The recipe's exploration settings, or the method's without one; the options win.
-    let recipe = args.recipe.load()?.unwrap_or_else(minav_rl::recipe::Recipe::method);
-    let minutes = args.minutes.unwrap_or(recipe.minutes);
-    let noise_kind = args.noise.unwrap_or(recipe.noise);
-    let steps_per_episode = args.steps_per_episode.unwrap_or(recipe.steps_per_episode);
-    let seed = args.seed.unwrap_or(recipe.seed);
+    let base = args.recipe.load()?.unwrap_or_else(minav_rl::recipe::Recipe::method);
+    let recipe = minav_rl::recipe::Recipe {
+        minutes: args.minutes.unwrap_or(base.minutes),
+        noise: args.noise.unwrap_or(base.noise),
+        steps_per_episode: args.steps_per_episode.unwrap_or(base.steps_per_episode),
+        seed: args.seed.unwrap_or(base.seed),
+        ..base
+    };
+    let (minutes, noise_kind, steps_per_episode, seed) =
+        (recipe.minutes, recipe.noise, recipe.steps_per_episode, recipe.seed);
     if !(minutes.is_finite() && minutes > 0.0) {
         bail!("--minutes must be a positive number, got {minutes}");
     }
@@ -92,15 +97,10 @@ fn real_main(args: Args) -> Result<()> {
         }
     };
     let mut robot = SafetyLayer::new(robot, SafetyConfig::default())?;
-    let total_steps = (minutes * 60.0 * args.action_rate_hz).round() as u64;
-    let config = CollectConfig {
-        total_steps,
-        steps_per_episode,
-        action_rate_hz: args.action_rate_hz,
-        ..CollectConfig::default()
-    };
+    let config = recipe.collect_config(args.action_rate_hz);
+    let total_steps = config.total_steps;
     config.validate()?;
-    let mut noise = noise_kind.build(DimRange::unit(3), steps_per_episode.max(2) as usize)?;
+    let mut noise = recipe.noise_process()?;
     let made = serde_json::json!({
         "robot": args.robot.robot, "layout": args.layout, "minutes": minutes, "noise": noise_kind.as_str(),
         "steps_per_episode": steps_per_episode, "action_rate_hz": args.action_rate_hz, "seed": seed,

@@ -40,7 +40,9 @@ use minav_core::localize::LocalizeConfig;
 use minav_core::loops::{CollectConfig, CollectSummary, NavigateConfig, Progress, collect_recording};
 use minav_core::process::{ProcessConfig, Processed, process_recording};
 use minav_core::waypoints::WaypointConfig;
-use minav_core::{Encoder, Error, GoalFilterConfig, NoiseProcess, PixelGoalFilter, Result, Robot};
+use minav_core::{
+    Encoder, Error, GoalFilter, GoalFilterConfig, NoiseProcess, PatchGoalFilter, PixelGoalFilter, Result, Robot,
+};
 use minav_encoders::stack::{self, EncoderSpec};
 use minav_encoders::{HistogramEncoderConfig, WhiteningConfig};
 use minav_noise::{DimRange, NoiseKind};
@@ -335,7 +337,8 @@ impl Recipe {
     }
 
     /// Processes the recording in `recording` into `processed` with the recipe's fitted encoder
-    /// ([`fitted_encoder`](Self::fitted_encoder)) and the pixel goal filter at its defaults, the
+    /// ([`fitted_encoder`](Self::fitted_encoder)) and the goal filter at its defaults (on patch
+    /// tokens when the encoder gives them, as the `process` stage's `auto`, else pixels), the
     /// recipe recorded in the dataset's `meta.json` ([`process_recording`]: a finished dataset
     /// of the same inputs is kept, an interrupted one resumed).
     ///
@@ -349,9 +352,13 @@ impl Recipe {
         progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
     ) -> Result<Processed> {
         let mut encoder = self.fitted_encoder(recording, processed)?;
-        let filter = PixelGoalFilter::new(GoalFilterConfig::default())?;
+        let filter: Box<dyn GoalFilter> = if self.encoder.gives_patches() {
+            Box::new(PatchGoalFilter::new(GoalFilterConfig::default())?)
+        } else {
+            Box::new(PixelGoalFilter::new(GoalFilterConfig::default())?)
+        };
         let made = serde_json::json!({ "recipe": self });
-        process_recording(recording, &mut *encoder, &filter, processed, &self.process, made, progress)
+        process_recording(recording, &mut *encoder, &*filter, processed, &self.process, made, progress)
     }
 
     /// The base encoder fitted to the recording in `recording`, as processing into `processed`
