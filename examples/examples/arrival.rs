@@ -18,7 +18,6 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Parser;
 use minav_core::processed::ProcessedDataset;
-use minav_examples::stages;
 use minav_rl::arrival::ArrivalHeadConfig;
 
 #[derive(Parser, Debug)]
@@ -56,7 +55,7 @@ fn real_main(args: Args) -> Result<()> {
     config.validate()?;
     let data =
         ProcessedDataset::load(&args.data).with_context(|| format!("loading the dataset {}", args.data.display()))?;
-    let head = stages::train_arrival(&data, &config)
+    let head = minav_examples::train_arrival(&data, &config)
         .with_context(|| format!("training an arrival head on {}", args.data.display()))?;
     head.save(&args.out).with_context(|| format!("writing {}", args.out.display()))?;
     let inputs = [args.data.join("meta.json")];

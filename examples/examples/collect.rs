@@ -140,7 +140,7 @@ fn real_main(args: Args) -> Result<()> {
         100.0 * summary.safety_modified as f64 / s.records.max(1) as f64
     );
     if let Some(extent) = extent {
-        let c = minav_examples::stages::coverage(&args.out, extent, minav_examples::stages::COVERAGE_BINS_PER_M)?;
+        let c = minav_core::metrics::recording_coverage(&args.out, extent, minav_core::metrics::COVERAGE_BINS_PER_M)?;
         println!("  coverage, normalised entropy ({}): {}", c.bins(), c.summary());
     }
     if let Some((w, h)) = s.frame_size {

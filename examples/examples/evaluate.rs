@@ -21,7 +21,7 @@ use clap::Parser;
 use minav_core::files::StageMeta;
 use minav_core::localize::store::route_map;
 use minav_encoders::stack;
-use minav_examples::{EncoderArgs, Policy, PolicyArgs, stages};
+use minav_examples::{EncoderArgs, Policy, PolicyArgs};
 use minav_robots::sim::eval::{EvalConfig, EvalWorker, evaluate_parallel, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 
@@ -86,7 +86,7 @@ fn main() {
 
 fn real_main(args: Args) -> Result<()> {
     let Policy { checkpoint, meta, arrival, arrival_with, .. } = args.policy.load(&args.encoder)?;
-    let (layout, world_seed) = stages::sim_world(&meta, args.layout.as_deref(), args.world_seed)?;
+    let (layout, world_seed) = minav_examples::sim_world(&meta, args.layout.as_deref(), args.world_seed)?;
     // The pairs' seed defaults to the world's, as in the quickstart (one seed for everything),
     // so that evaluating a quickstart's checkpoint drives the quickstart's pairs.
     let mut defaults = EvalConfig { seed: world_seed, ..EvalConfig::default() };
@@ -106,7 +106,7 @@ fn real_main(args: Args) -> Result<()> {
     config.validate()?;
     let (height, width) = match &args.camera {
         Some(text) => minav_examples::parse_size(text).context("--camera")?,
-        None => stages::recorded_frame_size(&meta).context("pass --camera HEIGHTxWIDTH")?,
+        None => meta.recorded_frame_size().context("pass --camera HEIGHTxWIDTH")?,
     };
     let camera = CameraConfig { width, height, ..CameraConfig::default() };
     let sim_config = SimConfig {
@@ -134,7 +134,7 @@ fn real_main(args: Args) -> Result<()> {
             .seeing(codec)
             .build()?;
         let agent = minav_rl::checkpoint::load_agent(&checkpoint, Some(1))?;
-        Ok((encoder, stages::guided(agent, routes.as_ref())))
+        Ok((encoder, minav_rl::sim::guided(agent, routes.as_ref())))
     };
     let progress = |i: usize, _: usize| minav_examples::lock(&bar).update(i as u64);
     let episodes = evaluate_parallel(&sim_config, &pairs, &make_worker, &*test, &config, args.threads, &progress)?;
@@ -144,7 +144,7 @@ fn real_main(args: Args) -> Result<()> {
         "checkpoint": checkpoint, "encoder": meta.encoder, "arrival_test": test.describe(),
         "arrival_head": arrival.as_ref().map(|a| &a.0),
     });
-    let summary = stages::write_eval_report(&args.out, &sim, &title, &episodes, &config, extra, "")?;
+    let summary = minav_rl::sim::write_report(&args.out, &sim, &title, &episodes, &config, extra, "")?;
     let mut inputs = vec![args.policy.data.join("meta.json"), checkpoint.join("agent.json")];
     inputs.extend(arrival.as_ref().map(|a| a.0.join("model.safetensors")));
     let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).filter(|p| p.exists()).collect();

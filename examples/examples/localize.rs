@@ -23,7 +23,6 @@ use clap::Parser;
 use minav_core::localize::store::{self, Localized};
 use minav_core::localize::{LocalizeConfig, PoseFit};
 use minav_core::processed::ProcessedDataset;
-use minav_examples::stages;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -131,8 +130,9 @@ fn new_views(args: &Args) -> Result<()> {
     use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
     use rand::SeedableRng;
     let meta = minav_core::processed::ProcessedMeta::read(&args.data)?;
-    let (layout, seed) = stages::sim_world(&meta, None, None).context("--sim-views needs a simulator dataset")?;
-    let (height, width) = stages::recorded_frame_size(&meta)?;
+    let (layout, seed) =
+        minav_examples::sim_world(&meta, None, None).context("--sim-views needs a simulator dataset")?;
+    let (height, width) = meta.recorded_frame_size()?;
     let camera = CameraConfig { width, height, ..CameraConfig::default() };
     let sim = SimRobot::new(SimConfig { layout, camera, seed, ..SimConfig::default() })?;
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(args.views_seed);

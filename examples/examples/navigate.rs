@@ -116,7 +116,7 @@ fn real_main(args: Args) -> Result<()> {
         .as_ref()
         .map(|w| minav_core::localize::store::route_map(&args.policy.data, w).map(std::sync::Arc::new))
         .transpose()?;
-    let agent = minav_examples::stages::guided(agent, routes.as_ref());
+    let agent = minav_rl::sim::guided(agent, routes.as_ref());
     let robot: Box<dyn Robot> = match args.robot.hardware()? {
         Some(robot) => robot,
         None => {
@@ -126,7 +126,7 @@ fn real_main(args: Args) -> Result<()> {
             };
             let start = args.start.as_deref().map(minav_examples::parse_pose).transpose().context("--start")?;
             let camera = CameraConfig { width, height, ..CameraConfig::default() };
-            let (layout, seed) = minav_examples::stages::sim_world(&meta, args.layout.as_deref(), args.world_seed)?;
+            let (layout, seed) = minav_examples::sim_world(&meta, args.layout.as_deref(), args.world_seed)?;
             Box::new(SimRobot::new(SimConfig { layout, camera, start, seed, ..SimConfig::default() })?)
         }
     };

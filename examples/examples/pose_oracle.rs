@@ -170,7 +170,6 @@ impl ImageWorld {
     /// recording was made in, at the quickstart's camera (or the recording's frame size, with
     /// the default field of view).
     fn of(processed: &std::path::Path, meta: &minav_core::processed::ProcessedMeta, layout: &str) -> Result<Self> {
-        use minav_examples::stages;
         let encoder = minav_encoders::DatasetEncoder::open(processed)?
             .build()
             .with_context(|| format!("image_arrival: the encoder {} of {}", meta.encoder, processed.display()))?;
@@ -178,12 +177,13 @@ impl ImageWorld {
         let camera = match meta.config.get("quickstart").and_then(|q| q.get("camera")) {
             Some(c) => serde_json::from_value(c.clone())?,
             None => {
-                let (height, width) = stages::recorded_frame_size(meta)
+                let (height, width) = meta
+                    .recorded_frame_size()
                     .with_context(|| format!("image_arrival: {}'s meta.json names no camera", processed.display()))?;
                 minav_robots::sim::CameraConfig { width, height, ..Default::default() }
             }
         };
-        let (layout, seed) = stages::sim_world(meta, Some(layout), None)?;
+        let (layout, seed) = minav_examples::sim_world(meta, Some(layout), None)?;
         let identity = encoder.identity();
         Ok(Self {
             sim: SimConfig { layout, camera, seed, ..SimConfig::default() },
@@ -242,7 +242,7 @@ fn real_main(args: Args) -> Result<()> {
         bail!("--arrival applies to the image-arrival references: set image_arrival = true in the config");
     }
     let head = match &args.arrival {
-        Some(dir) => Some(minav_examples::stages::load_arrival(dir, &ds.meta, args.arrival_threshold)?),
+        Some(dir) => Some(minav_examples::load_arrival(dir, &ds.meta, args.arrival_threshold)?),
         None => None,
     };
     let image_test = minav_examples::arrival_test(
@@ -486,7 +486,7 @@ fn real_main(args: Args) -> Result<()> {
             "probe": probe, "q_choice": q_choice, "eval_noise": noisy, "sliding": slid,
         }));
     }
-    minav_examples::stages::write_json(
+    minav_core::files::write_json(
         &args.out.join("report.json"),
         &serde_json::json!({
             "schema": "minav.pose-oracle", "config": cfg, "checkpoints": rows,
@@ -527,7 +527,7 @@ fn probe_image_run(ds: &ProcessedDataset, run: &std::path::Path, out: &std::path
         rows.push(serde_json::json!({"checkpoint": dir, "policy_steps": steps, "probe": p}));
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    minav_examples::stages::write_json(&out.join("probe.json"), &serde_json::json!({"run": run, "checkpoints": rows}))?;
+    minav_core::files::write_json(&out.join("probe.json"), &serde_json::json!({"run": run, "checkpoints": rows}))?;
     Ok(())
 }
 

@@ -1,9 +1,11 @@
 //! Helpers shared by the minav examples.
 
 pub mod figures;
+pub mod quickstart;
 pub mod stages;
 
 pub use minav_encoders::{DatasetEncoder, EncoderSpec};
+pub use stages::{load_arrival, sim_world, train_arrival};
 
 /// Runs an example's `main`, printing any error as one line (`error: what: why: cause`) on
 /// standard error and exiting with status 1, without a backtrace even when `RUST_BACKTRACE` is set.
@@ -544,7 +546,7 @@ impl PolicyArgs {
         };
         let arrival = match arrival_dir {
             Some(dir) => {
-                let head = stages::load_arrival(&dir, &meta, self.arrival_threshold)?;
+                let head = load_arrival(&dir, &meta, self.arrival_threshold)?;
                 Some((dir, head))
             }
             None if self.arrival_threshold.is_some()
@@ -762,25 +764,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn checkpoint_charts_draw_two_figures_and_refuse_a_missing_choice_or_nan() {
-        use stages::{CheckpointRow, checkpoint_charts};
-        let row =
-            |steps, fqe_score, success_rate| CheckpointRow { steps, fqe_score, success_rate, false_arrival_rate: 0.1 };
-        let rows = [row(4000, 0.41, 0.05), row(2000, 0.40, 0.02), row(6000, 0.39, 0.04)];
-        let [over_steps, scatter] = checkpoint_charts(&rows, 0).unwrap();
-        assert_eq!((over_steps.width(), over_steps.height()), figures::SIZE);
-        assert_eq!((scatter.width(), scatter.height()), figures::SIZE);
-        // The choice is drawn: marking another checkpoint gives another image, and the scatter
-        // does not depend on it.
-        let [other, same] = checkpoint_charts(&rows, 2).unwrap();
-        assert!(other != over_steps && same == scatter);
-        let e = checkpoint_charts(&rows, 3).unwrap_err().to_string();
-        assert!(e.contains("row 3 of 3"), "{e}");
-        let e = format!("{:#}", checkpoint_charts(&[row(2000, f64::NAN, 0.1)], 0).unwrap_err());
-        assert!(e.contains("checkpoint") && e.contains("NaN"), "{e}");
-    }
-
-    #[test]
     fn the_lead_is_described_only_when_fits_were_repeated() {
         let ranked = |step: u64, scores: Vec<f64>| minav_rl::Ranked {
             checkpoint: format!("run/checkpoints/step-{step:07}").into(),
@@ -910,63 +893,18 @@ mod tests {
         fake_dataset(dir.path(), "pixel", 3);
         let mut meta = minav_core::processed::ProcessedMeta::read(dir.path()).unwrap();
         meta.source = serde_json::json!({"robot": "sim:standard", "seed": 7});
-        assert_eq!(stages::sim_world(&meta, None, None).unwrap(), ("standard".into(), 7));
-        assert_eq!(stages::sim_world(&meta, Some("complex"), Some(2)).unwrap(), ("complex".into(), 2));
-        assert_eq!(stages::sim_world(&meta, None, Some(0)).unwrap(), ("standard".into(), 0));
+        assert_eq!(sim_world(&meta, None, None).unwrap(), ("standard".into(), 7));
+        assert_eq!(sim_world(&meta, Some("complex"), Some(2)).unwrap(), ("complex".into(), 2));
+        assert_eq!(sim_world(&meta, None, Some(0)).unwrap(), ("standard".into(), 0));
         // A robot's dataset: the world must be named.
         meta.source = serde_json::json!({"robot": "go2", "seed": 7});
-        let e = stages::sim_world(&meta, None, None).unwrap_err().to_string();
+        let e = sim_world(&meta, None, None).unwrap_err().to_string();
         assert!(e.contains("go2") && e.contains("--layout") && e.contains("--world-seed"), "{e}");
-        let e = stages::sim_world(&meta, Some("simple"), None).unwrap_err().to_string();
+        let e = sim_world(&meta, Some("simple"), None).unwrap_err().to_string();
         assert!(e.contains("--world-seed") && !e.contains("--layout"), "{e}");
-        assert_eq!(stages::sim_world(&meta, Some("simple"), Some(1)).unwrap(), ("simple".into(), 1));
+        assert_eq!(sim_world(&meta, Some("simple"), Some(1)).unwrap(), ("simple".into(), 1));
         meta.source = serde_json::Value::Null;
-        assert!(stages::sim_world(&meta, None, None).unwrap_err().to_string().contains("unknown robot"));
-    }
-
-    #[test]
-    fn an_evaluation_report_holds_the_summary_the_bands_and_the_extra_keys() {
-        use minav_robots::sim::eval::{Ending, EpisodeReport, EvalConfig, sample_pairs};
-        let sim = minav_robots::sim::SimRobot::new(minav_robots::sim::SimConfig::default()).unwrap();
-        let config = EvalConfig { episodes: 6, ..EvalConfig::default() };
-        let episodes: Vec<EpisodeReport> = sample_pairs(&sim, &config)
-            .unwrap()
-            .into_iter()
-            .enumerate()
-            .map(|(i, pair)| {
-                let success = i % 2 == 0;
-                EpisodeReport {
-                    pair,
-                    ending: if success { Ending::Success } else { Ending::FalseArrival },
-                    outcome: minav_core::metrics::EpisodeOutcome {
-                        success,
-                        declared_arrival: true,
-                        time_s: 10.0,
-                        shortest_time_s: 5.0,
-                    },
-                    steps: 50,
-                    final_distance_m: if success { 0.2 } else { 0.9 },
-                    final_similarity: 0.9,
-                    path: vec![pair.start, pair.goal],
-                }
-            })
-            .collect();
-        let dir = tempfile::tempdir().unwrap();
-        let extra = serde_json::json!({ "fqe_spearman": 0.5 });
-        let summary = stages::write_eval_report(dir.path(), &sim, "t", &episodes, &config, extra, "\nmore\n").unwrap();
-        assert!((summary.success_rate - 0.5).abs() < 1e-12);
-        let report: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap()).unwrap();
-        for key in ["success_rate", "false_arrival_rate", "mean_time_s", "stl", "timeouts", "by_distance", "episodes"] {
-            assert!(report.get(key).is_some(), "report.json lacks {key}");
-        }
-        assert_eq!(report["fqe_spearman"], 0.5);
-        let bands = report["by_distance"].as_array().unwrap();
-        let counted: u64 = bands.iter().map(|b| b["summary"]["episodes"].as_u64().unwrap()).sum();
-        assert_eq!(counted, 6);
-        let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
-        assert!(md.contains("| shortest path (m) | episodes |") && md.ends_with("\nmore\n"), "{md}");
-        assert!(dir.path().join("map.png").exists());
+        assert!(sim_world(&meta, None, None).unwrap_err().to_string().contains("unknown robot"));
     }
 
     #[test]
@@ -1058,68 +996,6 @@ mod tests {
         assert!(e.contains("unknown field") && e.contains('c'), "{e}");
         let e = format!("{:#}", load_config::<Outer>(Some(file("name = 3\n").path())).unwrap_err());
         assert!(e.contains("name") || e.contains("string"), "{e}");
-    }
-
-    fn episodes(n: usize) -> Vec<minav_robots::sim::eval::EpisodeReport> {
-        use minav_core::Pose2;
-        use minav_robots::sim::eval::{Ending, EpisodeReport, EvalPair};
-        (0..n)
-            .map(|i| EpisodeReport {
-                pair: EvalPair {
-                    start: Pose2::new(1.0, i as f64, 0.5),
-                    goal: Pose2::new(2.0, 0.1, -0.25),
-                    shortest_path_m: 1.0 + i as f64 / 3.0,
-                },
-                ending: if i % 2 == 0 { Ending::Success } else { Ending::Wandered },
-                outcome: minav_core::metrics::EpisodeOutcome {
-                    success: i % 2 == 0,
-                    declared_arrival: i % 2 == 0,
-                    time_s: 60.0 / (i + 1) as f64,
-                    shortest_time_s: 1.0 / 3.0,
-                },
-                steps: 7 * i as u32,
-                final_distance_m: 0.1 * i as f64,
-                final_similarity: 0.8 + i as f32 / 7.0,
-                path: (0..5).map(|k| Pose2::new(k as f64 / 3.0, 0.2, 0.1)).collect(),
-            })
-            .collect()
-    }
-
-    /// A kept evaluation is read back exactly, for the same key only; one kept without paths
-    /// does not stand for one asked with them; a damaged file is driven again.
-    #[test]
-    fn evaluations_are_kept_under_their_key() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("evaluations/step-1.json");
-        let key = serde_json::json!({"checkpoint": "aa", "eval": {"episodes": 3}});
-        let calls = std::cell::Cell::new(0);
-        let drive = || {
-            calls.set(calls.get() + 1);
-            Ok(episodes(3))
-        };
-        let (first, kept) = stages::cached_evaluation(&path, &key, true, drive).unwrap();
-        assert_eq!((first, kept, calls.get()), (episodes(3), false, 1));
-        let (again, kept) = stages::cached_evaluation(&path, &key, true, drive).unwrap();
-        assert_eq!((again, kept, calls.get()), (episodes(3), true, 1), "floats round-trip exactly");
-        // Kept with paths, it also stands for a request without.
-        assert!(stages::cached_evaluation(&path, &key, false, drive).unwrap().1);
-
-        let other = serde_json::json!({"checkpoint": "ab", "eval": {"episodes": 3}});
-        let (_, kept) = stages::cached_evaluation(&path, &other, false, drive).unwrap();
-        assert_eq!((kept, calls.get()), (false, 2));
-        let (short, kept) = stages::cached_evaluation(&path, &other, false, drive).unwrap();
-        assert!(kept && short.iter().all(|e| e.path.is_empty()), "kept without paths");
-        assert_eq!(short.len(), 3);
-        let (full, kept) = stages::cached_evaluation(&path, &other, true, drive).unwrap();
-        assert_eq!((full, kept, calls.get()), (episodes(3), false, 3), "paths asked: driven again");
-
-        std::fs::write(&path, b"{\"schema\": \"minav.cached-evaluation\", \"key\":").unwrap();
-        let (_, kept) = stages::cached_evaluation(&path, &other, true, drive).unwrap();
-        assert_eq!((kept, calls.get()), (false, 4));
-        // The evaluation's error is passed on, and nothing is kept.
-        let failing = dir.path().join("failing.json");
-        let err = stages::cached_evaluation(&failing, &key, true, || anyhow::bail!("simulator gone")).unwrap_err();
-        assert!(err.to_string().contains("simulator gone") && !failing.exists());
     }
 
     #[test]

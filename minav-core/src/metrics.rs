@@ -326,3 +326,101 @@ pub fn spearman(x: &[f64], y: &[f64]) -> Result<Option<f64>> {
     }
     Ok(Some((sxy / (sxx * syy).sqrt()).clamp(-1.0, 1.0)))
 }
+/// Normalised coverage entropies of an exploration: of the visited states (x, y, yaw), the
+/// executed actions (v_x, v_y, omega_z), and the joint state-action histogram. How evenly a
+/// recording covers its world and its action box, and what [`recording_coverage`] measures.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Coverage {
+    /// State bins per metre in x and y.
+    pub bins_per_m: f64,
+    /// Over (x, y, yaw): `bins_per_m` bins per metre in x and y over the world's extent,
+    /// [`COVERAGE_YAW_BINS`] in yaw.
+    pub state: EntropyReport,
+    /// Over (v_x, v_y, omega_z): [`COVERAGE_ACTION_BINS`] bins each over [-1, 1].
+    pub action: EntropyReport,
+    /// Over the six together.
+    pub joint: EntropyReport,
+}
+
+/// State bins per metre in x and y that coverage is reported with by default.
+pub const COVERAGE_BINS_PER_M: f64 = 2.0;
+/// Yaw bins of [`Coverage::state`], over [-pi, pi].
+pub const COVERAGE_YAW_BINS: usize = 12;
+/// Bins per action component of [`Coverage::action`], over [-1, 1].
+pub const COVERAGE_ACTION_BINS: usize = 10;
+
+impl Coverage {
+    /// How the histograms are binned, for a report: "x, y at 2 bins/m, yaw 12 bins;
+    /// actions 10 bins each".
+    pub fn bins(&self) -> String {
+        format!(
+            "x, y at {} bins/m, yaw {COVERAGE_YAW_BINS} bins; actions {COVERAGE_ACTION_BINS} bins each",
+            self.bins_per_m
+        )
+    }
+
+    /// "state S, action A, joint J", each normalised entropy to three decimals, with the
+    /// sample limit ([`EntropyReport::sample_limit`]) of any histogram with more bins than
+    /// samples, which it cannot exceed: the joint one of an hour's recording reaches at most
+    /// 0.637.
+    pub fn summary(&self) -> String {
+        let one = |name: &str, r: &EntropyReport| {
+            let limit = r.sample_limit();
+            if limit < 1.0 {
+                format!(
+                    "{name} {:.3} (at most {limit:.3}: {} samples over {:.0} bins)",
+                    r.normalized, r.samples, r.total_bins
+                )
+            } else {
+                format!("{name} {:.3}", r.normalized)
+            }
+        };
+        format!("{}, {}, {}", one("state", &self.state), one("action", &self.action), one("joint", &self.joint))
+    }
+}
+
+/// The [`Coverage`] of the recording in `recording`, made in a world `extent_m` (width,
+/// height) metres from the origin, with `bins_per_m` state bins per metre
+/// ([`COVERAGE_BINS_PER_M`] is the reports' default).
+///
+/// # Errors
+///
+/// The recording's read errors; [`Error::Inconsistent`] for a record without a pose or a
+/// recording without records; [`histogram_entropy`]'s for bad bins or a non-finite value.
+pub fn recording_coverage(recording: &std::path::Path, extent_m: (f64, f64), bins_per_m: f64) -> Result<Coverage> {
+    let inconsistent = |reason: &str| Error::Inconsistent {
+        path: recording.to_path_buf(),
+        field: "pose".into(),
+        reason: format!("{reason}: coverage is measured over the recorded poses"),
+    };
+    let mut rows = Vec::new();
+    for record in crate::recording::RecordingReader::open(recording)?.records() {
+        let r = record?;
+        let Some(p) = r.pose else { return Err(inconsistent("a record without a pose")) };
+        let a = r.executed.to_array();
+        rows.extend([p.x, p.y, p.yaw, f64::from(a[0]), f64::from(a[1]), f64::from(a[2])]);
+    }
+    let n = rows.len() / 6;
+    if n == 0 {
+        return Err(inconsistent("no records"));
+    }
+    let all =
+        ndarray::Array2::from_shape_vec((n, 6), rows).map_err(|e| Error::shape("coverage samples", "(n, 6)", e))?;
+    let pi = std::f64::consts::PI;
+    let cells = |extent: f64| (extent * bins_per_m).ceil().max(1.0) as usize;
+    let bins = [
+        BinSpec::new(0.0, extent_m.0, cells(extent_m.0))?,
+        BinSpec::new(0.0, extent_m.1, cells(extent_m.1))?,
+        BinSpec::new(-pi, pi, COVERAGE_YAW_BINS)?,
+        BinSpec::new(-1.0, 1.0, COVERAGE_ACTION_BINS)?,
+        BinSpec::new(-1.0, 1.0, COVERAGE_ACTION_BINS)?,
+        BinSpec::new(-1.0, 1.0, COVERAGE_ACTION_BINS)?,
+    ];
+    use ndarray::s;
+    Ok(Coverage {
+        bins_per_m,
+        state: histogram_entropy(all.slice(s![.., 0..3]), &bins[0..3])?,
+        action: histogram_entropy(all.slice(s![.., 3..6]), &bins[3..6])?,
+        joint: histogram_entropy(all.view(), &bins)?,
+    })
+}

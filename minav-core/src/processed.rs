@@ -255,6 +255,27 @@ impl ProcessedMeta {
     pub fn recording(&self) -> Option<PathBuf> {
         self.source.get("recording")?.as_str().map(PathBuf::from)
     }
+
+    /// The frame size of the recording the dataset was processed from, as (height, width):
+    /// the size a live camera and a goal photo must have for this dataset's encoder.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Inconsistent`] when the meta names no recording, or it cannot be read or holds
+    /// no frames (the message says to give the size).
+    pub fn recorded_frame_size(&self) -> Result<(u32, u32)> {
+        let rec = self.recording();
+        let size =
+            rec.as_deref().and_then(|r| crate::recording::RecordingReader::open(r).ok()?.summary().ok()?.frame_size);
+        match size {
+            Some((w, h)) => Ok((h, w)),
+            None => Err(Error::Inconsistent {
+                path: rec.unwrap_or_default(),
+                field: "source.recording".into(),
+                reason: "cannot read the dataset's recording for its frame size; give the camera's size".into(),
+            }),
+        }
+    }
 }
 
 impl ProcessedDataset {

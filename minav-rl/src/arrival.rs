@@ -668,6 +668,31 @@ impl ArrivalHead {
         }
         Ok(head)
     }
+
+    /// Reads the head in `dir` ([`load`](Self::load)) and checks that it was trained on the
+    /// embeddings of the dataset `meta` describes (the same encoder and dimension), so that it
+    /// is never asked about features it has not seen.
+    ///
+    /// # Errors
+    ///
+    /// [`load`](Self::load)'s, and [`Error::Inconsistent`] for a head of another encoder.
+    pub fn load_for(dir: &Path, meta: &minav_core::processed::ProcessedMeta) -> Result<Self> {
+        let head = Self::load(dir)?;
+        if head.meta.encoder != meta.encoder || head.dim() != meta.dim {
+            return Err(Error::Inconsistent {
+                path: dir.join("arrival.json"),
+                field: "encoder".into(),
+                reason: format!(
+                    "the arrival head was trained on {} embeddings (d = {}), but the dataset is {} (d = {})",
+                    head.meta.encoder,
+                    head.dim(),
+                    meta.encoder,
+                    meta.dim
+                ),
+            });
+        }
+        Ok(head)
+    }
 }
 
 impl ArrivalTest for ArrivalHead {

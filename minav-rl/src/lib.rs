@@ -58,6 +58,8 @@ pub mod run;
 /// re-exported here under their old path.
 pub use minav_core::pose_features;
 pub mod sampler;
+#[cfg(feature = "sim")]
+pub mod sim;
 pub mod td3bc;
 #[doc(hidden)]
 pub mod testing_data;
