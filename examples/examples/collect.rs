@@ -24,7 +24,6 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use minav_core::Robot;
-use minav_core::loops::collect_recording;
 use minav_core::recording::RecordingReader;
 use minav_noise::NoiseKind;
 use minav_robots::safety::{SafetyConfig, SafetyLayer};
@@ -76,8 +75,7 @@ fn real_main(args: Args) -> Result<()> {
         seed: args.seed.unwrap_or(base.seed),
         ..base
     };
-    let (minutes, noise_kind, steps_per_episode, seed) =
-        (recipe.minutes, recipe.noise, recipe.steps_per_episode, recipe.seed);
+    let (minutes, noise_name, seed) = (recipe.minutes, recipe.noise.as_str(), recipe.seed);
     if !(minutes.is_finite() && minutes > 0.0) {
         bail!("--minutes must be a positive number, got {minutes}");
     }
@@ -86,9 +84,7 @@ fn real_main(args: Args) -> Result<()> {
         None => {
             let mut cfg = SimConfig { layout: args.layout.clone(), seed, ..SimConfig::default() };
             if let Some(size) = &args.robot.camera {
-                let (height, width) = minav_examples::parse_size(size).context("--camera")?;
-                cfg.camera.width = width;
-                cfg.camera.height = height;
+                (cfg.camera.height, cfg.camera.width) = minav_examples::parse_size(size).context("--camera")?;
             }
             cfg.streamer.action_rate_hz = args.action_rate_hz;
             let sim = SimRobot::new(cfg)?;
@@ -97,28 +93,20 @@ fn real_main(args: Args) -> Result<()> {
         }
     };
     let mut robot = SafetyLayer::new(robot, SafetyConfig::default())?;
-    let config = recipe.collect_config(args.action_rate_hz);
-    let total_steps = config.total_steps;
-    config.validate()?;
-    let mut noise = recipe.noise_process()?;
-    let made = serde_json::json!({
-        "robot": args.robot.robot, "layout": args.layout, "minutes": minutes, "noise": noise_kind.as_str(),
-        "steps_per_episode": steps_per_episode, "action_rate_hz": args.action_rate_hz, "seed": seed,
-        "recipe": args.recipe.recipe, "safety": SafetyConfig::default(), "collect": config,
-    });
+    let total_steps = recipe.collect_steps(args.action_rate_hz);
     let started = Instant::now();
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     minav_examples::on_ctrl_c(move || flag.store(true, Ordering::Relaxed));
     let mut progress = minav_examples::Progress::new("collect", total_steps);
-    let noise_name = noise_kind.as_str();
-    let collected = collect_recording(&mut robot, &mut *noise, noise_name, &args.out, &config, seed, made, &mut |p| {
-        progress.update(p.done);
-        // Ctrl-C ends the collection after this step; the robot is stopped and the recording
-        // finished as at the end of the budget.
-        if stop.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
-    })
-    .with_context(|| format!("collecting into {}", args.out.display()))?;
+    let collected = recipe
+        .collect(&mut robot, &args.out, args.action_rate_hz, &mut |p| {
+            progress.update(p.done);
+            // Ctrl-C ends the collection after this step; the robot is stopped and the recording
+            // finished as at the end of the budget.
+            if stop.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+        })
+        .with_context(|| format!("collecting into {}", args.out.display()))?;
     progress.finish();
     let Some(summary) = collected else {
         println!("{} already holds a complete recording of {total_steps} steps; kept", args.out.display());

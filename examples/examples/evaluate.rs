@@ -22,7 +22,8 @@ use minav_core::files::StageMeta;
 use minav_core::localize::store::route_map;
 use minav_encoders::stack;
 use minav_examples::{EncoderArgs, Policy, PolicyArgs};
-use minav_robots::sim::eval::{EvalConfig, EvalWorker, evaluate_parallel, sample_pairs};
+use minav_rl::sim::Evaluation;
+use minav_robots::sim::eval::{EvalConfig, sample_pairs};
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 
 #[derive(Parser, Debug)]
@@ -94,12 +95,7 @@ fn real_main(args: Args) -> Result<()> {
         (defaults.navigate, defaults.waypoints) = (r.navigate, r.waypoints);
     }
     let mut config: EvalConfig = minav_examples::load_config_over(defaults, args.config.as_deref())?;
-    if let Some(e) = args.episodes {
-        config.episodes = e;
-    }
-    if let Some(s) = args.seed {
-        config.seed = s;
-    }
+    (config.episodes, config.seed) = (args.episodes.unwrap_or(config.episodes), args.seed.unwrap_or(config.seed));
     if args.waypoints && config.waypoints.is_none() {
         config.waypoints = Some(minav_core::waypoints::WaypointConfig::default());
     }
@@ -125,19 +121,15 @@ fn real_main(args: Args) -> Result<()> {
         minav_examples::arrival_test(arrival.as_ref().map(|a| &a.1), arrival_with, config.navigate.reward.delta_done);
     let routes = config.waypoints.as_ref().map(|w| route_map(&args.policy.data, w).map(Arc::new)).transpose()?;
     let codec = config.live_images.codec(stack::stored_codec(&meta));
-    // Each thread's own encoder (the dataset's, as loaded above) and policy.
-    let make_worker = || -> minav_core::Result<EvalWorker> {
-        let encoder = args
-            .encoder
-            .open_dataset(&args.policy.data)
-            .map_err(|e| minav_core::Error::plugin("building an evaluation thread's encoder", e))?
-            .seeing(codec)
-            .build()?;
-        let agent = minav_rl::checkpoint::load_agent(&checkpoint, Some(1))?;
-        Ok((encoder, minav_rl::sim::guided(agent, routes.as_ref())))
+    // Each thread's own encoder: the dataset's, as loaded above.
+    let encoder = || -> minav_core::Result<Box<dyn minav_core::Encoder>> {
+        let open = args.encoder.open_dataset(&args.policy.data);
+        open.map_err(|e| minav_core::Error::plugin("building an evaluation thread's encoder", e))?.seeing(codec).build()
     };
-    let progress = |i: usize, _: usize| minav_examples::lock(&bar).update(i as u64);
-    let episodes = evaluate_parallel(&sim_config, &pairs, &make_worker, &*test, &config, args.threads, &progress)?;
+    let (world, threads) = (&sim_config, args.threads);
+    let evaluation =
+        Evaluation { world, pairs: &pairs, config: &config, arrival: &*test, routes, encoder: &encoder, threads };
+    let episodes = evaluation.run(&checkpoint, &|i, _| minav_examples::lock(&bar).update(i as u64))?;
     minav_examples::lock(&bar).finish();
     let title = format!("minav evaluation: {} on layout {}", checkpoint.display(), sim.config().layout);
     let extra = serde_json::json!({
@@ -155,19 +147,11 @@ fn real_main(args: Args) -> Result<()> {
         "live_images_through": codec.and_then(|c| c.round_trip_quality()).map(|q| format!("jpeg-{q}")),
     });
     StageMeta::new("evaluate", &stage_config, &inputs)?.write(&args.out)?;
-    println!(
-        "{}: {} episodes on {} (world seed {world_seed})",
-        args.out.display(),
-        summary.episodes,
-        sim.config().layout
-    );
-    println!(
-        "  success {:.1}%, false arrivals {:.1}%, mean time {:.1} s, STL {:.3}",
-        100.0 * summary.success_rate,
-        100.0 * summary.false_arrival_rate,
-        summary.mean_time_s,
-        summary.stl
-    );
+    let (n, layout) = (summary.episodes, &sim.config().layout);
+    println!("{}: {n} episodes on {layout} (world seed {world_seed})", args.out.display());
+    let (success, false_arrivals) = (100.0 * summary.success_rate, 100.0 * summary.false_arrival_rate);
+    let (time, stl) = (summary.mean_time_s, summary.stl);
+    println!("  success {success:.1}%, false arrivals {false_arrivals:.1}%, mean time {time:.1} s, STL {stl:.3}");
     println!("  {}; arrival: {}", summary.timeouts, test.describe());
     println!("  live views and goal photos encoded {}", stack::describe_live(codec));
     Ok(())

@@ -79,15 +79,9 @@ fn real_main(args: Args) -> Result<()> {
         None => LocalizeConfig::default(),
     };
     let mut config: LocalizeConfig = minav_examples::load_config_over(base, args.config.as_deref())?;
-    if let Some(n) = args.neighbours {
-        config.neighbours = n;
-    }
-    if let Some(f) = args.fit {
-        config.fit = f;
-    }
-    if let Some(w) = args.exclude_records {
-        config.exclude_records = w;
-    }
+    config.neighbours = args.neighbours.unwrap_or(config.neighbours);
+    config.fit = args.fit.unwrap_or(config.fit);
+    config.exclude_records = args.exclude_records.unwrap_or(config.exclude_records);
     config.validate().context("the localizer's settings")?;
     let same = |a: &std::path::Path, b: &std::path::Path| match (a.canonicalize(), b.canonicalize()) {
         (Ok(a), Ok(b)) => a == b,
@@ -103,20 +97,12 @@ fn real_main(args: Args) -> Result<()> {
     let started = std::time::Instant::now();
     eprintln!("localizing {} frames among each other (one pass over the map per frame) ...", base.len());
     let Localized { dataset: ds, report, kept } = store::localize_into(&base, &args.data, &args.out, &config)?;
-    println!(
-        "localized {} -> {}{} in {:.1} s",
-        args.data.display(),
-        args.out.display(),
-        if kept { " (kept from an earlier run)" } else { "" },
-        started.elapsed().as_secs_f64()
-    );
+    let (from, to, kept) = (args.data.display(), args.out.display(), if kept { " (kept)" } else { "" });
+    println!("localized {from} -> {to}{kept} in {:.1} s", started.elapsed().as_secs_f64());
     println!("  {} frames, encoder {} (d = {})", ds.len(), ds.meta.encoder, ds.dim());
-    println!(
-        "  each frame looked up among the frames over {} records away, {} neighbours: {}",
-        config.exclude_records,
-        config.neighbours,
-        report.summary()
-    );
+    let (away, neighbours) = (config.exclude_records, config.neighbours);
+    println!("  each frame looked up among the frames over {away} records away, {neighbours} neighbours:");
+    println!("  {}", report.summary());
     if args.sim_views > 0 {
         new_views(&args)?;
     }

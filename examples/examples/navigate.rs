@@ -28,6 +28,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use minav_core::Robot;
+use minav_core::localize::store::route_map;
 use minav_core::loops::{NavigateConfig, encode_goal, navigate_until};
 use minav_core::waypoints::WaypointConfig;
 use minav_examples::{EncoderArgs, Policy, PolicyArgs};
@@ -57,11 +58,8 @@ struct Args {
     /// Simulator: start pose x,y,yaw (metres, radians); the layout's start by default.
     #[arg(long)]
     start: Option<String>,
-    /// A TOML file with NavigateConfig fields (max_steps, action_rate_hz, [reward] delta_done,
-    /// [turn_to_match] near, slow, yaw_rate, min_yaw_rate, max_steps; [peak] max_steps;
-    /// [return_to_best] near, drop, tolerance_m, tolerance_rad, settle_steps, max_steps;
-    /// [unstick] window, still_m, still_rad, back_steps, reverse, turn_steps, yaw_rate).
-    /// examples/configs/navigate-best.toml is the best measured in the simulator.
+    /// A TOML file with fields of `minav_core::loops::NavigateConfig` (max_steps, [reward]
+    /// delta_done, the finishing behaviours' tables); examples/configs/navigate-best.toml.
     #[arg(long)]
     config: Option<PathBuf>,
     /// A TOML file with SafetyConfig fields for the safety layer between the policy and the
@@ -71,9 +69,8 @@ struct Args {
     #[arg(long)]
     safety: Option<PathBuf>,
     /// Drive through waypoints along the exploration's routes (`minav_core::waypoints`): the
-    /// policy is given a point `lookahead_m` along the cheapest route through the places the
-    /// recording visited (kept off their edge) until the goal is that near. Needs a localized
-    /// dataset (`--data`).
+    /// policy aims `lookahead_m` along the cheapest route through the places the recording
+    /// visited. Needs a localized dataset (`--data`).
     #[arg(long)]
     waypoints: bool,
     /// A TOML file with WaypointConfig fields (cell_m, lookahead_m, heading = "goal" or
@@ -112,10 +109,7 @@ fn real_main(args: Args) -> Result<()> {
     } else {
         None
     };
-    let routes = waypoints
-        .as_ref()
-        .map(|w| minav_core::localize::store::route_map(&args.policy.data, w).map(std::sync::Arc::new))
-        .transpose()?;
+    let routes = waypoints.as_ref().map(|w| route_map(&args.policy.data, w).map(Arc::new)).transpose()?;
     let agent = minav_rl::sim::guided(agent, routes.as_ref());
     let robot: Box<dyn Robot> = match args.robot.hardware()? {
         Some(robot) => robot,
@@ -131,15 +125,11 @@ fn real_main(args: Args) -> Result<()> {
         }
     };
     let mut robot = SafetyLayer::new(robot, safety)?;
-    let first = robot.observe()?;
-    if (first.frame.width(), first.frame.height()) != (goal_image.width(), goal_image.height()) {
+    let (frame, goal_size) = (robot.observe()?.frame, (goal_image.width(), goal_image.height()));
+    if (frame.width(), frame.height()) != goal_size {
+        let (w, h, goal) = (frame.width(), frame.height(), args.goal.display());
         bail!(
-            "{} is {}x{}, but the robot's camera gives {}x{} frames; take the goal photo with the robot's camera",
-            args.goal.display(),
-            goal_image.width(),
-            goal_image.height(),
-            first.frame.width(),
-            first.frame.height()
+            "{goal} is {goal_size:?}, but the camera gives {w}x{h} frames; take the goal photo with the robot's camera"
         );
     }
     let goal = encode_goal(&mut *encoder, &goal_image).with_context(|| format!("encoding {}", args.goal.display()))?;
@@ -149,21 +139,19 @@ fn real_main(args: Args) -> Result<()> {
     let mut robot = minav_core::robot::Interruptible::new(robot, stop);
     let test = minav_examples::arrival_test(arrival.as_ref().map(|a| &a.1), arrival_with, config.reward.delta_done);
     let outcome = navigate_until(&mut robot, &mut *encoder, &*agent, &goal, &*test, &config)?;
-    let text = serde_json::to_string_pretty(&serde_json::json!({
-        "schema": "minav.navigate", "goal": args.goal, "checkpoint": checkpoint, "outcome": outcome,
-        "arrival_test": test.describe(), "arrival_head": arrival.as_ref().map(|a| &a.0), "safety": safety,
-        "waypoints": waypoints,
-    }))?;
-    std::fs::write(&args.out, text + "\n").with_context(|| format!("writing {}", args.out.display()))?;
-    println!(
-        "{} after {} steps ({:.1} s), final similarity {:.3} (arrival: {}); wrote {}",
-        if outcome.declared_arrival { "arrival declared" } else { "step limit reached" },
-        outcome.steps,
-        outcome.time_s,
-        outcome.final_similarity,
-        test.describe(),
-        args.out.display()
-    );
+    minav_core::files::write_json(
+        &args.out,
+        &serde_json::json!({
+            "schema": "minav.navigate", "goal": args.goal, "checkpoint": checkpoint, "outcome": outcome,
+            "arrival_test": test.describe(), "arrival_head": arrival.as_ref().map(|a| &a.0), "safety": safety,
+            "waypoints": waypoints,
+        }),
+    )?;
+    let ended = if outcome.declared_arrival { "arrival declared" } else { "step limit reached" };
+    let (steps, time, similarity) = (outcome.steps, outcome.time_s, outcome.final_similarity);
+    let arrival = test.describe();
+    println!("{ended} after {steps} steps ({time:.1} s), final similarity {similarity:.3} (arrival: {arrival})");
+    println!("  wrote {}", args.out.display());
     if let Some(p) = outcome.path.last() {
         println!("  final pose ({:.2}, {:.2}, {:.2} rad)", p.x, p.y, p.yaw);
     }

@@ -18,10 +18,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Result, bail};
 use clap::Parser;
-use minav_core::process::{ProcessConfig, process_recording};
 use minav_core::processed::ActionSource;
 use minav_core::{GoalFilter, GoalFilterConfig, PatchGoalFilter, PixelGoalFilter};
 use minav_encoders::{WhiteningConfig, stack};
+use minav_rl::recipe::Recipe;
 
 #[derive(Parser, Debug)]
 #[command(about = "Encode a recording into a processed dataset")]
@@ -69,47 +69,35 @@ fn main() {
 }
 
 fn real_main(args: Args) -> Result<()> {
-    let recipe = args.recipe.load()?;
-    // The encoder the options name, else the recipe's, else the options' default.
-    let (encoder, has_patches, encoder_json) = match &recipe {
-        Some(r) if args.encoder.encoder.is_none() => {
-            (r.encoder.build()?, r.encoder.gives_patches(), r.encoder.to_json())
-        }
-        _ => {
-            let (encoder, has_patches) = args.encoder.build()?;
-            (encoder, has_patches, Some(args.encoder.to_json()))
-        }
-    };
-    let fit_frames = args.fit_frames.or(recipe.as_ref().map(|r| r.fit_frames)).unwrap_or(0);
-    let whiten = match (args.whiten, &recipe) {
-        (Some(components), _) => Some(WhiteningConfig { components, ..WhiteningConfig::default() }),
-        (None, Some(r)) => r.whitening,
-        (None, None) => None,
-    };
+    let given = args.recipe.load()?;
+    // The recipe's processing with the options over it; without one, the options alone.
+    let mut recipe = given.clone().unwrap_or_else(|| Recipe { fit_frames: 0, whitening: None, ..Recipe::method() });
+    if given.is_none() || args.encoder.encoder.is_some() {
+        recipe.encoder = args.encoder.spec()?;
+    }
+    recipe.fit_frames = args.fit_frames.unwrap_or(recipe.fit_frames);
+    if let Some(components) = args.whiten {
+        recipe.whitening = Some(WhiteningConfig { components, ..WhiteningConfig::default() });
+    }
+    let (fit_frames, whiten) = (recipe.fit_frames, recipe.whitening);
     if whiten.is_some() && fit_frames == 0 {
         bail!("--whiten needs a fit: give --fit-frames N as well");
     }
-    let process = recipe.as_ref().map(|r| r.process).unwrap_or_default();
-    let actions = match args.actions.as_deref() {
-        Some("commanded") => ActionSource::Commanded,
-        Some(_) => ActionSource::Executed,
-        None => process.actions,
-    };
-    let config = ProcessConfig { chunk_frames: args.chunk_frames.unwrap_or(process.chunk_frames), actions };
-    if fit_frames == 0 && recipe.is_none() && matches!(args.encoder.name(), "histogram" | "pixel") {
+    recipe.process.chunk_frames = args.chunk_frames.unwrap_or(recipe.process.chunk_frames);
+    match args.actions.as_deref() {
+        Some("commanded") => recipe.process.actions = ActionSource::Commanded,
+        Some(_) => recipe.process.actions = ActionSource::Executed,
+        None => {}
+    }
+    if fit_frames == 0 && given.is_none() && matches!(args.encoder.name(), "histogram" | "pixel") {
         eprintln!(
             "note: raw {} embeddings of far-apart views are alike (`inspect --alias` measures it); \
              --fit-frames 2000 centres them, and --whiten 64 whitens them as the quickstart does",
             args.encoder.name()
         );
     }
-    let mut encoder = if fit_frames > 0 {
-        stack::fit_encoder(encoder, &args.recording, &args.out, fit_frames, whiten.as_ref())?
-    } else {
-        encoder
-    };
     let threshold = GoalFilterConfig { threshold: args.ssd_threshold };
-    let filter: Box<dyn GoalFilter> = match (args.goal_filter.as_str(), has_patches) {
+    let filter: Box<dyn GoalFilter> = match (args.goal_filter.as_str(), recipe.encoder.gives_patches()) {
         ("auto", true) | ("patch", true) => Box::new(PatchGoalFilter::new(threshold)?),
         ("patch", false) => bail!("--goal-filter patch: encoder {} gives no patch tokens", args.encoder.name()),
         ("auto", false) | ("pixel", _) => Box::new(PixelGoalFilter::new(threshold)?),
@@ -119,19 +107,11 @@ fn real_main(args: Args) -> Result<()> {
     let flag = stop.clone();
     minav_examples::on_ctrl_c(move || flag.store(true, Ordering::SeqCst));
     let mut progress = minav_examples::Progress::new("process", 0);
-    let done = process_recording(
-        &args.recording,
-        &mut *encoder,
-        &*filter,
-        &args.out,
-        &config,
-        serde_json::json!({"encoder": encoder_json, "recipe": args.recipe.recipe, "fit_frames": fit_frames, "whiten": whiten, "goal_filter": filter.name(), "ssd_threshold": args.ssd_threshold, "chunk_frames": config.chunk_frames}),
-        &mut |p| {
-            progress.set_total(p.total);
-            progress.update(p.done);
-            if stop.load(Ordering::SeqCst) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
-        },
-    )?;
+    let done = recipe.process_with(&args.recording, &args.out, &*filter, &mut |p| {
+        progress.set_total(p.total);
+        progress.update(p.done);
+        if stop.load(Ordering::SeqCst) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+    })?;
     progress.finish();
     let ds = &done.dataset;
     if fit_frames > 0 {

@@ -1,6 +1,8 @@
 //! The whole method on the simulator in one command: collect exploration data with pink noise,
 //! encode it, look every view up in the exploration, train an offline policy, pick a checkpoint
-//! with FQE, and drive to image goals, with a report.
+//! with FQE, and drive to image goals, with a report. The defaults are the library's recipe
+//! (`minav_rl::recipe::Recipe::quickstart`) on the `simple` layout; `--recipe method` runs the
+//! paper's TD3+BC; `--config FILE` changes any field (`minav_examples::quickstart`).
 //!
 //! ```text
 //! cargo run --release -p minav-examples --example quickstart
@@ -8,29 +10,11 @@
 //! cargo run --release -p minav-examples --example quickstart -- --config examples/configs/quickstart-1h-td3bc.toml --out qs-td3bc/
 //! ```
 //!
-//! The defaults (`QuickstartConfig`'s `Default`) are the configuration measured best within
-//! 15 minutes on a 2-core CPU: 4 simulated hours of pink-uniform noise, strip colour
-//! histograms, every view looked up among the recorded frames (`minav_core::localize`, the
-//! dataset in `localized/`, so that the policy and the arrival test work on where each view was
-//! taken), and GCIVL with a critic on the recorded poses (`minav_rl::gcivl`; the deployed actor
-//! sees only the features); the evaluation guides the policy along the exploration's routes to
-//! a far goal (`[eval.waypoints]`, `minav_core::waypoints`; `navigate --waypoints` does the same
-//! on a robot). These are the library's recipe, `minav_rl::recipe::Recipe::quickstart`;
-//! `--recipe method` runs the paper's TD3+BC on 1 h of the histograms as encoded instead
-//! (`Recipe::method`, the same as `examples/configs/quickstart-1h-td3bc.toml`).
-//!
-//! Everything goes under `--out` (default `quickstart/`): `recording/`, `processed/`,
-//! `localized/`, `run/` (checkpoints, metrics, plots, `ranking.json`), `report.json`,
-//! `report.md`, `map.png`, `checkpoints.png` (success and false arrivals per checkpoint, FQE's
-//! choice marked), `fqe.png` (FQE's score against success) and `meta.json`. Running the same
-//! command again reuses every finished stage (and resumes an unfinished one); each
-//! checkpoint's evaluation is kept in `run/evaluations/` under the checkpoint's content and
-//! everything else it depends on, and driven again only when that changed. `--config FILE`
-//! reads any fields of `minav_examples::quickstart::QuickstartConfig` from TOML, merged over the defaults table by table
-//! (given again, the files are merged in order); an optional table is switched off with
-//! `false` (`localize = false`, `[train] pose_critic = false`: `minav_core::switch`). An
-//! `[arrival]` table also trains a learned arrival test on the recorded poses
-//! (`minav_rl::arrival`) into `run/arrival/` and declares arrival by it when evaluating.
+//! Everything goes under `--out`: `recording/`, `processed/`, `localized/`, `run/`
+//! (checkpoints, `ranking.json`, `evaluations/`), `report.json`, `report.md`, `map.png`,
+//! `checkpoints.png`, `fqe.png` and `meta.json`. The same command again reuses every finished
+//! stage and resumes an unfinished one; a checkpoint's evaluation is driven again only when
+//! something it depends on changed.
 
 use std::ops::ControlFlow;
 use std::path::PathBuf;
@@ -47,7 +31,6 @@ use minav_core::metrics::{COVERAGE_BINS_PER_M, recording_coverage};
 use minav_encoders::{DatasetEncoder, EncoderSpec, stack};
 use minav_examples::quickstart::{Findings, Overrides, QuickstartConfig, report, settle};
 use minav_examples::{Progress, lock};
-use minav_rl::arrival::ArrivalHead;
 use minav_rl::run::{RANKING, rank_run};
 use minav_rl::sim::{Evaluation, checkpoint_charts, write_report};
 use minav_robots::safety::{SafetyConfig, SafetyLayer};
@@ -135,8 +118,7 @@ fn real_main(args: Args) -> Result<()> {
     let (t, processed) = (Instant::now(), out.join("processed"));
     let mut bar = Progress::new("process", 0);
     let done = recipe.process(&rec, &processed, &mut |p| {
-        bar.set_total(p.total);
-        bar.update(p.done);
+        bar.set(p.done, p.total);
         until_stopped()
     })?;
     bar.finish();
@@ -172,35 +154,18 @@ fn real_main(args: Args) -> Result<()> {
     lap("train", t);
 
     // A learned arrival test, if asked for: kept in run/arrival while of this config and encoder.
-    let head = match &cfg.arrival {
-        Some(a) => {
-            let (t, dir) = (Instant::now(), run.join("arrival"));
-            let head = match ArrivalHead::load_for(&dir, &ds.meta) {
-                Ok(h) if h.meta().config == *a => h,
-                _ => {
-                    let h = minav_examples::train_arrival(&ds, a)?;
-                    h.save(&dir)?;
-                    h
-                }
-            };
-            if let Some(v) = head.meta().validation {
-                println!("arrival head: held-out episodes at p >= {}: {v}", head.threshold());
-            }
-            lap("arrival", t);
-            Some(head)
-        }
-        None => None,
-    };
+    let t = Instant::now();
+    let head = cfg.arrival.as_ref().map(|a| minav_examples::quickstart::arrival_head(&ds, a, &run)).transpose()?;
+    if head.is_some() {
+        lap("arrival", t);
+    }
     let with = minav_examples::WithSimilarity::Alone;
     let arrival = minav_examples::arrival_test(head.as_ref(), with, recipe.navigate.reward.delta_done);
 
     // FQE's ranking of these checkpoints with this config is kept in run/ranking.json.
     let t = Instant::now();
     let mut bar = Progress::new("fqe", 0);
-    let selection = rank_run(&ds, &run, &recipe.fqe, None, false, &mut |done, total| {
-        bar.set_total(total);
-        bar.update(done);
-    })?;
+    let selection = rank_run(&ds, &run, &recipe.fqe, None, false, &mut |done, total| bar.set(done, total))?;
     bar.finish();
     let ranking = selection.ranking;
     if selection.kept {
@@ -236,12 +201,7 @@ fn real_main(args: Args) -> Result<()> {
     let all = evaluation.run_ranking(&ranking, Some((&kept, &key)), &|i, _| lock(&bar).update(i as u64))?;
     lock(&bar).finish();
     if all.reused > 0 {
-        println!(
-            "evaluate: {} of {} checkpoints' evaluations reused from {}",
-            all.reused,
-            all.checkpoints.len(),
-            kept.display()
-        );
+        println!("evaluate: {} of {} kept in {}", all.reused, all.checkpoints.len(), kept.display());
     }
     lap("evaluate", t);
 
@@ -268,13 +228,7 @@ fn real_main(args: Args) -> Result<()> {
     StageMeta::new("quickstart", &cfg, &[&rec.join("meta.json")])?.write(out)?;
 
     println!("\n{}", out.join("report.md").display());
-    println!("| layout | episodes | success | false arrivals | mean time (s) | STL | FQE Spearman |");
-    println!("|---|---:|---:|---:|---:|---:|---:|");
-    let (success, false_arrivals) = (100.0 * s.success_rate, 100.0 * s.false_arrival_rate);
-    let spearman = spearman.map_or("n/a".into(), |v| format!("{v:.2}"));
-    let (layout, n, time, stl) = (&cfg.layout, s.episodes, s.mean_time_s, s.stl);
-    println!("| {layout} | {n} | {success:.1}% | {false_arrivals:.1}% | {time:.1} | {stl:.3} | {spearman} |");
-    println!("of the {n} episodes, {}", s.timeouts);
+    minav_examples::quickstart::print_table(&cfg.layout, &s, spearman);
     println!("total {:.0} s", started.elapsed().as_secs_f64());
     Ok(())
 }

@@ -98,6 +98,13 @@ impl Progress {
         self.total = total;
     }
 
+    /// [`set_total`](Self::set_total) and [`update`](Self::update) at once, for work whose
+    /// total is known only once it starts.
+    pub fn set(&mut self, done: u64, total: u64) {
+        self.set_total(total);
+        self.update(done);
+    }
+
     /// Reports `done` units.
     pub fn update(&mut self, done: u64) {
         if let Some(text) = self.poll(done, std::time::Instant::now()) {

@@ -1,7 +1,24 @@
 //! The quickstart's configuration: the library's recipe on the simulator, with the world it
 //! runs in and how it is evaluated, read from TOML; and the report it writes.
+//!
+//! The defaults ([`QuickstartConfig`]'s `Default`) are the configuration measured best within
+//! 15 minutes on a 2-core CPU, `minav_rl::recipe::Recipe::quickstart`: 4 simulated hours of
+//! pink-uniform noise, strip colour histograms, every view looked up among the recorded frames
+//! (`minav_core::localize`, the dataset in `localized/`, so that the policy and the arrival test
+//! work on where each view was taken), and GCIVL with a critic on the recorded poses
+//! (`minav_rl::gcivl`; the deployed actor sees only the features); the evaluation guides the
+//! policy along the exploration's routes to a far goal (`[eval.waypoints]`,
+//! `minav_core::waypoints`; `navigate --waypoints` does the same on a robot). `--recipe method`
+//! starts from the paper's TD3+BC on 1 h of the histograms as encoded instead
+//! (`Recipe::method`, the same as `examples/configs/quickstart-1h-td3bc.toml`).
+//!
+//! `--config FILE` reads any fields of [`QuickstartConfig`] from TOML, merged over the defaults
+//! table by table (given again, the files are merged in order); an optional table is switched
+//! off with `false` (`localize = false`, `[train] pose_critic = false`: `minav_core::switch`).
+//! An `[arrival]` table also trains a learned arrival test on the recorded poses
+//! (`minav_rl::arrival`) into `run/arrival/` and declares arrival by it when evaluating.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe_dataset};
@@ -13,13 +30,13 @@ use minav_core::readout::{ReadoutConfig, ReadoutReport, pose_readout_dataset};
 use minav_encoders::{EncoderSpec, HistogramEncoderConfig, PixelEncoderConfig, WhiteningConfig};
 use minav_noise::NoiseKind;
 use minav_rl::FqeConfig;
-use minav_rl::arrival::ArrivalHeadConfig;
+use minav_rl::arrival::{ArrivalHead, ArrivalHeadConfig};
 use minav_rl::recipe::Recipe;
 use minav_rl::sim::RankingEvaluation;
 use minav_rl::train::TrainConfig;
 use minav_robots::safety::SafetyConfig;
 use minav_robots::sim::CameraConfig;
-use minav_robots::sim::eval::EvalConfig;
+use minav_robots::sim::eval::{EvalConfig, EvalSummary};
 use serde::{Deserialize, Serialize};
 
 /// Every setting of the quickstart, with its defaults.
@@ -376,14 +393,47 @@ pub fn report(
     (extra, md)
 }
 
+/// The learned arrival test `config` asks for, kept in `run/arrival` while it is of this config
+/// and the dataset's encoder, else trained there again (with a progress line).
+///
+/// # Errors
+///
+/// Training's errors, and if the head cannot be saved.
+pub fn arrival_head(ds: &ProcessedDataset, config: &ArrivalHeadConfig, run: &Path) -> Result<ArrivalHead> {
+    let dir = run.join("arrival");
+    let head = match ArrivalHead::load_for(&dir, &ds.meta) {
+        Ok(h) if h.meta().config == *config => h,
+        _ => {
+            let h = crate::train_arrival(ds, config)?;
+            h.save(&dir)?;
+            h
+        }
+    };
+    if let Some(v) = head.meta().validation {
+        println!("arrival head: held-out episodes at p >= {}: {v}", head.threshold());
+    }
+    Ok(head)
+}
+
+/// The quickstart's closing table: the chosen checkpoint's evaluation on `layout`.
+pub fn print_table(layout: &str, s: &EvalSummary, spearman: Option<f64>) {
+    println!("| layout | episodes | success | false arrivals | mean time (s) | STL | FQE Spearman |");
+    println!("|---|---:|---:|---:|---:|---:|---:|");
+    let (success, false_arrivals) = (100.0 * s.success_rate, 100.0 * s.false_arrival_rate);
+    let spearman = spearman.map_or("n/a".into(), |v| format!("{v:.2}"));
+    let (n, time, stl) = (s.episodes, s.mean_time_s, s.stl);
+    println!("| {layout} | {n} | {success:.1}% | {false_arrivals:.1}% | {time:.1} | {stl:.3} | {spearman} |");
+    println!("of the {n} episodes, {}", s.timeouts);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::path::Path;
     use minav_core::waypoints::WaypointConfig;
     use minav_rl::TeacherConfig;
     use minav_rl::train::Algorithm;
     use minav_robots::sim::eval::LiveImages;
+    use std::path::Path;
 
     fn args(extra: &[&str]) -> Overrides {
         let mut o = Overrides::default();

@@ -316,9 +316,11 @@ impl Recipe {
     }
 
     /// Explores with the recipe's noise for its budget at `action_rate_hz` ([`collect_config`](Self::collect_config))
-    /// into the recording `dir`, seeded with the recipe's seed, the recipe recorded in the
-    /// recording's `meta.json` ([`collect_recording`]: a complete recording of that length
-    /// already there is kept, and `None` returned). Put `robot` behind a safety layer.
+    /// into the recording `dir`, seeded with the recipe's seed, the exploration's settings
+    /// ([`exploration_json`](Self::exploration_json)) recorded in the recording's `meta.json`
+    /// ([`collect_recording`]: a complete recording of that length already there is kept, and
+    /// `None` returned). Put `robot` behind a safety layer. Two recipes that explore alike
+    /// record the same bytes on the same (simulated) robot, whatever else they hold.
     ///
     /// # Errors
     ///
@@ -332,33 +334,68 @@ impl Recipe {
     ) -> Result<Option<CollectSummary>> {
         let config = self.collect_config(action_rate_hz);
         let mut noise = self.noise_process()?;
-        let made = serde_json::json!({ "recipe": self });
+        let made = self.exploration_json();
         collect_recording(robot, &mut *noise, self.noise.as_str(), dir, &config, self.seed, made, progress)
     }
 
     /// Processes the recording in `recording` into `processed` with the recipe's fitted encoder
     /// ([`fitted_encoder`](Self::fitted_encoder)) and the goal filter at its defaults (on patch
-    /// tokens when the encoder gives them, as the `process` stage's `auto`, else pixels), the
-    /// recipe recorded in the dataset's `meta.json` ([`process_recording`]: a finished dataset
-    /// of the same inputs is kept, an interrupted one resumed).
+    /// tokens when the encoder gives them, as the `process` stage's `auto`, else pixels):
+    /// [`process_with`](Self::process_with) that filter.
     ///
     /// # Errors
     ///
-    /// [`fitted_encoder`](Self::fitted_encoder)'s and [`process_recording`]'s.
+    /// [`process_with`](Self::process_with)'s.
     pub fn process(
         &self,
         recording: &Path,
         processed: &Path,
         progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
     ) -> Result<Processed> {
-        let mut encoder = self.fitted_encoder(recording, processed)?;
         let filter: Box<dyn GoalFilter> = if self.encoder.gives_patches() {
             Box::new(PatchGoalFilter::new(GoalFilterConfig::default())?)
         } else {
             Box::new(PixelGoalFilter::new(GoalFilterConfig::default())?)
         };
-        let made = serde_json::json!({ "recipe": self });
-        process_recording(recording, &mut *encoder, &*filter, processed, &self.process, made, progress)
+        self.process_with(recording, processed, &*filter, progress)
+    }
+
+    /// Processes the recording in `recording` into `processed` with the recipe's fitted encoder
+    /// and `filter`, the processing settings ([`processing_json`](Self::processing_json))
+    /// recorded in the dataset's `meta.json` ([`process_recording`]: a finished dataset of the
+    /// same inputs is kept, an interrupted one resumed). Two recipes that process alike give
+    /// the same bytes, whatever else they hold.
+    ///
+    /// # Errors
+    ///
+    /// [`fitted_encoder`](Self::fitted_encoder)'s and [`process_recording`]'s.
+    pub fn process_with(
+        &self,
+        recording: &Path,
+        processed: &Path,
+        filter: &dyn GoalFilter,
+        progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
+    ) -> Result<Processed> {
+        let mut encoder = self.fitted_encoder(recording, processed)?;
+        process_recording(recording, &mut *encoder, filter, processed, &self.process, self.processing_json(), progress)
+    }
+
+    /// The settings exploration depends on (minutes, seed, noise, steps per episode), as
+    /// [`collect`](Self::collect) records them.
+    pub fn exploration_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "minutes": self.minutes, "seed": self.seed, "noise": self.noise,
+            "steps_per_episode": self.steps_per_episode,
+        })
+    }
+
+    /// The settings processing depends on (the encoder, its fit, chunking and actions), as
+    /// [`process_with`](Self::process_with) records them.
+    pub fn processing_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "encoder": self.encoder, "fit_frames": self.fit_frames, "whitening": self.whitening,
+            "process": self.process,
+        })
     }
 
     /// The base encoder fitted to the recording in `recording`, as processing into `processed`
