@@ -17,7 +17,6 @@
 //! something it depends on changed.
 
 use std::ops::ControlFlow;
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -29,7 +28,7 @@ use minav_core::files::{StageMeta, sha256_of_dir};
 use minav_core::localize::store::{self, Localized};
 use minav_core::metrics::{COVERAGE_BINS_PER_M, recording_coverage};
 use minav_encoders::{DatasetEncoder, EncoderSpec, stack};
-use minav_examples::quickstart::{Findings, Overrides, QuickstartConfig, report, settle};
+use minav_examples::quickstart::{Findings, Overrides, QuickstartArgs, QuickstartConfig, report, settle};
 use minav_examples::{Progress, lock};
 use minav_rl::run::{RANKING, rank_run};
 use minav_rl::sim::{Evaluation, checkpoint_charts, write_report};
@@ -37,48 +36,11 @@ use minav_robots::safety::{SafetyConfig, SafetyLayer};
 use minav_robots::sim::eval::sample_pairs;
 use minav_robots::sim::{SimConfig, SimRobot};
 
-#[derive(Parser, Debug)]
-#[command(about = "The whole minav pipeline on the simulator, with a report")]
-struct Args {
-    /// Simulator layout: simple, standard, complex or a layout file [default: simple, or the
-    /// config's].
-    #[arg(long)]
-    layout: Option<String>,
-    /// Simulated collection time, minutes [default: 240, or the config's].
-    #[arg(long)]
-    minutes: Option<f64>,
-    /// Seed of everything (collection, training, evaluation pairs) [default: 1, or the config's].
-    #[arg(long)]
-    seed: Option<u64>,
-    /// Output directory.
-    #[arg(long, default_value = "quickstart")]
-    out: PathBuf,
-    /// The recipe the config starts from: quickstart (the defaults), method (the paper's
-    /// TD3+BC on the features as encoded, 1 h), or a TOML file of recipe fields.
-    #[command(flatten)]
-    recipe: minav_examples::RecipeArgs,
-    /// A TOML file with any fields of the quickstart config, over the recipe's; given again,
-    /// the files are merged in order (a later one wins; command-line options win over all).
-    #[arg(long)]
-    config: Vec<PathBuf>,
-    /// Use DINOv3 instead of the weight-free encoder (`encoder`, strip colour histograms by
-    /// default): its config.json ...
-    #[arg(long, requires = "dinov3_weights")]
-    dinov3_config: Option<PathBuf>,
-    /// ... and its model.safetensors.
-    #[arg(long, requires = "dinov3_config")]
-    dinov3_weights: Option<PathBuf>,
-    /// Episodes evaluated at once, each thread with its own encoder and policy (0: one per
-    /// core). The reports are the same at any count.
-    #[arg(long, default_value_t = 0)]
-    eval_threads: usize,
-}
-
 fn main() {
-    minav_examples::run(|| real_main(Args::parse()));
+    minav_examples::run(|| real_main(QuickstartArgs::parse()));
 }
 
-fn real_main(args: Args) -> Result<()> {
+fn real_main(args: QuickstartArgs) -> Result<()> {
     let started = Instant::now();
     let base = QuickstartConfig::of_recipe(args.recipe.load()?.unwrap_or_default()).context("--recipe")?;
     let overrides = Overrides { layout: args.layout.clone(), minutes: args.minutes, seed: args.seed };
@@ -231,26 +193,4 @@ fn real_main(args: Args) -> Result<()> {
     minav_examples::quickstart::print_table(&cfg.layout, &s, spearman);
     println!("total {:.0} s", started.elapsed().as_secs_f64());
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// The defaults `--help` names for the options that override the config are the config's.
-    #[test]
-    fn the_help_names_the_configs_defaults() {
-        let help = <Args as clap::CommandFactory>::command().render_long_help().to_string();
-        let d = QuickstartConfig::default();
-        for named in [&d.layout, &d.minutes.to_string(), &d.seed.to_string()] {
-            assert!(help.contains(&format!("[default: {named},")), "{named}: {help}");
-        }
-    }
-
-    /// `--config` may be given again, in order.
-    #[test]
-    fn config_files_are_taken_in_order() {
-        let a = Args::try_parse_from(["quickstart", "--config", "a.toml", "--config", "b.toml"]).unwrap();
-        assert_eq!(a.config, [PathBuf::from("a.toml"), PathBuf::from("b.toml")]);
-    }
 }

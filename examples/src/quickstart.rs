@@ -21,6 +21,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use clap::Parser;
 use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe_dataset};
 use minav_core::localize::{LocalizationReport, LocalizeConfig};
 use minav_core::metrics::Coverage;
@@ -38,6 +39,44 @@ use minav_robots::safety::SafetyConfig;
 use minav_robots::sim::CameraConfig;
 use minav_robots::sim::eval::{EvalConfig, EvalSummary};
 use serde::{Deserialize, Serialize};
+
+/// The quickstart's command line.
+#[derive(Parser, Debug)]
+#[command(about = "The whole minav pipeline on the simulator, with a report")]
+pub struct QuickstartArgs {
+    /// Simulator layout: simple, standard, complex or a layout file [default: simple, or the
+    /// config's].
+    #[arg(long)]
+    pub layout: Option<String>,
+    /// Simulated collection time, minutes [default: 240, or the config's].
+    #[arg(long)]
+    pub minutes: Option<f64>,
+    /// Seed of everything (collection, training, evaluation pairs) [default: 1, or the config's].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Output directory.
+    #[arg(long, default_value = "quickstart")]
+    pub out: PathBuf,
+    /// The recipe the config starts from: quickstart (the defaults), method (the paper's
+    /// TD3+BC on the features as encoded, 1 h), or a TOML file of recipe fields.
+    #[command(flatten)]
+    pub recipe: crate::RecipeArgs,
+    /// A TOML file with any fields of the quickstart config, over the recipe's; given again,
+    /// the files are merged in order (a later one wins; command-line options win over all).
+    #[arg(long)]
+    pub config: Vec<PathBuf>,
+    /// Use DINOv3 instead of the weight-free encoder (`encoder`, strip colour histograms by
+    /// default): its config.json ...
+    #[arg(long, requires = "dinov3_weights")]
+    pub dinov3_config: Option<PathBuf>,
+    /// ... and its model.safetensors.
+    #[arg(long, requires = "dinov3_config")]
+    pub dinov3_weights: Option<PathBuf>,
+    /// Episodes evaluated at once, each thread with its own encoder and policy (0: one per
+    /// core). The reports are the same at any count.
+    #[arg(long, default_value_t = 0)]
+    pub eval_threads: usize,
+}
 
 /// Every setting of the quickstart, with its defaults.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -684,5 +723,29 @@ mod tests {
             let err = format!("{:#}", settle(load(&path).unwrap(), &args(&[])).unwrap_err());
             assert!(names.iter().all(|n| err.contains(n)), "{text:?}: {err}");
         }
+    }
+
+    /// The defaults `--help` names for the options that override the config are the config's.
+    #[test]
+    fn the_help_names_the_configs_defaults() {
+        let help = <QuickstartArgs as clap::CommandFactory>::command().render_long_help().to_string();
+        let d = QuickstartConfig::default();
+        for named in [&d.layout, &d.minutes.to_string(), &d.seed.to_string()] {
+            assert!(help.contains(&format!("[default: {named},")), "{named}: {help}");
+        }
+    }
+
+    /// `--config` may be given again, in order.
+    #[test]
+    fn config_files_are_taken_in_order() {
+        let a = <QuickstartArgs as clap::Parser>::try_parse_from([
+            "quickstart",
+            "--config",
+            "a.toml",
+            "--config",
+            "b.toml",
+        ])
+        .unwrap();
+        assert_eq!(a.config, [PathBuf::from("a.toml"), PathBuf::from("b.toml")]);
     }
 }

@@ -1,0 +1,133 @@
+//! The stages run one by one with a recipe give what the quickstart gives with it: the same
+//! recording, datasets, checkpoints, ranking and evaluated episodes, byte for byte. Each stage
+//! records how it was made in its own `meta.json`, so those are not compared.
+//!
+//! The test runs the example binaries that `cargo test` builds beside it
+//! (`target/<profile>/examples/`).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// A recipe small enough for a debug build: two simulated minutes, a few hundred updates.
+const RECIPE: &str = r#"
+minutes = 2.0
+steps_per_episode = 300
+fit_frames = 200
+whitening = { components = 16 }
+[train]
+steps = 200
+batch_size = 64
+checkpoint_every = 100
+log_every = 50
+gcivl = { hidden = 32, threads = 1 }
+[fqe]
+hidden = 32
+steps = 40
+batch_size = 32
+eval_pairs = 16
+[navigate]
+max_steps = 40
+"#;
+
+/// The quickstart's evaluation as `evaluate` is given it: its safety layer, fewer episodes.
+const EVAL: &str = "episodes = 6\n[safety]\nslide_distance_m = 0.4\n";
+
+fn example(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let profile = exe.parent().and_then(Path::parent).unwrap();
+    let path = profile.join("examples").join(name);
+    assert!(path.exists(), "{} is missing: `cargo test` builds it (or `cargo build --examples`)", path.display());
+    path
+}
+
+fn run(name: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) {
+    let out = Command::new(example(name)).args(args.iter().map(|a| a.as_ref())).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{name} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Every file under `dir` but the `meta.json`s, by path relative to it, with its bytes.
+fn files(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut found = Vec::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for entry in std::fs::read_dir(&d).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                todo.push(path);
+            } else if path.file_name().unwrap() != "meta.json" {
+                found.push((path.strip_prefix(dir).unwrap().to_path_buf(), std::fs::read(&path).unwrap()));
+            }
+        }
+    }
+    found.sort();
+    found
+}
+
+fn same_files(a: &Path, b: &Path) {
+    let (fa, fb) = (files(a), files(b));
+    let names = |f: &[(PathBuf, Vec<u8>)]| f.iter().map(|(p, _)| p.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&fa), names(&fb), "{} and {} hold different files", a.display(), b.display());
+    for ((path, x), (_, y)) in fa.iter().zip(&fb) {
+        assert!(x == y, "{} differs between {} and {}", path.display(), a.display(), b.display());
+    }
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+}
+
+#[test]
+fn the_stages_one_by_one_give_the_quickstarts_data_checkpoints_and_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let recipe = dir.path().join("recipe.toml");
+    std::fs::write(&recipe, RECIPE).unwrap();
+    let eval = dir.path().join("eval.toml");
+    std::fs::write(&eval, EVAL).unwrap();
+    let (q, s) = (dir.path().join("quickstart"), dir.path().join("stages"));
+    let quickstart_eval = dir.path().join("quickstart-eval.toml");
+    std::fs::write(&quickstart_eval, format!("[eval]\n{}", EVAL.replace("[safety]", "[eval.safety]"))).unwrap();
+    run("quickstart", &[&"--recipe", &recipe, &"--config", &quickstart_eval, &"--eval-threads", &"2", &"--out", &q]);
+
+    let r: [&dyn AsRef<std::ffi::OsStr>; 2] = [&"--recipe", &recipe];
+    let (rec, processed, localized, runs) =
+        (s.join("recording"), s.join("processed"), s.join("localized"), s.join("run"));
+    run("collect", &[r[0], r[1], &"--camera", &"64x64", &"--out", &rec]);
+    run("process", &[r[0], r[1], &"--recording", &rec, &"--out", &processed]);
+    run("localize", &[r[0], r[1], &"--data", &processed, &"--out", &localized]);
+    run("train", &[r[0], r[1], &"--data", &localized, &"--out", &runs]);
+    run("select", &[r[0], r[1], &"--data", &localized, &"--run", &runs]);
+    let evaluated = s.join("eval");
+    run("evaluate", &[r[0], r[1], &"--data", &localized, &"--run", &runs, &"--config", &eval, &"--out", &evaluated]);
+
+    same_files(&q.join("recording"), &rec);
+    same_files(&q.join("processed"), &processed);
+    same_files(&q.join("localized"), &localized);
+    same_files(&q.join("run/checkpoints"), &runs.join("checkpoints"));
+    let scores = |run: &Path| {
+        let ranking = json(&run.join("ranking.json"));
+        ranking["ranking"].as_array().unwrap().iter().map(|c| c["scores"].clone()).collect::<Vec<_>>()
+    };
+    assert_eq!(scores(&q.join("run")), scores(&runs), "FQE's scores");
+    let (a, b) = (json(&q.join("report.json")), json(&evaluated.join("report.json")));
+    assert_eq!(a["episodes"].as_array().unwrap().len(), 6);
+    let (ea, eb) = (a["episodes"].as_array().unwrap(), b["episodes"].as_array().unwrap());
+    for (i, (x, y)) in ea.iter().zip(eb).enumerate() {
+        assert!(
+            x == y,
+            "episode {i} differs: {} after {} steps, against {} after {}",
+            x["ending"],
+            x["steps"],
+            y["ending"],
+            y["steps"]
+        );
+    }
+    assert_eq!(ea.len(), eb.len());
+    for key in ["success_rate", "false_arrival_rate", "mean_time_s", "stl", "eval"] {
+        assert_eq!(a[key], b[key], "report.json {key}");
+    }
+}
