@@ -26,7 +26,7 @@ use clap::Parser;
 use minav_core::Robot;
 use minav_core::recording::RecordingReader;
 use minav_noise::NoiseKind;
-use minav_robots::safety::{SafetyConfig, SafetyLayer};
+use minav_robots::safety::SafetyLayer;
 use minav_robots::sim::{SimConfig, SimRobot};
 
 #[derive(Parser, Debug)]
@@ -92,7 +92,8 @@ fn real_main(args: Args) -> Result<()> {
             (Box::new(sim), extent)
         }
     };
-    let mut robot = SafetyLayer::new(robot, SafetyConfig::default())?;
+    let mut robot = SafetyLayer::new(robot, args.robot.safety_config()?)?;
+    robot.ensure_ranges()?;
     let total_steps = recipe.collect_steps(args.action_rate_hz);
     let started = Instant::now();
     let stop = Arc::new(AtomicBool::new(false));

@@ -32,7 +32,7 @@ use minav_core::localize::store::route_map;
 use minav_core::loops::{NavigateConfig, encode_goal, navigate_until};
 use minav_core::waypoints::WaypointConfig;
 use minav_examples::{EncoderArgs, Policy, PolicyArgs};
-use minav_robots::safety::{SafetyConfig, SafetyLayer};
+use minav_robots::safety::SafetyLayer;
 use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
 
 #[derive(Parser, Debug)]
@@ -62,12 +62,6 @@ struct Args {
     /// delta_done, the finishing behaviours' tables); examples/configs/navigate-best.toml.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// A TOML file with SafetyConfig fields for the safety layer between the policy and the
-    /// robot (stop_distance_m, sector_half_width_deg, watchdog_timeout_s, slide_distance_m);
-    /// default: a plain stop. examples/configs/safety-slide.toml slides off walls, as the best
-    /// configuration measured in the simulator.
-    #[arg(long)]
-    safety: Option<PathBuf>,
     /// Drive through waypoints along the exploration's routes (`minav_core::waypoints`): the
     /// policy aims `lookahead_m` along the cheapest route through the places the recording
     /// visited. Needs a localized dataset (`--data`).
@@ -96,8 +90,7 @@ fn real_main(args: Args) -> Result<()> {
     let base = recipe.as_ref().map(|r| r.navigate).unwrap_or_default();
     let config: NavigateConfig = minav_examples::load_config_over(base, args.config.as_deref())?;
     config.validate()?;
-    let safety: SafetyConfig = minav_examples::load_config(args.safety.as_deref())?;
-    safety.validate().context("--safety")?;
+    let safety = args.robot.safety_config()?;
     let goal_image = minav_examples::read_image(&args.goal)?;
     let Policy { checkpoint, agent, mut encoder, meta, arrival, arrival_with } = args.policy.load(&args.encoder)?;
     let recipe_waypoints = recipe.as_ref().and_then(|r| r.waypoints);
@@ -125,6 +118,7 @@ fn real_main(args: Args) -> Result<()> {
         }
     };
     let mut robot = SafetyLayer::new(robot, safety)?;
+    robot.ensure_ranges()?;
     let (frame, goal_size) = (robot.observe()?.frame, (goal_image.width(), goal_image.height()));
     if (frame.width(), frame.height()) != goal_size {
         let (w, h, goal) = (frame.width(), frame.height(), args.goal.display());

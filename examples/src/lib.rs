@@ -275,6 +275,13 @@ pub struct RobotArgs {
     /// limits, timeouts, LiDAR mounting, motion mode...).
     #[arg(long)]
     pub robot_config: Option<std::path::PathBuf>,
+    /// A TOML file of safety settings (SafetyConfig fields: stop_distance_m,
+    /// sector_half_width_deg, watchdog_timeout_s, slide_distance_m, drive_without_ranges) over
+    /// the robot's own: the simulator's 0.35 m stop, the Go2's 0.425 m and the Limo's 0.485 m
+    /// from the LiDAR (`minav_robots::spec::RobotSpec::safety`). The driver checks every
+    /// command it streams against it. examples/configs/safety-slide.toml slides off walls.
+    #[arg(long)]
+    pub safety: Option<std::path::PathBuf>,
 }
 
 impl RobotArgs {
@@ -288,10 +295,26 @@ impl RobotArgs {
     pub fn hardware(&self) -> anyhow::Result<Option<Box<dyn minav_core::Robot>>> {
         use anyhow::Context;
         let Some(spec) = self.spec()? else { return Ok(None) };
+        let spec = spec.with_safety(self.safety_config()?);
         if let minav_robots::spec::RobotSpec::Go2(config) = &spec {
             println!("joining DDS domain {} for the Go2 (waiting for its state)...", config.domain);
         }
         Ok(Some(spec.open().with_context(|| format!("opening the {}", spec.kind()))?))
+    }
+
+    /// The safety layer's settings: `--safety` over the robot's own (the driver's, for a
+    /// hardware robot; `minav_robots::spec::RobotSpec::safety`), checked.
+    ///
+    /// # Errors
+    ///
+    /// A bad robot option or driver config, or a `--safety` file that does not read or check.
+    pub fn safety_config(&self) -> anyhow::Result<minav_robots::safety::SafetyConfig> {
+        use anyhow::Context;
+        let base = self.spec()?.map_or_else(Default::default, |s| s.safety());
+        let config: minav_robots::safety::SafetyConfig =
+            load_config_over(base, self.safety.as_deref()).context("--safety")?;
+        config.validate().context("--safety")?;
+        Ok(config)
     }
 
     /// The hardware robot the options name, as data (`minav_robots::spec::RobotSpec`), or

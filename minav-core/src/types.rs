@@ -388,6 +388,14 @@ impl Scan {
         }
         best
     }
+
+    /// True if some ray within `half_width_rad` of `bearing_rad` holds a reading (not NaN):
+    /// the scan says something about that direction, even if only that it is clear.
+    pub fn covers(&self, bearing_rad: f32, half_width_rad: f32) -> bool {
+        self.ranges_m.iter().enumerate().any(|(i, r)| {
+            !r.is_nan() && wrap_angle(f64::from(self.angle(i) - bearing_rad)).abs() as f32 <= half_width_rad
+        })
+    }
 }
 
 /// What a robot reports at one instant.

@@ -4,9 +4,11 @@
 //!   returned), finite values are clamped to [-1, 1] ([`SafetyLayer::command_raw`]).
 //! - Translation towards an obstacle nearer than `stop_distance_m` is stopped at once (a hard
 //!   [`Robot::stop`], then the rotation-only command), while rotation and motion away stay
-//!   allowed ([`safe_action`]). With a range [`Scan`], "towards" means the
-//!   rays within `sector_half_width_deg` of the direction of travel; with only a nearest
-//!   distance, every translation except straight backwards is stopped.
+//!   allowed ([`safe_action`]). With a range [`Scan`], "towards" means the rays within
+//!   `sector_half_width_deg` of the direction of travel, and a direction no ray covers counts
+//!   as blocked; with only a nearest distance, every translation except straight backwards is
+//!   stopped; with no range at all, every translation is stopped, unless the config says
+//!   `drive_without_ranges` (a robot on a stand).
 //! - Optionally (`slide_distance_m > 0`), translation pointing at a nearby wall is first steered
 //!   along and away from it ([`slide_action`]), so a policy that heads for a goal behind a wall
 //!   slides around it instead of standing at it. The stop still applies to the steered command.
@@ -14,9 +16,11 @@
 //!   robot's clock.
 //! - Dropping the layer stops the robot.
 //!
-//! The obstacle check uses the latest observation, so it runs at the action rate: keep
-//! `stop_distance_m` above the robot's radius plus its top speed times one action period
-//! (0.2 m + 0.5 m/s x 0.2 s = 0.3 m for the simulator's defaults, below the 0.35 m default).
+//! The layer checks each action against the latest observation, at the action rate. A hardware
+//! driver checks every command it streams (at the command rate) once more against its freshest
+//! ranges with a [`CommandGuard`], which also stops translation on a range reading older than
+//! the sensor's age limit. [`stop_distance_for`] sizes the stop distance from a robot's
+//! footprint, top speed and braking.
 
 use minav_core::{Action, Error, Observation, Result, Robot, Scan, VelocityLimits};
 use serde::{Deserialize, Serialize};
@@ -38,12 +42,32 @@ pub struct SafetyConfig {
     /// range [`Scan`] and sideways motion (`vy_mps > 0`). Default 0 (off: the method's plain
     /// stop); 0.40 m (the stop distance plus 5 cm) is what `docs/results.md` measured.
     pub slide_distance_m: f32,
+    /// Let translation through when the robot reports no obstacle range at all. Nothing then
+    /// stops the robot before an obstacle: only for a robot on a stand. Default false (no range,
+    /// no translation).
+    pub drive_without_ranges: bool,
 }
 
 impl Default for SafetyConfig {
     fn default() -> Self {
-        Self { stop_distance_m: 0.35, sector_half_width_deg: 60.0, watchdog_timeout_s: 0.5, slide_distance_m: 0.0 }
+        Self {
+            stop_distance_m: 0.35,
+            sector_half_width_deg: 60.0,
+            watchdog_timeout_s: 0.5,
+            slide_distance_m: 0.0,
+            drive_without_ranges: false,
+        }
     }
+}
+
+/// The stop distance, measured from where the ranges are measured, that halts a robot before
+/// its body touches an obstacle: the distance from the range sensor to the body's edge in the
+/// direction of travel (`edge_m`), what the robot covers at `top_speed_mps` before a stop
+/// takes effect (`reaction_s`: the age limit of a range reading plus a command period), its
+/// braking distance at `braking_mps2`, and `margin_m`.
+pub fn stop_distance_for(edge_m: f64, top_speed_mps: f64, reaction_s: f64, braking_mps2: f64, margin_m: f64) -> f32 {
+    let braking = if braking_mps2 > 0.0 { top_speed_mps * top_speed_mps / (2.0 * braking_mps2) } else { f64::INFINITY };
+    (edge_m + top_speed_mps * reaction_s + braking + margin_m) as f32
 }
 
 impl SafetyConfig {
@@ -117,14 +141,49 @@ pub fn safe_action(
     }
     let blocked = match (scan, nearest_m) {
         (Some(scan), _) => {
-            let bearing = vy.atan2(vx) as f32;
-            scan.nearest_within(bearing, config.sector_half_width_deg.to_radians()) < config.stop_distance_m
+            let (bearing, half) = (vy.atan2(vx) as f32, config.sector_half_width_deg.to_radians());
+            !scan.covers(bearing, half) || scan.nearest_within(bearing, half) < config.stop_distance_m
         }
         (None, Some(d)) => d < config.stop_distance_m && !(vx < 0.0 && vy == 0.0),
-        (None, None) => false,
+        (None, None) => !config.drive_without_ranges,
     };
     let _ = wz;
     if blocked { Action::new(0.0, 0.0, action.wz()).expect("zero translation keeps a valid yaw rate") } else { action }
+}
+
+/// The check a hardware driver makes on every command it streams, at the command rate: the
+/// command (normalised units) goes through [`safe_action`] against the freshest range reading,
+/// and a reading older than `max_range_age_s` (or none) stops translation like an obstacle
+/// does, unless the robot has no range sensor and the config allows driving without one.
+/// Rotation always passes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandGuard {
+    /// The stop distance, sector and override.
+    pub config: SafetyConfig,
+    /// The robot's limits (the commands' scale).
+    pub limits: VelocityLimits,
+    /// The oldest range reading that still counts, seconds.
+    pub max_range_age_s: f64,
+    /// False for a robot with no range sensor configured.
+    pub has_ranges: bool,
+}
+
+impl CommandGuard {
+    /// `command` as it may go out, given the freshest `reading` (a scan and its age, seconds).
+    pub fn check(&self, command: [f64; 3], reading: Option<(&Scan, f64)>) -> [f64; 3] {
+        if command[0] == 0.0 && command[1] == 0.0 {
+            return command;
+        }
+        let fresh = reading.filter(|(_, age)| *age <= self.max_range_age_s).map(|(scan, _)| scan);
+        let config =
+            SafetyConfig { drive_without_ranges: self.config.drive_without_ranges && !self.has_ranges, ..self.config };
+        let Ok(action) = Action::clamped(command[0] as f32, command[1] as f32, command[2] as f32) else {
+            return [0.0; 3];
+        };
+        let safe = safe_action(action, fresh, None, &self.limits, &config);
+        // Rotation always passes as it came; only translation is changed.
+        if safe == action { command } else { [f64::from(safe.vx()), f64::from(safe.vy()), command[2]] }
+    }
 }
 
 /// Wraps a robot so that every command passes the checks of this module.
@@ -197,6 +256,30 @@ impl<R: Robot> SafetyLayer<R> {
     /// How many commands the obstacle stop (or the slide) has changed.
     pub fn interventions(&self) -> u64 {
         self.interventions
+    }
+
+    /// Observes once and refuses a robot that reports no obstacle range (neither a scan nor a
+    /// nearest distance), on which every translation would be stopped, unless the config says
+    /// `drive_without_ranges`: call it before collecting or driving, so that a robot without
+    /// a range sensor fails at once, saying so.
+    ///
+    /// # Errors
+    ///
+    /// The robot's observation error, and [`Error::InvalidConfig`] for a robot without ranges.
+    pub fn ensure_ranges(&mut self) -> Result<()> {
+        let obs = self.observe()?;
+        if obs.scan.is_none() && obs.nearest_obstacle_m.is_none() && !self.config.drive_without_ranges {
+            return Err(Error::config(
+                "drive_without_ranges",
+                false,
+                format!(
+                    "{} reports no obstacle range, so the safety layer cannot stop it before an obstacle; give it a \
+                     range sensor, or set drive_without_ranges = true in the safety config (only for a robot on a stand)",
+                    self.robot().name()
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// True once the watchdog has stopped the robot since the last command.

@@ -16,6 +16,7 @@
 use minav_core::{Result, Robot};
 use serde::{Deserialize, Serialize};
 
+use crate::safety::SafetyConfig;
 use crate::sim::{SimConfig, SimRobot};
 
 /// Which robot, with its driver's settings.
@@ -66,6 +67,35 @@ impl RobotSpec {
             #[cfg(feature = "limo")]
             RobotSpec::Limo(_) => "limo",
         }
+    }
+
+    /// The obstacle stop for this robot: the simulator's [`SafetyConfig::default`], or the one
+    /// in the driver's config (which streams every command through it), by default sized from
+    /// the robot's footprint and sensor mounting (`Go2Config::default_safety`,
+    /// `LimoConfig::default_safety`).
+    pub fn safety(&self) -> SafetyConfig {
+        match self {
+            RobotSpec::Sim(_) => SafetyConfig::default(),
+            #[cfg(feature = "go2")]
+            RobotSpec::Go2(config) => config.safety,
+            #[cfg(feature = "limo")]
+            RobotSpec::Limo(spec) => spec.driver.safety,
+        }
+    }
+
+    /// The spec with `safety` as its obstacle stop (the driver's, for a hardware robot; the
+    /// simulator has none of its own: put it behind a [`SafetyLayer`](crate::safety::SafetyLayer)
+    /// with the same config).
+    #[must_use]
+    pub fn with_safety(mut self, safety: SafetyConfig) -> Self {
+        match &mut self {
+            RobotSpec::Sim(_) => {}
+            #[cfg(feature = "go2")]
+            RobotSpec::Go2(config) => config.safety = safety,
+            #[cfg(feature = "limo")]
+            RobotSpec::Limo(spec) => spec.driver.safety = safety,
+        }
+        self
     }
 
     /// Opens the robot. A hardware driver waits for its robot's first state (its startup

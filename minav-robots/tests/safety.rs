@@ -141,7 +141,9 @@ proptest! {
     #[test]
     fn nan_never_reaches_the_robot(commands in proptest::collection::vec(minav_core::testing::strategies::raw_action_components(), 1..40)) {
         let rec = Recorder::default();
-        let mut layer = SafetyLayer::new(rec.clone(), SafetyConfig::default()).unwrap();
+        // The recorder reports no ranges: let translation through, to see every component.
+        let config = SafetyConfig { drive_without_ranges: true, ..SafetyConfig::default() };
+        let mut layer = SafetyLayer::new(rec.clone(), config).unwrap();
         for c in &commands {
             let stops_before = rec.log.borrow().1;
             let result = layer.command_raw(*c);
@@ -178,8 +180,88 @@ fn without_a_scan_only_straight_retreat_passes_near_an_obstacle() {
     let back = Action::new(-0.5, 0.0, 0.0).unwrap();
     assert_eq!(safe_action(back, None, Some(0.2), &lim, &cfg), back);
     assert_eq!(safe_action(fwd, None, Some(2.0), &lim, &cfg), fwd);
-    assert_eq!(safe_action(fwd, None, None, &lim, &cfg), fwd);
     assert!(SafetyConfig { stop_distance_m: -1.0, ..cfg }.validate().is_err());
+}
+
+/// With no range at all, no translation passes, unless the config says to drive without ranges;
+/// a direction no ray of the scan covers counts as blocked.
+#[test]
+fn without_any_range_or_in_an_unseen_direction_translation_stops() {
+    use minav_robots::safety::safe_action;
+    let (cfg, lim) = (SafetyConfig::default(), VelocityLimits::default());
+    let fwd = Action::new(0.5, 0.2, 0.3).unwrap();
+    assert_eq!(safe_action(fwd, None, None, &lim, &cfg).to_array(), [0.0, 0.0, 0.3]);
+    let stand = SafetyConfig { drive_without_ranges: true, ..cfg };
+    assert_eq!(safe_action(fwd, None, None, &lim, &stand), fwd);
+    // Three rays, right, front and left (the Go2's range_info): backwards is unseen.
+    let rays = minav_core::Scan {
+        angle_min_rad: -std::f32::consts::FRAC_PI_2,
+        angle_increment_rad: std::f32::consts::FRAC_PI_2,
+        ranges_m: vec![5.0, 5.0, 5.0],
+    };
+    assert_eq!(safe_action(fwd, Some(&rays), None, &lim, &cfg), fwd);
+    let back = Action::new(-0.5, 0.0, 0.0).unwrap();
+    assert_eq!(safe_action(back, Some(&rays), None, &lim, &cfg), Action::ZERO);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+    /// The driver's guard, for any sequence of commands and readings (it keeps no state, so this
+    /// holds at any command rate): no command with translation towards an obstacle nearer than
+    /// the stop distance goes out, no translation goes out on a reading older than the age limit
+    /// or on none, and rotation is never changed.
+    #[test]
+    fn no_guarded_command_closes_on_a_near_obstacle_or_drives_blind(
+        steps in proptest::collection::vec(
+            (minav_core::testing::strategies::action(), 0.05f32..3.0, 0.0f32..360.0, proptest::option::of(0.0f64..1.0)),
+            1..60,
+        ),
+    ) {
+        use minav_robots::safety::CommandGuard;
+        let lim = VelocityLimits::default();
+        let guard = CommandGuard { config: SafetyConfig::default(), limits: lim, max_range_age_s: 0.25, has_ranges: true };
+        for (a, d, wall_deg, age) in steps {
+            let scan = wall_scan(d, wall_deg);
+            let cmd = a.to_array().map(f64::from);
+            let out = guard.check(cmd, age.map(|age| (&scan, age)));
+            prop_assert_eq!(out[2], cmd[2], "rotation passes");
+            let (vx, vy) = (out[0] * lim.vx_mps, out[1] * lim.vy_mps);
+            if vx == 0.0 && vy == 0.0 {
+                continue;
+            }
+            prop_assert!(age.is_some_and(|a| a <= 0.25), "translation on a stale or missing reading: {out:?}");
+            let bearing = vy.atan2(vx) as f32;
+            let near = scan.nearest_within(bearing, 60f32.to_radians());
+            prop_assert!(near >= guard.config.stop_distance_m, "towards an obstacle at {near} m: {cmd:?} -> {out:?}");
+        }
+    }
+}
+
+/// A robot without a range sensor drives only when the config allows it, and then only if the
+/// driver says it has none (a range sensor that stopped reporting still stops translation).
+#[test]
+fn the_guard_drives_without_ranges_only_for_a_robot_that_has_none() {
+    use minav_robots::safety::CommandGuard;
+    let lim = VelocityLimits::default();
+    let stand = SafetyConfig { drive_without_ranges: true, ..SafetyConfig::default() };
+    let cmd = [0.5, 0.0, 0.1];
+    let none = CommandGuard { config: stand, limits: lim, max_range_age_s: 0.25, has_ranges: false };
+    assert_eq!(none.check(cmd, None), cmd);
+    assert_eq!(CommandGuard { has_ranges: true, ..none }.check(cmd, None), [0.0, 0.0, 0.1]);
+    let strict = CommandGuard { config: SafetyConfig::default(), ..none };
+    assert_eq!(strict.check(cmd, None), [0.0, 0.0, 0.1]);
+}
+
+/// The stop distance grows with the sensor's distance to the body's edge, the speed, the
+/// reaction time and a weaker brake.
+#[test]
+fn the_stop_distance_covers_the_body_the_reaction_and_the_braking() {
+    use minav_robots::safety::stop_distance_for;
+    let d = stop_distance_for(0.05, 0.5, 0.27, 1.0, 0.1);
+    assert!((f64::from(d) - (0.05 + 0.135 + 0.125 + 0.1)).abs() < 1e-6, "{d}");
+    assert!(stop_distance_for(0.3, 0.5, 0.27, 1.0, 0.1) > d);
+    assert!(stop_distance_for(0.05, 1.0, 0.27, 1.0, 0.1) > d);
+    assert!(stop_distance_for(0.05, 0.5, 0.27, 0.5, 0.1) > d);
 }
 
 #[test]

@@ -202,6 +202,7 @@ impl FakeGo2 {
             domain: self.domain,
             state_timeout_s: 5.0,
             range_timeout_s: 5.0,
+            range_max_age_s: 5.0,
             startup_timeout_s: 30.0,
             ..Go2Config::default()
         }
@@ -304,7 +305,40 @@ fn the_range_stop_engages() {
     assert_eq!(executed.vx(), 0.0, "no translation towards the obstacle");
     assert_eq!(executed.wz(), 0.5, "rotation allowed");
     assert!(eventually(|| fake.last_move().is_some_and(|m| m[0] == 0.0)), "streamed: {:?}", fake.last_move());
-    assert_eq!(safe.command(Action::new(-0.5, 0.0, 0.0).unwrap()).unwrap().vx(), -0.5, "retreat allowed");
+    // range_info has no ray behind the head: backwards is unseen, so it is stopped too, while
+    // sideways, where a ray sees 2 m, is allowed.
+    assert_eq!(safe.command(Action::new(-0.5, 0.0, 0.0).unwrap()).unwrap().vx(), 0.0, "no retreat into the unseen");
+    assert_eq!(safe.command(Action::new(0.0, 0.5, 0.0).unwrap()).unwrap().vy(), 0.5, "sideways allowed");
+}
+
+/// The driver checks every Move it streams, not only the actions the safety layer sees: a
+/// command sent past the layer towards a near obstacle goes out without translation, and so does
+/// one on a range reading older than the age limit, while rotation goes out.
+#[test]
+fn every_streamed_move_is_checked_against_the_freshest_range() {
+    let fake = FakeGo2::start(64);
+    fake.control.lock().unwrap().front_m = 0.25;
+    let mut robot = Go2Robot::open(fake.config(), None).unwrap();
+    robot.command(Action::new(1.0, 0.0, 0.5).unwrap()).unwrap();
+    assert!(
+        eventually(|| fake.last_move().is_some_and(|m| m[0] == 0.0 && m[2] > 0.0)),
+        "towards the obstacle: {:?}",
+        fake.last_move()
+    );
+    drop(robot);
+    fake.control.lock().unwrap().front_m = 3.0;
+    let config = Go2Config { range_max_age_s: 0.3, ..fake.config() };
+    let mut robot = Go2Robot::open(config, None).unwrap();
+    fake.control.lock().unwrap().range = false;
+    sleep_s(0.5);
+    let t = Instant::now();
+    robot.command(Action::new(1.0, 0.0, 0.5).unwrap()).unwrap();
+    assert!(
+        eventually(|| fake.moves_since(t).last().is_some_and(|m| m.1[2] > 0.0)),
+        "rotation goes out: {:?}",
+        fake.last_move()
+    );
+    assert!(fake.moves_since(t).iter().all(|m| m.1[0] == 0.0), "translation on a stale range: {:?}", fake.last_move());
 }
 
 #[test]

@@ -166,6 +166,10 @@ impl FakeLimo {
             lidar: LidarMounting::default(),
             feedback_timeout_s: 3.0,
             lidar_timeout_s: 3.0,
+            // Without the LiDAR the driver lets no translation through unless told to (a base
+            // on a stand, as here); the fake's revolutions are slower than the default age limit.
+            lidar_max_age_s: 3.0,
+            safety: minav_robots::safety::SafetyConfig { drive_without_ranges: !lidar, ..LimoConfig::default_safety() },
             ..Default::default()
         }
     }
@@ -205,6 +209,24 @@ fn camera() -> Box<JpegFrames> {
 
 fn sleep_s(s: f64) {
     std::thread::sleep(Duration::from_secs_f64(s));
+}
+
+/// Without a LiDAR and without the explicit override, no streamed command translates; rotation
+/// still goes out.
+#[test]
+fn without_a_lidar_the_stream_carries_no_translation_unless_overridden() {
+    let fake = FakeLimo::start(MotionMode::Differential);
+    let config = LimoConfig { safety: LimoConfig::default_safety(), ..fake.config(false) };
+    let mut robot = LimoRobot::open(config, camera()).unwrap();
+    let t0 = Instant::now();
+    for _ in 0..3 {
+        robot.command(Action::new(1.0, 0.0, 0.5).unwrap()).unwrap();
+        sleep_s(0.2);
+    }
+    let cmds = fake.commands_since(t0);
+    assert!(cmds.len() > 10, "{} commands", cmds.len());
+    assert!(cmds.iter().all(|(_, m)| m.linear == 0 && m.lateral == 0), "translation went out: {:?}", cmds.last());
+    assert!(cmds.last().unwrap().1.angular > 0, "rotation goes out: {:?}", cmds.last());
 }
 
 #[test]

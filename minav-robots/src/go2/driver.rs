@@ -16,6 +16,7 @@ use super::cdr::CdrType;
 use super::dds::{Xcdr1, participant, reader_qos, writer_qos};
 use super::msg::{PointCloud2, PointStamped, Request, Response, SportModeState, api, topic};
 use crate::camera::{FrameSource, decode_jpeg};
+use crate::safety::{CommandGuard, SafetyConfig, stop_distance_for};
 use crate::streamer::{DriverStream, StreamerConfig, StreamerThread};
 
 /// Where the driver takes the obstacle range for the safety layer from.
@@ -110,6 +111,13 @@ pub struct Go2Config {
     pub state_timeout_s: f64,
     /// With no range for this long the driver stops and reports. Default 1 s.
     pub range_timeout_s: f64,
+    /// A range reading older than this no longer lets translation through: every command the
+    /// driver streams is checked against the freshest reading ([`CommandGuard`]). Default
+    /// 0.25 s (the LiDAR's topics arrive at 10-15 Hz).
+    pub range_max_age_s: f64,
+    /// The obstacle stop every streamed command is checked against (and the safety layer's
+    /// default for this robot): [`Go2Config::default_safety`].
+    pub safety: SafetyConfig,
     /// How long opening waits for the first state (DDS discovery takes a few seconds).
     /// Default 10 s.
     pub startup_timeout_s: f64,
@@ -133,6 +141,8 @@ impl Default for Go2Config {
             request_timeout_s: 1.0,
             state_timeout_s: 0.5,
             range_timeout_s: 1.0,
+            range_max_age_s: 0.25,
+            safety: Self::default_safety(),
             startup_timeout_s: 10.0,
             range_source: RangeSource::Auto,
             cloud: CloudSector::default(),
@@ -142,6 +152,16 @@ impl Default for Go2Config {
 }
 
 impl Go2Config {
+    /// The Go2's obstacle stop: the ranges come from the LiDAR in its head, about 5 cm behind
+    /// the body's front edge, so the stop distance ([`stop_distance_for`]) is that, plus 0.15 m
+    /// covered at the default 0.5 m/s while a reading ages to the 0.25 s limit and one 20 Hz
+    /// command goes out, plus 0.125 m of braking at 1 m/s^2, plus a 0.1 m margin: 0.425 m from
+    /// the sensor. Behind the head the rays of `range_info` do not look, so backwards motion is
+    /// stopped unless the cloud covers it.
+    pub fn default_safety() -> SafetyConfig {
+        SafetyConfig { stop_distance_m: stop_distance_for(0.05, 0.5, 0.25 + 0.05, 1.0, 0.1), ..SafetyConfig::default() }
+    }
+
     /// Checks every field.
     ///
     /// # Errors
@@ -160,12 +180,14 @@ impl Go2Config {
             ("request_timeout_s", self.request_timeout_s),
             ("state_timeout_s", self.state_timeout_s),
             ("range_timeout_s", self.range_timeout_s),
+            ("range_max_age_s", self.range_max_age_s),
             ("startup_timeout_s", self.startup_timeout_s),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(Error::config(field, v, "must be finite and > 0"));
             }
         }
+        self.safety.validate()?;
         if !(1..=3600).contains(&self.cloud.bins) {
             return Err(Error::config("cloud.bins", self.cloud.bins, "must be in 1..=3600"));
         }
@@ -230,17 +252,23 @@ fn health(s: &State, config: &Go2Config, now: f64) -> Result<()> {
     Ok(())
 }
 
-/// The range reading in use: which source, borrowed from the state.
+/// The range reading in use: which source, borrowed from the state, and when it arrived.
 enum Range<'a> {
-    Info(&'a PointStamped),
-    Cloud(&'a Scan),
+    Info(&'a PointStamped, f64),
+    Cloud(&'a Scan, f64),
 }
 
 impl Range<'_> {
     fn scan(self) -> Scan {
         match self {
-            Range::Info(p) => range_info_scan(p),
-            Range::Cloud(c) => c.clone(),
+            Range::Info(p, _) => range_info_scan(p),
+            Range::Cloud(c, _) => c.clone(),
+        }
+    }
+
+    fn received_s(&self) -> f64 {
+        match self {
+            Range::Info(_, t) | Range::Cloud(_, t) => *t,
         }
     }
 }
@@ -249,8 +277,8 @@ impl Range<'_> {
 /// check that runs before every command costs no allocation).
 fn fresh_range<'a>(s: &'a State, config: &Go2Config, now: f64) -> Option<Range<'a>> {
     let fresh = |t: f64| now - t <= config.range_timeout_s;
-    let info = || s.range.as_ref().filter(|(_, t)| fresh(*t)).map(|(p, _)| Range::Info(p));
-    let cloud = || s.cloud.as_ref().filter(|(_, t)| fresh(*t)).map(|(c, _)| Range::Cloud(c));
+    let info = || s.range.as_ref().filter(|(_, t)| fresh(*t)).map(|(p, t)| Range::Info(p, *t));
+    let cloud = || s.cloud.as_ref().filter(|(_, t)| fresh(*t)).map(|(c, t)| Range::Cloud(c, *t));
     match config.range_source {
         RangeSource::Auto => info().or_else(cloud),
         RangeSource::RangeInfo => info(),
@@ -503,14 +531,26 @@ impl Go2Robot {
 
         let (sink_link, sink_config) = (link, config.clone());
         let limits = config.limits;
+        let guard = CommandGuard {
+            config: config.safety,
+            limits,
+            max_range_age_s: config.range_max_age_s,
+            has_ranges: config.range_source != RangeSource::None,
+        };
         robot.stream.start(StreamerThread::spawn(config.streamer(), move |cmd| {
             if cmd == [0.0; 3] {
                 return sink_link.send_move([0.0; 3]);
             }
-            if let Err(e) = health(&sink_link.shared.lock(), &sink_config, monotonic_s()) {
-                let _ = sink_link.send_move([0.0; 3]);
-                return Err(e);
-            }
+            let cmd = {
+                let (s, now) = (sink_link.shared.lock(), monotonic_s());
+                if let Err(e) = health(&s, &sink_config, now) {
+                    drop(s);
+                    let _ = sink_link.send_move([0.0; 3]);
+                    return Err(e);
+                }
+                let reading = fresh_range(&s, &sink_config, now).map(|r| (now - r.received_s(), r.scan()));
+                guard.check(cmd, reading.as_ref().map(|(age, scan)| (scan, *age)))
+            };
             sink_link.send_move([cmd[0] * limits.vx_mps, cmd[1] * limits.vy_mps, cmd[2] * limits.wz_radps])
         })?);
         Ok(robot)

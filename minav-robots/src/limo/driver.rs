@@ -16,6 +16,7 @@ use super::protocol::{
     DEFAULT_FAULT_MASK, DecoderStats, FrameDecoder, Message, Motion, MotionMode, Odometry, SystemState, map_velocity,
 };
 use crate::camera::FrameSource;
+use crate::safety::{CommandGuard, SafetyConfig, stop_distance_for};
 use crate::streamer::{DriverStream, StreamerConfig, StreamerThread};
 
 /// Everything the Limo driver needs to know. The defaults are the Jetson Nano's UART at
@@ -47,6 +48,14 @@ pub struct LimoConfig {
     pub feedback_timeout_s: f64,
     /// With no LiDAR revolution for this long the driver stops and reports. Default 1.0 s.
     pub lidar_timeout_s: f64,
+    /// A LiDAR revolution older than this no longer lets translation through: every command the
+    /// driver streams is checked against the latest revolution ([`CommandGuard`]). Default
+    /// 0.3 s (the YDLIDAR turns at 6-12 Hz).
+    pub lidar_max_age_s: f64,
+    /// The obstacle stop every streamed command is checked against (and the safety layer's
+    /// default for this robot): [`LimoConfig::default_safety`]. Without a LiDAR the driver lets
+    /// no translation through unless `drive_without_ranges` is set.
+    pub safety: SafetyConfig,
     /// How long to wait for the first chassis frame (and LiDAR revolution) when opening.
     /// Default 2 s.
     pub startup_timeout_s: f64,
@@ -69,6 +78,8 @@ impl Default for LimoConfig {
             action_rate_hz: 5.0,
             feedback_timeout_s: 0.5,
             lidar_timeout_s: 1.0,
+            lidar_max_age_s: 0.3,
+            safety: Self::default_safety(),
             startup_timeout_s: 2.0,
             fault_mask: DEFAULT_FAULT_MASK,
         }
@@ -76,6 +87,14 @@ impl Default for LimoConfig {
 }
 
 impl LimoConfig {
+    /// The Limo's obstacle stop: the LiDAR sits on top, about 0.1 m behind the body's front
+    /// edge, so the stop distance ([`stop_distance_for`]) is that, plus 0.16 m covered at the
+    /// default 0.5 m/s while a revolution ages to the 0.3 s limit and one 50 Hz command goes
+    /// out, plus 0.125 m of braking at 1 m/s^2, plus a 0.1 m margin: 0.485 m from the sensor.
+    pub fn default_safety() -> SafetyConfig {
+        SafetyConfig { stop_distance_m: stop_distance_for(0.1, 0.5, 0.3 + 0.02, 1.0, 0.1), ..SafetyConfig::default() }
+    }
+
     /// Checks every field.
     ///
     /// # Errors
@@ -84,6 +103,7 @@ impl LimoConfig {
     pub fn validate(&self) -> Result<()> {
         self.limits.validate()?;
         self.lidar.validate()?;
+        self.safety.validate()?;
         if !(self.command_rate_hz.is_finite() && self.command_rate_hz >= 20.0) {
             return Err(Error::config(
                 "command_rate_hz",
@@ -94,6 +114,7 @@ impl LimoConfig {
         for (field, v) in [
             ("feedback_timeout_s", self.feedback_timeout_s),
             ("lidar_timeout_s", self.lidar_timeout_s),
+            ("lidar_max_age_s", self.lidar_max_age_s),
             ("startup_timeout_s", self.startup_timeout_s),
         ] {
             if !(v.is_finite() && v > 0.0) {
@@ -400,15 +421,27 @@ impl LimoRobot {
         let (sink_shared, sink_writer, sink_config, mode) =
             (shared.clone(), writer.clone(), config.clone(), robot.mode);
         let limits = config.limits;
+        let guard = CommandGuard {
+            config: config.safety,
+            limits,
+            max_range_age_s: config.lidar_max_age_s,
+            has_ranges: config.lidar_port.is_some(),
+        };
         robot.stream.start(StreamerThread::spawn(config.streamer(), move |cmd| {
             let zero = Message::MotionCommand(Motion::default());
             if cmd == [0.0; 3] {
                 return write_message(&sink_writer, zero, &sink_config.port);
             }
-            if let Err(e) = health(&lock(&sink_shared), &sink_config, monotonic_s()) {
-                let _ = write_message(&sink_writer, zero, &sink_config.port);
-                return Err(e);
-            }
+            let cmd = {
+                let (s, now) = (lock(&sink_shared), monotonic_s());
+                if let Err(e) = health(&s, &sink_config, now) {
+                    drop(s);
+                    let _ = write_message(&sink_writer, zero, &sink_config.port);
+                    return Err(e);
+                }
+                let reading = s.scan.as_ref().zip(s.last_scan_s).map(|(scan, t)| (scan, now - t));
+                guard.check(cmd, reading)
+            };
             let m = map_velocity(mode, cmd[0] * limits.vx_mps, cmd[1] * limits.vy_mps, cmd[2] * limits.wz_radps);
             write_message(&sink_writer, Message::MotionCommand(m.command), &sink_config.port)
         })?);
