@@ -1,6 +1,7 @@
-//! The stages run one by one with a recipe give what the quickstart gives with it: the same
-//! recording, datasets, checkpoints, ranking and evaluated episodes, byte for byte. Each stage
-//! records how it was made in its own `meta.json`, so those are not compared.
+//! The example programs as a user runs them. The stages run one by one with a recipe give what
+//! the quickstart gives with it: the same recording, datasets, checkpoints, ranking and
+//! evaluated episodes, byte for byte (each stage records how it was made in its own
+//! `meta.json`, so those are not compared); `capture_goal` takes the camera's view.
 //!
 //! The test runs the example binaries that `cargo test` builds beside it
 //! (`target/<profile>/examples/`).
@@ -130,4 +131,25 @@ fn the_stages_one_by_one_give_the_quickstarts_data_checkpoints_and_episodes() {
     for key in ["success_rate", "false_arrival_rate", "mean_time_s", "stl", "eval"] {
         assert_eq!(a[key], b[key], "report.json {key}");
     }
+}
+
+/// `capture_goal` writes each photo at the camera's size with the pose it was taken at, which
+/// `navigate` takes as its goal.
+#[test]
+fn a_captured_goal_is_the_cameras_view_with_its_pose() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("goals");
+    run("capture_goal", &[&"--camera", &"24x32", &"--start", &"2.5,1.5,0.5", &"--out", &out]);
+    let image = minav_examples::read_image(&out.join("goal-0.png")).unwrap();
+    assert_eq!((image.width(), image.height()), (32, 24));
+    let about = json(&out.join("goal-0.json"));
+    assert_eq!((about["schema"].as_str(), about["robot"].as_str()), (Some("minav.goal"), Some("sim:simple")));
+    assert_eq!(about["pose"], serde_json::json!({"x": 2.5, "y": 1.5, "yaw": 0.5}));
+    let sim = minav_robots::sim::SimConfig {
+        camera: minav_robots::sim::CameraConfig { width: 32, height: 24, ..Default::default() },
+        seed: 1,
+        ..Default::default()
+    };
+    let rendered = minav_robots::sim::SimRobot::new(sim).unwrap().render(&minav_core::Pose2::new(2.5, 1.5, 0.5));
+    assert!(rendered == image, "the photo is the camera's view at that pose");
 }
