@@ -48,11 +48,9 @@ impl Robot for BoxBot {
         let p = self.pose;
         let nearest = p.x.min(SIDE - p.x).min(p.y).min(SIDE - p.y).max(0.0);
         Ok(Observation {
-            timestamp_s: self.now_s,
-            frame: view(&p),
             pose: Some(p),
             nearest_obstacle_m: Some(nearest as f32),
-            scan: None,
+            ..Observation::new(self.now_s, view(&p))
         })
     }
 

@@ -105,6 +105,12 @@ fn recording(args: &Args) -> Result<serde_json::Value> {
             duration / 60.0
         );
         println!("  {} with a pose; the safety layer changed {} commands", s.with_pose, s.safety_modified);
+        let lag =
+            s.mean_capture_lag_s.map_or(String::new(), |l| format!(", captured {:.0} ms before, on average", 1e3 * l));
+        println!(
+            "  {} with the velocity the robot measured, {} with the frame's capture time{lag}",
+            s.with_measured, s.with_capture_time
+        );
         if let Some((w, h)) = s.frame_size {
             println!("  frames {w}x{h}");
         }
@@ -122,6 +128,7 @@ fn recording(args: &Args) -> Result<serde_json::Value> {
         "kind": "recording", "path": args.path, "robot": m.robot, "noise": m.noise, "action_rate_hz": m.action_rate_hz,
         "seed": m.seed, "records": s.records, "episodes": s.episodes, "segments": reader.segments().len(),
         "duration_s": duration, "with_pose": s.with_pose, "safety_modified": s.safety_modified,
+        "with_measured": s.with_measured, "with_capture_time": s.with_capture_time, "mean_capture_lag_s": s.mean_capture_lag_s,
         "frame_size": s.frame_size, "torn_tail": s.torn_tail.map(|t| json!({"segment": t.segment, "offset": t.offset, "bytes": t.bytes, "reason": t.reason})),
     }))
 }

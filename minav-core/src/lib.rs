@@ -45,8 +45,7 @@
 //! struct Dummy { clock: ManualClock }
 //! impl Robot for Dummy {
 //!     fn observe(&mut self) -> Result<Observation> {
-//!         Ok(Observation { timestamp_s: self.clock.now_s(), frame: RgbImage::filled(16, 16, [90, 90, 90])?,
-//!                          pose: None, nearest_obstacle_m: None, scan: None })
+//!         Ok(Observation::new(self.clock.now_s(), RgbImage::filled(16, 16, [90, 90, 90])?))
 //!     }
 //!     fn command(&mut self, action: Action) -> Result<Action> { Ok(action) }
 //!     fn stop(&mut self) -> Result<()> { Ok(()) }

@@ -161,6 +161,8 @@ pub fn collect(
                     executed,
                     pose: obs.pose,
                     nearest_obstacle_m: obs.nearest_obstacle_m,
+                    measured: obs.velocity,
+                    frame_captured_s: obs.frame_captured_s,
                     end,
                     frame: Frame::jpeg(&obs.frame, config.jpeg_quality)?,
                 })?;

@@ -243,7 +243,12 @@ fn quantization_tables(bytes: &[u8]) -> Option<Vec<u8>> {
     (!tables.is_empty()).then_some(tables)
 }
 
-/// One control step.
+/// One control step. Its payload, little-endian: timestamp f64, episode u32, step u32, flags
+/// u8 (1 pose, 2 obstacle, 4 truncated, 8 terminated, 16 measured velocity, 32 frame capture
+/// time), the commanded and the executed action (3 x f32 each), then as the flags say the pose
+/// (3 x f64), the obstacle distance (f32), the measured velocity (3 x f32) and the capture time
+/// (f64), then the frame (format u8, 3 reserved bytes, width u16, height u16, length u32, the
+/// bytes).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Record {
     /// The robot's clock at the observation, seconds.
@@ -260,6 +265,11 @@ pub struct Record {
     pub pose: Option<Pose2>,
     /// The nearest obstacle distance at the observation, metres, if known.
     pub nearest_obstacle_m: Option<f32>,
+    /// The body velocity the robot measured at the observation (v_x, v_y in m/s, omega_z in
+    /// rad/s), if it reports one: what it did, beside what it was told.
+    pub measured: Option<[f32; 3]>,
+    /// When the camera captured the frame, on the robot's clock (as `timestamp_s`), if known.
+    pub frame_captured_s: Option<f64>,
     /// Whether the episode ended after this step.
     pub end: EpisodeEnd,
     /// The camera frame seen at this step.
@@ -270,6 +280,8 @@ const FLAG_POSE: u8 = 1;
 const FLAG_OBSTACLE: u8 = 2;
 const FLAG_TRUNCATED: u8 = 4;
 const FLAG_TERMINATED: u8 = 8;
+const FLAG_MEASURED: u8 = 16;
+const FLAG_CAPTURED: u8 = 32;
 
 impl Record {
     /// The payload bytes (without the frame marker, length and CRC).
@@ -289,6 +301,12 @@ impl Record {
         if self.nearest_obstacle_m.is_some() {
             flags |= FLAG_OBSTACLE;
         }
+        if self.measured.is_some() {
+            flags |= FLAG_MEASURED;
+        }
+        if self.frame_captured_s.is_some() {
+            flags |= FLAG_CAPTURED;
+        }
         flags |= match self.end {
             EpisodeEnd::Continues => 0,
             EpisodeEnd::Truncated => FLAG_TRUNCATED,
@@ -305,6 +323,12 @@ impl Record {
         }
         if let Some(d) = self.nearest_obstacle_m {
             out.extend_from_slice(&d.to_le_bytes());
+        }
+        for v in self.measured.iter().flatten() {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        if let Some(t) = self.frame_captured_s {
+            out.extend_from_slice(&t.to_le_bytes());
         }
         let (format, (w, h), bytes): (u8, _, &[u8]) = match &self.frame {
             Frame::Jpeg { width, height, bytes } => (0, (*width, *height), bytes),
@@ -329,9 +353,8 @@ impl Record {
         let episode = c.u32()?;
         let step = c.u32()?;
         let flags = c.u8()?;
-        if flags & !(FLAG_POSE | FLAG_OBSTACLE | FLAG_TRUNCATED | FLAG_TERMINATED) != 0
-            || flags & (FLAG_TRUNCATED | FLAG_TERMINATED) == (FLAG_TRUNCATED | FLAG_TERMINATED)
-        {
+        let known = FLAG_POSE | FLAG_OBSTACLE | FLAG_TRUNCATED | FLAG_TERMINATED | FLAG_MEASURED | FLAG_CAPTURED;
+        if flags & !known != 0 || flags & (FLAG_TRUNCATED | FLAG_TERMINATED) == (FLAG_TRUNCATED | FLAG_TERMINATED) {
             return Err(format!("bad flags {flags:#04x}"));
         }
         let mut a = [0f32; 6];
@@ -359,6 +382,24 @@ impl Record {
         } else {
             None
         };
+        let measured = if flags & FLAG_MEASURED != 0 {
+            let v = [c.f32()?, c.f32()?, c.f32()?];
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(format!("measured velocity is {v:?}"));
+            }
+            Some(v)
+        } else {
+            None
+        };
+        let frame_captured_s = if flags & FLAG_CAPTURED != 0 {
+            let t = c.f64()?;
+            if !t.is_finite() {
+                return Err(format!("frame capture time is {t}"));
+            }
+            Some(t)
+        } else {
+            None
+        };
         let end = if flags & FLAG_TRUNCATED != 0 {
             EpisodeEnd::Truncated
         } else if flags & FLAG_TERMINATED != 0 {
@@ -380,7 +421,19 @@ impl Record {
             1 => Frame::Raw(RgbImage::new(u32::from(w), u32::from(h), bytes.to_vec()).map_err(|e| e.to_string())?),
             f => return Err(format!("unknown frame format {f}")),
         };
-        Ok(Self { timestamp_s, episode, step, commanded, executed, pose, nearest_obstacle_m, end, frame })
+        Ok(Self {
+            timestamp_s,
+            episode,
+            step,
+            commanded,
+            executed,
+            pose,
+            nearest_obstacle_m,
+            measured,
+            frame_captured_s,
+            end,
+            frame,
+        })
     }
 
     /// The framed bytes: marker, length, CRC and payload.
@@ -915,7 +968,7 @@ impl RecordingReader {
     pub fn summary(&self) -> Result<RecordingSummary> {
         let mut it = self.records();
         let mut s = RecordingSummary::default();
-        let mut last_episode = None;
+        let (mut last_episode, mut lag_sum) = (None, 0.0);
         for r in it.by_ref() {
             let r = r?;
             if last_episode != Some(r.episode) {
@@ -929,8 +982,14 @@ impl RecordingReader {
             s.records += 1;
             s.with_pose += u64::from(r.pose.is_some());
             s.safety_modified += u64::from(r.commanded != r.executed);
+            s.with_measured += u64::from(r.measured.is_some());
+            if let Some(t) = r.frame_captured_s {
+                s.with_capture_time += 1;
+                lag_sum += r.timestamp_s - t;
+            }
             s.frame_size = Some(r.frame.size());
         }
+        s.mean_capture_lag_s = (s.with_capture_time > 0).then(|| lag_sum / s.with_capture_time as f64);
         let report = it.report();
         s.torn_tail = report.torn_tail;
         s.skipped = report.skipped;
@@ -953,6 +1012,13 @@ pub struct RecordingSummary {
     pub with_pose: u64,
     /// Records whose executed action differs from the commanded one (the safety layer acted).
     pub safety_modified: u64,
+    /// Records with the body velocity the robot measured.
+    pub with_measured: u64,
+    /// Records with the frame's capture time.
+    pub with_capture_time: u64,
+    /// The mean time from a frame's capture to its record's timestamp, seconds, over the
+    /// records that have one.
+    pub mean_capture_lag_s: Option<f64>,
     /// The last frame's size.
     pub frame_size: Option<(u32, u32)>,
     /// The torn tail, if any.

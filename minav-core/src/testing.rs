@@ -524,11 +524,9 @@ impl Robot for FakeRobot {
         }
         self.observations += 1;
         Ok(Observation {
-            timestamp_s: self.clock.now_s(),
-            frame: (self.view)(&self.pose)?,
             pose: (!self.blind).then_some(self.pose),
             nearest_obstacle_m: self.nearest_side_m(),
-            scan: None,
+            ..Observation::new(self.clock.now_s(), (self.view)(&self.pose)?)
         })
     }
 

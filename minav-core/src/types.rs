@@ -398,7 +398,9 @@ impl Scan {
     }
 }
 
-/// What a robot reports at one instant.
+/// What a robot reports at one instant. Build one with [`Observation::new`] and set what the
+/// robot knows (`Observation { pose: Some(p), ..Observation::new(t, frame) }`), so that fields
+/// added later keep their "unknown" default.
 #[derive(Debug, Clone)]
 pub struct Observation {
     /// The robot's clock, seconds (simulated time in the simulator).
@@ -412,4 +414,25 @@ pub struct Observation {
     /// The range scan, if the robot has one (the safety layer then stops only translation
     /// towards obstacles, not away from them).
     pub scan: Option<Scan>,
+    /// The body velocity the robot measured (v_x, v_y in m/s, omega_z in rad/s), if it reports
+    /// one: what it did, beside the action it was given.
+    pub velocity: Option<[f32; 3]>,
+    /// When the camera captured `frame`, on the robot's clock (as `timestamp_s`), if the device
+    /// says.
+    pub frame_captured_s: Option<f64>,
+}
+
+impl Observation {
+    /// `frame` at `timestamp_s`, with everything else unknown.
+    pub fn new(timestamp_s: f64, frame: RgbImage) -> Self {
+        Self {
+            timestamp_s,
+            frame,
+            pose: None,
+            nearest_obstacle_m: None,
+            scan: None,
+            velocity: None,
+            frame_captured_s: None,
+        }
+    }
 }

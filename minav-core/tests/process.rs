@@ -25,6 +25,8 @@ fn record(i: u32, shade: impl Fn(u32) -> u8) -> Record {
         executed: Action::new(0.25, 0.0, -0.5).unwrap(),
         pose: Some(Pose2::new(f64::from(i) * 0.1, 0.0, 0.0)),
         nearest_obstacle_m: None,
+        measured: None,
+        frame_captured_s: None,
         end: if i % 25 == 24 { EpisodeEnd::Truncated } else { EpisodeEnd::Continues },
         frame: Frame::Raw(img),
     }

@@ -25,6 +25,8 @@ fn record(i: u32) -> Record {
         executed: Action::new(0.0, -0.25, 0.1).unwrap(),
         pose: (!i.is_multiple_of(3)).then(|| Pose2::new(f64::from(i), -1.0, 0.3)),
         nearest_obstacle_m: (i.is_multiple_of(2)).then_some(1.25),
+        measured: i.is_multiple_of(3).then_some([0.25, -0.125, 0.5]),
+        frame_captured_s: (i % 4 == 1).then_some(i as f64 * 0.2 - 0.03),
         end: if i % 10 == 9 { EpisodeEnd::Truncated } else { EpisodeEnd::Continues },
         frame: if i.is_multiple_of(4) { Frame::Raw(img) } else { Frame::jpeg(&img, 90).unwrap() },
     }
@@ -268,6 +270,16 @@ proptest! {
         cut in proptest::option::of(any::<usize>()),
     ) {
         damaged_read_never_panics(&flips, cut);
+    }
+
+    #[test]
+    fn what_the_robot_measured_round_trips_exactly(
+        i in 0u32..1000,
+        measured in proptest::option::of(proptest::array::uniform3(-10.0f32..10.0)),
+        captured in proptest::option::of(-1e6f64..1e6),
+    ) {
+        let r = Record { measured, frame_captured_s: captured, ..record(i) };
+        prop_assert_eq!(Record::decode_payload(&r.encode_payload()).unwrap(), r);
     }
 
     #[test]

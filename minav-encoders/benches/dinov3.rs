@@ -83,6 +83,8 @@ fn memory(frames: u32) {
             executed: a,
             pose: None,
             nearest_obstacle_m: None,
+            measured: None,
+            frame_captured_s: None,
             end,
             frame: Frame::jpeg(&image, 90).expect("jpeg"),
         })

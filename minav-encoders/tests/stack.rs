@@ -43,6 +43,8 @@ fn recording(dir: &Path) {
             executed: Action::ZERO,
             pose: Some(pose),
             nearest_obstacle_m: None,
+            measured: None,
+            frame_captured_s: None,
             end: if i % 120 == 119 { EpisodeEnd::Truncated } else { EpisodeEnd::Continues },
             frame: Frame::jpeg(&view(&pose), 90).unwrap(),
         })

@@ -19,11 +19,22 @@ pub trait FrameSource: Send {
 
     /// A short description for errors and metadata (a device path, "fake").
     fn describe(&self) -> String;
+
+    /// When the device captured the frame [`next_frame`](Self::next_frame) last returned, on
+    /// the process's monotonic clock ([`minav_core::clock::monotonic_s`]), if it says. Default:
+    /// unknown.
+    fn captured_s(&self) -> Option<f64> {
+        None
+    }
 }
 
 impl<F: FrameSource + ?Sized> FrameSource for Box<F> {
     fn next_frame(&mut self) -> Result<RgbImage> {
         (**self).next_frame()
+    }
+
+    fn captured_s(&self) -> Option<f64> {
+        (**self).captured_s()
     }
     fn describe(&self) -> String {
         (**self).describe()

@@ -162,6 +162,18 @@ pub struct V4l2Camera {
     width: u32,
     height: u32,
     timeout_ms: i32,
+    captured_s: Option<f64>,
+}
+
+/// The buffer flag saying its timestamp is on `CLOCK_MONOTONIC`.
+const BUF_FLAG_TIMESTAMP_MONOTONIC: u32 = 0x2000;
+
+/// A buffer's capture time on the process's monotonic clock, from its `CLOCK_MONOTONIC`
+/// timestamp (`[seconds, microseconds]`) and the same clock read at `now_raw_s`, now being
+/// `now_s` on the process's clock; `None` for a timestamp in the future or over 10 s old.
+fn capture_time_s(timestamp: [i64; 2], now_raw_s: f64, now_s: f64) -> Option<f64> {
+    let age = now_raw_s - (timestamp[0] as f64 + timestamp[1] as f64 * 1e-6);
+    (0.0..10.0).contains(&age).then_some(now_s - age)
 }
 
 impl std::fmt::Debug for V4l2Camera {
@@ -243,7 +255,15 @@ impl V4l2Camera {
         }
         let mut t = BUF_TYPE_VIDEO_CAPTURE as i32;
         xioctl(f, VIDIOC_STREAMON, &mut t).map_err(|e| err("VIDIOC_STREAMON failed", e))?;
-        Ok(Self { path: path.into(), fd, buffers, width: pix.width, height: pix.height, timeout_ms: 2000 })
+        Ok(Self {
+            path: path.into(),
+            fd,
+            buffers,
+            width: pix.width,
+            height: pix.height,
+            timeout_ms: 2000,
+            captured_s: None,
+        })
     }
 
     /// The size the driver chose.
@@ -284,6 +304,15 @@ impl FrameSource for V4l2Camera {
         let Some(mut b) = newest else {
             return Err(Error::Robot(format!("camera {path}: poll reported a frame but none could be dequeued")));
         };
+        self.captured_s = if b.flags & BUF_FLAG_TIMESTAMP_MONOTONIC != 0 {
+            let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+            // SAFETY: one valid timespec to write.
+            let ok = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) } == 0;
+            let raw = ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9;
+            ok.then(|| capture_time_s(b.timestamp, raw, minav_core::clock::monotonic_s())).flatten()
+        } else {
+            None
+        };
         let m = &self.buffers[b.index as usize % self.buffers.len()];
         let used = (b.bytesused as usize).min(m.len);
         // SAFETY: the mapping is `m.len` bytes long and stays mapped while `self` lives; the
@@ -295,6 +324,10 @@ impl FrameSource for V4l2Camera {
 
     fn describe(&self) -> String {
         format!("V4L2 {} ({}x{} MJPEG)", self.path, self.width, self.height)
+    }
+
+    fn captured_s(&self) -> Option<f64> {
+        self.captured_s
     }
 }
 
@@ -308,6 +341,15 @@ impl Drop for V4l2Camera {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_buffer_timestamp_becomes_a_capture_time_on_the_process_clock() {
+        // Captured 40 ms before the raw clock read 100.0 s; the process clock then read 3.0 s.
+        let t = capture_time_s([99, 960_000], 100.0, 3.0).unwrap();
+        assert!((t - 2.96).abs() < 1e-9, "{t}");
+        assert_eq!(capture_time_s([101, 0], 100.0, 3.0), None, "in the future");
+        assert_eq!(capture_time_s([80, 0], 100.0, 3.0), None, "20 s old");
+    }
 
     #[test]
     fn layouts_and_ioctl_numbers_match_the_kernel() {

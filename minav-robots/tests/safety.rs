@@ -114,13 +114,7 @@ struct Recorder {
 
 impl Robot for Recorder {
     fn observe(&mut self) -> Result<Observation> {
-        Ok(Observation {
-            timestamp_s: 0.0,
-            frame: RgbImage::filled(2, 2, [0, 0, 0])?,
-            pose: None,
-            nearest_obstacle_m: None,
-            scan: None,
-        })
+        Ok(Observation::new(0.0, RgbImage::filled(2, 2, [0, 0, 0])?))
     }
     fn command(&mut self, action: Action) -> Result<Action> {
         self.log.borrow_mut().0.push(action);

@@ -138,13 +138,7 @@ struct Backwards {
 
 impl Robot for Backwards {
     fn observe(&mut self) -> Result<Observation> {
-        Ok(Observation {
-            timestamp_s: 100.0 - self.t,
-            frame: RgbImage::filled(2, 2, [0, 0, 0])?,
-            pose: None,
-            nearest_obstacle_m: None,
-            scan: None,
-        })
+        Ok(Observation::new(100.0 - self.t, RgbImage::filled(2, 2, [0, 0, 0])?))
     }
     fn command(&mut self, a: Action) -> Result<Action> {
         Ok(a)

@@ -341,6 +341,31 @@ fn every_streamed_move_is_checked_against_the_freshest_range() {
     assert!(fake.moves_since(t).iter().all(|m| m.1[0] == 0.0), "translation on a stale range: {:?}", fake.last_move());
 }
 
+/// What the robot did is recorded beside what it was told: a collection on the fake Go2 carries
+/// the velocity the robot reported in every record, and the recording's summary counts them.
+#[test]
+fn a_collection_records_the_velocity_the_robot_measured() {
+    use minav_core::loops::{CollectConfig, collect_recording};
+    let fake = FakeGo2::start(67);
+    let mut robot = SafetyLayer::new(Go2Robot::open(fake.config(), None).unwrap(), SafetyConfig::default()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    let config = CollectConfig { total_steps: 10, steps_per_episode: 10, ..CollectConfig::default() };
+    let mut noise = minav_noise::NoiseKind::PinkUniform.build(minav_noise::DimRange::unit(3), 10).unwrap();
+    let made = serde_json::json!({});
+    collect_recording(&mut robot, &mut *noise, "pink", &rec, &config, 1, made, &mut |_| {
+        std::ops::ControlFlow::Continue(())
+    })
+    .unwrap();
+    let reader = minav_core::recording::RecordingReader::open(&rec).unwrap();
+    let summary = reader.summary().unwrap();
+    assert_eq!((summary.records, summary.with_measured), (10, 10));
+    let moving = reader.records().map(|r| r.unwrap().measured.unwrap()).filter(|v| v[0] != 0.0).count();
+    assert!(moving > 0, "the fake reports the velocity it integrates");
+    // The Go2's image API says nothing of when a frame was captured.
+    assert_eq!(summary.with_capture_time, 0);
+}
+
 #[test]
 fn the_cloud_stands_in_for_range_info() {
     let fake = FakeGo2::start(63);

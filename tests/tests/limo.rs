@@ -262,6 +262,8 @@ fn enables_before_moving_streams_commands_and_integrates_odometry() {
     let obs = robot.observe().unwrap();
     let pose = obs.pose.unwrap();
     assert!(pose.x > 0.3 && pose.x < 0.7 && pose.y.abs() < 0.01, "{pose:?}");
+    let v = obs.velocity.expect("the base's motion state");
+    assert!((f64::from(v[0]) - 0.5).abs() < 0.01 && v[1] == 0.0, "the measured velocity: {v:?}");
     assert_eq!((obs.frame.width(), obs.frame.height()), (32, 24));
     let status = robot.status();
     assert!((status.system.unwrap().battery_v() - 12.1).abs() < 1e-9);

@@ -604,12 +604,15 @@ impl Robot for Go2Robot {
         let (sport, _) = s.sport.as_ref().expect("checked by health");
         let pose = Pose2::new(f64::from(sport.position[0]), f64::from(sport.position[1]), sport.yaw());
         let scan = fresh_range(&s, &self.config, now).map(Range::scan);
+        // `velocity` and `yaw_speed` as the robot reports them (m/s and rad/s in the body frame,
+        // as Unitree documents for the Go1's HighState).
+        let velocity = [sport.velocity[0], sport.velocity[1], sport.yaw_speed];
         Ok(Observation {
-            timestamp_s: self.now_s(),
-            frame,
             pose: pose.is_finite().then_some(pose),
             nearest_obstacle_m: scan.as_ref().map(Scan::nearest),
             scan,
+            velocity: velocity.iter().all(|v| v.is_finite()).then_some(velocity),
+            ..Observation::new(self.now_s(), frame)
         })
     }
 

@@ -469,12 +469,16 @@ impl Robot for LimoRobot {
         let frame = self.stream.frame(&mut *self.camera)?;
         let s = lock(&self.shared);
         let o = s.odometry;
+        // The base's reported motion state: wheel odometry's velocities.
+        let velocity =
+            s.status.motion.map(|m| [m.linear_mps() as f32, m.lateral_mps() as f32, m.angular_radps() as f32]);
         Ok(Observation {
-            timestamp_s: self.now_s(),
-            frame,
             pose: Some(Pose2::new(o.x, o.y, o.yaw)),
             nearest_obstacle_m: s.scan.as_ref().map(Scan::nearest),
             scan: s.scan.clone(),
+            velocity,
+            frame_captured_s: self.camera.captured_s(),
+            ..Observation::new(self.now_s(), frame)
         })
     }
 

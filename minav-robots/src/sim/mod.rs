@@ -347,11 +347,10 @@ impl Robot for SimRobot {
         self.renderer.render_into(&self.grid, &self.pose, gain, &mut self.frame);
         let scan = self.scan_at(&self.pose);
         Ok(Observation {
-            timestamp_s: self.t,
-            frame: self.frame.clone(),
             pose: Some(self.odom),
             nearest_obstacle_m: Some(scan.nearest()),
             scan: Some(scan),
+            ..Observation::new(self.t, self.frame.clone())
         })
     }
 

@@ -27,6 +27,8 @@ fn main() {
             executed: Action::ZERO,
             pose: None,
             nearest_obstacle_m: None,
+            measured: None,
+            frame_captured_s: None,
             end: EpisodeEnd::Continues,
             frame: frame.clone(),
         };
