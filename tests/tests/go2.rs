@@ -366,6 +366,46 @@ fn a_collection_records_the_velocity_the_robot_measured() {
     assert_eq!(summary.with_capture_time, 0);
 }
 
+/// The DDS peer falls silent mid-collection: a zero Move goes out within half a second of the
+/// state timeout and only zero Moves after it, the collection ends with an error naming the
+/// topic, and the recording keeps every step before it.
+#[test]
+fn a_peer_silent_mid_collection_is_stopped_and_its_recording_kept() {
+    use minav_core::loops::{CollectConfig, collect_recording};
+    let fake = FakeGo2::start(68);
+    let config = Go2Config { state_timeout_s: 3.0, ..fake.config() };
+    let timeout = config.state_timeout_s;
+    let robot = Go2Robot::open(config, None).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    let collecting = std::thread::spawn({
+        let rec = rec.clone();
+        move || {
+            let mut robot = SafetyLayer::new(robot, Go2Config::default_safety()).unwrap();
+            let config = CollectConfig { total_steps: 10_000, steps_per_episode: 100, ..CollectConfig::default() };
+            let mut noise = minav_noise::NoiseKind::PinkUniform.build(minav_noise::DimRange::unit(3), 100).unwrap();
+            let go = &mut |_: &minav_core::loops::Progress| std::ops::ControlFlow::Continue(());
+            let made = serde_json::json!({});
+            collect_recording(&mut robot, &mut *noise, "pink", &rec, &config, 1, made, go).unwrap_err().to_string()
+        }
+    });
+    sleep_s(1.5);
+    let t = Instant::now();
+    fake.control.lock().unwrap().silent = true;
+    let e = collecting.join().unwrap();
+    assert!(e.contains("rt/sportmodestate") && e.contains("stopped"), "{e}");
+    let moves = fake.moves_since(t);
+    let first_zero = moves.iter().position(|(_, m)| *m == [0.0; 3]).expect("a zero Move after the silence");
+    let after = moves[first_zero].0.duration_since(t).as_secs_f64();
+    assert!(after <= timeout + 0.5, "the zero Move came {after:.2} s after the silence began");
+    let detected = t + Duration::from_secs_f64(timeout);
+    let late: Vec<_> =
+        moves.iter().filter(|(at, m)| *at > detected + Duration::from_millis(100) && *m != [0.0; 3]).collect();
+    assert!(late.is_empty(), "moving Moves after the silence was detected: {late:?}");
+    let summary = minav_core::recording::RecordingReader::open(&rec).unwrap().summary().unwrap();
+    assert!(summary.records >= 3 && summary.skipped.is_empty(), "{summary:?}");
+}
+
 #[test]
 fn the_cloud_stands_in_for_range_info() {
     let fake = FakeGo2::start(63);

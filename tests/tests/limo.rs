@@ -32,6 +32,7 @@ struct Control {
     silent: bool,
     garbage: bool,
     front_mm: f64,
+    lidar_silent: bool,
 }
 
 struct FakeLimo {
@@ -51,8 +52,14 @@ impl FakeLimo {
         let (mut lidar, lidar_slave) = TTYPort::pair().expect("pty pair");
         chassis.set_timeout(Duration::from_millis(5)).unwrap();
         let seen: Arc<Mutex<Seen>> = Arc::default();
-        let control =
-            Arc::new(Mutex::new(Control { mode, error_code: 0, silent: false, garbage: false, front_mm: 3000.0 }));
+        let control = Arc::new(Mutex::new(Control {
+            mode,
+            error_code: 0,
+            silent: false,
+            garbage: false,
+            front_mm: 3000.0,
+            lidar_silent: false,
+        }));
         let quit = Arc::new(AtomicBool::new(false));
         let mut threads = Vec::new();
         {
@@ -131,7 +138,14 @@ impl FakeLimo {
             let (control, quit) = (control.clone(), quit.clone());
             threads.push(std::thread::spawn(move || {
                 while !quit.load(Ordering::Relaxed) {
-                    let front = control.lock().unwrap().front_mm;
+                    let (front, silent) = {
+                        let c = control.lock().unwrap();
+                        (c.front_mm, c.lidar_silent)
+                    };
+                    if silent {
+                        std::thread::sleep(Duration::from_millis(20));
+                        continue;
+                    }
                     // An object 20 degrees wide at raw 180 degrees (the robot's front).
                     let packets =
                         revolution_packets(500, 6.0, |a| if (a - 180.0).abs() < 10.0 { front } else { 3000.0 });
@@ -443,4 +457,147 @@ fn the_conformance_kit_passes() {
     let mut robot =
         SafetyLayer::new(LimoRobot::open(fake.config(true), camera()).unwrap(), SafetyConfig::default()).unwrap();
     minav_core::testing::check_robot(&mut robot, 12).unwrap();
+}
+
+/// Collects on the fake behind the safety layer (pink noise, 5 Hz) until `fault`, injected
+/// after a second, ends it with an error; returns the error, when the fault came, and the
+/// recording's directory.
+fn collect_until_fault(
+    fake: &mut FakeLimo,
+    config: LimoConfig,
+    fault: impl FnOnce(&mut FakeLimo),
+) -> (String, Instant, tempfile::TempDir) {
+    use minav_core::loops::{CollectConfig, collect_recording};
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    let safety = config.safety;
+    let robot = LimoRobot::open(config, camera()).unwrap();
+    let collecting = std::thread::spawn({
+        let rec = rec.clone();
+        move || {
+            let mut robot = SafetyLayer::new(robot, safety).unwrap();
+            let config = CollectConfig { total_steps: 10_000, steps_per_episode: 100, ..CollectConfig::default() };
+            let mut noise = minav_noise::NoiseKind::PinkUniform.build(minav_noise::DimRange::unit(3), 100).unwrap();
+            let made = serde_json::json!({});
+            let go = &mut |_: &minav_core::loops::Progress| std::ops::ControlFlow::Continue(());
+            collect_recording(&mut robot, &mut *noise, "pink", &rec, &config, 1, made, go).unwrap_err().to_string()
+        }
+    });
+    sleep_s(1.0);
+    let t = Instant::now();
+    fault(fake);
+    let e = collecting.join().unwrap();
+    (e, t, dir)
+}
+
+/// The recording a failed collection leaves: readable to its last complete record.
+fn readable_records(dir: &tempfile::TempDir) -> u64 {
+    let summary = minav_core::recording::RecordingReader::open(&dir.path().join("rec")).unwrap().summary().unwrap();
+    assert!(summary.skipped.is_empty(), "{summary:?}");
+    summary.records
+}
+
+/// The chassis falls silent mid-collection: a zero command goes out within half a second of
+/// the feedback timeout, the collection ends with an error naming the port, and the recording
+/// keeps every step before it.
+#[test]
+fn a_base_silent_mid_collection_is_stopped_and_its_recording_kept() {
+    let mut fake = FakeLimo::start(MotionMode::Mecanum);
+    let timeout = LimoConfig::default().feedback_timeout_s;
+    let config = LimoConfig { feedback_timeout_s: timeout, ..fake.config(true) };
+    let (e, t, dir) = collect_until_fault(&mut fake, config, |f| f.control.lock().unwrap().silent = true);
+    assert!(e.contains("no valid frame") && e.contains(&fake.chassis_path), "{e}");
+    let zero = fake.commands_since(t).into_iter().find(|(_, c)| *c == Motion::default());
+    let after = zero.expect("a zero command after the silence").0.duration_since(t).as_secs_f64();
+    assert!(after <= timeout + 0.5, "the zero command came {after:.2} s after the silence began");
+    assert!(readable_records(&dir) >= 3);
+}
+
+/// The LiDAR stops mid-collection: translation stops within half a second (its readings age
+/// past the limit), the collection ends with an error naming the LiDAR's port at its timeout,
+/// and the recording keeps every step before it.
+#[test]
+fn a_lidar_that_stops_mid_collection_stops_translation_within_half_a_second() {
+    let mut fake = FakeLimo::start(MotionMode::Mecanum);
+    let config = LimoConfig { lidar_timeout_s: 1.0, lidar_max_age_s: 0.3, ..fake.config(true) };
+    let (e, t, dir) = collect_until_fault(&mut fake, config, |f| f.control.lock().unwrap().lidar_silent = true);
+    assert!(e.contains("LiDAR") && e.contains(&fake.lidar_path), "{e}");
+    let still = fake.commands_since(t).into_iter().find(|(_, c)| c.linear == 0 && c.lateral == 0);
+    let after = still.expect("a command without translation").0.duration_since(t).as_secs_f64();
+    assert!(after <= 0.5, "translation stopped {after:.2} s after the LiDAR did");
+    assert!(readable_records(&dir) >= 3);
+}
+
+/// The chassis port vanishes mid-collection: the collection ends within half a second with an
+/// error naming the port, and the recording keeps every step before it.
+#[test]
+fn a_port_that_vanishes_mid_collection_ends_it_with_the_recording_kept() {
+    let mut fake = FakeLimo::start(MotionMode::Mecanum);
+    let path = fake.chassis_path.clone();
+    let config = fake.config(true);
+    let (e, t, dir) = collect_until_fault(&mut fake, config, FakeLimo::vanish);
+    let after = t.elapsed().as_secs_f64();
+    assert!(e.contains(&path), "{e}");
+    // Half a second, plus the action period (0.2 s) the collection waits between steps.
+    assert!(after <= 0.5 + 0.2, "ended {after:.2} s after the port vanished");
+    assert!(readable_records(&dir) >= 3);
+}
+
+/// A camera that stops: the robot is halted at once (a zero command within half a second) and
+/// the observation's error names the camera.
+#[test]
+fn a_camera_that_stops_halts_the_base() {
+    struct Dying(u32);
+    impl minav_robots::camera::FrameSource for Dying {
+        fn next_frame(&mut self) -> minav_core::Result<minav_core::RgbImage> {
+            self.0 = self.0.saturating_sub(1);
+            if self.0 == 0 {
+                return Err(minav_core::Error::Robot("camera /dev/video-fake: no frame within 2000 ms".into()));
+            }
+            minav_core::RgbImage::filled(8, 8, [10, 20, 30])
+        }
+        fn describe(&self) -> String {
+            "fake".into()
+        }
+    }
+    let fake = FakeLimo::start(MotionMode::Mecanum);
+    let mut robot = LimoRobot::open(fake.config(true), Box::new(Dying(3))).unwrap();
+    robot.observe().unwrap();
+    robot.command(Action::new(1.0, 0.0, 0.0).unwrap()).unwrap();
+    sleep_s(0.3);
+    robot.observe().unwrap();
+    let t = Instant::now();
+    let e = robot.observe().unwrap_err().to_string();
+    assert!(e.contains("/dev/video-fake"), "{e}");
+    sleep_s(0.5);
+    let zero = fake.commands_since(t).into_iter().find(|(_, c)| *c == Motion::default());
+    let after = zero.expect("a zero command after the camera stopped").0.duration_since(t).as_secs_f64();
+    assert!(after <= 0.5, "the zero command came {after:.2} s after the camera stopped");
+}
+
+/// A panic in the thread that drives the robot (a policy's bug) unwinds through the driver,
+/// which sends a zero command on the way out.
+#[test]
+fn a_panic_in_the_driving_thread_stops_the_base() {
+    let fake = FakeLimo::start(MotionMode::Mecanum);
+    let config = fake.config(true);
+    let panicked_at: Arc<Mutex<Option<Instant>>> = Arc::default();
+    let at = panicked_at.clone();
+    let driving = std::thread::spawn(move || {
+        let mut robot =
+            SafetyLayer::new(LimoRobot::open(config, camera()).unwrap(), LimoConfig::default_safety()).unwrap();
+        robot.observe().unwrap();
+        robot.command(Action::new(1.0, 0.0, 0.0).unwrap()).unwrap();
+        sleep_s(0.3);
+        *at.lock().unwrap() = Some(Instant::now());
+        panic!("the policy failed");
+    });
+    assert!(driving.join().is_err(), "the thread panicked");
+    let t = panicked_at.lock().unwrap().expect("it got as far as the panic");
+    let moving = fake.commands_since(t - Duration::from_millis(100)).iter().any(|(at, c)| *at < t && c.linear > 0);
+    assert!(moving, "it was moving when it panicked");
+    let zero = fake.commands_since(t).into_iter().find(|(_, c)| *c == Motion::default());
+    let after = zero.expect("a zero command on the way out").0.duration_since(t).as_secs_f64();
+    assert!(after <= 0.5, "the zero command came {after:.2} s after the panic");
+    assert_eq!(fake.last_command().unwrap(), Motion::default());
 }
