@@ -77,10 +77,16 @@ impl CloudSector {
 }
 
 /// The scan `rt/utlidar/range_info` stands for: three rays, right (-90 degrees), front and left
-/// (+90), from its z, x and y. Readings that are not finite and positive count as "nothing seen"
-/// (what 0 means on the robot is UNCONFIRMED).
-pub fn range_info_scan(p: &PointStamped) -> Scan {
-    let r = |v: f64| if v.is_finite() && v > 0.0 { v as f32 } else { f32::INFINITY };
+/// (+90), from its z, x and y. A reading that is not finite or is negative is no reading (the
+/// ray's direction then counts as unseen, so translation that way is stopped); a reading of 0
+/// is no reading too, unless `zero_is_clear` (what 0 means on the robot is not documented:
+/// check it before setting `range_info_zero_is_clear`).
+pub fn range_info_scan(p: &PointStamped, zero_is_clear: bool) -> Scan {
+    let r = |v: f64| match v {
+        v if v.is_finite() && v > 0.0 => v as f32,
+        0.0 if zero_is_clear => f32::INFINITY,
+        _ => f32::NAN,
+    };
     Scan {
         angle_min_rad: -std::f32::consts::FRAC_PI_2,
         angle_increment_rad: std::f32::consts::FRAC_PI_2,
@@ -123,6 +129,10 @@ pub struct Go2Config {
     pub startup_timeout_s: f64,
     /// Where the obstacle range comes from. Default auto.
     pub range_source: RangeSource,
+    /// Take a `range_info` reading of 0 as "nothing in range" instead of "no reading". Default
+    /// false: a 0 ray stops translation its way. Set it once a test on the robot (open space
+    /// ahead, `inspect` or the driver's observation) has shown that 0 means clear.
+    pub range_info_zero_is_clear: bool,
     /// How the cloud becomes a scan.
     pub cloud: CloudSector,
     /// Send StandUp then BalanceStand on [`Robot::start`], StopMove then StandDown on
@@ -145,6 +155,7 @@ impl Default for Go2Config {
             safety: Self::default_safety(),
             startup_timeout_s: 10.0,
             range_source: RangeSource::Auto,
+            range_info_zero_is_clear: false,
             cloud: CloudSector::default(),
             lifecycle: true,
         }
@@ -259,9 +270,9 @@ enum Range<'a> {
 }
 
 impl Range<'_> {
-    fn scan(self) -> Scan {
+    fn scan(self, zero_is_clear: bool) -> Scan {
         match self {
-            Range::Info(p, _) => range_info_scan(p),
+            Range::Info(p, _) => range_info_scan(p, zero_is_clear),
             Range::Cloud(c, _) => c.clone(),
         }
     }
@@ -548,7 +559,8 @@ impl Go2Robot {
                     let _ = sink_link.send_move([0.0; 3]);
                     return Err(e);
                 }
-                let reading = fresh_range(&s, &sink_config, now).map(|r| (now - r.received_s(), r.scan()));
+                let reading = fresh_range(&s, &sink_config, now)
+                    .map(|r| (now - r.received_s(), r.scan(sink_config.range_info_zero_is_clear)));
                 guard.check(cmd, reading.as_ref().map(|(age, scan)| (scan, *age)))
             };
             sink_link.send_move([cmd[0] * limits.vx_mps, cmd[1] * limits.vy_mps, cmd[2] * limits.wz_radps])
@@ -603,7 +615,7 @@ impl Robot for Go2Robot {
         let s = self.link.shared.lock();
         let (sport, _) = s.sport.as_ref().expect("checked by health");
         let pose = Pose2::new(f64::from(sport.position[0]), f64::from(sport.position[1]), sport.yaw());
-        let scan = fresh_range(&s, &self.config, now).map(Range::scan);
+        let scan = fresh_range(&s, &self.config, now).map(|r| r.scan(self.config.range_info_zero_is_clear));
         // `velocity` and `yaw_speed` as the robot reports them (m/s and rad/s in the body frame,
         // as Unitree documents for the Go1's HighState).
         let velocity = [sport.velocity[0], sport.velocity[1], sport.yaw_speed];
@@ -662,5 +674,34 @@ impl Drop for Go2Robot {
         if let Some(h) = self.receiver.take() {
             let _ = h.join();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::go2::msg::Header;
+
+    fn point(point: [f64; 3]) -> PointStamped {
+        PointStamped { header: Header { sec: 0, nanosec: 0, frame_id: String::new() }, point }
+    }
+
+    /// `range_info`'s rays are right, front and left; a 0 is no reading unless configured to
+    /// mean clear, and a direction without a reading stops translation that way.
+    #[test]
+    fn a_zero_range_is_no_reading_unless_it_is_known_to_mean_clear() {
+        let scan = range_info_scan(&point([0.0, 2.0, 1.5]), false);
+        assert_eq!(scan.ranges_m[0], 1.5);
+        assert_eq!(scan.ranges_m[2], 2.0);
+        assert!(scan.ranges_m[1].is_nan(), "{scan:?}");
+        let (limits, safety) =
+            (VelocityLimits { vx_mps: 0.5, vy_mps: 0.5, wz_radps: 1.0 }, Go2Config::default_safety());
+        let forward = Action::new(1.0, 0.0, 0.0).unwrap();
+        let checked = crate::safety::safe_action(forward, Some(&scan), None, &limits, &safety);
+        assert_eq!(checked, Action::ZERO, "forward is unseen");
+        let clear = range_info_scan(&point([0.0, 2.0, 1.5]), true);
+        assert_eq!(clear.ranges_m[1], f32::INFINITY);
+        assert_eq!(crate::safety::safe_action(forward, Some(&clear), None, &limits, &safety), forward);
+        assert!(range_info_scan(&point([f64::NAN, -1.0, 1.0]), true).ranges_m[1..].iter().all(|r| r.is_nan()));
     }
 }
