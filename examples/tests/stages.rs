@@ -9,27 +9,6 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// A recipe small enough for a debug build: two simulated minutes, a few hundred updates.
-const RECIPE: &str = r#"
-minutes = 2.0
-steps_per_episode = 300
-fit_frames = 200
-whitening = { components = 16 }
-[train]
-steps = 200
-batch_size = 64
-checkpoint_every = 100
-log_every = 50
-gcivl = { hidden = 32, threads = 1 }
-[fqe]
-hidden = 32
-steps = 40
-batch_size = 32
-eval_pairs = 16
-[navigate]
-max_steps = 40
-"#;
-
 /// The quickstart's evaluation as `evaluate` is given it: its safety layer, fewer episodes.
 const EVAL: &str = "episodes = 6\n[safety]\nslide_distance_m = 0.4\n";
 
@@ -86,7 +65,7 @@ fn json(path: &Path) -> serde_json::Value {
 fn the_stages_one_by_one_give_the_quickstarts_data_checkpoints_and_episodes() {
     let dir = tempfile::tempdir().unwrap();
     let recipe = dir.path().join("recipe.toml");
-    std::fs::write(&recipe, RECIPE).unwrap();
+    std::fs::write(&recipe, minav_tests::SMALL_RECIPE).unwrap();
     let eval = dir.path().join("eval.toml");
     std::fs::write(&eval, EVAL).unwrap();
     let (q, s) = (dir.path().join("quickstart"), dir.path().join("stages"));
