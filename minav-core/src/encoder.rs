@@ -1,5 +1,5 @@
 //! The [`Encoder`] trait (images to embeddings) and the goal filters that decide which frames
-//! may serve as goals (sigma_spa > delta_ssd, specs/method.md "Problem").
+//! may serve as goals (sigma_spa > delta_ssd, as the paper defines a goal).
 
 use ndarray::{Array2, Array3, ArrayView2};
 use serde::{Deserialize, Serialize};

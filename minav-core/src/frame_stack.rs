@@ -2,7 +2,7 @@
 
 use crate::error::{Error, Result};
 
-/// The number of embeddings in a state (specs/method.md: 4, given).
+/// The number of embeddings in a state (the paper's 4).
 pub const STACK_LEN: usize = 4;
 
 /// The dataset indices making up the stacked state at index `t` of an episode that starts at

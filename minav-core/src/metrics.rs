@@ -1,5 +1,5 @@
 //! Evaluation metrics: coverage entropy, success, false arrivals, completion time, STL and
-//! Spearman rank correlation (specs/method.md "Evaluation", specs/rl.md section 5).
+//! Spearman rank correlation (the paper's evaluation, and FQE's ranking).
 
 use std::collections::HashMap;
 

@@ -1,4 +1,5 @@
-//! Similarity between a frame stack and a goal, and the sparse goal reward (specs/method.md "Problem").
+//! Similarity between a frame stack and a goal, and the sparse goal reward of the paper's
+//! problem statement.
 //!
 //! S(s_t, g) = (1/K) sum over the K stacked embeddings of cos(o'_k, g); R(s, g) = 1 if
 //! S >= delta_done, else 0, and reaching the goal terminates the episode.

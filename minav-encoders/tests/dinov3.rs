@@ -9,7 +9,7 @@ use minav_encoders::dinov3::{Dinov3Config, load_tensors, rope_tables};
 use minav_encoders::{ComputeDevice, Dinov3Encoder, Dinov3Options, PreprocessConfig, Preprocessor};
 use safetensors::SafeTensors;
 
-/// specs/dinov3.md section 6: atol = rtol = 1e-4 for an f32 port.
+/// The tolerance of an f32 port against the reference: atol = rtol = 1e-4.
 const TOL: f32 = 1e-4;
 
 fn testdata() -> PathBuf {

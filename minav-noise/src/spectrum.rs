@@ -135,7 +135,7 @@ pub fn normal_cdf_slice(x: &[f64], out: &mut [f64]) {
 mod tests {
     use super::*;
 
-    /// The table of specs/rl.md section 4 ("exact marginal variance" of the reference's output),
+    /// The reference implementation's exact marginal variance of its output,
     /// verified there with numpy: beta 1, n 16: 1.20; n 100: 1.11; n 1000: 1.07; beta 2, n 100:
     /// 1.31; beta 1, n 100, fmin 0.05: 1.03.
     #[test]

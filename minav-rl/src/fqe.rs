@@ -20,7 +20,7 @@ use crate::nn::{Adam, AdamConfig, Cache, Mlp, MlpGrad, Output};
 use crate::normalizer::Normalizer;
 use crate::td3bc::{check_adam, check_target_range, flat, par_for, td_target};
 
-/// FQE's hyperparameters; defaults from specs/method.md.
+/// FQE's hyperparameters; the defaults are the paper's.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FqeConfig {

@@ -43,7 +43,7 @@ impl GoalMixture {
     }
 }
 
-/// Configuration of [`HindsightGoalSampler`] (specs/method.md "Relabelling"; OGBench defaults).
+/// Configuration of [`HindsightGoalSampler`] (the paper's relabelling; OGBench's defaults).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HindsightConfig {
@@ -92,7 +92,7 @@ pub fn geometric(rng: &mut dyn Rng, p: f64) -> u64 {
 /// Hindsight goals: current, future (a geometric offset clipped at the trajectory's end, or a
 /// uniform one over the rest of the trajectory) or random, per role, always a valid goal.
 ///
-/// The invalid-goal rule (specs/method.md): a trajectory goal that falls on an invalid frame
+/// The invalid-goal rule (the paper's): a trajectory goal that falls on an invalid frame
 /// moves to the next valid frame of the trajectory, or else the last valid one after the
 /// transition; if the rest of the trajectory has none, the goal is redrawn as random.
 #[derive(Debug, Clone, Copy, PartialEq)]

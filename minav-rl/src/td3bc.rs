@@ -46,7 +46,7 @@ impl TwinTarget {
     }
 }
 
-/// TD3+BC's hyperparameters; defaults from specs/method.md.
+/// TD3+BC's hyperparameters; the defaults are the paper's.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Td3BcConfig {

@@ -183,7 +183,7 @@ fn learns_to_reach_goals_on_a_line() {
     let data = line_dataset(60, 80, d);
     let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
     let bs = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
-    // Sparse goal reaching needs a larger RL weight than TD3+BC's 2.5 (specs/rl.md, CORL#25):
+    // Sparse goal reaching needs a larger RL weight than TD3+BC's 2.5 (CORL issue 25):
     // measured on this task, alpha 2.5 reached 31/60 goals, 10 reached 43/60, 30 reached 45/60
     // and, with other initial-weight seeds (11, 12, 13), 60/60.
     let cfg = Td3BcConfig { hidden: 64, threads: 1, seed: 5, alpha: 30.0, ..Td3BcConfig::default() };

@@ -1,5 +1,5 @@
 //! A minimal V4L2 capture for MJPEG cameras (the Limo's Orbbec Dabai colour stream is a UVC
-//! device delivering MJPEG, specs/robots.md 2.3): memory-mapped streaming through the kernel's
+//! device delivering MJPEG): memory-mapped streaming through the kernel's
 //! ioctls, newest frame first. Linux on 64-bit targets (the Jetson Nano, laptops), feature
 //! `limo`.
 //!

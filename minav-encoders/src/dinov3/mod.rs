@@ -3,7 +3,7 @@
 //! Loads a Hugging Face checkpoint directory (`config.json` + `model.safetensors`, Hub key
 //! layout) and matches `DINOv3ViTModel` in eval mode: the embedding is `pooler_output` (the CLS
 //! token after the final LayerNorm), and the patch tokens after that norm feed the patch goal
-//! filter. See specs/dinov3.md for the architecture this follows.
+//! filter. The architecture follows Hugging Face `transformers`' `DINOv3ViTModel`.
 
 mod config;
 mod model;

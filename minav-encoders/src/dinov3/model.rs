@@ -1,4 +1,5 @@
-//! The DINOv3 ViT forward pass on burn tensors (specs/dinov3.md section 3).
+//! The DINOv3 ViT forward pass on burn tensors, in the order of the reference implementation
+//! (Hugging Face `transformers`' `DINOv3ViTModel`).
 
 use std::collections::BTreeMap;
 

@@ -1,4 +1,5 @@
-//! The parameter-free 2-D axial RoPE tables of DINOv3 (specs/dinov3.md section 3, step 4).
+//! The parameter-free 2-D axial RoPE tables of DINOv3 (the patch grid's rotary position
+//! embedding, as the reference implementation computes it).
 
 /// `(cos, sin)` tables, each `[grid_h * grid_w, head_dim]` row-major, for a patch grid.
 ///

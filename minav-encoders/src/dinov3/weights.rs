@@ -265,7 +265,7 @@ mod tests {
 
     #[test]
     fn inventories_match_the_released_models() {
-        // specs/dinov3.md section 2: ViT-S 211 tensors, ViT-L 415.
+        // The released checkpoints: ViT-S holds 211 tensors, ViT-L 415.
         assert_eq!(expected_tensors(&Dinov3Config::vit_small()).len(), 211);
         assert_eq!(expected_tensors(&Dinov3Config::vit_large()).len(), 415);
         let params: usize =

@@ -1,5 +1,5 @@
 //! A small CDR codec for the Go2's `@final` DDS types, in both encapsulations Cyclone may use
-//! (specs/robots.md 1.1): XCDR1 (`00 01`, little-endian; `00 00` big-endian), where 8-byte
+//! (the OMG XTypes rules): XCDR1 (`00 01`, little-endian; `00 00` big-endian), where 8-byte
 //! members align to 8, and XCDR2 (`00 07`; `00 06`), where nothing aligns beyond 4 and a
 //! 4-byte DHEADER precedes every array or sequence of non-primitive elements.
 //!

@@ -23,7 +23,7 @@ pub const READABLE: [RepresentationIdentifier; 4] = [
     RepresentationIdentifier::XCDR2_BE,
 ];
 
-/// Writes XCDR1 little-endian (what the golden bytes of specs/robots.md show) and reads
+/// Writes XCDR1 little-endian (what Unitree's SDKs send) and reads
 /// XCDR1 or XCDR2 in either byte order.
 #[derive(Debug)]
 pub struct Xcdr1<D>(PhantomData<D>);
@@ -93,7 +93,7 @@ macro_rules! adapter {
 adapter!(Xcdr1, RepresentationIdentifier::CDR_LE, Encoding::Xcdr1Le);
 adapter!(Xcdr2, RepresentationIdentifier::XCDR2_LE, Encoding::Xcdr2Le);
 
-/// Reader QoS: best effort, keep the last `depth` samples (specs/robots.md 1.1: matches both
+/// Reader QoS: best effort, keep the last `depth` samples (matches both
 /// writer kinds).
 pub fn reader_qos(depth: i32) -> QosPolicies {
     QosPolicyBuilder::new().reliability(Reliability::BestEffort).history(History::KeepLast { depth }).build()

@@ -2,9 +2,9 @@
 //! XCDR2 ([`cdr`], [`msg`], always compiled), and with feature `go2` RustDDS adapters
 //! (`dds`) and the driver `Go2Robot`.
 //!
-//! Facts and their sources are in the repository's `specs/robots.md` section 1; what is
-//! UNCONFIRMED there (the encapsulation Cyclone writes, the meaning of the range topic, the
-//! LiDAR cloud's frame) is tolerated or configurable here.
+//! The wire facts come from Unitree's SDKs (`unitree_sdk2`, `unitree_sdk2_python`) and their
+//! IDL; what they leave open (the encapsulation CycloneDDS writes, what a 0 on the range topic
+//! means, the LiDAR cloud's frame) is tolerated or configurable here.
 
 pub mod cdr;
 pub mod msg;

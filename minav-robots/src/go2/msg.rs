@@ -1,8 +1,8 @@
-//! The Go2's DDS messages, in the member order of Unitree's IDL (specs/robots.md 1.2).
+//! The Go2's DDS messages, in the member order of Unitree's IDL (`unitree_sdk2`).
 
 use super::cdr::{CdrType, DecodeError, Reader, Writer};
 
-/// Sport service API ids (specs/robots.md 1.4).
+/// Sport service API ids (`unitree_sdk2`'s `sport_api.hpp`).
 pub mod api {
     /// Damp: motors go limp (the emergency stop of the lifecycle).
     pub const DAMP: i64 = 1001;
@@ -22,7 +22,7 @@ pub mod api {
     pub const GET_IMAGE_SAMPLE: i64 = 1001;
 }
 
-/// Topic names (specs/robots.md 1.3).
+/// Topic names (Unitree's SDKs and ROS 2 topic lists).
 pub mod topic {
     /// Sport requests, host to robot.
     pub const SPORT_REQUEST: &str = "rt/api/sport/request";
@@ -527,7 +527,7 @@ mod tests {
 
     #[test]
     fn golden_move_request() {
-        // specs/robots.md 1.4: Move id=1, x=0.5, noreply, XCDR1 little-endian.
+        // Move id=1, x=0.5, noreply, XCDR1 little-endian, as the Python SDK sends it.
         let r = Request::move_velocity(1, 0.5, 0.0, 0.0);
         assert_eq!(r.parameter, r#"{"x":0.5,"y":0.0,"z":0.0}"#);
         let expected = hex(
@@ -539,7 +539,7 @@ mod tests {
         let wire = r.to_wire(Encoding::Xcdr1Le);
         assert_eq!(wire[..4], [0x00, 0x01, 0x00, 0x00]);
         assert_eq!(Request::from_wire(&wire).unwrap(), r);
-        // Request_ is laid out the same in XCDR2 (specs/robots.md 1.1).
+        // Request_ is laid out the same in XCDR2 (no 8-byte members, no DHEADER).
         assert_eq!(r.to_payload(Encoding::Xcdr2Le), expected);
         assert_eq!(parse_move_parameter(r#"{"x": 0.25, "y": -0.1, "z": 1}"#), Some([0.25, -0.1, 1.0]));
         assert_eq!(parse_move_parameter("{}"), None);
@@ -547,7 +547,7 @@ mod tests {
 
     #[test]
     fn sport_mode_state_offsets() {
-        // specs/robots.md 1.2: yaw at 60, position at 80, velocity at 96, path_point at 232,
+        // The IDL's byte offsets: yaw at 60, position at 80, velocity at 96, path_point at 232,
         // 512 bytes in all (XCDR1); XCDR2 adds the DHEADER before path_point.
         let s = SportModeState {
             imu: ImuState { rpy: [0.0, 0.0, 1.25], ..ImuState::default() },

@@ -1,4 +1,4 @@
-//! The EAI YDLIDAR X2L stream (specs/robots.md 2.2): one-way, 115200 baud, little-endian
+//! The EAI YDLIDAR X2L stream (EAI's X2 development manual): one-way, 115200 baud, little-endian
 //! packets, assembled into revolutions and turned into a body-frame [`Scan`].
 //!
 //! ```text
@@ -325,7 +325,7 @@ mod tests {
 
     #[test]
     fn golden_zero_packet() {
-        // specs/robots.md 2.2.
+        // The worked example of the X2 development manual.
         let bytes = [0xAA, 0x55, 0x01, 0x01, 0x53, 0xAE, 0x53, 0xAE, 0xAB, 0x54, 0x00, 0x00];
         let mut d = PacketDecoder::new();
         let mut out = Vec::new();

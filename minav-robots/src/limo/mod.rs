@@ -2,9 +2,9 @@
 //! `limo`) the driver that speaks both over serial ports.
 //!
 //! The codecs ([`protocol`], [`lidar`]) are plain functions and types, always compiled, so
-//! they can be tested and reused without the serial dependency. Facts and their sources are in
-//! the repository's `specs/robots.md` section 2; what is marked UNCONFIRMED there is
-//! configurable here ([`lidar::LidarMounting`], the motion mode, the fault mask).
+//! they can be tested and reused without the serial dependency. The wire facts come from
+//! AgileX's `limo_ros` driver and EAI's X2 manual; what they leave open is configurable here
+//! ([`lidar::LidarMounting`], the motion mode, the fault mask).
 
 pub mod lidar;
 pub mod protocol;

@@ -1,4 +1,4 @@
-//! The Limo chassis serial protocol (specs/robots.md 2.1): 14-byte frames, big-endian fields.
+//! The Limo chassis serial protocol (AgileX's `limo_ros` driver): 14-byte frames, big-endian fields.
 //!
 //! ```text
 //! 0: 0x55  1: 0x0E (length)  2-3: id (BE)  4-11: data[0..8]  12: count  13: sum(data) & 0xFF
@@ -471,7 +471,7 @@ pub fn ackermann_yaw_rate(vx: f64, inner_angle: f64) -> f64 {
     vx / r * inner_angle.signum()
 }
 
-/// Maps a body velocity (m/s, m/s, rad/s) to a command for `mode` (specs/robots.md 2.1,
+/// Maps a body velocity (m/s, m/s, rad/s) to a command for `mode` (as AgileX's `limo_ros` driver maps it,
 /// the reference driver's `twistCmdCallback`): differential sends (vx, wz, 0, 0); mecanum
 /// (vx, wz, vy, 0); Ackermann (vx, 0, 0, inner angle / 1.64).
 pub fn map_velocity(mode: MotionMode, vx: f64, vy: f64, wz: f64) -> Mapped {
@@ -545,7 +545,7 @@ mod tests {
 
     #[test]
     fn golden_frames() {
-        // specs/robots.md 2.1.
+        // As AgileX's `limo_ros` driver encodes it.
         assert_eq!(
             Message::ControlMode { mecanum: false }.to_frame().encode().to_vec(),
             hex("55 0E 04 21 01 00 00 00 00 00 00 00 00 01")

@@ -1,4 +1,4 @@
-//! Evaluation in the simulator (specs/method.md "Evaluation"): seeded (start, goal) pairs, the
+//! Evaluation in the simulator, as the paper evaluates: seeded (start, goal) pairs, the
 //! navigate loop from each start to the goal's photo, and the method's metrics over the episodes,
 //! with ground truth the real robot lacks: whether an arrival was declared near the goal, and the
 //! shortest-path time for STL.
