@@ -34,7 +34,8 @@ use minav_robots::sim::{SimConfig, SimRobot};
 struct Args {
     #[command(flatten)]
     robot: minav_examples::RobotArgs,
-    /// Simulator layout: simple, standard, complex or a layout file.
+    /// Simulator layout: simple, standard, complex, random:rooms:SEED, random:maze:SEED (a
+    /// generated one, optionally :ROWSxCOLS) or a layout file.
     #[arg(long, default_value = "simple")]
     layout: String,
     #[command(flatten)]

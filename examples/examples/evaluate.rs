@@ -33,7 +33,8 @@ struct Args {
     policy: PolicyArgs,
     #[command(flatten)]
     encoder: EncoderArgs,
-    /// Simulator layout: simple, standard, complex or a layout file. Default: the layout the
+    /// Simulator layout: simple, standard, complex, random:rooms:SEED, random:maze:SEED or a
+    /// layout file. Default: the layout the
     /// dataset was recorded in.
     #[arg(long)]
     layout: Option<String>,

@@ -47,7 +47,7 @@ struct Args {
     policy: PolicyArgs,
     #[command(flatten)]
     encoder: EncoderArgs,
-    /// Simulator: layout (simple, standard, complex or a file). Default: the layout the
+    /// Simulator: layout (simple, standard, complex, random:KIND:SEED or a file). Default: the layout the
     /// dataset was recorded in.
     #[arg(long)]
     layout: Option<String>,

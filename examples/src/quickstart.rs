@@ -44,7 +44,8 @@ use serde::{Deserialize, Serialize};
 #[derive(Parser, Debug)]
 #[command(about = "The whole minav pipeline on the simulator, with a report")]
 pub struct QuickstartArgs {
-    /// Simulator layout: simple, standard, complex or a layout file [default: simple, or the
+    /// Simulator layout: simple, standard, complex, random:rooms:SEED, random:maze:SEED (a
+    /// generated one, optionally :ROWSxCOLS) or a layout file [default: simple, or the
     /// config's].
     #[arg(long)]
     pub layout: Option<String>,

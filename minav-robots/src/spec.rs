@@ -87,6 +87,7 @@ impl RobotSpec {
     /// simulator has none of its own: put it behind a [`SafetyLayer`](crate::safety::SafetyLayer)
     /// with the same config).
     #[must_use]
+    #[cfg_attr(not(any(feature = "go2", feature = "limo")), allow(unused_variables))]
     pub fn with_safety(mut self, safety: SafetyConfig) -> Self {
         match &mut self {
             RobotSpec::Sim(_) => {}

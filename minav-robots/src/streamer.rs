@@ -299,12 +299,14 @@ mod thread_tests {
 /// A hardware driver's command stream: its [`StreamerThread`] and a direct zero command, with
 /// the checks every driver makes before an observation or a command. Dropping it stops the
 /// thread (which sends a last zero) and sends one more zero directly.
+#[cfg_attr(not(any(feature = "go2", feature = "limo")), allow(dead_code))]
 pub(crate) struct DriverStream {
     thread: Option<StreamerThread>,
     zero: Box<dyn Fn() -> Result<()> + Send>,
     robot: &'static str,
 }
 
+#[cfg_attr(not(any(feature = "go2", feature = "limo")), allow(dead_code))]
 impl DriverStream {
     /// No thread yet (it starts once the driver has checked its peer): `zero` sends a zero
     /// command to `robot` directly.

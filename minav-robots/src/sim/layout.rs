@@ -106,7 +106,7 @@ impl Layout {
                     line: 0,
                     column: 0,
                     reason: format!(
-                        "no built-in layout of that name (built-in: {}); give a file path instead",
+                        "no built-in layout of that name (built-in: {}); give a file path, or random:rooms:SEED or random:maze:SEED",
                         BUILTIN.join(", ")
                     ),
                 });
@@ -115,12 +115,17 @@ impl Layout {
         Self::parse(name, text)
     }
 
-    /// A built-in name, or else a layout file.
+    /// A built-in name, a generated layout's name (`random:rooms:SEED`, `random:maze:SEED`,
+    /// optionally `:ROWSxCOLS`; [`generate`](super::generate)), or else a layout file.
     ///
     /// # Errors
     ///
-    /// A [`LayoutError`] if the file cannot be read or parsed.
+    /// A [`LayoutError`] if the file cannot be read or parsed, or a generated layout's name is
+    /// malformed.
     pub fn builtin_or_file(name_or_path: &str) -> Result<Self, LayoutError> {
+        if let Some(generated) = super::generate::named(name_or_path) {
+            return generated;
+        }
         if BUILTIN.contains(&name_or_path) {
             Self::builtin(name_or_path)
         } else {
@@ -239,6 +244,24 @@ impl Layout {
     /// The `S` cell, if any.
     pub fn start(&self) -> Option<(usize, usize)> {
         self.start
+    }
+
+    /// The layout as the text [`parse`](Self::parse) reads: `#` wall, `.` free, `S` the start.
+    pub fn to_text(&self) -> String {
+        let mut out = String::with_capacity(self.rows * (self.cols + 1));
+        for r in 0..self.rows {
+            for c in 0..self.cols {
+                out.push(if self.start == Some((r, c)) {
+                    'S'
+                } else if self.is_wall(r, c) {
+                    '#'
+                } else {
+                    '.'
+                });
+            }
+            out.push('\n');
+        }
+        out
     }
 
     /// Every free cell, row-major.

@@ -26,6 +26,7 @@
 //! ```
 
 pub mod eval;
+pub mod generate;
 pub mod geometry;
 pub mod layout;
 pub mod path;
@@ -63,7 +64,9 @@ impl Default for LidarConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
-    /// A built-in layout name (`simple`, `standard`, `complex`) or a layout file. Default `simple`.
+    /// A built-in layout name (`simple`, `standard`, `complex`), a generated one
+    /// (`random:rooms:SEED`, `random:maze:SEED`, optionally `:ROWSxCOLS`; [`generate`]) or a layout
+    /// file. Default `simple`.
     pub layout: String,
     /// Cell size, metres. Default 1.
     pub cell_m: f64,
