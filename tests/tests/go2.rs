@@ -316,7 +316,7 @@ fn the_range_stop_engages() {
 /// one on a range reading older than the age limit, while rotation goes out.
 #[test]
 fn every_streamed_move_is_checked_against_the_freshest_range() {
-    let fake = FakeGo2::start(64);
+    let fake = FakeGo2::start(69);
     fake.control.lock().unwrap().front_m = 0.25;
     let mut robot = Go2Robot::open(fake.config(), None).unwrap();
     robot.command(Action::new(1.0, 0.0, 0.5).unwrap()).unwrap();
@@ -346,7 +346,7 @@ fn every_streamed_move_is_checked_against_the_freshest_range() {
 #[test]
 fn a_collection_records_the_velocity_the_robot_measured() {
     use minav_core::loops::{CollectConfig, collect_recording};
-    let fake = FakeGo2::start(67);
+    let fake = FakeGo2::start(70);
     let mut robot = SafetyLayer::new(Go2Robot::open(fake.config(), None).unwrap(), SafetyConfig::default()).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec");
@@ -371,24 +371,13 @@ fn a_collection_records_the_velocity_the_robot_measured() {
 /// topic, and the recording keeps every step before it.
 #[test]
 fn a_peer_silent_mid_collection_is_stopped_and_its_recording_kept() {
-    use minav_core::loops::{CollectConfig, collect_recording};
-    let fake = FakeGo2::start(68);
+    let fake = FakeGo2::start(71);
     let config = Go2Config { state_timeout_s: 3.0, ..fake.config() };
     let timeout = config.state_timeout_s;
     let robot = Go2Robot::open(config, None).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec");
-    let collecting = std::thread::spawn({
-        let rec = rec.clone();
-        move || {
-            let mut robot = SafetyLayer::new(robot, Go2Config::default_safety()).unwrap();
-            let config = CollectConfig { total_steps: 10_000, steps_per_episode: 100, ..CollectConfig::default() };
-            let mut noise = minav_noise::NoiseKind::PinkUniform.build(minav_noise::DimRange::unit(3), 100).unwrap();
-            let go = &mut |_: &minav_core::loops::Progress| std::ops::ControlFlow::Continue(());
-            let made = serde_json::json!({});
-            collect_recording(&mut robot, &mut *noise, "pink", &rec, &config, 1, made, go).unwrap_err().to_string()
-        }
-    });
+    let collecting = minav_tests::collect_until_fault(robot, Go2Config::default_safety(), rec.clone());
     sleep_s(1.5);
     let t = Instant::now();
     fake.control.lock().unwrap().silent = true;
@@ -402,8 +391,7 @@ fn a_peer_silent_mid_collection_is_stopped_and_its_recording_kept() {
     let late: Vec<_> =
         moves.iter().filter(|(at, m)| *at > detected + Duration::from_millis(100) && *m != [0.0; 3]).collect();
     assert!(late.is_empty(), "moving Moves after the silence was detected: {late:?}");
-    let summary = minav_core::recording::RecordingReader::open(&rec).unwrap().summary().unwrap();
-    assert!(summary.records >= 3 && summary.skipped.is_empty(), "{summary:?}");
+    assert!(minav_tests::readable_records(&rec) >= 3);
 }
 
 #[test]

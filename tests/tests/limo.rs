@@ -467,22 +467,10 @@ fn collect_until_fault(
     config: LimoConfig,
     fault: impl FnOnce(&mut FakeLimo),
 ) -> (String, Instant, tempfile::TempDir) {
-    use minav_core::loops::{CollectConfig, collect_recording};
     let dir = tempfile::tempdir().unwrap();
-    let rec = dir.path().join("rec");
     let safety = config.safety;
     let robot = LimoRobot::open(config, camera()).unwrap();
-    let collecting = std::thread::spawn({
-        let rec = rec.clone();
-        move || {
-            let mut robot = SafetyLayer::new(robot, safety).unwrap();
-            let config = CollectConfig { total_steps: 10_000, steps_per_episode: 100, ..CollectConfig::default() };
-            let mut noise = minav_noise::NoiseKind::PinkUniform.build(minav_noise::DimRange::unit(3), 100).unwrap();
-            let made = serde_json::json!({});
-            let go = &mut |_: &minav_core::loops::Progress| std::ops::ControlFlow::Continue(());
-            collect_recording(&mut robot, &mut *noise, "pink", &rec, &config, 1, made, go).unwrap_err().to_string()
-        }
-    });
+    let collecting = minav_tests::collect_until_fault(robot, safety, dir.path().join("rec"));
     sleep_s(1.0);
     let t = Instant::now();
     fault(fake);
@@ -492,9 +480,7 @@ fn collect_until_fault(
 
 /// The recording a failed collection leaves: readable to its last complete record.
 fn readable_records(dir: &tempfile::TempDir) -> u64 {
-    let summary = minav_core::recording::RecordingReader::open(&dir.path().join("rec")).unwrap().summary().unwrap();
-    assert!(summary.skipped.is_empty(), "{summary:?}");
-    summary.records
+    minav_tests::readable_records(&dir.path().join("rec"))
 }
 
 /// The chassis falls silent mid-collection: a zero command goes out within half a second of
