@@ -141,12 +141,11 @@ fn real_main(args: QuickstartArgs) -> Result<()> {
     let codec = cfg.eval.live_images.codec(ds.meta.codec);
     println!("evaluate: live views and goal photos encoded {}", stack::describe_live(codec));
     let encoder = || DatasetEncoder::open(&data_dir)?.seeing(codec).build();
+    // What the kept evaluations depend on beyond what `Evaluation` knows itself.
     let key = serde_json::json!({
         "encoder": ds.meta.encoder,
         "live_images": codec.and_then(|c| c.round_trip_quality()).map(|q| format!("jpeg-{q}")),
-        "arrival": arrival.describe(),
         "arrival_head": head.as_ref().map(|_| sha256_of_dir(&run.join("arrival"))).transpose()?,
-        "eval": cfg.eval, "world": world, "pairs": pairs, "minav_version": env!("CARGO_PKG_VERSION"),
     });
     let routes = recipe.waypoints.as_ref().map(|w| store::route_map(&data_dir, w).map(Arc::new)).transpose()?;
     let evaluation = Evaluation {

@@ -140,11 +140,11 @@ impl Evaluation<'_> {
 
     /// Drives every checkpoint of `ranking` from the same pairs: FQE's choice for its
     /// episodes, all of them for FQE's rank correlation with true success. With `kept =
-    /// Some((dir, key))`, each checkpoint's episodes are kept in `dir/NAME.json` under `key`
-    /// (everything else the result depends on: the encoder, the pairs, the settings, the
-    /// world) and the checkpoint's content, and read back instead of driven while both are
-    /// unchanged ([`kept_evaluation`]). `progress(done, total)` counts episodes over all
-    /// checkpoints.
+    /// Some((dir, key))`, each checkpoint's episodes are kept in `dir/NAME.json` under the
+    /// checkpoint's content, this evaluation's world, pairs, settings and arrival test, and
+    /// `key` (what only the caller knows: the encoder, how it sees live images, the content of
+    /// an arrival head), and read back instead of driven while all of that is unchanged
+    /// ([`kept_evaluation`]). `progress(done, total)` counts episodes over all checkpoints.
     ///
     /// # Errors
     ///
@@ -158,13 +158,19 @@ impl Evaluation<'_> {
     ) -> Result<RankingEvaluation> {
         let n = self.pairs.len();
         let total = n * ranking.ranking.len();
+        let of = kept.map(|(_, key)| {
+            serde_json::json!({
+                "world": self.world, "pairs": self.pairs, "eval": self.config, "arrival": self.arrival.describe(),
+                "minav_version": env!("CARGO_PKG_VERSION"), "caller": key,
+            })
+        });
         let mut checkpoints = Vec::new();
         let mut chosen = None;
         let mut reused = 0;
         for (k, r) in ranking.ranking.iter().enumerate() {
             let drive = || self.run(&r.checkpoint, &|i, _| progress(k * n + i, total));
-            let episodes = match kept {
-                Some((dir, key)) => {
+            let episodes = match kept.zip(of.as_ref()) {
+                Some(((dir, _), of)) => {
                     let name =
                         r.checkpoint.file_name().map_or_else(|| format!("{k}"), |n| n.to_string_lossy().into_owned());
                     // The ranking holds each checkpoint's digest (computed by the fit, or checked
@@ -173,7 +179,7 @@ impl Evaluation<'_> {
                         Some(d) => d.clone(),
                         None => minav_core::files::sha256_of_dir(&r.checkpoint)?,
                     };
-                    let key = serde_json::json!({"checkpoint": digest, "of": key});
+                    let key = serde_json::json!({"checkpoint": digest, "of": of});
                     let (episodes, was_kept) = kept_evaluation(&dir.join(format!("{name}.json")), &key, k == 0, drive)?;
                     reused += usize::from(was_kept);
                     episodes
