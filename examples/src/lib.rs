@@ -295,7 +295,8 @@ impl RobotArgs {
     pub fn hardware(&self) -> anyhow::Result<Option<Box<dyn minav_core::Robot>>> {
         use anyhow::Context;
         let Some(spec) = self.spec()? else { return Ok(None) };
-        let spec = spec.with_safety(self.safety_config()?);
+        let safety = self.safety_over(spec.safety())?;
+        let spec = spec.with_safety(safety);
         if let minav_robots::spec::RobotSpec::Go2(config) = &spec {
             println!("joining DDS domain {} for the Go2 (waiting for its state)...", config.domain);
         }
@@ -309,8 +310,15 @@ impl RobotArgs {
     ///
     /// A bad robot option or driver config, or a `--safety` file that does not read or check.
     pub fn safety_config(&self) -> anyhow::Result<minav_robots::safety::SafetyConfig> {
+        self.safety_over(self.spec()?.map_or_else(Default::default, |s| s.safety()))
+    }
+
+    /// `--safety` over `base`, checked.
+    fn safety_over(
+        &self,
+        base: minav_robots::safety::SafetyConfig,
+    ) -> anyhow::Result<minav_robots::safety::SafetyConfig> {
         use anyhow::Context;
-        let base = self.spec()?.map_or_else(Default::default, |s| s.safety());
         let config: minav_robots::safety::SafetyConfig =
             load_config_over(base, self.safety.as_deref()).context("--safety")?;
         config.validate().context("--safety")?;
