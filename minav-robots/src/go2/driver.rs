@@ -559,9 +559,11 @@ impl Go2Robot {
                     let _ = sink_link.send_move([0.0; 3]);
                     return Err(e);
                 }
-                let reading = fresh_range(&s, &sink_config, now)
-                    .map(|r| (now - r.received_s(), r.scan(sink_config.range_info_zero_is_clear)));
-                guard.check(cmd, reading.as_ref().map(|(age, scan)| (scan, *age)))
+                let reading = fresh_range(&s, &sink_config, now).map(|r| {
+                    let age = now - r.received_s();
+                    (r.scan(sink_config.range_info_zero_is_clear), age)
+                });
+                guard.check(cmd, reading.as_ref().map(|(scan, age)| (scan, *age)))
             };
             sink_link.send_move([cmd[0] * limits.vx_mps, cmd[1] * limits.vy_mps, cmd[2] * limits.wz_radps])
         })?);
