@@ -11,7 +11,7 @@
 //! with DDPG+BC extraction and a teacher, 256 wide, batch 256), the actor on d = 64 features
 //! (the quickstart's whitened histograms), the values, critic and teacher on the pose features.
 //! `--recipe-config FILE` reads another quickstart config; `--threads N` overrides its thread
-//! count.
+//! count; `--device D` times it on a burn device (`BurnGcivl`).
 //!
 //! `--loop` times the recipe's whole training step instead, batches drawn from a synthetic
 //! 18,000-frame dataset (d = 34, with poses) through the real samplers, two ways side by side:
@@ -189,24 +189,35 @@ fn recipe_config() -> (minav_rl::TrainConfig, minav_rl::PoseFeatureConfig) {
 }
 
 /// The recipe's update (`--recipe`): its GCIVL agent with the privileged critic (and its
-/// teacher where the recipe has one), on random batches.
-fn recipe(threads: Option<usize>, updates: usize) {
+/// teacher where the recipe has one), on random batches, on `device` (`BurnGcivl` off the faer
+/// CPU path).
+fn recipe(threads: Option<usize>, updates: usize, device: minav_core::ComputeDevice) {
     use minav_rl::{Gcivl, GcivlConfig};
     let (train, pose) = recipe_config();
     let config = GcivlConfig { threads: threads.unwrap_or(train.gcivl.threads), ..train.gcivl };
     let (d, b, hidden, teacher) = (64, train.batch_size, config.hidden, config.teacher.is_some());
     let p = minav_rl::PoseFeatures::new(&pose).expect("pose features").dim();
-    let mut agent =
-        Gcivl::with_privileged_critic(config, Normalizer::identity(d), Normalizer::identity(p)).expect("config");
+    let cpu = Gcivl::with_privileged_critic(config, Normalizer::identity(d), Normalizer::identity(p)).expect("config");
     let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(0);
     let batch = random_batch(b, d, &mut rng);
     let critic_batch = Batch { actions: batch.actions.clone(), ..random_batch(b, p, &mut rng) };
-    let [median, min, max] = rates(updates, &mut || {
-        agent.step_privileged(&batch, &critic_batch).expect("update");
-    });
+    let [median, min, max] = match minav_rl::burn_device(device).expect("device") {
+        None => {
+            let mut agent = cpu;
+            rates(updates, &mut || {
+                agent.step_privileged(&batch, &critic_batch).expect("update");
+            })
+        }
+        Some(dev) => {
+            let mut agent = minav_rl::BurnGcivl::from_cpu(&cpu, &dev);
+            rates(updates, &mut || {
+                agent.step_privileged(&batch, &critic_batch).expect("update");
+            })
+        }
+    };
     let threads = config.threads;
     println!(
-        "{{\"impl\":\"minav-rl-gcivl-recipe\",\"hidden\":{hidden},\"d\":{d},\"critic_d\":{p},\"batch\":{b},\"teacher\":{teacher},\"threads\":{threads},\"updates_per_s\":{median:.2},\"min\":{min:.2},\"max\":{max:.2}}}"
+        "{{\"impl\":\"minav-rl-gcivl-recipe-{device}\",\"hidden\":{hidden},\"d\":{d},\"critic_d\":{p},\"batch\":{b},\"teacher\":{teacher},\"threads\":{threads},\"updates_per_s\":{median:.2},\"min\":{min:.2},\"max\":{max:.2}}}"
     );
 }
 
@@ -220,14 +231,14 @@ fn main() {
         training_loop(threads, arg("--updates", 150), arg("--rounds", 7));
         return;
     }
-    if std::env::args().any(|a| a == "--recipe") {
-        recipe(arg_value("--threads").map(|t| t.parse().expect("--threads: a count")), arg("--updates", 20));
-        return;
-    }
-    let threads = arg("--threads", 2);
     let device: minav_core::ComputeDevice = arg_value("--device")
         .map_or(Ok(minav_core::ComputeDevice::Cpu), |v| v.parse())
         .expect("--device: cpu, burn-cpu, wgpu or cuda:N");
+    if std::env::args().any(|a| a == "--recipe") {
+        recipe(arg_value("--threads").map(|t| t.parse().expect("--threads: a count")), arg("--updates", 20), device);
+        return;
+    }
+    let threads = arg("--threads", 2);
     let burn = minav_rl::burn_device(device).expect("device");
     let label = match &burn {
         None => "minav-rl".to_string(),

@@ -39,16 +39,16 @@ pub fn burn_device(device: ComputeDevice) -> Result<Option<Device>> {
     }
 }
 
-fn upload(data: Vec<f32>, shape: [usize; 2], device: &Device) -> Tensor<2> {
+pub(crate) fn upload(data: Vec<f32>, shape: [usize; 2], device: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(data, shape), device)
 }
 
-fn download(t: Tensor<2>) -> Result<Vec<f32>> {
-    let err = |e: String| Error::plugin("reading a TD3+BC tensor from the device", e);
+pub(crate) fn download(t: Tensor<2>) -> Result<Vec<f32>> {
+    let err = |e: String| Error::plugin("reading an agent's tensor from the device", e);
     t.try_into_data().map_err(|e| err(format!("{e:?}")))?.try_into_vec::<f32>().map_err(|e| err(format!("{e:?}")))
 }
 
-fn scalar(t: Tensor<2>) -> Result<f64> {
+pub(crate) fn scalar(t: Tensor<2>) -> Result<f64> {
     Ok(f64::from(download(t.sum().reshape([1, 1]))?[0]))
 }
 
@@ -60,19 +60,19 @@ struct DLinear {
 }
 
 #[derive(Debug, Clone)]
-struct DMlp {
+pub(crate) struct DMlp {
     layers: Vec<DLinear>,
     output: Output,
 }
 
 /// Inputs of each layer (post-activation) and the output, for the backward pass.
-struct Trace {
+pub(crate) struct Trace {
     acts: Vec<Tensor<2>>,
-    out: Tensor<2>,
+    pub(crate) out: Tensor<2>,
 }
 
 impl DMlp {
-    fn upload(net: &Mlp, device: &Device) -> Self {
+    pub(crate) fn upload(net: &Mlp, device: &Device) -> Self {
         let layers = net
             .layers
             .iter()
@@ -84,7 +84,7 @@ impl DMlp {
         Self { layers, output: net.output }
     }
 
-    fn download(&self) -> Result<Mlp> {
+    pub(crate) fn download(&self) -> Result<Mlp> {
         let layers = self
             .layers
             .iter()
@@ -96,7 +96,7 @@ impl DMlp {
         Ok(Mlp { layers, output: self.output })
     }
 
-    fn forward(&self, x: Tensor<2>) -> Trace {
+    pub(crate) fn forward(&self, x: Tensor<2>) -> Trace {
         let n = self.layers.len();
         let mut acts = Vec::with_capacity(n);
         let mut h = x;
@@ -120,7 +120,7 @@ impl DMlp {
     /// Back from `d_out` (the gradient at the output, after its activation): parameter
     /// gradients (weight, bias per layer, first layer first) when `params`, and the input
     /// gradient when `input`.
-    fn backward(
+    pub(crate) fn backward(
         &self,
         trace: &Trace,
         d_out: Tensor<2>,
@@ -158,7 +158,7 @@ impl DMlp {
         (grads, dx)
     }
 
-    fn polyak(&mut self, source: &DMlp, tau: f32) {
+    pub(crate) fn polyak(&mut self, source: &DMlp, tau: f32) {
         for (t, s) in self.layers.iter_mut().zip(&source.layers) {
             t.w = t.w.clone().mul_scalar(1.0 - tau) + s.w.clone().mul_scalar(tau);
             t.b = t.b.clone().mul_scalar(1.0 - tau) + s.b.clone().mul_scalar(tau);
@@ -168,7 +168,7 @@ impl DMlp {
 
 /// Adam's moments on the device, in the order weight, bias per layer.
 #[derive(Debug, Clone)]
-struct DAdam {
+pub(crate) struct DAdam {
     config: AdamConfig,
     step: u64,
     m: Vec<Tensor<2>>,
@@ -176,13 +176,13 @@ struct DAdam {
 }
 
 impl DAdam {
-    fn upload(opt: &Adam, net: &Mlp, device: &Device) -> Self {
+    pub(crate) fn upload(opt: &Adam, net: &Mlp, device: &Device) -> Self {
         let shapes: Vec<[usize; 2]> = net.layers.iter().flat_map(|l| [[l.outputs, l.inputs], [1, l.outputs]]).collect();
         let up = |vs: &[Vec<f32>]| vs.iter().zip(&shapes).map(|(v, s)| upload(v.clone(), *s, device)).collect();
         Self { config: opt.config, step: opt.step, m: up(&opt.exp_avg), v: up(&opt.exp_avg_sq) }
     }
 
-    fn download(&self) -> Result<Adam> {
+    pub(crate) fn download(&self) -> Result<Adam> {
         Ok(Adam {
             config: self.config,
             step: self.step,
@@ -192,7 +192,7 @@ impl DAdam {
     }
 
     /// `torch.optim.Adam`'s step, as [`Adam::step`].
-    fn step(&mut self, net: &mut DMlp, grads: Vec<(Tensor<2>, Tensor<2>)>) {
+    pub(crate) fn step(&mut self, net: &mut DMlp, grads: Vec<(Tensor<2>, Tensor<2>)>) {
         self.step += 1;
         let c = self.config;
         let (step_size, inv_bc2_sqrt) = c.step_scales(self.step);
@@ -207,14 +207,42 @@ impl DAdam {
     }
 }
 
+/// A [`Normalizer`]'s mean and standard deviation on the device.
+#[derive(Debug, Clone)]
+pub(crate) struct DNormalizer {
+    mean: Tensor<2>,
+    std: Tensor<2>,
+    device: Device,
+}
+
+impl DNormalizer {
+    pub(crate) fn upload(n: &Normalizer, device: &Device) -> Self {
+        let d = n.dim();
+        Self {
+            mean: upload(n.mean.clone(), [1, d], device),
+            std: upload(n.std.clone(), [1, d], device),
+            device: device.clone(),
+        }
+    }
+
+    /// `(x - mean) / std` (as [`Normalizer::apply`]) over each d-wide block of the rows of `a`
+    /// (`[B, k d]`), uploaded.
+    pub(crate) fn apply(&self, a: ArrayView2<'_, f32>) -> Tensor<2> {
+        let (b, w) = a.dim();
+        let [_, d] = self.mean.dims();
+        let rows = b * (w / d);
+        let x = upload(a.as_standard_layout().iter().copied().collect(), [rows, d], &self.device);
+        ((x - self.mean.clone().expand([rows, d])) / self.std.clone().expand([rows, d])).reshape([b, w])
+    }
+}
+
 /// Goal-conditioned TD3+BC on a burn device (see the module docs).
 #[derive(Debug, Clone)]
 pub struct BurnTd3Bc {
     config: Td3BcConfig,
     normalizer: Normalizer,
     device: Device,
-    mean: Tensor<2>,
-    std: Tensor<2>,
+    norm: DNormalizer,
     actor: DMlp,
     actor_target: DMlp,
     critic1: DMlp,
@@ -232,13 +260,11 @@ impl BurnTd3Bc {
     pub fn from_cpu(agent: &Td3Bc, device: &Device) -> Self {
         let s = agent.state();
         let n = agent.normalizer();
-        let d = n.dim();
         Self {
             config: *agent.config(),
             normalizer: n.clone(),
             device: device.clone(),
-            mean: upload(n.mean.clone(), [1, d], device),
-            std: upload(n.std.clone(), [1, d], device),
+            norm: DNormalizer::upload(n, device),
             actor: DMlp::upload(&s.actor, device),
             actor_target: DMlp::upload(&s.actor_target, device),
             critic1: DMlp::upload(&s.critic1, device),
@@ -282,15 +308,6 @@ impl BurnTd3Bc {
         self.normalizer.dim()
     }
 
-    /// `(x - mean) / std` (as [`Normalizer::apply`]) over each d-wide block of the rows of `a` (`[B, k d]`), uploaded.
-    fn normalized(&self, a: &Array2<f32>) -> Tensor<2> {
-        let (b, w) = a.dim();
-        let d = self.dim();
-        let blocks = w / d;
-        let x = upload(a.as_standard_layout().iter().copied().collect(), [b * blocks, d], &self.device);
-        ((x - self.mean.clone().expand([b * blocks, d])) / self.std.clone().expand([b * blocks, d])).reshape([b, w])
-    }
-
     /// One update with the given target-smoothing noise (`[B, 3]` standard normal draws), as
     /// [`Td3Bc::update_with_noise`].
     ///
@@ -315,10 +332,10 @@ impl BurnTd3Bc {
         let dev = &self.device;
         let col = |v: &ndarray::Array1<f32>| upload(v.to_vec(), [b, 1], dev);
         let (s, s2, gc, ga) = (
-            self.normalized(&batch.states),
-            self.normalized(&batch.next_states),
-            self.normalized(&batch.goals),
-            self.normalized(&batch.actor_goals),
+            self.norm.apply(batch.states.view()),
+            self.norm.apply(batch.next_states.view()),
+            self.norm.apply(batch.goals.view()),
+            self.norm.apply(batch.actor_goals.view()),
         );
         let a = upload(batch.actions.as_standard_layout().iter().copied().collect(), [b, 3], dev);
         let (r, term) = (col(&batch.rewards), col(&batch.terminated));
@@ -391,7 +408,7 @@ impl BurnTd3Bc {
 
     fn actions(&self, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Result<Vec<f32>> {
         let b = states.nrows();
-        let x = Tensor::cat(vec![self.normalized(&states.to_owned()), self.normalized(&goals.to_owned())], 1);
+        let x = Tensor::cat(vec![self.norm.apply(states), self.norm.apply(goals)], 1);
         let a = download(self.actor.forward(x).out.clamp(-1.0, 1.0))?;
         debug_assert_eq!(a.len(), b * 3);
         Ok(a)

@@ -448,7 +448,7 @@ fn normalized(normalizer: &Normalizer, a: &Array2<f32>, out: &mut Vec<f32>) {
 }
 
 /// Checks a batch for an agent on embeddings of dimension `d`.
-fn check_batch(what: &str, batch: &Batch, d: usize) -> Result<()> {
+pub(crate) fn check_batch(what: &str, batch: &Batch, d: usize) -> Result<()> {
     batch.validate()?;
     let sd = STACK_LEN * d;
     if batch.goal_dim() != d || batch.state_dim() != sd {
@@ -456,6 +456,55 @@ fn check_batch(what: &str, batch: &Batch, d: usize) -> Result<()> {
             what,
             format!("states of {sd} and goals of {d} values"),
             format!("{} and {}", batch.state_dim(), batch.goal_dim()),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks an agent's inputs: states `[B, STACK_LEN d]` and goals `[B, d]`, all finite.
+pub(crate) fn check_pair(what: &str, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>, d: usize) -> Result<()> {
+    let b = states.nrows();
+    if states.ncols() != STACK_LEN * d || goals.dim() != (b, d) {
+        return Err(Error::shape(
+            what,
+            format!("[B, {}] and [B, {d}]", STACK_LEN * d),
+            format!("{:?} and {:?}", states.dim(), goals.dim()),
+        ));
+    }
+    for (part, a) in [("states", states), ("goals", goals)] {
+        // The index counts row-major, whatever the view's layout.
+        if let Some(index) = a.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite { what: format!("{what}: {part}"), index });
+        }
+    }
+    Ok(())
+}
+
+/// Checks the two batches of a privileged update (`agent` names the type in errors): the agent
+/// has a privileged critic, the batches fit the actor's dimension `d` and the critic's `p`, and
+/// they hold the same transitions (sizes and actions).
+pub(crate) fn check_privileged(
+    agent: &str,
+    privileged: bool,
+    batch: &Batch,
+    critic_batch: &Batch,
+    d: usize,
+    p: usize,
+) -> Result<()> {
+    if !privileged {
+        return Err(Error::config(
+            "critic",
+            "symmetric",
+            format!("this agent has no privileged critic: update it with {agent}::step"),
+        ));
+    }
+    check_batch(&format!("{agent} batch"), batch, d)?;
+    check_batch(&format!("{agent} critic batch"), critic_batch, p)?;
+    if critic_batch.len() != batch.len() || critic_batch.actions != batch.actions {
+        return Err(Error::shape(
+            format!("{agent} critic batch"),
+            format!("the batch's {} transitions and actions", batch.len()),
+            format!("{} transitions, other actions", critic_batch.len()),
         ));
     }
     Ok(())
@@ -602,24 +651,6 @@ impl Gcivl {
         self.critic_normalizer.as_ref().unwrap_or(&self.normalizer)
     }
 
-    fn check_pair(&self, what: &str, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>, d: usize) -> Result<()> {
-        let b = states.nrows();
-        if states.ncols() != STACK_LEN * d || goals.dim() != (b, d) {
-            return Err(Error::shape(
-                what,
-                format!("[B, {}] and [B, {d}]", STACK_LEN * d),
-                format!("{:?} and {:?}", states.dim(), goals.dim()),
-            ));
-        }
-        for (part, a) in [("states", states), ("goals", goals)] {
-            // The index counts row-major, whatever the view's layout.
-            if let Some(index) = a.iter().position(|v| !v.is_finite()) {
-                return Err(Error::NonFinite { what: format!("{what}: {part}"), index });
-            }
-        }
-        Ok(())
-    }
-
     fn input(normalizer: &Normalizer, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Vec<f32> {
         let b = states.nrows();
         let d = normalizer.dim();
@@ -637,7 +668,7 @@ impl Gcivl {
     /// [`Error::Shape`] for inputs of the wrong sizes, [`Error::NonFinite`](minav_core::Error)
     /// for NaN or infinite inputs.
     pub fn value(&self, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Result<Vec<f32>> {
-        self.check_pair("Gcivl::value inputs", states, goals, self.critic_dim())?;
+        check_pair("Gcivl::value inputs", states, goals, self.critic_dim())?;
         let (b, x) = (states.nrows(), Self::input(self.value_normalizer(), states, goals));
         let v1 = self.state.value1.infer(&x, b, self.par);
         let v2 = self.state.value2.infer(&x, b, self.par);
@@ -674,22 +705,14 @@ impl Gcivl {
     /// (they are not the same transitions); [`Error::InvalidConfig`] for an agent without a
     /// privileged critic.
     pub fn step_privileged(&mut self, batch: &Batch, critic_batch: &Batch) -> Result<Metrics> {
-        if self.critic_normalizer.is_none() {
-            return Err(Error::config(
-                "critic",
-                "symmetric",
-                "this agent has no privileged critic: update it with Gcivl::step",
-            ));
-        }
-        check_batch("Gcivl batch", batch, self.dim())?;
-        check_batch("Gcivl critic batch", critic_batch, self.critic_dim())?;
-        if critic_batch.len() != batch.len() || critic_batch.actions != batch.actions {
-            return Err(Error::shape(
-                "Gcivl critic batch",
-                format!("the batch's {} transitions and actions", batch.len()),
-                format!("{} transitions, other actions", critic_batch.len()),
-            ));
-        }
+        check_privileged(
+            "Gcivl",
+            self.critic_normalizer.is_some(),
+            batch,
+            critic_batch,
+            self.dim(),
+            self.critic_dim(),
+        )?;
         self.update(batch, critic_batch)
     }
 
@@ -882,7 +905,7 @@ impl OfflineAgent for Gcivl {
     }
 
     fn act_batch(&self, states: ArrayView2<'_, f32>, goals: ArrayView2<'_, f32>) -> Result<Array2<f32>> {
-        self.check_pair("Gcivl::act_batch inputs", states, goals, self.dim())?;
+        check_pair("Gcivl::act_batch inputs", states, goals, self.dim())?;
         let b = states.nrows();
         let par = if b == 1 { Par::Seq } else { self.par };
         let out = self.state.actor.infer(&Self::input(&self.normalizer, states, goals), b, par);

@@ -46,6 +46,7 @@
 pub mod arrival;
 pub mod batch;
 pub mod burn_agent;
+pub mod burn_gcivl;
 pub mod checkpoint;
 pub mod fqe;
 pub mod gcivl;
@@ -68,6 +69,7 @@ pub mod train;
 pub use arrival::{ArrivalHead, ArrivalHeadConfig};
 pub use batch::BatchSampler;
 pub use burn_agent::{BurnTd3Bc, burn_device};
+pub use burn_gcivl::BurnGcivl;
 pub use fqe::{EvalPairs, Fqe, FqeConfig, Lead, Ranked, Ranking, paired_difference, select, select_with_critic};
 pub use gcivl::{Extraction, Gcivl, GcivlConfig, TeacherConfig};
 pub use minav_core::pose_features::{PoseFeatureConfig, PoseFeatures};

@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::batch::BatchSampler;
 use crate::burn_agent::{BurnTd3Bc, burn_device};
+use crate::burn_gcivl::BurnGcivl;
 use crate::gcivl::{Gcivl, GcivlConfig};
 use crate::normalizer::Normalizer;
 use crate::pose_features::{PoseFeatureConfig, PoseFeatures};
@@ -146,9 +147,6 @@ impl TrainConfig {
         }
         self.agent.validate()?;
         self.gcivl.validate()?;
-        if self.algorithm == Algorithm::Gcivl && self.device != ComputeDevice::Cpu {
-            return Err(Error::config("device", self.device, "GCIVL runs on the `cpu` (faer) path only"));
-        }
         if let Some(pose) = &self.pose_critic {
             if self.algorithm != Algorithm::Gcivl {
                 return Err(Error::config(
@@ -399,7 +397,12 @@ pub fn train(
                     format!("{theirs:?}"),
                 ));
             }
-            if critic_batches.is_some() { Built::Privileged(Box::new(agent)) } else { Built::Plain(Box::new(agent)) }
+            match (critic_batches.is_some(), burn_device(config.device)?) {
+                (true, None) => Built::Privileged(Box::new(agent)),
+                (true, Some(device)) => Built::Privileged(Box::new(BurnGcivl::from_cpu(&agent, &device))),
+                (false, None) => Built::Plain(Box::new(agent)),
+                (false, Some(device)) => Built::Plain(Box::new(BurnGcivl::from_cpu(&agent, &device))),
+            }
         }
     };
     run_steps(agent.as_learner(), &batches, critic_batches.as_ref(), run, config, progress)
@@ -539,14 +542,31 @@ fn run_steps(
 /// critic on its own batches of the same transitions.
 enum Built {
     Plain(Box<dyn OfflineAgent>),
-    Privileged(Box<Gcivl>),
+    Privileged(Box<dyn PrivilegedAgent>),
+}
+
+/// An agent whose values and critic learn on a second batch in the privileged critic's space.
+trait PrivilegedAgent: OfflineAgent {
+    fn step_privileged(&mut self, batch: &Batch, critic_batch: &Batch) -> Result<Metrics>;
+}
+
+impl PrivilegedAgent for Gcivl {
+    fn step_privileged(&mut self, batch: &Batch, critic_batch: &Batch) -> Result<Metrics> {
+        Gcivl::step_privileged(self, batch, critic_batch)
+    }
+}
+
+impl PrivilegedAgent for BurnGcivl {
+    fn step_privileged(&mut self, batch: &Batch, critic_batch: &Batch) -> Result<Metrics> {
+        BurnGcivl::step_privileged(self, batch, critic_batch)
+    }
 }
 
 impl Built {
     fn as_learner(&mut self) -> Learner<'_> {
         match self {
             Built::Plain(agent) => Learner::Plain(&mut **agent),
-            Built::Privileged(agent) => Learner::Privileged(agent),
+            Built::Privileged(agent) => Learner::Privileged(&mut **agent),
         }
     }
 }
@@ -554,7 +574,7 @@ impl Built {
 /// What the training loop updates.
 enum Learner<'a> {
     Plain(&'a mut dyn OfflineAgent),
-    Privileged(&'a mut Gcivl),
+    Privileged(&'a mut dyn PrivilegedAgent),
 }
 
 impl Learner<'_> {

@@ -1,5 +1,6 @@
-//! The burn TD3+BC (run here on burn's `flex` CPU backend; the same code runs on wgpu and
-//! CUDA) against the PyTorch fixture and against the faer CPU path.
+//! The burn TD3+BC against the PyTorch fixture and against the faer CPU path, on burn's `flex`
+//! CPU backend and on every GPU backend the build has (`.ci/run` runs the `wgpu` build on a
+//! software Vulkan device).
 
 mod common;
 
@@ -11,12 +12,26 @@ use minav_rl::{
 };
 use rand::SeedableRng;
 
-fn device() -> burn::tensor::Device {
-    burn_device(ComputeDevice::BurnCpu).unwrap().unwrap()
+/// Every burn device this build has: `flex`, wgpu with the `wgpu` feature, CUDA 0 with `cuda`.
+fn devices() -> Vec<(ComputeDevice, burn::tensor::Device)> {
+    let mut out = vec![ComputeDevice::BurnCpu];
+    if cfg!(feature = "wgpu") {
+        out.push(ComputeDevice::Wgpu);
+    }
+    if cfg!(feature = "cuda") {
+        out.push(ComputeDevice::Cuda(0));
+    }
+    out.into_iter().map(|d| (d, burn_device(d).unwrap().expect("a burn device"))).collect()
 }
 
 #[test]
 fn four_updates_match_pytorch_on_burn() {
+    for (name, device) in devices() {
+        four_updates_match_pytorch_on(&name.to_string(), &device);
+    }
+}
+
+fn four_updates_match_pytorch_on(name: &str, device: &burn::tensor::Device) {
     let (t, meta) = load();
     let (d, b, steps) = dims(&meta);
     let (config, normalizer) = agent_config(&t, &meta);
@@ -24,18 +39,22 @@ fn four_updates_match_pytorch_on_burn() {
     for (prefix, net) in cpu.state_mut().nets_mut() {
         set(net, &format!("init.{prefix}"), &t);
     }
-    let mut agent = BurnTd3Bc::from_cpu(&cpu, &device());
+    let mut agent = BurnTd3Bc::from_cpu(&cpu, device);
     let batch = common::batch(&t, d, b);
     let noise = &t["noise"].1;
     for k in 0..steps {
         let m = agent.update_with_noise(&batch, &noise[k * b * 3..(k + 1) * b * 3]).unwrap();
         let want = f64::from(t["expected.critic_loss"].1[k]);
-        assert!(close(m["critic_loss"], want, 1e-5), "step {k} critic loss {} vs PyTorch {want}", m["critic_loss"]);
+        assert!(
+            close(m["critic_loss"], want, 1e-5),
+            "{name}, step {k}: critic loss {} vs PyTorch {want}",
+            m["critic_loss"]
+        );
         let want_actor = t["expected.actor_loss"].1[k];
         if !want_actor.is_nan() {
             assert!(
                 close(m["actor_loss"], f64::from(want_actor), 1e-5),
-                "step {k} actor loss {} vs {want_actor}",
+                "{name}, step {k}: actor loss {} vs {want_actor}",
                 m["actor_loss"]
             );
         }
@@ -44,18 +63,24 @@ fn four_updates_match_pytorch_on_burn() {
     assert_eq!(back.steps(), steps as u64);
     let mut worst = 0.0f64;
     for (prefix, net) in back.state().nets() {
-        for (name, v, _) in net.named() {
-            for (i, (&x, &y)) in v.iter().zip(&t[&format!("expected.{prefix}.{name}")].1).enumerate() {
+        for (key, v, _) in net.named() {
+            for (i, (&x, &y)) in v.iter().zip(&t[&format!("expected.{prefix}.{key}")].1).enumerate() {
                 worst = worst.max((f64::from(x) - f64::from(y)).abs());
-                assert!(close(f64::from(x), f64::from(y), 1e-5), "{prefix}.{name}[{i}]: {x} vs PyTorch {y}");
+                assert!(close(f64::from(x), f64::from(y), 1e-5), "{prefix}.{key}[{i}]: {x} vs PyTorch {y}");
             }
         }
     }
-    eprintln!("burn flex vs PyTorch: largest weight difference {worst:e}");
+    eprintln!("burn on {name} vs PyTorch: largest weight difference {worst:e}");
 }
 
 #[test]
 fn burn_follows_the_cpu_path_and_round_trips() {
+    for (name, device) in devices() {
+        follows_the_cpu_path_on(&name.to_string(), &device);
+    }
+}
+
+fn follows_the_cpu_path_on(name: &str, device: &burn::tensor::Device) {
     let d = 8;
     let data = line_dataset(6, 60, d);
     let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
@@ -64,22 +89,27 @@ fn burn_follows_the_cpu_path_and_round_trips() {
     let mut cpu =
         Td3Bc::new(Td3BcConfig { hidden: 32, threads: 1, seed: 3, ..Td3BcConfig::default() }, normalizer).unwrap();
     // Moving to the device and back is the identity.
-    let there_and_back = BurnTd3Bc::from_cpu(&cpu, &device()).to_cpu().unwrap();
+    let there_and_back = BurnTd3Bc::from_cpu(&cpu, device).to_cpu().unwrap();
     assert_eq!(there_and_back.state(), cpu.state());
-    let mut gpu = BurnTd3Bc::from_cpu(&cpu, &device());
+    let mut gpu = BurnTd3Bc::from_cpu(&cpu, device);
     let (mut r1, mut r2) = (rand::rngs::ChaCha8Rng::seed_from_u64(7), rand::rngs::ChaCha8Rng::seed_from_u64(7));
     for _ in 0..40 {
         let b1 = batches.sample(64, &mut r1).unwrap();
         let b2 = batches.sample(64, &mut r2).unwrap();
         let m1 = cpu.update(&b1, &mut r1).unwrap();
         let m2 = gpu.update(&b2, &mut r2).unwrap();
-        assert!(close(m2["critic_loss"], m1["critic_loss"], 1e-3), "{} vs {}", m2["critic_loss"], m1["critic_loss"]);
+        assert!(
+            close(m2["critic_loss"], m1["critic_loss"], 1e-3),
+            "{name}: {} vs {}",
+            m2["critic_loss"],
+            m1["critic_loss"]
+        );
     }
     let pairs = minav_rl::EvalPairs::draw(&batches, &data.embeddings, 32, 1);
     let a_cpu = cpu.act_batch(pairs.states.view(), pairs.goals.view()).unwrap();
     let a_gpu = gpu.act_batch(pairs.states.view(), pairs.goals.view()).unwrap();
     let worst = a_cpu.iter().zip(&a_gpu).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-    assert!(worst < 1e-3, "actions after 40 updates differ by {worst}");
+    assert!(worst < 1e-3, "{name}: actions after 40 updates differ by {worst}");
     let one = gpu.act(pairs.states.row(0).as_slice().unwrap(), pairs.goals.row(0).as_slice().unwrap()).unwrap();
     assert!((one.vx() - a_gpu[[0, 0]]).abs() < 1e-6);
     // Checkpoints are the CPU path's files: save on the device, load on the CPU.
@@ -96,7 +126,7 @@ fn burn_follows_the_cpu_path_and_round_trips() {
         Normalizer::fit(data.embeddings.view()).unwrap(),
     )
     .unwrap();
-    minav_core::testing::check_agent(&mut || Box::new(BurnTd3Bc::from_cpu(&fresh, &device())), &kit_batch, 3)
+    minav_core::testing::check_agent(&mut || Box::new(BurnTd3Bc::from_cpu(&fresh, device)), &kit_batch, 3)
         .unwrap_or_else(|v| panic!("{v:?}"));
 }
 

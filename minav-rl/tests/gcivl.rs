@@ -229,8 +229,9 @@ fn bad_checkpoints_and_configs_name_the_problem() {
     assert!(err.contains("states") && err.contains('7'), "{err}");
     let err = agent.act(&[0.1; 24], &[0.0, f32::INFINITY, 0.0, 0.0, 0.0, 0.0]).unwrap_err().to_string();
     assert!(err.contains("goals"), "{err}");
-    let on_gpu = TrainConfig { device: minav_core::ComputeDevice::Wgpu, ..cfg(10) };
-    assert!(on_gpu.validate().unwrap_err().to_string().contains("GCIVL"));
+    // GCIVL runs on every device (the burn path, BurnGcivl, off the faer CPU).
+    let on_gpu = TrainConfig { device: minav_core::ComputeDevice::BurnCpu, ..cfg(10) };
+    on_gpu.validate().unwrap();
 }
 
 #[test]
