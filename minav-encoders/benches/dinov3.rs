@@ -132,17 +132,9 @@ fn main() {
         arg(&args, "--batches").unwrap_or(default_batches).split(',').filter_map(|b| b.parse().ok()).collect();
     let (name, config) =
         if large { ("vitl16", Dinov3Config::vit_large()) } else { ("vits16", Dinov3Config::vit_small()) };
-    let (config, tensors) = match &dir {
-        Some(dir) => {
-            let config = Dinov3Config::from_file(&dir.join("config.json")).expect("config.json");
-            let tensors =
-                minav_encoders::dinov3::load_tensors(&dir.join("model.safetensors"), &config).expect("weights");
-            (config, tensors)
-        }
-        None => {
-            let tensors = random_tensors(&config, 0);
-            (config, tensors)
-        }
+    let config = match &dir {
+        Some(dir) => Dinov3Config::from_file(&dir.join("config.json")).expect("config.json"),
+        None => config,
     };
     let max_batch = batches.iter().copied().max().unwrap_or(1);
     let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(1);
@@ -151,7 +143,13 @@ fn main() {
         .collect();
     for &batch in &batches {
         let options = Dinov3Options { batch_size: batch, device, ..Dinov3Options::default() };
-        let mut enc = Dinov3Encoder::from_tensors(config.clone(), &tensors, "random".into(), options).expect("model");
+        // A checkpoint directory loads the way a user's does (`from_dir`), so the peak memory
+        // reported is that path's.
+        let mut enc = match &dir {
+            Some(dir) => Dinov3Encoder::from_dir(dir, options).expect("model"),
+            None => Dinov3Encoder::from_tensors(config.clone(), random_tensors(&config, 0), "random".into(), options)
+                .expect("model"),
+        };
         let images = &frames[..batch];
         enc.encode(images).expect("warm-up");
         let (mut times, mut cpu) = (Vec::new(), Vec::new());

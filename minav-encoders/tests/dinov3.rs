@@ -68,11 +68,21 @@ fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
-/// Both CPU implementations: minav's native forward pass and burn's (the one GPUs run).
-const CPU_DEVICES: [ComputeDevice; 2] = [ComputeDevice::Cpu, ComputeDevice::BurnCpu];
+/// Both CPU implementations (minav's native forward pass and burn's, the one GPUs run), and
+/// the GPU backends this build has (`.ci/run` runs the `wgpu` build on a software Vulkan device).
+fn devices() -> Vec<ComputeDevice> {
+    let mut out = vec![ComputeDevice::Cpu, ComputeDevice::BurnCpu];
+    if cfg!(feature = "wgpu") {
+        out.push(ComputeDevice::Wgpu);
+    }
+    if cfg!(feature = "cuda") {
+        out.push(ComputeDevice::Cuda(0));
+    }
+    out
+}
 
 fn check_model(name: &str) {
-    for device in CPU_DEVICES {
+    for device in devices() {
         check_model_on(name, device);
     }
 }
@@ -177,10 +187,10 @@ fn preprocessing_matches_the_transformers_image_processor() {
 #[test]
 fn the_encoder_matches_processor_then_model_end_to_end() {
     let cases = Cases::read(&testdata().join("preprocess/expected.safetensors"));
-    for ((key, image, height, width), device) in preprocess_cases().into_iter().zip(CPU_DEVICES.iter().cycle()) {
+    for ((key, image, height, width), device) in preprocess_cases().into_iter().zip(devices().into_iter().cycle()) {
         let options = Dinov3Options {
             preprocess: PreprocessConfig { height, width, ..Default::default() },
-            device: *device,
+            device,
             ..Default::default()
         };
         let mut enc = Dinov3Encoder::from_dir(&testdata().join("dinov3/tiny"), options).unwrap();
@@ -203,7 +213,7 @@ fn dinov3_passes_the_encoder_conformance_kit() {
         ..Default::default()
     };
     for (name, device) in
-        [("tiny", ComputeDevice::Cpu), ("tiny_gated", ComputeDevice::Cpu), ("prefixed", ComputeDevice::BurnCpu)]
+        [("tiny", ComputeDevice::Cpu), ("tiny_gated", ComputeDevice::BurnCpu), ("prefixed", *devices().last().unwrap())]
     {
         let options = Dinov3Options { device, ..options };
         let mut enc = Dinov3Encoder::from_dir(&testdata().join("dinov3").join(name), options).unwrap();
@@ -214,5 +224,23 @@ fn dinov3_passes_the_encoder_conformance_kit() {
             })
             .collect();
         minav_core::testing::check_encoder(&mut enc, &images).unwrap_or_else(|v| panic!("{name}: {v}"));
+    }
+}
+
+/// Reading a checkpoint tensor by tensor finds what parsing the whole file in memory finds, and
+/// the file's hash, for every fixture (plain and `model.`-prefixed keys).
+#[test]
+fn streamed_checkpoint_equals_the_in_memory_parse() {
+    use minav_encoders::dinov3::{parse_tensors, read_checkpoint};
+    use sha2::Digest;
+    for name in ["tiny", "tiny_gated", "deep24", "prefixed"] {
+        let dir = testdata().join("dinov3").join(name);
+        let config = Dinov3Config::from_file(&dir.join("config.json")).unwrap();
+        let path = dir.join("model.safetensors");
+        let bytes = std::fs::read(&path).unwrap();
+        let streamed = read_checkpoint(&path, &config).unwrap();
+        assert_eq!(streamed.tensors, parse_tensors(&bytes, &path, &config).unwrap(), "{name}");
+        let sha: String = sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(streamed.sha256, sha, "{name}");
     }
 }

@@ -22,7 +22,7 @@ pub use config::{Activation, Dinov3Config};
 pub use model::{Dinov3Model, Dinov3Output};
 pub use native::{NativeModel, erf_f32, exp_f32};
 pub use rope::rope_tables;
-pub use weights::{HostTensor, Presence, expected_tensors, load_tensors, parse_tensors};
+pub use weights::{Checkpoint, HostTensor, Presence, expected_tensors, load_tensors, parse_tensors, read_checkpoint};
 
 use crate::device::ComputeDevice;
 use crate::preprocess::{PreprocessConfig, Preprocessor};
@@ -75,11 +75,8 @@ impl Dinov3Encoder {
     pub fn from_files(config: &Path, weights: &Path, options: Dinov3Options) -> Result<Self> {
         let config_path = config;
         let config = Dinov3Config::from_file(config)?;
-        let bytes = std::fs::read(weights).map_err(|e| Error::io(weights, e))?;
-        let weights_sha256 = crate::sha256_hex(&bytes);
-        let tensors = parse_tensors(&bytes, weights, &config)?;
-        drop(bytes);
-        let mut encoder = Self::from_tensors(config, &tensors, weights_sha256, options)?;
+        let checkpoint = read_checkpoint(weights, &config)?;
+        let mut encoder = Self::from_tensors(config, checkpoint.tensors, checkpoint.sha256, options)?;
         encoder.spec = crate::stack::EncoderSpec::Dinov3 {
             config: std::path::absolute(config_path).map_err(|e| Error::io(config_path, e))?,
             weights: std::path::absolute(weights).map_err(|e| Error::io(weights, e))?,
@@ -89,11 +86,11 @@ impl Dinov3Encoder {
         Ok(encoder)
     }
 
-    /// Builds the encoder from checked tensors (see [`load_tensors`]); `weights_id` names the
-    /// weights in [`Encoder::identity`].
+    /// Builds the encoder from checked tensors (see [`load_tensors`]), which it lays out and
+    /// consumes; `weights_id` names the weights in [`Encoder::identity`].
     pub fn from_tensors(
         config: Dinov3Config,
-        tensors: &std::collections::BTreeMap<String, HostTensor>,
+        tensors: std::collections::BTreeMap<String, HostTensor>,
         weights_id: String,
         options: Dinov3Options,
     ) -> Result<Self> {

@@ -11,7 +11,7 @@ use minav_core::{Error, Result};
 
 use super::config::{Activation, Dinov3Config};
 use super::rope::rope_tables;
-use super::weights::{HostDense, HostTensor, block_dense, fused_dense, prefix_tokens};
+use super::weights::{HostDense, HostTensor, block_dense, fused_dense, prefix_tokens, take};
 
 /// A Linear layer with its weight stored `[in, out]` (burn's layout) and an optional bias.
 #[derive(Debug, Clone)]
@@ -53,31 +53,28 @@ struct Block {
     scale2: Tensor<3>,
 }
 
-/// Builds burn tensors from checked host tensors.
+/// Builds burn tensors from checked host tensors, consuming them.
 struct Builder<'a> {
-    tensors: &'a BTreeMap<String, HostTensor>,
+    tensors: BTreeMap<String, HostTensor>,
     device: &'a Device,
 }
 
 impl Builder<'_> {
-    fn host(&self, key: &str) -> &HostTensor {
-        // `load_tensors` checked every required key's presence and shape.
-        self.tensors.get(key).unwrap_or_else(|| panic!("checked tensor {key} missing"))
-    }
-
     fn tensor<const D: usize>(&self, data: Vec<f32>, shape: [usize; D]) -> Tensor<D> {
         Tensor::from_data(TensorData::new(data, shape), self.device)
     }
 
-    fn vector(&self, key: &str) -> Tensor<1> {
-        let t = self.host(key);
-        self.tensor(t.data.clone(), [t.data.len()])
+    fn vector(&mut self, key: &str) -> Tensor<1> {
+        let data = take(&mut self.tensors, key).data;
+        let n = data.len();
+        self.tensor(data, [n])
     }
 
     /// A `[D]` vector as `[1, 1, D]` for broadcasting over tokens.
-    fn scale(&self, key: &str) -> Tensor<3> {
-        let t = self.host(key);
-        self.tensor(t.data.clone(), [1, 1, t.data.len()])
+    fn scale(&mut self, key: &str) -> Tensor<3> {
+        let data = take(&mut self.tensors, key).data;
+        let n = data.len();
+        self.tensor(data, [1, 1, n])
     }
 
     fn dense(&self, host: HostDense) -> Dense {
@@ -85,7 +82,7 @@ impl Builder<'_> {
         Dense { weight: self.tensor(host.weight, [host.inputs, host.outputs]), bias }
     }
 
-    fn norm(&self, prefix: &str, eps: f64) -> Norm {
+    fn norm(&mut self, prefix: &str, eps: f64) -> Norm {
         Norm { gamma: self.vector(&format!("{prefix}.weight")), beta: self.vector(&format!("{prefix}.bias")), eps }
     }
 }
@@ -149,21 +146,25 @@ pub struct Dinov3Model {
 }
 
 impl Dinov3Model {
-    /// Builds the model from tensors checked by [`super::weights::load_tensors`] for `config`.
-    pub fn new(config: Dinov3Config, tensors: &BTreeMap<String, HostTensor>, device: Device) -> Self {
-        let b = Builder { tensors, device: &device };
+    /// Builds the model from tensors checked by [`super::weights::load_tensors`] for `config`,
+    /// consuming them tensor by tensor (the checkpoint and the model are never held whole at
+    /// once).
+    pub fn new(config: Dinov3Config, tensors: BTreeMap<String, HostTensor>, device: Device) -> Self {
+        let mut b = Builder { tensors, device: &device };
         let eps = config.layer_norm_eps;
         // Conv2d OIHW [D, C, p, p] is [D, C p p] row-major: the unfold order (c, ky, kx).
-        let patch = b.dense(fused_dense(
-            tensors,
+        let patch = fused_dense(
+            &mut b.tensors,
             &["embeddings.patch_embeddings.weight"],
             &[Some("embeddings.patch_embeddings.bias")],
-        ));
-        let prefix = b.tensor(prefix_tokens(tensors, &config), [1, config.num_prefix_tokens(), config.hidden_size]);
+        );
+        let patch = b.dense(patch);
+        let prefix = prefix_tokens(&mut b.tensors, &config);
+        let prefix = b.tensor(prefix, [1, config.num_prefix_tokens(), config.hidden_size]);
         let blocks = (0..config.num_hidden_layers)
             .map(|l| {
                 let k = |name: &str| format!("layer.{l}.{name}");
-                let dense = block_dense(tensors, &config, l);
+                let dense = block_dense(&mut b.tensors, &config, l);
                 Block {
                     norm1: b.norm(&k("norm1"), eps),
                     qkv: b.dense(dense.qkv),

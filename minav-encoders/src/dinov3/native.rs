@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use super::config::{Activation, Dinov3Config};
 use super::model::Dinov3Output;
 use super::rope::rope_tables;
-use super::weights::{HostDense, HostTensor, block_dense, fused_dense, prefix_tokens};
+use super::weights::{HostDense, HostTensor, block_dense, fused_dense, prefix_tokens, take};
 
 struct Block {
     norm1: (Vec<f32>, Vec<f32>),
@@ -201,28 +201,34 @@ fn softmax_row(row: &mut [f32]) {
 }
 
 impl NativeModel {
-    /// Lays out tensors checked by [`super::weights::load_tensors`] for `config`.
-    pub fn new(config: Dinov3Config, tensors: &BTreeMap<String, HostTensor>) -> Self {
-        let vec = |k: String| tensors[&k].data.clone();
-        let norm = |p: &str| (vec(format!("{p}.weight")), vec(format!("{p}.bias")));
+    /// Lays out tensors checked by [`super::weights::load_tensors`] for `config`, consuming
+    /// them tensor by tensor (the checkpoint and the model are never held whole at once).
+    pub fn new(config: Dinov3Config, mut tensors: BTreeMap<String, HostTensor>) -> Self {
+        let t = &mut tensors;
+        let vec = |t: &mut BTreeMap<String, HostTensor>, k: String| take(t, &k).data;
+        let norm = |t: &mut BTreeMap<String, HostTensor>, p: &str| {
+            (vec(t, format!("{p}.weight")), vec(t, format!("{p}.bias")))
+        };
         let patch =
-            fused_dense(tensors, &["embeddings.patch_embeddings.weight"], &[Some("embeddings.patch_embeddings.bias")]);
+            fused_dense(t, &["embeddings.patch_embeddings.weight"], &[Some("embeddings.patch_embeddings.bias")]);
+        let prefix = prefix_tokens(t, &config);
         let blocks = (0..config.num_hidden_layers)
             .map(|l| {
-                let d = block_dense(tensors, &config, l);
+                let d = block_dense(t, &config, l);
                 Block {
-                    norm1: norm(&format!("layer.{l}.norm1")),
+                    norm1: norm(t, &format!("layer.{l}.norm1")),
                     qkv: d.qkv,
                     o_proj: d.o_proj,
-                    scale1: vec(format!("layer.{l}.layer_scale1.lambda1")),
-                    norm2: norm(&format!("layer.{l}.norm2")),
+                    scale1: vec(t, format!("layer.{l}.layer_scale1.lambda1")),
+                    norm2: norm(t, &format!("layer.{l}.norm2")),
                     up: d.up,
                     down: d.down,
-                    scale2: vec(format!("layer.{l}.layer_scale2.lambda1")),
+                    scale2: vec(t, format!("layer.{l}.layer_scale2.lambda1")),
                 }
             })
             .collect();
-        Self { prefix: prefix_tokens(tensors, &config), patch, blocks, norm: norm("norm"), config, rope: None }
+        let norm = norm(t, "norm");
+        Self { prefix, patch, blocks, norm, config, rope: None }
     }
 
     /// The architecture.

@@ -108,8 +108,74 @@ fn to_f32(path: &Path, key: &str, dtype: Dtype, bytes: &[u8]) -> Result<Vec<f32>
 /// shape that differs from the config's (both shapes given), a key present under both
 /// `layer.N.` and `model.layer.N.`, an unsupported dtype, or non-finite values.
 pub fn load_tensors(path: &Path, config: &Dinov3Config) -> Result<BTreeMap<String, HostTensor>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    parse_tensors(&bytes, path, config)
+    read_checkpoint(path, config).map(|c| c.tensors)
+}
+
+/// A checkpoint read by [`read_checkpoint`]: its checked tensors and the file's SHA-256.
+#[derive(Debug, Clone)]
+pub struct Checkpoint {
+    /// The tensors, keyed by Hub name, as [`load_tensors`] returns them.
+    pub tensors: BTreeMap<String, HostTensor>,
+    /// SHA-256 of the whole file, hex.
+    pub sha256: String,
+}
+
+/// [`load_tensors`] and the file's SHA-256 in one pass over the file, which is read tensor by
+/// tensor: besides the tensors (as float32) it holds only the header and the largest tensor's
+/// stored bytes, never the whole file. Every tensor's name and shape is checked against the
+/// inventory before its data is read.
+///
+/// # Errors
+///
+/// As [`load_tensors`]; [`Error::Corrupt`] for a file whose header cannot be read or whose
+/// length differs from what its header describes.
+pub fn read_checkpoint(path: &Path, config: &Dinov3Config) -> Result<Checkpoint> {
+    use sha2::Digest;
+    use std::io::Read;
+    let corrupt = |offset: u64, reason: String| Error::Corrupt { path: path.to_path_buf(), offset, reason };
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let mut reader = std::io::BufReader::with_capacity(1 << 20, file);
+    let mut hasher = sha2::Sha256::new();
+    let mut prefix = [0u8; 8];
+    reader.read_exact(&mut prefix).map_err(|e| corrupt(0, format!("not a readable safetensors file: {e}")))?;
+    let n = u64::from_le_bytes(prefix);
+    if n.saturating_add(8) > len {
+        return Err(corrupt(0, format!("not a readable safetensors file: a header of {n} bytes in a file of {len}")));
+    }
+    let mut header = vec![0u8; n as usize];
+    reader.read_exact(&mut header).map_err(|e| corrupt(8, format!("reading the header: {e}")))?;
+    hasher.update(prefix);
+    hasher.update(&header);
+    let meta: safetensors::tensor::Metadata = serde_json::from_slice(&header)
+        .map_err(|e| corrupt(8, format!("not a readable safetensors file: header: {e}")))?;
+    let data_start = 8 + n;
+    if data_start + meta.data_len() as u64 != len {
+        return Err(corrupt(
+            data_start,
+            format!(
+                "not a readable safetensors file: the header describes {} bytes of tensor data, the file holds {}",
+                meta.data_len(),
+                len - data_start
+            ),
+        ));
+    }
+    let mut inventory = Inventory::new(path, config);
+    let mut buf = Vec::new();
+    // In the file's order (the metadata checked that the tensors lie back to back).
+    for name in meta.offset_keys() {
+        let info = meta.info(&name).expect("a key of this metadata");
+        inventory.check_shape(&name, &info.shape)?;
+        let (start, end) = info.data_offsets;
+        buf.resize(end - start, 0);
+        reader
+            .read_exact(&mut buf)
+            .map_err(|e| corrupt(data_start + start as u64, format!("reading tensor {name}: {e}")))?;
+        hasher.update(&buf);
+        inventory.insert(&name, info.dtype, &buf)?;
+    }
+    let sha256 = hasher.finalize().iter().map(|b| format!("{b:02x}")).collect();
+    Ok(Checkpoint { tensors: inventory.finish()?, sha256 })
 }
 
 /// [`load_tensors`] on bytes already in memory; `path` names them in errors.
@@ -119,54 +185,87 @@ pub fn parse_tensors(bytes: &[u8], path: &Path, config: &Dinov3Config) -> Result
         offset: 0,
         reason: format!("not a readable safetensors file: {e}"),
     })?;
-    let expected: BTreeMap<String, (Vec<usize>, Presence)> =
-        expected_tensors(config).into_iter().map(|(k, s, p)| (k, (s, p))).collect();
-    let mut found: BTreeMap<String, HostTensor> = BTreeMap::new();
+    let mut inventory = Inventory::new(path, config);
     let mut names: Vec<&str> = file.names();
     names.sort_unstable();
     for name in names {
-        let key = hub_name(name);
-        let inconsistent =
-            |reason: String| Error::Inconsistent { path: path.to_path_buf(), field: name.to_string(), reason };
-        let Some((shape, _)) = expected.get(key) else {
-            return Err(inconsistent(format!(
-                "unexpected tensor: the config ({} layers, {} registers, gated MLP {}, biases q/k/v/o/mlp {}/{}/{}/{}/{}) has no place for it",
-                config.num_hidden_layers,
-                config.num_register_tokens,
-                config.use_gated_mlp,
-                config.query_bias,
-                config.key_bias,
-                config.value_bias,
-                config.proj_bias,
-                config.mlp_bias
-            )));
+        let view = file.tensor(name).map_err(|e| inventory.inconsistent(name, e.to_string()))?;
+        inventory.check_shape(name, view.shape())?;
+        inventory.insert(name, view.dtype(), view.data())?;
+    }
+    inventory.finish()
+}
+
+/// The checks of a checkpoint's tensors against a config's inventory, tensor by tensor.
+struct Inventory<'a> {
+    path: &'a Path,
+    config: &'a Dinov3Config,
+    expected: BTreeMap<String, (Vec<usize>, Presence)>,
+    found: BTreeMap<String, HostTensor>,
+}
+
+impl<'a> Inventory<'a> {
+    fn new(path: &'a Path, config: &'a Dinov3Config) -> Self {
+        let expected = expected_tensors(config).into_iter().map(|(k, s, p)| (k, (s, p))).collect();
+        Self { path, config, expected, found: BTreeMap::new() }
+    }
+
+    fn inconsistent(&self, name: &str, reason: String) -> Error {
+        Error::Inconsistent { path: self.path.to_path_buf(), field: name.to_string(), reason }
+    }
+
+    /// The file key `name` has a place in the architecture, with this shape.
+    fn check_shape(&self, name: &str, shape: &[usize]) -> Result<()> {
+        let config = self.config;
+        let Some((want, _)) = self.expected.get(hub_name(name)) else {
+            return Err(self.inconsistent(
+                name,
+                format!(
+                    "unexpected tensor: the config ({} layers, {} registers, gated MLP {}, biases q/k/v/o/mlp {}/{}/{}/{}/{}) has no place for it",
+                    config.num_hidden_layers,
+                    config.num_register_tokens,
+                    config.use_gated_mlp,
+                    config.query_bias,
+                    config.key_bias,
+                    config.value_bias,
+                    config.proj_bias,
+                    config.mlp_bias
+                ),
+            ));
         };
-        let view = file.tensor(name).map_err(|e| inconsistent(e.to_string()))?;
-        if view.shape() != shape.as_slice() {
+        if shape != want.as_slice() {
             return Err(Error::shape(
-                format!("{}: tensor {name}", path.display()),
+                format!("{}: tensor {name}", self.path.display()),
+                shape_str(want),
                 shape_str(shape),
-                shape_str(view.shape()),
             ));
         }
-        let data = to_f32(path, name, view.dtype(), view.data())?;
+        Ok(())
+    }
+
+    /// Converts and keeps the tensor `name` (whose shape [`Self::check_shape`] checked).
+    fn insert(&mut self, name: &str, dtype: Dtype, bytes: &[u8]) -> Result<()> {
+        let key = hub_name(name);
+        let shape = self.expected[key].0.clone();
+        let data = to_f32(self.path, name, dtype, bytes)?;
         if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-            return Err(Error::NonFinite { what: format!("{}: tensor {name}", path.display()), index: i });
+            return Err(Error::NonFinite { what: format!("{}: tensor {name}", self.path.display()), index: i });
         }
-        if found.insert(key.to_string(), HostTensor { shape: shape.clone(), data }).is_some() {
-            return Err(inconsistent(format!("{key} is stored twice (as layer.N. and model.layer.N.)")));
+        if self.found.insert(key.to_string(), HostTensor { shape, data }).is_some() {
+            return Err(self.inconsistent(name, format!("{key} is stored twice (as layer.N. and model.layer.N.)")));
         }
+        Ok(())
     }
-    for (key, (shape, presence)) in &expected {
-        if *presence == Presence::Required && !found.contains_key(key) {
-            return Err(Error::Inconsistent {
-                path: path.to_path_buf(),
-                field: key.clone(),
-                reason: format!("missing tensor (expected shape {})", shape_str(shape)),
-            });
+
+    /// The tensors, once every required one is present.
+    fn finish(self) -> Result<BTreeMap<String, HostTensor>> {
+        for (key, (shape, presence)) in &self.expected {
+            if *presence == Presence::Required && !self.found.contains_key(key) {
+                return Err(self.inconsistent(key, format!("missing tensor (expected shape {})", shape_str(shape))));
+            }
         }
+        Ok(self.found)
     }
-    Ok(found)
 }
 
 /// A Linear layer on the host, weight `[inputs, outputs]` row-major (transposed from PyTorch).
@@ -178,11 +277,17 @@ pub(crate) struct HostDense {
     pub outputs: usize,
 }
 
+/// Removes the checked tensor `key` from `tensors` (layout consumes the checkpoint as it goes,
+/// so that the checkpoint and the laid-out model are not held whole at once).
+pub(crate) fn take(tensors: &mut BTreeMap<String, HostTensor>, key: &str) -> HostTensor {
+    tensors.remove(key).unwrap_or_else(|| panic!("checked tensor {key} missing"))
+}
+
 /// The PyTorch `[out, in]` weights `weights` concatenated along `out` as one `[in, sum(out)]`
 /// layer (q, k, v fused; gate and up fused), absent biases as zeros (no bias if all absent).
-/// The keys were checked by [`load_tensors`].
+/// The keys were checked by [`load_tensors`]; they are removed from `tensors`.
 pub(crate) fn fused_dense(
-    tensors: &BTreeMap<String, HostTensor>,
+    tensors: &mut BTreeMap<String, HostTensor>,
     weights: &[&str],
     biases: &[Option<&str>],
 ) -> HostDense {
@@ -193,7 +298,7 @@ pub(crate) fn fused_dense(
     let mut w = vec![0.0f32; inputs * total];
     let mut col = 0;
     for (key, &out) in weights.iter().zip(&outs) {
-        let t = host(key);
+        let t = take(tensors, key);
         for o in 0..out {
             for i in 0..inputs {
                 w[i * total + col + o] = t.data[o * inputs + i];
@@ -205,7 +310,7 @@ pub(crate) fn fused_dense(
         let mut b = Vec::with_capacity(total);
         for (key, &out) in biases.iter().zip(&outs) {
             match key {
-                Some(k) => b.extend_from_slice(&host(k).data),
+                Some(k) => b.extend_from_slice(&take(tensors, k).data),
                 None => b.extend(std::iter::repeat_n(0.0, out)),
             }
         }
@@ -223,7 +328,7 @@ pub(crate) struct BlockDense {
 }
 
 /// Block `l`'s layers: q/k/v fused into `[D, 3D]`, and `[gate | up]` fused for SwiGLU.
-pub(crate) fn block_dense(tensors: &BTreeMap<String, HostTensor>, config: &Dinov3Config, l: usize) -> BlockDense {
+pub(crate) fn block_dense(tensors: &mut BTreeMap<String, HostTensor>, config: &Dinov3Config, l: usize) -> BlockDense {
     let k = |name: &str| format!("layer.{l}.{name}");
     let opt = |name: &str, on: bool| on.then(|| k(name));
     let (qb, kb, vb) = (
@@ -251,10 +356,10 @@ pub(crate) fn block_dense(tensors: &BTreeMap<String, HostTensor>, config: &Dinov
 }
 
 /// CLS then the registers, `[(1 + R) * D]`.
-pub(crate) fn prefix_tokens(tensors: &BTreeMap<String, HostTensor>, config: &Dinov3Config) -> Vec<f32> {
-    let mut prefix = tensors["embeddings.cls_token"].data.clone();
+pub(crate) fn prefix_tokens(tensors: &mut BTreeMap<String, HostTensor>, config: &Dinov3Config) -> Vec<f32> {
+    let mut prefix = take(tensors, "embeddings.cls_token").data;
     if config.num_register_tokens > 0 {
-        prefix.extend_from_slice(&tensors["embeddings.register_tokens"].data);
+        prefix.extend_from_slice(&take(tensors, "embeddings.register_tokens").data);
     }
     prefix
 }
