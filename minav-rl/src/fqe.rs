@@ -10,12 +10,13 @@
 use std::path::{Path, PathBuf};
 
 use faer::Par;
-use minav_core::{Batch, Error, OfflineAgent, Result};
+use minav_core::{Batch, ComputeDevice, Error, OfflineAgent, Result};
 use ndarray::Array2;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::batch::{BatchSampler, check_same_frames};
+use crate::burn_agent::{DAdam, DMlp, DNormalizer, scalar, upload};
 use crate::nn::{Adam, AdamConfig, Cache, Mlp, MlpGrad, Output};
 use crate::normalizer::Normalizer;
 use crate::td3bc::{check_adam, check_target_range, flat, par_for, td_target};
@@ -51,6 +52,15 @@ pub struct FqeConfig {
     /// ([`Ranking::leads`]). Each fit costs `steps` updates. Default 1 (the method's single
     /// fit; the first repeat is that fit).
     pub repeats: usize,
+    /// Where [`Fqe::fit`]'s updates run: `cpu` (the faer path, default; left out of files),
+    /// `burn-cpu`, `wgpu` or `cuda:N` (the GPUs with this crate's features). The same fit on
+    /// every device, to float rounding.
+    #[serde(skip_serializing_if = "is_cpu")]
+    pub device: ComputeDevice,
+}
+
+fn is_cpu(d: &ComputeDevice) -> bool {
+    *d == ComputeDevice::Cpu
 }
 
 impl Default for FqeConfig {
@@ -67,6 +77,7 @@ impl Default for FqeConfig {
             seed: 0,
             threads: 0,
             repeats: 1,
+            device: ComputeDevice::Cpu,
         }
     }
 }
@@ -232,8 +243,8 @@ impl Fqe {
     }
 
     /// Fits Q for `policy`: `config.steps` steps on batches from `batches` (critic goal mixture),
-    /// with the policy's deterministic actions at the next states. `progress` gets the step and
-    /// the loss every 100 steps.
+    /// with the policy's deterministic actions at the next states, on `config.device`.
+    /// `progress` gets the step and the loss every 100 steps.
     ///
     /// # Errors
     ///
@@ -269,15 +280,24 @@ impl Fqe {
         }
         let mut last = f64::NAN;
         let (size, seed) = (self.config.batch_size, self.config.seed);
+        // On a burn device the critic moves there for the fit and back after it.
+        let mut on_device = crate::burn_agent::burn_device(self.config.device)?.map(|d| DeviceCritic::upload(self, &d));
         crate::train::each_step_drawn(batches, critic_batches, size, seed, 0..self.config.steps, &mut |draws| {
             let next = policy.act_batch(draws.batch.next_states.view(), draws.batch.goals.view())?;
             // The critic learns on its own batch of the same transitions where it has one.
-            last = self.update_with(draws.critic.as_ref().unwrap_or(&draws.batch), &flat(&next))?;
+            let batch = draws.critic.as_ref().unwrap_or(&draws.batch);
+            last = match &mut on_device {
+                Some(critic) => critic.update(batch, &flat(&next), &self.config, &mut self.steps)?,
+                None => self.update_with(batch, &flat(&next))?,
+            };
             if draws.step % 100 == 0 {
                 progress(draws.step, last);
             }
             Ok(std::ops::ControlFlow::Continue(()))
         })?;
+        if let Some(critic) = on_device {
+            critic.download_into(self)?;
+        }
         Ok(last)
     }
 
@@ -309,6 +329,67 @@ impl Fqe {
         }
         let q = self.q(&flat(&at.states), &flat(&at.goals), &flat(&a), at.states.nrows());
         Ok(q.iter().map(|&v| f64::from(v)).sum::<f64>() / q.len() as f64)
+    }
+}
+
+/// [`Fqe`]'s critic, target and Adam on a burn device, for the updates of a fit.
+struct DeviceCritic {
+    critic: DMlp,
+    target: DMlp,
+    opt: DAdam,
+    norm: DNormalizer,
+    device: burn::tensor::Device,
+}
+
+impl DeviceCritic {
+    fn upload(fqe: &Fqe, device: &burn::tensor::Device) -> Self {
+        Self {
+            critic: DMlp::upload(&fqe.critic, device),
+            target: DMlp::upload(&fqe.target, device),
+            opt: DAdam::upload(&fqe.opt, &fqe.critic, device),
+            norm: DNormalizer::upload(&fqe.normalizer, device),
+            device: device.clone(),
+        }
+    }
+
+    /// [`Fqe::update_with`] on the device; `steps` is the fit's step count.
+    fn update(&mut self, batch: &Batch, next_actions: &[f32], config: &FqeConfig, steps: &mut u64) -> Result<f64> {
+        use burn::tensor::Tensor;
+        batch.validate()?;
+        let b = batch.len();
+        if next_actions.len() != b * 3 {
+            return Err(Error::shape("FQE next actions", b * 3, next_actions.len()));
+        }
+        let dev = &self.device;
+        let rows = |a: &Array2<f32>, w: usize| upload(contiguous(a).into_owned(), [b, w], dev);
+        let (s, s2, g) = (
+            self.norm.apply(batch.states.view()),
+            self.norm.apply(batch.next_states.view()),
+            self.norm.apply(batch.goals.view()),
+        );
+        let (r, term) = (upload(batch.rewards.to_vec(), [b, 1], dev), upload(batch.terminated.to_vec(), [b, 1], dev));
+        let a2 = upload(next_actions.to_vec(), [b, 3], dev);
+        let qt = self.target.forward(Tensor::cat(vec![s2, g.clone(), a2], 1)).out;
+        let y = (r + (term.neg().add_scalar(1.0) * qt).mul_scalar(config.gamma))
+            .clamp(config.target_range[0], config.target_range[1]);
+        let trace = self.critic.forward(Tensor::cat(vec![s, g, rows(&batch.actions, 3)], 1));
+        let diff = trace.out.clone() - y;
+        let loss = scalar(diff.clone() * diff.clone())? / b as f64;
+        let (grads, _) = self.critic.backward(&trace, diff.mul_scalar(2.0 / b as f32), true, false);
+        self.opt.step(&mut self.critic, grads);
+        *steps += 1;
+        if steps.is_multiple_of(config.target_update_interval) {
+            self.target = self.critic.clone();
+        }
+        Ok(loss)
+    }
+
+    /// Back into `fqe`: critic, target and Adam.
+    fn download_into(self, fqe: &mut Fqe) -> Result<()> {
+        fqe.critic = self.critic.download()?;
+        fqe.target = self.target.download()?;
+        fqe.opt = self.opt.download()?;
+        Ok(())
     }
 }
 
@@ -437,16 +518,17 @@ pub struct Ranking {
 }
 
 impl Ranking {
-    /// Whether this ranking was made with `config` (its thread count aside) for exactly these
-    /// checkpoints (in any order), with a privileged critic or without as asked. FQE is seeded
-    /// and independent of the thread count, so for the same run and dataset fitting it again
-    /// gives the same scores: a caller holding such a ranking may reuse it.
+    /// Whether this ranking was made with `config` (its thread count and device aside) for
+    /// exactly these checkpoints (in any order), with a privileged critic or without as asked.
+    /// FQE is seeded and independent of the thread count (and of the device, to float
+    /// rounding), so for the same run and dataset fitting it again gives the same scores: a
+    /// caller holding such a ranking may reuse it.
     pub fn ranks(&self, checkpoints: &[PathBuf], config: &FqeConfig, privileged_critic: bool) -> bool {
         let mut mine: Vec<&PathBuf> = self.ranking.iter().map(|r| &r.checkpoint).collect();
         let mut asked: Vec<&PathBuf> = checkpoints.iter().collect();
         mine.sort();
         asked.sort();
-        let any_threads = |c: &FqeConfig| FqeConfig { threads: 0, ..*c };
+        let any_threads = |c: &FqeConfig| FqeConfig { threads: 0, device: ComputeDevice::Cpu, ..*c };
         any_threads(&self.config) == any_threads(config) && self.privileged_critic == privileged_critic && mine == asked
     }
 

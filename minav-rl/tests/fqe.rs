@@ -432,3 +432,51 @@ proptest::proptest! {
         proptest::prop_assert!(se.unwrap() >= 0.0);
     }
 }
+
+/// A fit on a burn device (`flex`, and the GPUs the build has) is the faer fit to float
+/// rounding: the same critic, the same score and final loss.
+#[test]
+fn a_fit_on_a_burn_device_is_the_cpu_fit() {
+    use minav_core::ComputeDevice;
+    let (_, data, sampler, normalizer) = line_setup();
+    let batches = BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap();
+    let policy =
+        Td3Bc::new(Td3BcConfig { hidden: 16, threads: 1, seed: 2, ..Td3BcConfig::default() }, normalizer.clone())
+            .unwrap();
+    let pairs = EvalPairs::draw(&batches, &data.embeddings, 64, 1);
+    let cfg = FqeConfig {
+        hidden: 32,
+        steps: 250,
+        batch_size: 64,
+        threads: 1,
+        target_update_interval: 50,
+        ..FqeConfig::default()
+    };
+    let fit = |device| {
+        let mut fqe = Fqe::new(FqeConfig { device, ..cfg }, normalizer.clone()).unwrap();
+        let loss = fqe.fit(&policy, &batches, &mut |_, _| {}).unwrap();
+        (fqe.score(&policy, &pairs).unwrap(), loss, fqe.critic().clone(), fqe.steps())
+    };
+    let (score, loss, critic, steps) = fit(ComputeDevice::Cpu);
+    let mut devices = vec![ComputeDevice::BurnCpu];
+    if cfg!(feature = "wgpu") {
+        devices.push(ComputeDevice::Wgpu);
+    }
+    if cfg!(feature = "cuda") {
+        devices.push(ComputeDevice::Cuda(0));
+    }
+    for device in devices {
+        let (s, l, c, n) = fit(device);
+        assert_eq!(n, steps, "{device}: steps");
+        assert!((s - score).abs() < 1e-4 * (1.0 + score.abs()), "{device}: score {s} vs the CPU's {score}");
+        assert!((l - loss).abs() < 1e-4 * (1.0 + loss.abs()), "{device}: final loss {l} vs the CPU's {loss}");
+        let gap = c
+            .named()
+            .into_iter()
+            .zip(critic.named())
+            .flat_map(|((_, x, _), (_, y, _))| x.iter().zip(y.iter()).map(|(p, q)| (p - q).abs()).collect::<Vec<_>>())
+            .fold(0.0f32, f32::max);
+        assert!(gap < 1e-4, "{device}: critic weights differ by {gap}");
+        eprintln!("FQE on {device}: score {s} (CPU {score}), largest weight difference {gap:e}");
+    }
+}
