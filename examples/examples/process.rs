@@ -124,7 +124,14 @@ fn real_main(args: Args) -> Result<()> {
     }
     let valid = ds.valid_goal.iter().filter(|&&v| v).count();
     println!("processed {} -> {}", args.recording.display(), args.out.display());
-    println!("  {} frames, {} episodes, encoder {} (d = {})", ds.len(), ds.meta.episodes, ds.meta.encoder, ds.dim());
+    println!(
+        "  {} frames, {} episodes, encoder {} (d = {}) on {}",
+        ds.len(),
+        ds.meta.episodes,
+        ds.meta.encoder,
+        ds.dim(),
+        recipe.encoder.device()
+    );
     println!("  {}", done.summary());
     println!(
         "  {valid} valid goals ({:.1}%) at delta_ssd {}",

@@ -44,11 +44,22 @@ fn real_main(args: QuickstartArgs) -> Result<()> {
     let started = Instant::now();
     let base = QuickstartConfig::of_recipe(args.recipe.load()?.unwrap_or_default()).context("--recipe")?;
     let overrides = Overrides { layout: args.layout.clone(), minutes: args.minutes, seed: args.seed };
-    let cfg = settle(minav_examples::load_configs_over(base, &args.config)?, &overrides)?;
+    let mut cfg = settle(minav_examples::load_configs_over(base, &args.config)?, &overrides)?;
+    if let Some(device) = args.device {
+        (cfg.train.device, cfg.fqe.device) = (device, device);
+    }
+    let device = args.device.unwrap_or(cfg.train.device);
     let dinov3 = args.dinov3_config.clone().zip(args.dinov3_weights.clone()).map(|(config, weights)| {
-        EncoderSpec::Dinov3 { config, weights, options: minav_encoders::Dinov3Options::default() }
+        let options = minav_encoders::Dinov3Options { device, ..Default::default() };
+        EncoderSpec::Dinov3 { config, weights, options }
     });
     let recipe = cfg.recipe(dinov3)?;
+    println!(
+        "encoding on {}, training on {}, FQE on {}",
+        recipe.encoder.device(),
+        recipe.train.device,
+        recipe.fqe.device
+    );
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let world = SimConfig { layout: cfg.layout.clone(), camera: cfg.camera, seed: cfg.seed, ..SimConfig::default() };

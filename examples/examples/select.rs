@@ -36,6 +36,10 @@ struct Args {
     /// twice its standard error.
     #[arg(long)]
     repeats: Option<usize>,
+    /// Where FQE's updates run: cpu (default, the fastest on a CPU), burn-cpu, or wgpu / cuda:N
+    /// with the examples' `wgpu` / `cuda` feature (overrides the config file).
+    #[arg(long)]
+    device: Option<minav_core::ComputeDevice>,
     #[command(flatten)]
     recipe: minav_examples::RecipeArgs,
     /// A TOML file with FqeConfig fields, over the recipe's when --recipe is given.
@@ -60,12 +64,16 @@ fn real_main(args: Args) -> Result<()> {
     if let Some(r) = args.repeats {
         config.repeats = r;
     }
+    if let Some(d) = args.device {
+        config.device = d;
+    }
     let data =
         ProcessedDataset::load(&args.data).with_context(|| format!("loading the dataset {}", args.data.display()))?;
     if minav_rl::train::run_config(&args.run)?.pose_critic.is_some() {
         // A run whose critic learned on pose features is ranked by an FQE critic on them too.
         println!("the run's critic learned on pose features: FQE ranks it with a critic on them too");
     }
+    println!("FQE fits on {}", config.device);
     let mut bar = minav_examples::Progress::new("fqe", 0);
     let selection = rank_run(&data, &args.run, &config, Some(config.threads), args.refit, &mut |done, total| {
         bar.set_total(total);

@@ -37,7 +37,7 @@ struct Args {
     #[arg(long)]
     seed: Option<u64>,
     /// Where the updates run: cpu (default, the fastest on a CPU), burn-cpu, or wgpu / cuda:N
-    /// with minav-rl's `wgpu` / `cuda` feature (overrides the config file).
+    /// with the examples' `wgpu` / `cuda` feature (overrides the config file).
     #[arg(long)]
     device: Option<minav_core::ComputeDevice>,
     #[command(flatten)]
@@ -69,6 +69,7 @@ fn real_main(args: Args) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     minav_examples::on_ctrl_c(move || flag.store(true, Ordering::SeqCst));
+    println!("training {:?} on {}", config.algorithm, config.device);
     let mut bar = minav_examples::Progress::new("train", config.steps);
     let summary = train(&data, &args.out, &config, &mut |p| {
         bar.update(p.step);

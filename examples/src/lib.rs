@@ -397,7 +397,7 @@ pub struct EncoderArgs {
     #[arg(long, default_value = "224x224")]
     pub size: String,
     /// Where dinov3 runs: cpu (native), burn-cpu, wgpu, cuda or cuda:N (GPUs need the
-    /// minav-encoders feature of that name).
+    /// examples' feature of that name: `--features wgpu`).
     #[arg(long, default_value = "cpu")]
     pub device: String,
     /// Images per forward pass (dinov3, onnx).

@@ -77,6 +77,10 @@ pub struct QuickstartArgs {
     /// core). The reports are the same at any count.
     #[arg(long, default_value_t = 0)]
     pub eval_threads: usize,
+    /// Where training, FQE and DINOv3 run: cpu (the fastest on a CPU), burn-cpu, or wgpu /
+    /// cuda:N with the examples' `wgpu` / `cuda` feature [default: cpu, or the config's].
+    #[arg(long)]
+    pub device: Option<minav_core::ComputeDevice>,
 }
 
 /// Every setting of the quickstart, with its defaults.

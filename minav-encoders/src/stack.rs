@@ -38,7 +38,7 @@ use std::path::{Path, PathBuf};
 use minav_core::localize::{LocalizedEncoder, store};
 use minav_core::processed::{ENCODER_MEAN, ENCODER_PROJECTION, FrameCodec, ProcessedMeta, read_npy, write_npy};
 use minav_core::recording::RecordingReader;
-use minav_core::{Encoder, Error, Result};
+use minav_core::{ComputeDevice, Encoder, Error, Result};
 use ndarray::{Array1, Array2};
 use serde::{Deserialize, Serialize};
 
@@ -144,6 +144,15 @@ impl EncoderSpec {
     /// True if the encoder needs weights ([`with_weights`](Self::with_weights) points it at them).
     pub fn needs_weights(&self) -> bool {
         !matches!(self, Self::Pixel(_) | Self::Histogram(_))
+    }
+
+    /// Where the encoder runs: the DINOv3 options' device; the weight-free encoders run on the
+    /// CPU, an ONNX model where onnxruntime's CPU provider runs it.
+    pub fn device(&self) -> ComputeDevice {
+        match self {
+            Self::Dinov3 { options, .. } => options.device,
+            _ => ComputeDevice::Cpu,
+        }
     }
 
     /// True if the encoder gives patch tokens (for the patch goal filter).
