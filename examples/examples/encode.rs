@@ -34,7 +34,7 @@ struct Args {
     size: String,
     /// Where DINOv3 runs: cpu (native), burn-cpu, wgpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
-    device: String,
+    device: minav_core::ComputeDevice,
     /// Images per forward pass.
     #[arg(long, default_value_t = 8)]
     batch: usize,
@@ -70,7 +70,7 @@ fn real_main(args: Args) -> Result<()> {
         onnx_model: args.onnx.clone(),
         onnx_patches_output: args.onnx_patches_output.clone(),
         size: args.size.clone(),
-        device: args.device.clone(),
+        device: Some(args.device),
         batch: args.batch,
         ..minav_examples::EncoderArgs::default()
     };

@@ -88,6 +88,8 @@ fn main() {
 
 fn real_main(args: Args) -> Result<()> {
     let Policy { checkpoint, meta, arrival, arrival_with, .. } = args.policy.load(&args.encoder)?;
+    let live = args.encoder.open_dataset(&args.policy.data)?;
+    println!("encoding live images on {}", live.spec().map_or(minav_core::ComputeDevice::Cpu, |s| s.device()));
     let (layout, world_seed) = minav_examples::sim_world(&meta, args.layout.as_deref(), args.world_seed)?;
     // The pairs' seed defaults to the world's, as in the quickstart (one seed for everything),
     // so that evaluating a quickstart's checkpoint drives the quickstart's pairs.

@@ -397,9 +397,9 @@ pub struct EncoderArgs {
     #[arg(long, default_value = "224x224")]
     pub size: String,
     /// Where dinov3 runs: cpu (native), burn-cpu, wgpu, cuda or cuda:N (GPUs need the
-    /// examples' feature of that name: `--features wgpu`).
-    #[arg(long, default_value = "cpu")]
-    pub device: String,
+    /// examples' feature of that name: `--features wgpu`) [default: cpu, or the dataset's].
+    #[arg(long)]
+    pub device: Option<minav_core::ComputeDevice>,
     /// Images per forward pass (dinov3, onnx).
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
@@ -736,7 +736,8 @@ impl EncoderArgs {
                     (None, Some(c), Some(w)) => (c.clone(), w.clone()),
                     _ => bail!("--encoder dinov3 needs --dinov3-config and --dinov3-weights, or --dinov3-dir"),
                 };
-                let options = Dinov3Options { preprocess, batch_size: self.batch, device: self.device.parse()? };
+                let options =
+                    Dinov3Options { preprocess, batch_size: self.batch, device: self.device.unwrap_or_default() };
                 EncoderSpec::Dinov3 { config, weights, options }
             }
             "onnx" => {
@@ -767,8 +768,8 @@ impl EncoderArgs {
 
     /// The encoder of the processed dataset in `data` ([`DatasetEncoder`]), as the dataset
     /// records it, with the base these options name when `--encoder` is given, or with the
-    /// weights found where `--dinov3-dir`, `--dinov3-weights` or `--onnx-model` say when only
-    /// those are given.
+    /// weights found where `--dinov3-dir`, `--dinov3-weights` or `--onnx-model` say and on
+    /// `--device` when only those are given.
     ///
     /// # Errors
     ///
@@ -779,8 +780,12 @@ impl EncoderArgs {
             return Ok(opened.with_spec(self.spec()?));
         }
         let weights = self.dinov3_dir.as_deref().or(self.dinov3_weights.as_deref()).or(self.onnx_model.as_deref());
-        Ok(match weights {
+        let opened = match weights {
             Some(path) => opened.with_weights(path)?,
+            None => opened,
+        };
+        Ok(match self.device {
+            Some(device) => opened.on_device(device),
             None => opened,
         })
     }

@@ -155,6 +155,18 @@ impl EncoderSpec {
         }
     }
 
+    /// The spec run on `device`: DINOv3's options changed; the other encoders have no device
+    /// to choose and are returned as they are. The identity does not depend on the device.
+    #[must_use]
+    pub fn on_device(self, device: ComputeDevice) -> Self {
+        match self {
+            Self::Dinov3 { config, weights, options } => {
+                Self::Dinov3 { config, weights, options: Dinov3Options { device, ..options } }
+            }
+            other => other,
+        }
+    }
+
     /// True if the encoder gives patch tokens (for the patch goal filter).
     pub fn gives_patches(&self) -> bool {
         match self {
@@ -409,6 +421,13 @@ impl DatasetEncoder {
     #[must_use]
     pub fn with_spec(mut self, spec: EncoderSpec) -> Self {
         self.spec = Some(spec);
+        self
+    }
+
+    /// The base run on `device` ([`EncoderSpec::on_device`]).
+    #[must_use]
+    pub fn on_device(mut self, device: ComputeDevice) -> Self {
+        self.spec = self.spec.map(|s| s.on_device(device));
         self
     }
 

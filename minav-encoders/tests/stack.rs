@@ -236,3 +236,34 @@ proptest! {
         prop_assert_eq!(EncoderSpec::from_identity("dinov3-d384-l12-224x224-0123456789abcdef"), None);
     }
 }
+
+/// A DINOv3 dataset's encoder rebuilt on another device keeps the dataset's identity and its
+/// embeddings (to float rounding); a weight-free spec has no device to change.
+#[test]
+fn a_dinov3_dataset_encodes_on_another_device_as_itself() {
+    use minav_encoders::{ComputeDevice, Dinov3Options, PreprocessConfig};
+    let dir = tempfile::tempdir().unwrap();
+    let (rec, processed) = (dir.path().join("rec"), dir.path().join("processed"));
+    recording(&rec);
+    let tiny = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/dinov3/tiny");
+    let options = Dinov3Options {
+        preprocess: PreprocessConfig { height: 32, width: 32, ..Default::default() },
+        batch_size: 16,
+        device: ComputeDevice::Cpu,
+    };
+    let spec =
+        EncoderSpec::Dinov3 { config: tiny.join("config.json"), weights: tiny.join("model.safetensors"), options };
+    let base = process(&rec, &mut *spec.build().unwrap(), &processed);
+    let opened = DatasetEncoder::open(&processed).unwrap().seeing(None).on_device(ComputeDevice::BurnCpu);
+    assert_eq!(opened.spec().unwrap().device(), ComputeDevice::BurnCpu);
+    let mut on_burn = opened.build().unwrap();
+    assert_eq!(on_burn.identity(), base.meta.encoder);
+    let (frames, _) = stored_frames(&rec);
+    let got = on_burn.encode(&frames[..20]).unwrap();
+    let gap =
+        got.iter().zip(base.embeddings.slice(ndarray::s![..20, ..])).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    assert!(gap < 1e-4, "embeddings on burn-cpu differ from the dataset's by {gap}");
+    let pixel = EncoderSpec::Pixel(PixelEncoderConfig { width: 6, height: 4, color: true });
+    assert_eq!(pixel.clone().on_device(ComputeDevice::Wgpu), pixel);
+    assert_eq!(pixel.device(), ComputeDevice::Cpu);
+}

@@ -13,7 +13,9 @@
 //! The networks are small MLPs with hand-written gradients on faer matrix products ([`nn`]):
 //! the method's actor and critics are three- and four-layer ReLU MLPs, for which a direct
 //! implementation is faster on a laptop CPU than a general autodiff framework, and easy to check
-//! against PyTorch.
+//! against PyTorch. Each update also runs on a burn device, a GPU with the `wgpu` or `cuda`
+//! feature ([`BurnTd3Bc`], [`BurnGcivl`], and FQE's fit with [`FqeConfig::device`]), chosen by
+//! a config's `device`; checkpoints are the same files on every device.
 //!
 //! ## Example: train on a dataset and act
 //!
