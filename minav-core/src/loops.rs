@@ -163,6 +163,7 @@ pub fn collect(
                     nearest_obstacle_m: obs.nearest_obstacle_m,
                     measured: obs.velocity,
                     frame_captured_s: obs.frame_captured_s,
+                    true_pose: obs.true_pose,
                     end,
                     frame: Frame::jpeg(&obs.frame, config.jpeg_quality)?,
                 })?;
@@ -193,13 +194,14 @@ pub fn collect(
 /// draws from a ChaCha8 generator seeded with `seed`, so the same robot, noise and seed give
 /// the same recording.
 ///
-/// A complete recording of `config.total_steps` steps already in `dir` is kept and `None`
-/// returned, so a pipeline run again does not drive again.
+/// A complete recording of `config.total_steps` steps made by the same robot with the same
+/// `config_json` already in `dir` is kept and `None` returned, so a pipeline run again does not
+/// drive again.
 ///
 /// # Errors
 ///
 /// [`Error::Inconsistent`] when `dir` holds a recording of another length (or an unfinished
-/// one); [`collect`]'s and the writer's.
+/// one), or one made by another robot or with other settings; [`collect`]'s and the writer's.
 #[allow(clippy::too_many_arguments)]
 pub fn collect_recording(
     robot: &mut dyn Robot,
@@ -214,7 +216,21 @@ pub fn collect_recording(
     use rand::SeedableRng;
     config.validate()?;
     if dir.join("meta.json").exists() {
-        let held = crate::recording::RecordingReader::open(dir)?.summary()?.records;
+        let reader = crate::recording::RecordingReader::open(dir)?;
+        let held_meta = reader.meta();
+        let robot_name = robot.name();
+        if held_meta.robot != robot_name || held_meta.config != config_json {
+            return Err(Error::Inconsistent {
+                path: dir.join("meta.json"),
+                field: "config".into(),
+                reason: format!(
+                    "holds a recording made by {} with the settings {}, not by {robot_name} with {config_json}; \
+                     remove it or choose another directory",
+                    held_meta.robot, held_meta.config
+                ),
+            });
+        }
+        let held = reader.summary()?.records;
         if held == config.total_steps {
             return Ok(None);
         }

@@ -245,10 +245,10 @@ fn quantization_tables(bytes: &[u8]) -> Option<Vec<u8>> {
 
 /// One control step. Its payload, little-endian: timestamp f64, episode u32, step u32, flags
 /// u8 (1 pose, 2 obstacle, 4 truncated, 8 terminated, 16 measured velocity, 32 frame capture
-/// time), the commanded and the executed action (3 x f32 each), then as the flags say the pose
-/// (3 x f64), the obstacle distance (f32), the measured velocity (3 x f32) and the capture time
-/// (f64), then the frame (format u8, 3 reserved bytes, width u16, height u16, length u32, the
-/// bytes).
+/// time, 64 true pose), the commanded and the executed action (3 x f32 each), then as the flags
+/// say the pose (3 x f64), the obstacle distance (f32), the measured velocity (3 x f32), the
+/// capture time (f64) and the true pose (3 x f64), then the frame (format u8, 3 reserved
+/// bytes, width u16, height u16, length u32, the bytes).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Record {
     /// The robot's clock at the observation, seconds.
@@ -270,6 +270,9 @@ pub struct Record {
     pub measured: Option<[f32; 3]>,
     /// When the camera captured the frame, on the robot's clock (as `timestamp_s`), if known.
     pub frame_captured_s: Option<f64>,
+    /// The true pose at the observation, where a simulator knows it and `pose` (its odometry)
+    /// differs from it: for measuring the odometry's error, never for learning.
+    pub true_pose: Option<Pose2>,
     /// Whether the episode ended after this step.
     pub end: EpisodeEnd,
     /// The camera frame seen at this step.
@@ -282,6 +285,7 @@ const FLAG_TRUNCATED: u8 = 4;
 const FLAG_TERMINATED: u8 = 8;
 const FLAG_MEASURED: u8 = 16;
 const FLAG_CAPTURED: u8 = 32;
+const FLAG_TRUE_POSE: u8 = 64;
 
 impl Record {
     /// The payload bytes (without the frame marker, length and CRC).
@@ -307,6 +311,9 @@ impl Record {
         if self.frame_captured_s.is_some() {
             flags |= FLAG_CAPTURED;
         }
+        if self.true_pose.is_some() {
+            flags |= FLAG_TRUE_POSE;
+        }
         flags |= match self.end {
             EpisodeEnd::Continues => 0,
             EpisodeEnd::Truncated => FLAG_TRUNCATED,
@@ -329,6 +336,11 @@ impl Record {
         }
         if let Some(t) = self.frame_captured_s {
             out.extend_from_slice(&t.to_le_bytes());
+        }
+        if let Some(p) = self.true_pose {
+            for v in [p.x, p.y, p.yaw] {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
         }
         let (format, (w, h), bytes): (u8, _, &[u8]) = match &self.frame {
             Frame::Jpeg { width, height, bytes } => (0, (*width, *height), bytes),
@@ -353,7 +365,13 @@ impl Record {
         let episode = c.u32()?;
         let step = c.u32()?;
         let flags = c.u8()?;
-        let known = FLAG_POSE | FLAG_OBSTACLE | FLAG_TRUNCATED | FLAG_TERMINATED | FLAG_MEASURED | FLAG_CAPTURED;
+        let known = FLAG_POSE
+            | FLAG_OBSTACLE
+            | FLAG_TRUNCATED
+            | FLAG_TERMINATED
+            | FLAG_MEASURED
+            | FLAG_CAPTURED
+            | FLAG_TRUE_POSE;
         if flags & !known != 0 || flags & (FLAG_TRUNCATED | FLAG_TERMINATED) == (FLAG_TRUNCATED | FLAG_TERMINATED) {
             return Err(format!("bad flags {flags:#04x}"));
         }
@@ -363,16 +381,7 @@ impl Record {
         }
         let commanded = Action::new(a[0], a[1], a[2]).map_err(|e| format!("commanded action: {e}"))?;
         let executed = Action::new(a[3], a[4], a[5]).map_err(|e| format!("executed action: {e}"))?;
-        let pose = if flags & FLAG_POSE != 0 {
-            let (x, y, yaw) = (c.f64()?, c.f64()?, c.f64()?);
-            let pose = Pose2 { x, y, yaw };
-            if !pose.is_finite() {
-                return Err("pose is not finite".into());
-            }
-            Some(pose)
-        } else {
-            None
-        };
+        let pose = if flags & FLAG_POSE != 0 { Some(c.pose("pose")?) } else { None };
         let nearest_obstacle_m = if flags & FLAG_OBSTACLE != 0 {
             let d = c.f32()?;
             if d.is_nan() || d < 0.0 {
@@ -400,6 +409,7 @@ impl Record {
         } else {
             None
         };
+        let true_pose = if flags & FLAG_TRUE_POSE != 0 { Some(c.pose("true pose")?) } else { None };
         let end = if flags & FLAG_TRUNCATED != 0 {
             EpisodeEnd::Truncated
         } else if flags & FLAG_TERMINATED != 0 {
@@ -431,6 +441,7 @@ impl Record {
             nearest_obstacle_m,
             measured,
             frame_captured_s,
+            true_pose,
             end,
             frame,
         })
@@ -481,6 +492,11 @@ impl<'a> Cursor<'a> {
     }
     fn f64(&mut self) -> std::result::Result<f64, String> {
         Ok(f64::from_le_bytes(self.take(8)?.try_into().expect("8 bytes")))
+    }
+    /// A finite pose (x, y, yaw as f64); `what` names it in the error.
+    fn pose(&mut self, what: &str) -> std::result::Result<Pose2, String> {
+        let pose = Pose2 { x: self.f64()?, y: self.f64()?, yaw: self.f64()? };
+        if pose.is_finite() { Ok(pose) } else { Err(format!("{what} is not finite")) }
     }
 }
 
@@ -968,7 +984,7 @@ impl RecordingReader {
     pub fn summary(&self) -> Result<RecordingSummary> {
         let mut it = self.records();
         let mut s = RecordingSummary::default();
-        let (mut last_episode, mut lag_sum) = (None, 0.0);
+        let (mut last_episode, mut lag_sum, mut sq_sum) = (None, 0.0, 0.0);
         for r in it.by_ref() {
             let r = r?;
             if last_episode != Some(r.episode) {
@@ -987,9 +1003,14 @@ impl RecordingReader {
                 s.with_capture_time += 1;
                 lag_sum += r.timestamp_s - t;
             }
+            if let (Some(p), Some(t)) = (r.pose, r.true_pose) {
+                s.with_true_pose += 1;
+                sq_sum += (p.x - t.x).powi(2) + (p.y - t.y).powi(2);
+            }
             s.frame_size = Some(r.frame.size());
         }
         s.mean_capture_lag_s = (s.with_capture_time > 0).then(|| lag_sum / s.with_capture_time as f64);
+        s.trajectory_error_m = (s.with_true_pose > 0).then(|| (sq_sum / s.with_true_pose as f64).sqrt());
         let report = it.report();
         s.torn_tail = report.torn_tail;
         s.skipped = report.skipped;
@@ -1019,6 +1040,12 @@ pub struct RecordingSummary {
     /// The mean time from a frame's capture to its record's timestamp, seconds, over the
     /// records that have one.
     pub mean_capture_lag_s: Option<f64>,
+    /// Records with a true pose beside the odometry (a simulator's drifting odometry).
+    pub with_true_pose: u64,
+    /// The absolute trajectory error of the recorded poses: the root mean square distance
+    /// between the odometry and the true position, metres, over the records that have both
+    /// (no alignment: the odometry starts at the truth).
+    pub trajectory_error_m: Option<f64>,
     /// The last frame's size.
     pub frame_size: Option<(u32, u32)>,
     /// The torn tail, if any.

@@ -420,6 +420,9 @@ pub struct Observation {
     /// When the camera captured `frame`, on the robot's clock (as `timestamp_s`), if the device
     /// says.
     pub frame_captured_s: Option<f64>,
+    /// The true pose, where a simulator knows it and `pose` (its odometry) differs from it:
+    /// recorded for measuring the odometry's error, never for learning or acting.
+    pub true_pose: Option<Pose2>,
 }
 
 impl Observation {
@@ -433,6 +436,7 @@ impl Observation {
             scan: None,
             velocity: None,
             frame_captured_s: None,
+            true_pose: None,
         }
     }
 }

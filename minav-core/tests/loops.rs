@@ -738,3 +738,27 @@ proptest::proptest! {
         }
     }
 }
+
+/// A complete recording is kept when asked for again with the same robot and settings, and
+/// refused by name (not silently reused) for other settings or another length.
+#[test]
+fn a_recording_is_kept_only_for_the_same_robot_and_settings() {
+    use minav_core::loops::collect_recording;
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    let cfg = CollectConfig { total_steps: 12, steps_per_episode: 6, ..CollectConfig::default() };
+    let settings = serde_json::json!({ "minutes": 1.0, "robot": { "odometry": "go2" } });
+    let run = |settings: &serde_json::Value, cfg: &CollectConfig| {
+        let mut robot = line_robot(0.0);
+        collect_recording(&mut robot, &mut Forward(3), "forward", &rec, cfg, 1, settings.clone(), &mut |_| {
+            ControlFlow::Continue(())
+        })
+    };
+    assert_eq!(run(&settings, &cfg).unwrap().unwrap().steps, 12);
+    assert!(run(&settings, &cfg).unwrap().is_none(), "the same recording again is kept");
+    let other = serde_json::json!({ "minutes": 1.0 });
+    let e = run(&other, &cfg).unwrap_err().to_string();
+    assert!(e.contains("meta.json") && e.contains("odometry") && e.contains("another directory"), "{e}");
+    let e = run(&settings, &CollectConfig { total_steps: 13, ..cfg }).unwrap_err().to_string();
+    assert!(e.contains("12 steps"), "{e}");
+}

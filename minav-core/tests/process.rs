@@ -27,6 +27,7 @@ fn record(i: u32, shade: impl Fn(u32) -> u8) -> Record {
         nearest_obstacle_m: None,
         measured: None,
         frame_captured_s: None,
+        true_pose: None,
         end: if i % 25 == 24 { EpisodeEnd::Truncated } else { EpisodeEnd::Continues },
         frame: Frame::Raw(img),
     }

@@ -27,6 +27,7 @@ fn record(i: u32) -> Record {
         nearest_obstacle_m: (i.is_multiple_of(2)).then_some(1.25),
         measured: i.is_multiple_of(3).then_some([0.25, -0.125, 0.5]),
         frame_captured_s: (i % 4 == 1).then_some(i as f64 * 0.2 - 0.03),
+        true_pose: (i % 5 == 2 && !i.is_multiple_of(3)).then(|| Pose2::new(f64::from(i) + 0.3, -1.4, 0.2)),
         end: if i % 10 == 9 { EpisodeEnd::Truncated } else { EpisodeEnd::Continues },
         frame: if i.is_multiple_of(4) { Frame::Raw(img) } else { Frame::jpeg(&img, 90).unwrap() },
     }
@@ -57,6 +58,9 @@ fn round_trip_across_segments() {
     let summary = reader.summary().unwrap();
     assert_eq!((summary.records, summary.episodes), (40, 4));
     assert_eq!(summary.frame_size, Some((8, 6)));
+    // Six records carry a true pose beside their odometry, each 0.5 m off.
+    assert_eq!(summary.with_true_pose, 6);
+    assert!((summary.trajectory_error_m.unwrap() - 0.5).abs() < 1e-12, "{:?}", summary.trajectory_error_m);
     let img = records[1].frame.decode().unwrap();
     assert_eq!((img.width(), img.height()), (8, 6));
 }
@@ -277,8 +281,10 @@ proptest! {
         i in 0u32..1000,
         measured in proptest::option::of(proptest::array::uniform3(-10.0f32..10.0)),
         captured in proptest::option::of(-1e6f64..1e6),
+        truth in proptest::option::of((-1e3f64..1e3, -1e3f64..1e3, -4.0f64..4.0)),
     ) {
-        let r = Record { measured, frame_captured_s: captured, ..record(i) };
+        let true_pose = truth.map(|(x, y, yaw)| Pose2::new(x, y, yaw));
+        let r = Record { measured, frame_captured_s: captured, true_pose, ..record(i) };
         prop_assert_eq!(Record::decode_payload(&r.encode_payload()).unwrap(), r);
     }
 

@@ -85,6 +85,7 @@ fn memory(frames: u32) {
             nearest_obstacle_m: None,
             measured: None,
             frame_captured_s: None,
+            true_pose: None,
             end,
             frame: Frame::jpeg(&image, 90).expect("jpeg"),
         })

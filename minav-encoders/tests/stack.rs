@@ -45,6 +45,7 @@ fn recording(dir: &Path) {
             nearest_obstacle_m: None,
             measured: None,
             frame_captured_s: None,
+            true_pose: None,
             end: if i % 120 == 119 { EpisodeEnd::Truncated } else { EpisodeEnd::Continues },
             frame: Frame::jpeg(&view(&pose), 90).unwrap(),
         })

@@ -324,7 +324,8 @@ impl Recipe {
     ///
     /// # Errors
     ///
-    /// [`collect_recording`]'s: the robot's, the recording's, one of another length in `dir`.
+    /// [`collect_recording`]'s: the robot's, the recording's, one of another length or other
+    /// settings in `dir`.
     pub fn collect(
         &self,
         robot: &mut dyn Robot,
@@ -332,9 +333,31 @@ impl Recipe {
         action_rate_hz: f64,
         progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
     ) -> Result<Option<CollectSummary>> {
+        self.collect_on(robot, serde_json::Value::Null, dir, action_rate_hz, progress)
+    }
+
+    /// As [`collect`](Self::collect), with `robot_settings` (the robot's own settings that
+    /// change what it records, such as a simulator's odometry model; `null` for none) recorded
+    /// beside the exploration's under `robot`, so that a recording made with other settings is
+    /// not kept in their place.
+    ///
+    /// # Errors
+    ///
+    /// As [`collect`](Self::collect).
+    pub fn collect_on(
+        &self,
+        robot: &mut dyn Robot,
+        robot_settings: serde_json::Value,
+        dir: &Path,
+        action_rate_hz: f64,
+        progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
+    ) -> Result<Option<CollectSummary>> {
         let config = self.collect_config(action_rate_hz);
         let mut noise = self.noise_process()?;
-        let made = self.exploration_json();
+        let mut made = self.exploration_json();
+        if !robot_settings.is_null() {
+            made["robot"] = robot_settings;
+        }
         collect_recording(robot, &mut *noise, self.noise.as_str(), dir, &config, self.seed, made, progress)
     }
 

@@ -158,6 +158,39 @@ fn odometry_drifts_only_when_asked() {
     assert!(drifting.odometry().distance(&drifting.true_pose()) > 1e-4);
 }
 
+/// An odometry model drifts the odometry and nothing else: the same truth and the same images
+/// under every model, odometry off the truth (and further with a harsher model), and pushing
+/// into a wall counted as motion where the model slips.
+#[test]
+fn odometry_models_drift_only_the_odometry() {
+    use minav_robots::sim::OdometryModel;
+    let actions: Vec<[f32; 3]> = (0..150).map(|i| [0.6, 0.0, ((i as f32) * 0.1).sin() * 0.4]).collect();
+    let run = |odometry| {
+        let mut sim =
+            SimRobot::new(SimConfig { layout: "standard".into(), odometry, seed: 4, ..SimConfig::default() }).unwrap();
+        let seen = drive(&mut sim, &actions);
+        (seen, sim.odometry().distance(&sim.true_pose()))
+    };
+    let (exact, off_exact) = run(OdometryModel::exact());
+    assert!(off_exact < 1e-9, "exact odometry is the truth");
+    let (go2, off_go2) = run(OdometryModel::go2());
+    let (harsh, off_harsh) = run(OdometryModel::harsh());
+    assert!(exact == go2 && exact == harsh, "the truth and the images do not depend on the odometry model");
+    assert!(off_go2 > 1e-3 && off_harsh > off_go2, "go2 {off_go2} m, harsh {off_harsh} m off the truth");
+    // Facing a wall at 0.5 m (the room's east wall at x = 6), driving on: nothing moves, but
+    // slipping odometry counts half the push.
+    let push = |odometry| {
+        let start = Pose2::new(5.5, 2.5, 0.0);
+        let mut sim = sim_in(ROOM, SimConfig { odometry, start: Some(start), ..SimConfig::default() });
+        drive(&mut sim, &[[1.0, 0.0, 0.0]; 10]);
+        (sim.true_pose().x, sim.odometry().x)
+    };
+    let slip = OdometryModel { wall_slip: 0.5, ..OdometryModel::exact() };
+    let ((t_exact, o_exact), (t_slip, o_slip)) = (push(OdometryModel::exact()), push(slip));
+    assert!(t_exact < 5.81 && t_slip == t_exact, "the wall stops the robot at {t_exact}");
+    assert!(o_exact == t_exact && o_slip > t_slip + 0.2, "slipping odometry at {o_slip}, the robot at {t_slip}");
+}
+
 #[test]
 fn bad_configs_are_named() {
     let err =

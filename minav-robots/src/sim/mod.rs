@@ -29,6 +29,7 @@ pub mod eval;
 pub mod generate;
 pub mod geometry;
 pub mod layout;
+pub mod odometry;
 pub mod path;
 pub mod render;
 
@@ -39,6 +40,7 @@ use serde::{Deserialize, Serialize};
 
 pub use geometry::{Face, Grid, Hit};
 pub use layout::{Layout, LayoutError};
+pub use odometry::{Odometer, OdometryModel};
 pub use path::PathPlanner;
 pub use render::{CameraConfig, Renderer};
 
@@ -85,6 +87,11 @@ pub struct SimConfig {
     /// Relative standard deviation of odometry's displacement per physics step. Default 0
     /// (odometry equals ground truth).
     pub odometry_drift: f64,
+    /// How odometry errs over a run: scale errors, heading bias and walk, slip at walls
+    /// ([`OdometryModel`]; presets `exact`, `go2`, `limo`, `harsh`). Default exact (left out of
+    /// files).
+    #[serde(skip_serializing_if = "OdometryModel::is_exact")]
+    pub odometry: OdometryModel,
     /// The start pose; default the centre of the layout's `S` cell (or its first free cell),
     /// facing east.
     pub start: Option<Pose2>,
@@ -104,6 +111,7 @@ impl Default for SimConfig {
             streamer: StreamerConfig::default(),
             actuation_noise: 0.0,
             odometry_drift: 0.0,
+            odometry: OdometryModel::exact(),
             start: None,
             seed: 0,
         }
@@ -149,7 +157,7 @@ impl SimConfig {
                 return Err(Error::config(field, v, "must be in [0, 1)"));
             }
         }
-        Ok(())
+        self.odometry.validate()
     }
 }
 
@@ -161,7 +169,7 @@ pub struct SimRobot {
     renderer: Renderer,
     planner: PathPlanner,
     pose: Pose2,
-    odom: Pose2,
+    odometer: Odometer,
     t: f64,
     streamer: CommandStreamer,
     rng: rand::rngs::ChaCha8Rng,
@@ -209,7 +217,9 @@ impl SimRobot {
         let streamer = CommandStreamer::new(config.streamer)?;
         let rng = rand::rngs::ChaCha8Rng::seed_from_u64(config.seed);
         let frame = RgbImage::filled(config.camera.width, config.camera.height, [0, 0, 0])?;
-        Ok(Self { config, grid, renderer, planner, pose: start, odom: start, t: 0.0, streamer, rng, frame })
+        // The odometry's own draws, so that an exact odometer leaves every other draw as it was.
+        let odometer = Odometer::new(config.odometry, start, render::mix64(config.seed ^ 0x0D0_3E7E));
+        Ok(Self { config, grid, renderer, planner, pose: start, odometer, t: 0.0, streamer, rng, frame })
     }
 
     /// The configuration (with `layout` set to the parsed layout's name).
@@ -229,7 +239,18 @@ impl SimRobot {
 
     /// The odometry pose (ground truth plus drift).
     pub fn odometry(&self) -> Pose2 {
-        self.odom
+        self.odometer.pose()
+    }
+
+    /// Whether the odometry drifts from the truth (an odometry model or per-step drift is
+    /// set); observations then carry the true pose beside it.
+    pub fn odometry_drifts(&self) -> bool {
+        !self.config.odometry.is_exact() || self.config.odometry_drift > 0.0
+    }
+
+    /// This run's odometer (its drawn errors).
+    pub fn odometer(&self) -> &Odometer {
+        &self.odometer
     }
 
     /// Teleports the robot (odometry too) and stops it.
@@ -242,7 +263,7 @@ impl SimRobot {
             return Err(Error::config("pose", pose, "the robot's disc must be clear of walls"));
         }
         self.pose = pose;
-        self.odom = pose;
+        self.odometer.reset(pose);
         self.streamer.stop();
         Ok(())
     }
@@ -331,10 +352,9 @@ impl SimRobot {
                 *di *= 1.0 + self.config.odometry_drift * z;
             }
         }
-        let omid = self.odom.yaw + 0.5 * d[2];
-        let (os, oc) = omid.sin_cos();
-        self.odom =
-            Pose2::new(self.odom.x + d[0] * oc - d[1] * os, self.odom.y + d[0] * os + d[1] * oc, self.odom.yaw + d[2]);
+        // What a wall stopped of the commanded move, in the body frame (for slip).
+        let (ux, uy) = (dx - mx, dy - my);
+        self.odometer.step(d, [ux * c + uy * s, -ux * s + uy * c], dt);
         self.pose = Pose2::new(nx, ny, self.pose.yaw + dyaw);
     }
 }
@@ -350,7 +370,9 @@ impl Robot for SimRobot {
         self.renderer.render_into(&self.grid, &self.pose, gain, &mut self.frame);
         let scan = self.scan_at(&self.pose);
         Ok(Observation {
-            pose: Some(self.odom),
+            pose: Some(self.odometer.pose()),
+            // The truth beside drifting odometry, for measuring its error.
+            true_pose: self.odometry_drifts().then_some(self.pose),
             nearest_obstacle_m: Some(scan.nearest()),
             scan: Some(scan),
             ..Observation::new(self.t, self.frame.clone())

@@ -29,6 +29,7 @@ fn main() {
             nearest_obstacle_m: None,
             measured: None,
             frame_captured_s: None,
+            true_pose: None,
             end: EpisodeEnd::Continues,
             frame: frame.clone(),
         };
