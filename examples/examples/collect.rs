@@ -27,7 +27,7 @@ use minav_core::Robot;
 use minav_core::recording::RecordingReader;
 use minav_noise::NoiseKind;
 use minav_robots::safety::SafetyLayer;
-use minav_robots::sim::{SimConfig, SimRobot};
+use minav_robots::sim::{OdometryModel, SimConfig, SimRobot};
 
 #[derive(Parser, Debug)]
 #[command(about = "Collect an exploration recording")]
@@ -54,6 +54,12 @@ struct Args {
     /// Action steps per second.
     #[arg(long, default_value_t = 5.0)]
     action_rate_hz: f64,
+    /// Simulator: how its odometry errs, the poses the recording stores: exact (the truth),
+    /// go2 (legged odometry, about 2.2 m off after a 120 m loop), limo (wheel odometry, about
+    /// 5 m), harsh (twice go2), or a TOML file of `minav_robots::sim::OdometryModel` fields.
+    /// The recording keeps the true pose beside the odometry, for measuring [default: exact].
+    #[arg(long)]
+    odometry: Option<String>,
     /// Seed of the noise and the simulator [default: 1, or the recipe's].
     #[arg(long)]
     seed: Option<u64>,
@@ -80,10 +86,17 @@ fn real_main(args: Args) -> Result<()> {
     if !(minutes.is_finite() && minutes > 0.0) {
         bail!("--minutes must be a positive number, got {minutes}");
     }
+    let odometry = args.odometry.as_deref().map(OdometryModel::from_arg).transpose().context("--odometry")?;
     let (robot, extent): (Box<dyn Robot>, _) = match args.robot.hardware()? {
+        Some(_) if odometry.is_some() => bail!("--odometry sets the simulator's odometry; a robot has its own"),
         Some(robot) => (robot, None),
         None => {
-            let mut cfg = SimConfig { layout: args.layout.clone(), seed, ..SimConfig::default() };
+            let mut cfg = SimConfig {
+                layout: args.layout.clone(),
+                seed,
+                odometry: odometry.unwrap_or_default(),
+                ..SimConfig::default()
+            };
             if let Some(size) = &args.robot.camera {
                 (cfg.camera.height, cfg.camera.width) = minav_examples::parse_size(size).context("--camera")?;
             }
@@ -101,8 +114,13 @@ fn real_main(args: Args) -> Result<()> {
     let flag = stop.clone();
     minav_examples::on_ctrl_c(move || flag.store(true, Ordering::Relaxed));
     let mut progress = minav_examples::Progress::new("collect", total_steps);
+    // A drifting simulated odometry is part of what the recording holds.
+    let settings = match odometry.filter(|m| !m.is_exact()) {
+        Some(m) => serde_json::json!({ "odometry": m }),
+        None => serde_json::Value::Null,
+    };
     let collected = recipe
-        .collect(&mut robot, &args.out, args.action_rate_hz, &mut |p| {
+        .collect_on(&mut robot, settings, &args.out, args.action_rate_hz, &mut |p| {
             progress.update(p.done);
             // Ctrl-C ends the collection after this step; the robot is stopped and the recording
             // finished as at the end of the budget.
@@ -132,6 +150,9 @@ fn real_main(args: Args) -> Result<()> {
     if let Some(extent) = extent {
         let c = minav_core::metrics::recording_coverage(&args.out, extent, minav_core::metrics::COVERAGE_BINS_PER_M)?;
         println!("  coverage, normalised entropy ({}): {}", c.bins(), c.summary());
+    }
+    if let Some(e) = s.trajectory_error_m {
+        println!("  recorded poses (odometry) off the truth by {e:.3} m rms over {} records", s.with_true_pose);
     }
     if let Some((w, h)) = s.frame_size {
         println!("  frames {w}x{h} JPEG, {:.1} MB on disk", dir_size(&args.out) as f64 / 1e6);

@@ -24,7 +24,7 @@ use minav_encoders::stack;
 use minav_examples::{EncoderArgs, Policy, PolicyArgs};
 use minav_rl::sim::Evaluation;
 use minav_robots::sim::eval::{EvalConfig, sample_pairs};
-use minav_robots::sim::{CameraConfig, SimConfig, SimRobot};
+use minav_robots::sim::{CameraConfig, OdometryModel, SimConfig, SimRobot};
 
 #[derive(Parser, Debug)]
 #[command(about = "Evaluate a policy on image goals in the simulator")]
@@ -50,6 +50,11 @@ struct Args {
     /// (`[navigate.return_to_best]`) meets on a robot. Default 0 (odometry is the truth).
     #[arg(long, default_value_t = 0.0)]
     odometry_drift: f64,
+    /// How the simulated odometry errs over an episode (the poses the robot's observations
+    /// carry): exact, go2, limo, harsh or a TOML file of `minav_robots::sim::OdometryModel`
+    /// fields (see `collect --odometry`) [default: exact].
+    #[arg(long)]
+    odometry: Option<String>,
     /// Relative standard deviation of the executed velocity per physics step
     /// (`SimConfig::actuation_noise`). Default 0.
     #[arg(long, default_value_t = 0.0)]
@@ -113,6 +118,13 @@ fn real_main(args: Args) -> Result<()> {
         camera,
         seed: world_seed,
         odometry_drift: args.odometry_drift,
+        odometry: args
+            .odometry
+            .as_deref()
+            .map(OdometryModel::from_arg)
+            .transpose()
+            .context("--odometry")?
+            .unwrap_or_default(),
         actuation_noise: args.actuation_noise,
         ..SimConfig::default()
     };
@@ -145,7 +157,7 @@ fn real_main(args: Args) -> Result<()> {
     let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).filter(|p| p.exists()).collect();
     let stage_config = serde_json::json!({
         "eval": config, "layout": layout, "world_seed": world_seed, "camera": [height, width], "encoder": args.encoder.to_json(),
-        "odometry_drift": args.odometry_drift, "actuation_noise": args.actuation_noise,
+        "odometry_drift": args.odometry_drift, "odometry": sim_config.odometry, "actuation_noise": args.actuation_noise,
         "checkpoint": checkpoint, "arrival_head": arrival.as_ref().map(|a| &a.0), "arrival_test": test.describe(),
         "live_images_through": codec.and_then(|c| c.round_trip_quality()).map(|q| format!("jpeg-{q}")),
     });

@@ -27,6 +27,7 @@ use minav_core::aliasing::AliasProbeConfig;
 use minav_core::files::{StageMeta, sha256_of_dir};
 use minav_core::localize::store::{self, Localized};
 use minav_core::metrics::{COVERAGE_BINS_PER_M, recording_coverage};
+use minav_core::recording::RecordingReader;
 use minav_encoders::{DatasetEncoder, EncoderSpec, stack};
 use minav_examples::quickstart::{Findings, Overrides, QuickstartArgs, QuickstartConfig, report, settle};
 use minav_examples::{Progress, lock};
@@ -34,7 +35,7 @@ use minav_rl::run::{RANKING, rank_run};
 use minav_rl::sim::{Evaluation, checkpoint_charts, write_report};
 use minav_robots::safety::{SafetyConfig, SafetyLayer};
 use minav_robots::sim::eval::sample_pairs;
-use minav_robots::sim::{SimConfig, SimRobot};
+use minav_robots::sim::{OdometryModel, SimConfig, SimRobot};
 
 fn main() {
     minav_examples::run(|| real_main(QuickstartArgs::parse()));
@@ -62,7 +63,14 @@ fn real_main(args: QuickstartArgs) -> Result<()> {
     );
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let world = SimConfig { layout: cfg.layout.clone(), camera: cfg.camera, seed: cfg.seed, ..SimConfig::default() };
+    let odometry = args.odometry.as_deref().map(OdometryModel::from_arg).transpose().context("--odometry")?;
+    let world = SimConfig {
+        layout: cfg.layout.clone(),
+        camera: cfg.camera,
+        seed: cfg.seed,
+        odometry: odometry.unwrap_or_default(),
+        ..SimConfig::default()
+    };
     let sim = SimRobot::new(world.clone())?; // the layout and camera are checked before any work
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
@@ -75,7 +83,13 @@ fn real_main(args: QuickstartArgs) -> Result<()> {
     let mut robot = SafetyLayer::new(SimRobot::new(world.clone())?, SafetyConfig::default())?;
     let rate = world.streamer.action_rate_hz;
     let mut bar = Progress::new("collect", recipe.collect_steps(rate));
-    let collected = recipe.collect(&mut robot, &rec, rate, &mut |p| {
+    // A drifting odometry is part of what the recording holds (and of what reuses it).
+    let settings = if world.odometry.is_exact() {
+        serde_json::Value::Null
+    } else {
+        serde_json::json!({ "odometry": world.odometry })
+    };
+    let collected = recipe.collect_on(&mut robot, settings, &rec, rate, &mut |p| {
         bar.update(p.done);
         ControlFlow::Continue(())
     })?;
@@ -87,6 +101,9 @@ fn real_main(args: QuickstartArgs) -> Result<()> {
     lap("collect", t);
     let coverage = recording_coverage(&rec, sim.grid().extent(), COVERAGE_BINS_PER_M)?;
     println!("coverage (normalised entropy): {}", coverage.summary());
+    if let Some(e) = RecordingReader::open(&rec)?.summary()?.trajectory_error_m {
+        println!("recorded poses (odometry) off the truth by {e:.3} m rms");
+    }
 
     let (t, processed) = (Instant::now(), out.join("processed"));
     let mut bar = Progress::new("process", 0);

@@ -81,6 +81,12 @@ pub struct QuickstartArgs {
     /// cuda:N with the examples' `wgpu` / `cuda` feature [default: cpu, or the config's].
     #[arg(long)]
     pub device: Option<minav_core::ComputeDevice>,
+    /// How the simulated robot's odometry errs, in the recording and in the evaluation's
+    /// episodes: exact (the truth), go2 (legged odometry, about 2.2 m off after a 120 m loop),
+    /// limo (wheel odometry, about 5 m), harsh (twice go2), or a TOML file of
+    /// `minav_robots::sim::OdometryModel` fields [default: exact].
+    #[arg(long)]
+    pub odometry: Option<String>,
 }
 
 /// Every setting of the quickstart, with its defaults.
