@@ -111,6 +111,9 @@ fn recording(args: &Args) -> Result<serde_json::Value> {
             "  {} with the velocity the robot measured, {} with the frame's capture time{lag}",
             s.with_measured, s.with_capture_time
         );
+        if let Some(e) = s.trajectory_error_m {
+            println!("  {} with the true pose: the recorded poses are off it by {e:.3} m rms", s.with_true_pose);
+        }
         if let Some((w, h)) = s.frame_size {
             println!("  frames {w}x{h}");
         }
@@ -129,6 +132,7 @@ fn recording(args: &Args) -> Result<serde_json::Value> {
         "seed": m.seed, "records": s.records, "episodes": s.episodes, "segments": reader.segments().len(),
         "duration_s": duration, "with_pose": s.with_pose, "safety_modified": s.safety_modified,
         "with_measured": s.with_measured, "with_capture_time": s.with_capture_time, "mean_capture_lag_s": s.mean_capture_lag_s,
+        "with_true_pose": s.with_true_pose, "trajectory_error_m": s.trajectory_error_m,
         "frame_size": s.frame_size, "torn_tail": s.torn_tail.map(|t| json!({"segment": t.segment, "offset": t.offset, "bytes": t.bytes, "reason": t.reason})),
     }))
 }
