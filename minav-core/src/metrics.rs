@@ -381,7 +381,9 @@ impl Coverage {
 
 /// The [`Coverage`] of the recording in `recording`, made in a world `extent_m` (width,
 /// height) metres from the origin, with `bins_per_m` state bins per metre
-/// ([`COVERAGE_BINS_PER_M`] is the reports' default).
+/// ([`COVERAGE_BINS_PER_M`] is the reports' default). Where a record carries the true pose
+/// beside its odometry (a drifting simulator), the state is the true pose: coverage measures
+/// where the robot went, not where its odometry says it went.
 ///
 /// # Errors
 ///
@@ -396,7 +398,7 @@ pub fn recording_coverage(recording: &std::path::Path, extent_m: (f64, f64), bin
     let mut rows = Vec::new();
     for record in crate::recording::RecordingReader::open(recording)?.records() {
         let r = record?;
-        let Some(p) = r.pose else { return Err(inconsistent("a record without a pose")) };
+        let Some(p) = r.true_pose.or(r.pose) else { return Err(inconsistent("a record without a pose")) };
         let a = r.executed.to_array();
         rows.extend([p.x, p.y, p.yaw, f64::from(a[0]), f64::from(a[1]), f64::from(a[2])]);
     }

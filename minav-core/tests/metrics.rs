@@ -214,3 +214,41 @@ proptest! {
         }
     }
 }
+
+/// A recording's coverage is over where the robot went: the true pose where a record carries
+/// one beside drifting odometry, else the recorded pose.
+#[test]
+fn recording_coverage_follows_the_true_pose_where_there_is_one() {
+    use minav_core::metrics::recording_coverage;
+    use minav_core::recording::{EpisodeEnd, Frame, Record, RecordingMeta, RecordingWriter};
+    use minav_core::{Action, Pose2, RgbImage, VelocityLimits};
+    let dir = tempfile::tempdir().unwrap();
+    let write = |name: &str, truth: bool| {
+        let path = dir.path().join(name);
+        let meta = RecordingMeta::new("test", "none", 5.0, VelocityLimits::default());
+        let mut w = RecordingWriter::create(&path, &meta).unwrap();
+        for i in 0..100u32 {
+            // Odometry that never left the corner; the truth crossed the 4 m room.
+            let spread = Pose2::new(0.2 + f64::from(i % 10) * 0.4, 0.2 + f64::from(i / 10) * 0.4, 0.0);
+            w.append(&Record {
+                timestamp_s: f64::from(i) * 0.2,
+                episode: 0,
+                step: i,
+                commanded: Action::ZERO,
+                executed: Action::ZERO,
+                pose: Some(Pose2::new(0.2, 0.2, 0.0)),
+                nearest_obstacle_m: None,
+                measured: None,
+                frame_captured_s: None,
+                true_pose: truth.then_some(spread),
+                end: if i == 99 { EpisodeEnd::Truncated } else { EpisodeEnd::Continues },
+                frame: Frame::Raw(RgbImage::filled(2, 2, [0, 0, 0]).unwrap()),
+            })
+            .unwrap();
+        }
+        w.finish().unwrap();
+        recording_coverage(&path, (4.0, 4.0), 2.5).unwrap().state.occupied_bins
+    };
+    assert_eq!(write("odometry", false), 1, "all odometry in one bin");
+    assert_eq!(write("truth", true), 100, "the true poses, one per bin");
+}
