@@ -16,7 +16,7 @@ use ndarray::{Array2, ArrayView2};
 use rand::Rng;
 
 use crate::burn_agent::{DAdam, DMlp, DNormalizer, Trace, download, scalar, upload};
-use crate::gcivl::{Extraction, Gcivl, GcivlConfig, GcivlState, check_batch, check_pair, check_privileged};
+use crate::gcivl::{Extraction, Gcivl, GcivlConfig, GcivlState, check_pair, check_plain, check_privileged};
 use crate::normalizer::Normalizer;
 use crate::td3bc::TwinTarget;
 
@@ -156,15 +156,7 @@ impl BurnGcivl {
     ///
     /// As [`Gcivl::step`]; device read errors.
     pub fn step(&mut self, batch: &Batch) -> Result<Metrics> {
-        if self.critic_normalizer.is_some() {
-            return Err(Error::config(
-                "critic",
-                "privileged",
-                "this agent's values learn on other inputs than its actor's: update it with \
-                 BurnGcivl::step_privileged (or train::train with `pose_critic`)",
-            ));
-        }
-        check_batch("BurnGcivl batch", batch, self.dim())?;
+        check_plain("BurnGcivl", self.critic_normalizer.is_some(), batch, self.dim())?;
         self.update(batch, batch)
     }
 

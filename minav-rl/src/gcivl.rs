@@ -480,6 +480,22 @@ pub(crate) fn check_pair(what: &str, states: ArrayView2<'_, f32>, goals: ArrayVi
     Ok(())
 }
 
+/// Checks the batch of a plain update (`agent` names the type in errors): the agent has no
+/// privileged critic, and the batch fits the dimension `d`.
+pub(crate) fn check_plain(agent: &str, privileged: bool, batch: &Batch, d: usize) -> Result<()> {
+    if privileged {
+        return Err(Error::config(
+            "critic",
+            "privileged",
+            format!(
+                "this agent's values learn on other inputs than its actor's: update it with \
+                 {agent}::step_privileged (or train::train with `pose_critic`)"
+            ),
+        ));
+    }
+    check_batch(&format!("{agent} batch"), batch, d)
+}
+
 /// Checks the two batches of a privileged update (`agent` names the type in errors): the agent
 /// has a privileged critic, the batches fit the actor's dimension `d` and the critic's `p`, and
 /// they hold the same transitions (sizes and actions).
@@ -682,15 +698,7 @@ impl Gcivl {
     /// [`Error::Shape`] for a batch of the wrong dimensions; [`Error::InvalidConfig`] for an
     /// agent with a privileged critic (it needs [`step_privileged`](Self::step_privileged)).
     pub fn step(&mut self, batch: &Batch) -> Result<Metrics> {
-        if self.critic_normalizer.is_some() {
-            return Err(Error::config(
-                "critic",
-                "privileged",
-                "this agent's values learn on other inputs than its actor's: update it with \
-                 Gcivl::step_privileged (or train::train with `pose_critic`)",
-            ));
-        }
-        check_batch("Gcivl batch", batch, self.dim())?;
+        check_plain("Gcivl", self.critic_normalizer.is_some(), batch, self.dim())?;
         self.update(batch, batch)
     }
 

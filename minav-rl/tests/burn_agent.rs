@@ -4,25 +4,13 @@
 
 mod common;
 
-use common::{agent_config, close, dims, load, set};
+use common::{agent_config, burn_devices as devices, close, dims, load, set};
 use minav_core::{ComputeDevice, OfflineAgent, RewardConfig};
 use minav_rl::testing_data::line_dataset;
 use minav_rl::{
     BatchSampler, BurnTd3Bc, HindsightConfig, HindsightGoalSampler, Normalizer, Td3Bc, Td3BcConfig, burn_device,
 };
 use rand::SeedableRng;
-
-/// Every burn device this build has: `flex`, wgpu with the `wgpu` feature, CUDA 0 with `cuda`.
-fn devices() -> Vec<(ComputeDevice, burn::tensor::Device)> {
-    let mut out = vec![ComputeDevice::BurnCpu];
-    if cfg!(feature = "wgpu") {
-        out.push(ComputeDevice::Wgpu);
-    }
-    if cfg!(feature = "cuda") {
-        out.push(ComputeDevice::Cuda(0));
-    }
-    out.into_iter().map(|d| (d, burn_device(d).unwrap().expect("a burn device"))).collect()
-}
 
 #[test]
 fn four_updates_match_pytorch_on_burn() {

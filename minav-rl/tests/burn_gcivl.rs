@@ -3,30 +3,11 @@
 //! with a privileged critic and a teacher, step for step to float rounding, and checkpoints
 //! that are the CPU path's files.
 
-use minav_core::{Batch, ComputeDevice, OfflineAgent, RewardConfig};
-use minav_rl::testing_data::line_dataset;
-use minav_rl::train::pose_dataset;
-use minav_rl::{
-    BatchSampler, BurnGcivl, Extraction, Gcivl, GcivlConfig, HindsightConfig, HindsightGoalSampler, Normalizer,
-    PoseFeatureConfig, TeacherConfig, burn_device,
-};
-use rand::SeedableRng;
+mod common;
 
-/// Every burn device this build has: `flex`, wgpu with the `wgpu` feature, CUDA 0 with `cuda`.
-fn devices() -> Vec<(ComputeDevice, burn::tensor::Device)> {
-    let mut out = vec![ComputeDevice::BurnCpu];
-    if cfg!(feature = "wgpu") {
-        out.push(ComputeDevice::Wgpu);
-    }
-    if cfg!(feature = "cuda") {
-        out.push(ComputeDevice::Cuda(0));
-    }
-    out.into_iter().map(|d| (d, burn_device(d).unwrap().expect("a burn device"))).collect()
-}
-
-fn rng(seed: u64) -> rand::rngs::ChaCha8Rng {
-    rand::rngs::ChaCha8Rng::seed_from_u64(seed)
-}
+use common::burn_devices as devices;
+use minav_core::{Batch, OfflineAgent};
+use minav_rl::{BurnGcivl, Extraction, Gcivl, GcivlConfig, Normalizer, TeacherConfig};
 
 /// Relative closeness with an absolute floor.
 fn close(a: f64, b: f64, tol: f64) -> bool {
@@ -35,21 +16,7 @@ fn close(a: f64, b: f64, tol: f64) -> bool {
 
 /// Pairs of batches: the line dataset's transitions and the same ones on pose features.
 fn batches(d: usize, steps: usize) -> (Normalizer, Normalizer, Vec<(Batch, Batch)>) {
-    let data = line_dataset(6, 60, d);
-    let poses = pose_dataset(&data, &PoseFeatureConfig::default()).unwrap();
-    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
-    let (a, b) = (
-        BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap(),
-        BatchSampler::new(&poses, &sampler, RewardConfig::default()).unwrap(),
-    );
-    let mut r = rng(1);
-    let out = (0..steps)
-        .map(|k| {
-            let picks = a.draw(64, &mut r);
-            (a.batch_for(&picks, &mut rng(k as u64)).unwrap(), b.batch_for(&picks, &mut rng(k as u64)).unwrap())
-        })
-        .collect();
-    (Normalizer::fit(data.embeddings.view()).unwrap(), Normalizer::fit(poses.embeddings.view()).unwrap(), out)
+    common::pose_paired_batches((6, 60, d), &minav_rl::PoseFeatureConfig::default(), 64, steps)
 }
 
 /// The largest difference between two agents' parameters.

@@ -2,6 +2,8 @@
 //! refuses mismatched batches; its actor learns a task through values it never shares inputs
 //! with; and the training loop's `pose_critic` trains it and deployment reloads it.
 
+mod common;
+
 use std::ops::ControlFlow;
 
 use minav_core::{Batch, OfflineAgent, RewardConfig};
@@ -24,21 +26,7 @@ fn config(extraction: Extraction) -> GcivlConfig {
 /// Batches of the line dataset's transitions, and the same transitions and goals on pose
 /// features.
 fn batches(d: usize, pose: &PoseFeatureConfig, steps: usize) -> (Normalizer, Normalizer, Vec<(Batch, Batch)>) {
-    let data = line_dataset(4, 30, d);
-    let poses = pose_dataset(&data, pose).unwrap();
-    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
-    let (a, b) = (
-        BatchSampler::new(&data, &sampler, RewardConfig::default()).unwrap(),
-        BatchSampler::new(&poses, &sampler, RewardConfig::default()).unwrap(),
-    );
-    let mut r = rng(1);
-    let out = (0..steps)
-        .map(|k| {
-            let picks = a.draw(32, &mut r);
-            (a.batch_for(&picks, &mut rng(k as u64)).unwrap(), b.batch_for(&picks, &mut rng(k as u64)).unwrap())
-        })
-        .collect();
-    (Normalizer::fit(data.embeddings.view()).unwrap(), Normalizer::fit(poses.embeddings.view()).unwrap(), out)
+    common::pose_paired_batches((4, 30, d), pose, 32, steps)
 }
 
 #[test]

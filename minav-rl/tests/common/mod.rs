@@ -1,5 +1,6 @@
 //! The PyTorch fixture (`testdata/td3bc_fixture.safetensors`, made by
-//! `tools/make_td3bc_fixture.py`), shared by the parity tests of both TD3+BC paths.
+//! `tools/make_td3bc_fixture.py`), shared by the parity tests of both TD3+BC paths, and the
+//! helpers the burn and privileged-critic tests share.
 
 #![allow(dead_code)]
 
@@ -84,4 +85,45 @@ pub fn batch(t: &Tensors, d: usize, b: usize) -> Batch {
 /// `a` within 1e-6 absolute plus `rel` relative of `b`.
 pub fn close(a: f64, b: f64, rel: f64) -> bool {
     (a - b).abs() <= 1e-6 + rel * b.abs()
+}
+
+/// Every burn device this build has: `flex`, wgpu with the `wgpu` feature, CUDA 0 with `cuda`.
+pub fn burn_devices() -> Vec<(minav_core::ComputeDevice, burn::tensor::Device)> {
+    use minav_core::ComputeDevice;
+    let mut out = vec![ComputeDevice::BurnCpu];
+    if cfg!(feature = "wgpu") {
+        out.push(ComputeDevice::Wgpu);
+    }
+    if cfg!(feature = "cuda") {
+        out.push(ComputeDevice::Cuda(0));
+    }
+    out.into_iter().map(|d| (d, minav_rl::burn_device(d).unwrap().expect("a burn device"))).collect()
+}
+
+/// `steps` pairs of batches of `size` from the line dataset (`episodes` of `len`, dimension
+/// `d`): its transitions, and the same transitions and goals on the pose features `pose`; with
+/// the two datasets' normalisers.
+pub fn pose_paired_batches(
+    (episodes, len, d): (usize, usize, usize),
+    pose: &minav_rl::PoseFeatureConfig,
+    size: usize,
+    steps: usize,
+) -> (Normalizer, Normalizer, Vec<(Batch, Batch)>) {
+    use minav_rl::{BatchSampler, HindsightConfig, HindsightGoalSampler};
+    use rand::SeedableRng;
+    let rng = |seed: u64| rand::rngs::ChaCha8Rng::seed_from_u64(seed);
+    let data = minav_rl::testing_data::line_dataset(episodes, len, d);
+    let poses = minav_rl::train::pose_dataset(&data, pose).unwrap();
+    let sampler = HindsightGoalSampler::new(HindsightConfig::default()).unwrap();
+    let reward = minav_core::RewardConfig::default();
+    let (a, b) =
+        (BatchSampler::new(&data, &sampler, reward).unwrap(), BatchSampler::new(&poses, &sampler, reward).unwrap());
+    let mut r = rng(1);
+    let out = (0..steps)
+        .map(|k| {
+            let picks = a.draw(size, &mut r);
+            (a.batch_for(&picks, &mut rng(k as u64)).unwrap(), b.batch_for(&picks, &mut rng(k as u64)).unwrap())
+        })
+        .collect();
+    (Normalizer::fit(data.embeddings.view()).unwrap(), Normalizer::fit(poses.embeddings.view()).unwrap(), out)
 }
