@@ -23,7 +23,8 @@ echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //
 
 echo "==> parity of the $feature path with the CPU path"
 cargo test -q --release -p minav-encoders -p minav-rl --features "minav-encoders/$feature,minav-rl/$feature" \
-    --test dinov3 --test burn_agent --test burn_gcivl --test fqe 2>&1 | grep -E "^test result|FAILED|panicked" || true
+    --test dinov3 --test burn_agent --test burn_gcivl --test fqe 2>&1 | grep -E "^test result|FAILED|panicked"
+# (set -o pipefail: a failed parity test stops the script before any timing)
 
 bench_enc() { cargo bench -q -p minav-encoders --features "minav-encoders/$feature" --bench dinov3 -- "$@" --runs "$runs" 2>/dev/null | grep '"impl"'; }
 bench_rl() { cargo bench -q -p minav-rl --features "minav-rl/$feature" --bench td3bc -- "$@" 2>/dev/null | grep '"impl"'; }

@@ -133,10 +133,6 @@ fn main() {
         arg(&args, "--batches").unwrap_or(default_batches).split(',').filter_map(|b| b.parse().ok()).collect();
     let (name, config) =
         if large { ("vitl16", Dinov3Config::vit_large()) } else { ("vits16", Dinov3Config::vit_small()) };
-    let config = match &dir {
-        Some(dir) => Dinov3Config::from_file(&dir.join("config.json")).expect("config.json"),
-        None => config,
-    };
     let max_batch = batches.iter().copied().max().unwrap_or(1);
     let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(1);
     let frames: Vec<RgbImage> = (0..max_batch)
