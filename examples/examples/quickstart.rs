@@ -114,6 +114,25 @@ fn real_main(args: QuickstartArgs) -> Result<()> {
     bar.finish();
     let (how, mut ds, mut data_dir) = (done.summary(), done.dataset, processed.clone());
     println!("processed: {} frames, d = {}, encoder {}; {how}", ds.len(), ds.dim(), ds.meta.encoder);
+    let mut pose_graph = None;
+    if recipe.pose_graph.is_some() && world.odometry.is_exact() {
+        println!("pose graph: the simulator's poses are exact; used as recorded");
+    } else if recipe.pose_graph.is_some() {
+        let recorded = minav_core::metrics::trajectory_error_m(&rec, ds.poses.as_ref().context("poses")?.view())?;
+        let (corrected, report) = recipe.correct_poses(ds, &processed)?;
+        ds = corrected;
+        if let Some((report, kept)) = report {
+            let after = minav_core::metrics::trajectory_error_m(&rec, ds.poses.as_ref().context("poses")?.view())?;
+            let kept = if kept { " (kept)" } else { "" };
+            println!("pose graph{kept}: {}", report.summary());
+            if let (Some(b), Some(a)) = (recorded, after) {
+                println!("poses off the truth: {b:.3} m rms as recorded, {a:.3} m rms corrected");
+            }
+            pose_graph = Some(serde_json::json!({
+                "report": report, "recorded_error_m": recorded, "corrected_error_m": after,
+            }));
+        }
+    }
     let mut localized = None;
     if let Some(l) = &recipe.localize {
         let dir = out.join("localized");
@@ -202,6 +221,7 @@ fn real_main(args: QuickstartArgs) -> Result<()> {
         coverage,
         aliasing,
         readout,
+        pose_graph,
         localized,
         evaluation: &all,
         arrival: arrival.describe(),

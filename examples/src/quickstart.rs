@@ -25,6 +25,7 @@ use clap::Parser;
 use minav_core::aliasing::{AliasProbeConfig, AliasReport, alias_probe_dataset};
 use minav_core::localize::{LocalizationReport, LocalizeConfig};
 use minav_core::metrics::Coverage;
+use minav_core::posegraph::PoseGraphConfig;
 use minav_core::process::ProcessConfig;
 use minav_core::processed::ProcessedDataset;
 use minav_core::readout::{ReadoutConfig, ReadoutReport, pose_readout_dataset};
@@ -126,6 +127,13 @@ pub struct QuickstartConfig {
     /// encoded.
     #[serde(deserialize_with = "minav_core::switch::table")]
     pub localize: Option<LocalizeConfig>,
+    /// Correct the recorded poses by pose-graph optimisation over the odometry and loop
+    /// closures (`[pose_graph]`, `minav_core::posegraph::PoseGraphConfig`; an empty table takes
+    /// its defaults) before the lookup, the critic and the waypoints read them, when the
+    /// simulator's odometry drifts (`--odometry`); exact poses are used as they are. Default:
+    /// on; `pose_graph = false` uses the drifting poses as recorded.
+    #[serde(deserialize_with = "minav_core::switch::table")]
+    pub pose_graph: Option<PoseGraphConfig>,
     /// Training.
     pub train: TrainConfig,
     /// Checkpoint selection by FQE.
@@ -179,6 +187,7 @@ impl QuickstartConfig {
             whitening: recipe.whitening.unwrap_or(WhiteningConfig { components: 64, ..WhiteningConfig::default() }),
             process: recipe.process,
             localize: recipe.localize,
+            pose_graph: recipe.pose_graph,
             train: recipe.train,
             fqe: recipe.fqe,
             eval: EvalConfig {
@@ -223,6 +232,7 @@ impl QuickstartConfig {
             fit_frames: self.fit_frames,
             whitening: self.whiten.then_some(self.whitening),
             process: self.process,
+            pose_graph: self.pose_graph.clone(),
             localize: self.localize,
             train: self.train,
             fqe: self.fqe,
@@ -336,6 +346,8 @@ pub struct Findings<'a> {
     pub aliasing: (AliasReport, AliasProbeConfig),
     /// The features' pose read-out, if it ran.
     pub readout: Option<ReadoutReport>,
+    /// The pose graph's report, with the recorded and corrected poses' distance from the truth.
+    pub pose_graph: Option<serde_json::Value>,
     /// The lookup's settings and self-consistency, with the localized dataset's directory.
     pub localized: Option<(LocalizeConfig, LocalizationReport, PathBuf)>,
     /// Every checkpoint's evaluation.
@@ -371,6 +383,7 @@ pub fn report(
         "coverage": f.coverage,
         "aliasing": aliasing,
         "readout": f.readout,
+        "pose_graph": f.pose_graph,
         "localized": f.localized.as_ref().map(|(config, report, dir)| serde_json::json!({
             "dir": dir, "config": config, "report": report,
         })),

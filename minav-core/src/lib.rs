@@ -100,6 +100,7 @@ pub mod loops;
 pub mod metrics;
 pub mod noise;
 pub mod pose_features;
+pub mod posegraph;
 pub mod process;
 pub mod processed;
 pub mod readout;

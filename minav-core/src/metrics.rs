@@ -426,3 +426,31 @@ pub fn recording_coverage(recording: &std::path::Path, extent_m: (f64, f64), bin
         joint: histogram_entropy(all.view(), &bins)?,
     })
 }
+
+/// How far `poses` (`[N, 3]`, one row per record of the recording in `recording`, in recorded
+/// order: the recorded poses, or a correction of them) lie from the true poses the recording
+/// keeps beside its odometry: the root mean square of the position error, metres, over the
+/// records that carry a true pose; `None` when none does (a robot's recording).
+///
+/// # Errors
+///
+/// The recording's read errors; [`Error::Shape`] when `poses` has another number of rows than
+/// the recording has records.
+pub fn trajectory_error_m(recording: &std::path::Path, poses: ArrayView2<'_, f32>) -> Result<Option<f64>> {
+    let (mut n, mut with_truth, mut sq_sum) = (0usize, 0usize, 0.0f64);
+    for record in crate::recording::RecordingReader::open(recording)?.records() {
+        let r = record?;
+        if let Some(t) = r.true_pose
+            && n < poses.nrows()
+        {
+            let (dx, dy) = (f64::from(poses[[n, 0]]) - t.x, f64::from(poses[[n, 1]]) - t.y);
+            sq_sum += dx * dx + dy * dy;
+            with_truth += 1;
+        }
+        n += 1;
+    }
+    if n != poses.nrows() {
+        return Err(Error::shape("trajectory error poses", format!("{n} rows, one per record"), poses.nrows()));
+    }
+    Ok((with_truth > 0).then(|| (sq_sum / with_truth as f64).sqrt()))
+}

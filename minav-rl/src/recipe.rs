@@ -5,14 +5,16 @@
 //!
 //! - [`Recipe::quickstart`]: the configuration that reaches 83.5-90.5% success on the
 //!   simulator's `simple` layout within 15 minutes on a 2-core CPU. Four hours of pink-uniform
-//!   exploration; strip colour histograms, centred and PCA-whitened onto 64 components; every
+//!   exploration; strip colour histograms, centred and PCA-whitened onto 64 components; a
+//!   robot's drifting odometry made one map by pose-graph optimisation with loop closures
+//!   ([`minav_core::posegraph`], [`Recipe::correct_poses`]); every
 //!   view looked up among the recorded frames ([`minav_core::localize`]), so that the policy,
 //!   the reward and the arrival test work on where a view was taken; GCIVL with DDPG+BC
 //!   extraction and a critic on the recorded poses, 40,000 updates; FQE's pick of four
 //!   checkpoints; waypoints along the exploration's routes when driving.
 //! - [`Recipe::method`]: the paper's method at a laptop's budget: one hour of pink-uniform
 //!   exploration, the same histograms as encoded (no lookup), TD3+BC at 256 units for 20,000
-//!   updates, no waypoints (2.5% on `simple`). The paper trains 100,000 updates at 512 units
+//!   updates, no pose graph, no waypoints (2.5% on `simple`). The paper trains 100,000 updates at 512 units
 //!   ([`TrainConfig::default`]) on DINOv3 features: swap the encoder with
 //!   [`Recipe::with_encoder`].
 //!
@@ -38,7 +40,9 @@ use std::path::Path;
 
 use minav_core::localize::LocalizeConfig;
 use minav_core::loops::{CollectConfig, CollectSummary, NavigateConfig, Progress, collect_recording};
+use minav_core::posegraph::{self, PoseGraphConfig, PoseGraphReport};
 use minav_core::process::{ProcessConfig, Processed, process_recording};
+use minav_core::processed::ProcessedDataset;
 use minav_core::waypoints::WaypointConfig;
 use minav_core::{
     Encoder, Error, GoalFilter, GoalFilterConfig, NoiseProcess, PatchGoalFilter, PixelGoalFilter, Result, Robot,
@@ -79,6 +83,12 @@ pub struct Recipe {
     pub whitening: Option<WhiteningConfig>,
     /// Processing: chunk size, and which action of each record to train on.
     pub process: ProcessConfig,
+    /// The recorded poses made one map before anything reads them: pose-graph optimisation
+    /// over the odometry and the loop closures the embeddings show
+    /// ([`minav_core::posegraph`]; `false`: the poses as recorded). For a robot's odometry,
+    /// which drifts; [`correct_poses`](Self::correct_poses) applies it.
+    #[serde(deserialize_with = "minav_core::switch::table", serialize_with = "minav_core::switch::write")]
+    pub pose_graph: Option<PoseGraphConfig>,
     /// Every view looked up among the recorded frames (`false`: the features as encoded).
     #[serde(deserialize_with = "minav_core::switch::table", serialize_with = "minav_core::switch::write")]
     pub localize: Option<LocalizeConfig>,
@@ -118,6 +128,7 @@ impl Recipe {
             fit_frames: 2000,
             whitening: Some(WhiteningConfig { components: 64, ..WhiteningConfig::default() }),
             process: ProcessConfig::default(),
+            pose_graph: Some(PoseGraphConfig::default()),
             localize: Some(LocalizeConfig::default()),
             train: TrainConfig {
                 algorithm: Algorithm::Gcivl,
@@ -155,6 +166,7 @@ impl Recipe {
         let quickstart = Self::quickstart();
         Self {
             minutes: 60.0,
+            pose_graph: None,
             localize: None,
             train: TrainConfig {
                 steps: 20_000,
@@ -281,6 +293,9 @@ impl Recipe {
         if let Some(l) = &self.localize {
             l.validate()?;
         }
+        if let Some(p) = &self.pose_graph {
+            p.validate()?;
+        }
         if let Some(w) = &self.waypoints {
             w.validate()?;
         }
@@ -403,6 +418,28 @@ impl Recipe {
         process_recording(recording, &mut *encoder, filter, processed, &self.process, self.processing_json(), progress)
     }
 
+    /// `dataset` (the processed dataset in `dir`) with its recorded poses corrected by the
+    /// recipe's pose graph ([`posegraph::correct_into`]: the corrected poses are kept in `dir`
+    /// beside the recorded ones, and read back when made from the same inputs), and how it
+    /// went; the dataset as it is, and `None`, without a pose graph.
+    ///
+    /// # Errors
+    ///
+    /// [`posegraph::correct_into`]'s: no recorded poses, a file that cannot be written.
+    pub fn correct_poses(
+        &self,
+        dataset: ProcessedDataset,
+        dir: &Path,
+    ) -> Result<(ProcessedDataset, Option<(PoseGraphReport, bool)>)> {
+        match &self.pose_graph {
+            None => Ok((dataset, None)),
+            Some(config) => {
+                let c = posegraph::correct_into(&dataset, dir, config)?;
+                Ok((c.dataset, Some((c.report, c.kept))))
+            }
+        }
+    }
+
     /// The settings exploration depends on (minutes, seed, noise, steps per episode), as
     /// [`collect`](Self::collect) records them.
     pub fn exploration_json(&self) -> serde_json::Value {
@@ -478,10 +515,12 @@ mod tests {
         let m = Recipe::method();
         assert_eq!(m.train.algorithm, Algorithm::Td3bc);
         assert_eq!((m.localize, m.waypoints, m.train.pose_critic), (None, None, None));
+        assert_eq!(m.pose_graph, None, "the method reads no poses");
         assert_eq!((m.minutes, m.train.steps), (60.0, 20_000));
         let q = Recipe::quickstart();
         assert_eq!((q.train.algorithm, q.minutes), (Algorithm::Gcivl, 240.0));
         assert!(q.localize.is_some() && q.waypoints.is_some() && q.train.pose_critic.is_some());
+        assert_eq!(q.pose_graph, Some(PoseGraphConfig::default()));
         assert_eq!((m.encoder, m.whitening), (q.encoder, q.whitening), "the same features");
     }
 

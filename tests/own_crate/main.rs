@@ -17,7 +17,7 @@ fn main() -> Result<()> {
     run(&Recipe::quickstart().settled()?, Path::new("minav-out"))
 }
 
-/// Collect, process, localize, train, select and drive to one goal photo with `recipe`.
+/// Collect, process, correct the poses, localize, train, select and drive to one goal photo with `recipe`.
 pub fn run(recipe: &Recipe, out: &Path) -> Result<()> {
     let camera = CameraConfig { width: 64, height: 64, ..CameraConfig::default() };
     let world = SimConfig { camera, seed: recipe.seed, ..SimConfig::default() };
@@ -27,6 +27,7 @@ pub fn run(recipe: &Recipe, out: &Path) -> Result<()> {
     let mut robot = safe(SimRobot::new(world.clone())?)?;
     recipe.collect(&mut robot, &rec, world.streamer.action_rate_hz, &mut |_| Continue(()))?;
     let base = recipe.process(&rec, &processed, &mut |_| Continue(()))?.dataset;
+    let (base, _) = recipe.correct_poses(base, &processed)?;
     let (data, dir) = match &recipe.localize {
         Some(config) => {
             (localize_into(&base, &processed, &out.join("localized"), config)?.dataset, out.join("localized"))

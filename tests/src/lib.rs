@@ -2,13 +2,15 @@
 
 /// Recipe fields (TOML) that shrink the quickstart's recipe to a test's budget: 2 minutes (600
 /// steps at 5 Hz) of exploration in two episodes, 16 whitened components fitted on 200 frames,
-/// 200 updates of a narrow GCIVL with two checkpoints, a short FQE and 50 steps of driving.
+/// loop closures from 100 records apart, 200 updates of a narrow GCIVL with two checkpoints, a
+/// short FQE and 50 steps of driving.
 /// Merge it over `Recipe::quickstart()` with `merged_toml`.
 pub const SMALL_RECIPE: &str = r#"
 minutes = 2.0
 steps_per_episode = 300
 fit_frames = 200
 whitening = { components = 16 }
+pose_graph = { min_gap_records = 100 }
 [train]
 steps = 200
 batch_size = 64

@@ -107,6 +107,16 @@ fn a_recording_from_a_robot_goes_through_every_stage_of_the_recipe() {
         "the dataset says how to rebuild its encoder"
     );
 
+    // Correct: the odometry and the places its views show twice made one map (no ground
+    // truth on a robot); the recording's poses stay in poses.npy, the corrected ones beside.
+    let recorded = base.poses.clone();
+    let (base, report) = recipe.correct_poses(base, &processed).unwrap();
+    let (report, kept) = report.expect("the recipe corrects the recorded poses");
+    assert!(!kept && report.records == 600 && report.nodes == 121 && report.closures > 0, "{report:?}");
+    assert_eq!(ProcessedDataset::load(&processed).unwrap().poses, recorded);
+    assert!(processed.join(minav_core::posegraph::CORRECTED_POSES).exists());
+    assert!(base.poses.as_ref().unwrap().iter().all(|v| v.is_finite()));
+
     // Localize: every view looked up among the recorded frames.
     let done = localize_into(&base, &processed, &localized, recipe.localize.as_ref().unwrap()).unwrap();
     assert!(!done.kept);
