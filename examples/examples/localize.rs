@@ -7,6 +7,13 @@
 //! dataset's embeddings at its recorded poses, kept beside it) is rebuilt from the directory.
 //! Needs recorded poses (odometry on a robot).
 //!
+//! Odometry drifts, so before the lookup reads the recorded poses they are made one map by
+//! pose-graph optimisation over the odometry and the loop closures the embeddings show
+//! (`minav_core::posegraph`): the corrected poses go to `poses-corrected.npy` beside the base
+//! dataset's `poses.npy` (which stays as recorded), and the localized dataset, and every stage
+//! after it, holds them. `--pose-graph auto` (the default) corrects a robot's recording and a
+//! simulator's recorded with `--odometry`, and uses a simulator's exact poses as recorded.
+//!
 //! ```text
 //! cargo run --release -p minav-examples --example localize -- --data processed/ --out localized/
 //! cargo run --release -p minav-examples --example localize -- --data processed/ --out localized/ --config l.toml
@@ -22,6 +29,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use minav_core::localize::store::{self, Localized};
 use minav_core::localize::{LocalizeConfig, PoseFit};
+use minav_core::posegraph::PoseGraphConfig;
 use minav_core::processed::ProcessedDataset;
 
 #[derive(Parser, Debug)]
@@ -50,6 +58,12 @@ struct Args {
     /// Records either side of a frame left out when it is looked up (overrides the config).
     #[arg(long)]
     exclude_records: Option<usize>,
+    /// Correct the recorded poses by pose-graph optimisation first: auto (when they drift: a
+    /// robot's recording, or a simulator's made with --odometry), on, off, or a TOML
+    /// `PoseGraphConfig` file (over the recipe's, or its defaults). With --recipe, auto and on
+    /// take the recipe's pose graph, none where it has `pose_graph = false`.
+    #[arg(long, default_value = "auto")]
+    pose_graph: String,
     /// Then look up this many new views at random free poses of the simulated world the
     /// dataset was recorded in (as evaluation goals are drawn), once as the recording stored its
     /// frames (what `evaluate` and `navigate` encode) and once as rendered, and print how far
@@ -94,6 +108,24 @@ fn real_main(args: Args) -> Result<()> {
     if base.poses.is_none() {
         anyhow::bail!("{} has no poses.npy: localizing needs the recorded poses", args.data.display());
     }
+    let base = match pose_graph(&args, &base)? {
+        Some(pg) => {
+            let started = std::time::Instant::now();
+            let corrected = minav_core::posegraph::correct_into(&base, &args.data, &pg)?;
+            let kept = if corrected.kept { " (kept)" } else { "" };
+            println!("pose graph{kept} in {:.1} s: {}", started.elapsed().as_secs_f64(), corrected.report.summary());
+            if let Some(rec) = base.meta.recording().filter(|r| r.join("meta.json").exists()) {
+                let error = |ds: &ProcessedDataset| {
+                    minav_core::metrics::trajectory_error_m(&rec, ds.poses.as_ref().expect("checked").view())
+                };
+                if let (Some(b), Some(a)) = (error(&base)?, error(&corrected.dataset)?) {
+                    println!("  poses off the truth: {b:.3} m rms as recorded, {a:.3} m rms corrected");
+                }
+            }
+            corrected.dataset
+        }
+        None => base,
+    };
     let started = std::time::Instant::now();
     eprintln!("localizing {} frames among each other (one pass over the map per frame) ...", base.len());
     let Localized { dataset: ds, report, kept } = store::localize_into(&base, &args.data, &args.out, &config)?;
@@ -107,6 +139,31 @@ fn real_main(args: Args) -> Result<()> {
         new_views(&args)?;
     }
     Ok(())
+}
+
+/// The pose graph `--pose-graph` asks for, if any.
+fn pose_graph(args: &Args, base: &ProcessedDataset) -> Result<Option<PoseGraphConfig>> {
+    let recipe = args.recipe.load()?;
+    let of_recipe = match &recipe {
+        Some(r) => r.pose_graph.clone(),
+        None => Some(PoseGraphConfig::default()),
+    };
+    let config = match args.pose_graph.as_str() {
+        "off" => None,
+        "on" => of_recipe,
+        "auto" => {
+            let rec = base.meta.recording().context("the dataset names no recording: say --pose-graph on or off")?;
+            if minav_examples::poses_drift(&rec)? { of_recipe } else { None }
+        }
+        file => {
+            let over = of_recipe.unwrap_or_default();
+            Some(minav_examples::load_config_over(over, Some(std::path::Path::new(file))).context("--pose-graph")?)
+        }
+    };
+    if let Some(c) = &config {
+        c.validate().context("the pose graph's settings")?;
+    }
+    Ok(config)
 }
 
 /// `--sim-views`: new views of the dataset's simulated world looked up in the localized map,

@@ -208,6 +208,26 @@ where
     load_configs_over(defaults, path.as_slice())
 }
 
+/// Whether the poses of the recording in `dir` drift: a robot's odometry does; a simulator's
+/// poses are exact unless it recorded them with a drifting odometry model (`--odometry`), in
+/// which case its records carry the true pose beside them.
+///
+/// # Errors
+///
+/// The recording's read errors (a missing or unreadable `meta.json` or first segment).
+pub fn poses_drift(dir: &std::path::Path) -> anyhow::Result<bool> {
+    use anyhow::Context;
+    let reader = minav_core::recording::RecordingReader::open(dir)
+        .with_context(|| format!("reading the recording {}", dir.display()))?;
+    if !reader.meta().robot.starts_with("sim:") {
+        return Ok(true);
+    }
+    match reader.records().next() {
+        Some(first) => Ok(first?.true_pose.is_some()),
+        None => Ok(false),
+    }
+}
+
 /// Reads TOML config files merged over `defaults` in order: each file is merged over the
 /// defaults and the files before it as [`load_config_over`] merges one, so a later file wins
 /// where two set the same key (a table set to `false` in a later file switches off one an

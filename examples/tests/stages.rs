@@ -132,3 +132,28 @@ fn a_captured_goal_is_the_cameras_view_with_its_pose() {
     let rendered = minav_robots::sim::SimRobot::new(sim).unwrap().render(&minav_core::Pose2::new(2.5, 1.5, 0.5));
     assert!(rendered == image, "the photo is the camera's view at that pose");
 }
+
+/// A simulator recording made with drifting odometry: `localize` corrects its poses first (the
+/// corrected ones beside the recorded ones, the localized dataset holding them); with
+/// `--pose-graph off` the localized dataset holds the poses as recorded.
+#[test]
+fn localize_corrects_drifting_odometry_before_the_lookup() {
+    use ndarray::Array2;
+    let dir = tempfile::tempdir().unwrap();
+    let recipe = dir.path().join("recipe.toml");
+    // Closures from 100 records apart, in a 600-record recording.
+    std::fs::write(&recipe, minav_tests::SMALL_RECIPE).unwrap();
+    let path = |name: &str| dir.path().join(name);
+    let (rec, processed) = (path("recording"), path("processed"));
+    let r: [&dyn AsRef<std::ffi::OsStr>; 2] = [&"--recipe", &recipe];
+    run("collect", &[r[0], r[1], &"--camera", &"64x64", &"--odometry", &"harsh", &"--out", &rec]);
+    run("process", &[r[0], r[1], &"--recording", &rec, &"--out", &processed]);
+    run("localize", &[r[0], r[1], &"--data", &processed, &"--out", &path("corrected")]);
+    run("localize", &[r[0], r[1], &"--data", &processed, &"--out", &path("raw"), &"--pose-graph", &"off"]);
+    let npy = |p: PathBuf| -> Array2<f32> { ndarray_npy::read_npy(p).unwrap() };
+    let (recorded, corrected) = (npy(processed.join("poses.npy")), npy(processed.join("poses-corrected.npy")));
+    assert!(processed.join("pose-graph.json").exists());
+    assert_ne!(recorded, corrected, "the drifting poses were corrected");
+    assert_eq!(npy(path("corrected").join("poses.npy")), corrected);
+    assert_eq!(npy(path("raw").join("poses.npy")), recorded);
+}
