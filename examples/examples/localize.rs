@@ -116,10 +116,10 @@ fn real_main(args: Args) -> Result<()> {
             println!("pose graph{kept} in {:.1} s: {}", started.elapsed().as_secs_f64(), corrected.report.summary());
             if let Some(rec) = base.meta.recording().filter(|r| r.join("meta.json").exists()) {
                 let error = |ds: &ProcessedDataset| {
-                    minav_core::metrics::trajectory_error_m(&rec, ds.poses.as_ref().expect("checked").view())
+                    minav_core::metrics::trajectory_error(&rec, ds.poses.as_ref().expect("checked").view())
                 };
                 if let (Some(b), Some(a)) = (error(&base)?, error(&corrected.dataset)?) {
-                    println!("  poses off the truth: {b:.3} m rms as recorded, {a:.3} m rms corrected");
+                    println!("  {}", minav_examples::truth_line(&b, &a));
                 }
             }
             corrected.dataset

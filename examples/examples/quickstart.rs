@@ -118,15 +118,15 @@ fn real_main(args: QuickstartArgs) -> Result<()> {
     if recipe.pose_graph.is_some() && world.odometry.is_exact() {
         println!("pose graph: the simulator's poses are exact; used as recorded");
     } else if recipe.pose_graph.is_some() {
-        let recorded = minav_core::metrics::trajectory_error_m(&rec, ds.poses.as_ref().context("poses")?.view())?;
+        let recorded = minav_core::metrics::trajectory_error(&rec, ds.poses.as_ref().context("poses")?.view())?;
         let (corrected, report) = recipe.correct_poses(ds, &processed)?;
         ds = corrected;
         if let Some((report, kept)) = report {
-            let after = minav_core::metrics::trajectory_error_m(&rec, ds.poses.as_ref().context("poses")?.view())?;
+            let after = minav_core::metrics::trajectory_error(&rec, ds.poses.as_ref().context("poses")?.view())?;
             let kept = if kept { " (kept)" } else { "" };
             println!("pose graph{kept}: {}", report.summary());
             if let (Some(b), Some(a)) = (recorded, after) {
-                println!("poses off the truth: {b:.3} m rms as recorded, {a:.3} m rms corrected");
+                println!("{}", minav_examples::truth_line(&b, &a));
             }
             pose_graph = Some(serde_json::json!({
                 "report": report, "recorded_error_m": recorded, "corrected_error_m": after,

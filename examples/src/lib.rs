@@ -208,6 +208,17 @@ where
     load_configs_over(defaults, path.as_slice())
 }
 
+/// One line for a person: how far the recorded and the corrected poses lie from the truth.
+pub fn truth_line(
+    recorded: &minav_core::metrics::TrajectoryError,
+    corrected: &minav_core::metrics::TrajectoryError,
+) -> String {
+    format!(
+        "poses off the truth: {:.3} m rms as recorded, {:.3} m corrected ({:.3} and {:.3} m after the best rigid alignment)",
+        recorded.rms_m, corrected.rms_m, recorded.aligned_rms_m, corrected.aligned_rms_m
+    )
+}
+
 /// Whether the poses of the recording in `dir` drift: a robot's odometry does; a simulator's
 /// poses are exact unless it recorded them with a drifting odometry model (`--odometry`), in
 /// which case its records carry the true pose beside them.

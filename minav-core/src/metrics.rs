@@ -427,30 +427,96 @@ pub fn recording_coverage(recording: &std::path::Path, extent_m: (f64, f64), bin
     })
 }
 
+/// How far a recording's poses lie from the truth ([`trajectory_error`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryError {
+    /// Records compared (those that carry a true pose).
+    pub records: usize,
+    /// Root mean square of the position error, metres, in the frames as they are.
+    pub rms_m: f64,
+    /// The same after the rigid motion (rotation and translation) that best lays the poses
+    /// onto the truth: the map's own error, not where it was anchored. A map rotated about its
+    /// start is as good to navigate by, since every view is placed in it.
+    pub aligned_rms_m: f64,
+}
+
 /// How far `poses` (`[N, 3]`, one row per record of the recording in `recording`, in recorded
 /// order: the recorded poses, or a correction of them) lie from the true poses the recording
-/// keeps beside its odometry: the root mean square of the position error, metres, over the
-/// records that carry a true pose; `None` when none does (a robot's recording).
+/// keeps beside its odometry, over the records that carry a true pose; `None` when none does
+/// (a robot's recording).
 ///
 /// # Errors
 ///
 /// The recording's read errors; [`Error::Shape`] when `poses` has another number of rows than
 /// the recording has records.
-pub fn trajectory_error_m(recording: &std::path::Path, poses: ArrayView2<'_, f32>) -> Result<Option<f64>> {
-    let (mut n, mut with_truth, mut sq_sum) = (0usize, 0usize, 0.0f64);
+pub fn trajectory_error(recording: &std::path::Path, poses: ArrayView2<'_, f32>) -> Result<Option<TrajectoryError>> {
+    let (mut n, mut pairs) = (0usize, Vec::new());
     for record in crate::recording::RecordingReader::open(recording)?.records() {
         let r = record?;
         if let Some(t) = r.true_pose
             && n < poses.nrows()
         {
-            let (dx, dy) = (f64::from(poses[[n, 0]]) - t.x, f64::from(poses[[n, 1]]) - t.y);
-            sq_sum += dx * dx + dy * dy;
-            with_truth += 1;
+            pairs.push(([f64::from(poses[[n, 0]]), f64::from(poses[[n, 1]])], [t.x, t.y]));
         }
         n += 1;
     }
     if n != poses.nrows() {
         return Err(Error::shape("trajectory error poses", format!("{n} rows, one per record"), poses.nrows()));
     }
-    Ok((with_truth > 0).then(|| (sq_sum / with_truth as f64).sqrt()))
+    if pairs.is_empty() {
+        return Ok(None);
+    }
+    let (estimates, truth): (Vec<[f64; 2]>, Vec<[f64; 2]>) = pairs.into_iter().unzip();
+    let (rms_m, aligned_rms_m) = position_errors(&estimates, &truth);
+    Ok(Some(TrajectoryError { records: truth.len(), rms_m, aligned_rms_m }))
+}
+
+/// The root mean square distance between `estimates` and `truth` (paired in order, metres):
+/// as they are, and after the rotation and translation that best lays the estimates onto the
+/// truth (the 2-D Kabsch solution).
+///
+/// ```
+/// use minav_core::metrics::position_errors;
+///
+/// let truth = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]];
+/// // The same points turned a quarter about the origin and moved 2 m along x.
+/// let moved = [[2.0, 0.0], [2.0, 1.0], [1.0, 1.0]];
+/// let (raw, aligned) = position_errors(&moved, &truth);
+/// assert!(raw > 1.0 && aligned < 1e-12);
+/// ```
+///
+/// # Panics
+///
+/// If the two have different lengths.
+pub fn position_errors(estimates: &[[f64; 2]], truth: &[[f64; 2]]) -> (f64, f64) {
+    assert_eq!(estimates.len(), truth.len(), "position_errors: one estimate per true position");
+    let n = truth.len().max(1) as f64;
+    let mean = |v: &[[f64; 2]]| {
+        let (x, y) = v.iter().fold((0.0, 0.0), |(x, y), p| (x + p[0], y + p[1]));
+        [x / n, y / n]
+    };
+    let (ce, ct) = (mean(estimates), mean(truth));
+    let (mut dot, mut cross) = (0.0, 0.0);
+    for (e, t) in estimates.iter().zip(truth) {
+        let (a, b) = ([e[0] - ce[0], e[1] - ce[1]], [t[0] - ct[0], t[1] - ct[1]]);
+        dot += a[0] * b[0] + a[1] * b[1];
+        cross += a[0] * b[1] - a[1] * b[0];
+    }
+    let (s, c) = cross.atan2(dot).sin_cos();
+    let rms = |f: &dyn Fn(&[f64; 2]) -> [f64; 2]| {
+        let sq: f64 = estimates
+            .iter()
+            .zip(truth)
+            .map(|(e, t)| {
+                let q = f(e);
+                (q[0] - t[0]).powi(2) + (q[1] - t[1]).powi(2)
+            })
+            .sum();
+        (sq / n).sqrt()
+    };
+    let aligned = |e: &[f64; 2]| {
+        let a = [e[0] - ce[0], e[1] - ce[1]];
+        [c * a[0] - s * a[1] + ct[0], s * a[0] + c * a[1] + ct[1]]
+    };
+    (rms(&|e| *e), rms(&aligned))
 }

@@ -107,7 +107,7 @@ pub struct PoseGraphConfig {
     /// The error of a closure's heading beyond it. Default 0.2 rad.
     pub closure_heading_error_rad: f64,
     /// The Cauchy loss's scale on the closures, one optimisation per entry, in units of the
-    /// closures' errors. Default `[30, 10, 3, 1]`.
+    /// closures' errors. Default `[100, 30, 10, 3, 1]`.
     pub robust_schedule: Vec<f64>,
     /// Levenberg-Marquardt iterations per round at most. Default 30.
     pub max_iterations: usize,
@@ -128,7 +128,7 @@ impl Default for PoseGraphConfig {
             closure_error_m: 0.2,
             closure_heading_rad: 0.15,
             closure_heading_error_rad: 0.1,
-            robust_schedule: vec![30.0, 10.0, 3.0, 1.0],
+            robust_schedule: vec![100.0, 30.0, 10.0, 3.0, 1.0],
             max_iterations: 30,
         }
     }
