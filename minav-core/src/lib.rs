@@ -9,7 +9,9 @@
 //! The navigate loop's arrival decision is pluggable too ([`ArrivalTest`]; the method's
 //! [`SimilarityArrival`] by default, another through [`loops::navigate_until`]). Any encoder
 //! can be looked up in the exploration ([`localize`]): its features become the
-//! [`pose_features`] of where the recorded frames nearest each view were taken.
+//! [`pose_features`] of where the recorded frames nearest each view were taken; a robot's
+//! drifting odometry is first made one map by pose-graph optimisation with loop closures
+//! ([`posegraph`]).
 //!
 //! minav learns image-goal navigation offline: a robot explores with pink noise, its frames are
 //! turned into frozen features, goals are relabelled in hindsight, a TD3+BC policy is trained,
