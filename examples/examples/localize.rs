@@ -115,11 +115,10 @@ fn real_main(args: Args) -> Result<()> {
             let kept = if corrected.kept { " (kept)" } else { "" };
             println!("pose graph{kept} in {:.1} s: {}", started.elapsed().as_secs_f64(), corrected.report.summary());
             if let Some(rec) = base.meta.recording().filter(|r| r.join("meta.json").exists()) {
-                let error = |ds: &ProcessedDataset| {
-                    minav_core::metrics::trajectory_error(&rec, ds.poses.as_ref().expect("checked").view())
-                };
-                if let (Some(b), Some(a)) = (error(&base)?, error(&corrected.dataset)?) {
-                    println!("  {}", minav_examples::truth_line(&b, &a));
+                let [recorded, fixed] = [&base, &corrected.dataset].map(|ds| ds.poses.as_ref().expect("checked"));
+                let both = [recorded.view(), fixed.view()];
+                if let Some(e) = minav_core::metrics::trajectory_errors(&rec, &both)? {
+                    println!("  {}", minav_examples::truth_line(&e[0], &e[1]));
                 }
             }
             corrected.dataset

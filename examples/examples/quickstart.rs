@@ -118,11 +118,13 @@ fn real_main(args: QuickstartArgs) -> Result<()> {
     if recipe.pose_graph.is_some() && world.odometry.is_exact() {
         println!("pose graph: the simulator's poses are exact; used as recorded");
     } else if recipe.pose_graph.is_some() {
-        let recorded = minav_core::metrics::trajectory_error(&rec, ds.poses.as_ref().context("poses")?.view())?;
+        let recorded = ds.poses.clone().context("poses")?;
         let (corrected, report) = recipe.correct_poses(ds, &processed)?;
         ds = corrected;
         if let Some((report, kept)) = report {
-            let after = minav_core::metrics::trajectory_error(&rec, ds.poses.as_ref().context("poses")?.view())?;
+            let both = [recorded.view(), ds.poses.as_ref().context("poses")?.view()];
+            let errors = minav_core::metrics::trajectory_errors(&rec, &both)?;
+            let (recorded, after) = (errors.as_ref().map(|e| e[0]), errors.as_ref().map(|e| e[1]));
             let kept = if kept { " (kept)" } else { "" };
             println!("pose graph{kept}: {}", report.summary());
             if let (Some(b), Some(a)) = (recorded, after) {

@@ -427,7 +427,7 @@ pub fn recording_coverage(recording: &std::path::Path, extent_m: (f64, f64), bin
     })
 }
 
-/// How far a recording's poses lie from the truth ([`trajectory_error`]).
+/// How far a recording's poses lie from the truth ([`trajectory_errors`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TrajectoryError {
     /// Records compared (those that carry a true pose).
@@ -440,35 +440,42 @@ pub struct TrajectoryError {
     pub aligned_rms_m: f64,
 }
 
-/// How far `poses` (`[N, 3]`, one row per record of the recording in `recording`, in recorded
-/// order: the recorded poses, or a correction of them) lie from the true poses the recording
-/// keeps beside its odometry, over the records that carry a true pose; `None` when none does
-/// (a robot's recording).
+/// How far each of `poses` (each `[N, 3]`, one row per record of the recording in `recording`,
+/// in recorded order: the recorded poses, a correction of them) lies from the true poses the
+/// recording keeps beside its odometry, over the records that carry a true pose, in the order
+/// given; `None` when no record carries one (a robot's recording). The recording is read once.
 ///
 /// # Errors
 ///
-/// The recording's read errors; [`Error::Shape`] when `poses` has another number of rows than
-/// the recording has records.
-pub fn trajectory_error(recording: &std::path::Path, poses: ArrayView2<'_, f32>) -> Result<Option<TrajectoryError>> {
-    let (mut n, mut pairs) = (0usize, Vec::new());
+/// The recording's read errors; [`Error::Shape`] when one of `poses` has another number of
+/// rows than the recording has records.
+pub fn trajectory_errors(
+    recording: &std::path::Path,
+    poses: &[ArrayView2<'_, f32>],
+) -> Result<Option<Vec<TrajectoryError>>> {
+    let mut truth = Vec::new();
     for record in crate::recording::RecordingReader::open(recording)?.records() {
-        let r = record?;
-        if let Some(t) = r.true_pose
-            && n < poses.nrows()
-        {
-            pairs.push(([f64::from(poses[[n, 0]]), f64::from(poses[[n, 1]])], [t.x, t.y]));
-        }
-        n += 1;
+        truth.push(record?.true_pose.map(|t| [t.x, t.y]));
     }
-    if n != poses.nrows() {
-        return Err(Error::shape("trajectory error poses", format!("{n} rows, one per record"), poses.nrows()));
+    if let Some(p) = poses.iter().find(|p| p.nrows() != truth.len()) {
+        let expected = format!("{} rows, one per record", truth.len());
+        return Err(Error::shape("trajectory error poses", expected, p.nrows()));
     }
-    if pairs.is_empty() {
+    let known: Vec<(usize, [f64; 2])> = truth.iter().enumerate().filter_map(|(i, t)| Some((i, (*t)?))).collect();
+    if known.is_empty() {
         return Ok(None);
     }
-    let (estimates, truth): (Vec<[f64; 2]>, Vec<[f64; 2]>) = pairs.into_iter().unzip();
-    let (rms_m, aligned_rms_m) = position_errors(&estimates, &truth);
-    Ok(Some(TrajectoryError { records: truth.len(), rms_m, aligned_rms_m }))
+    let true_positions: Vec<[f64; 2]> = known.iter().map(|(_, t)| *t).collect();
+    let errors = poses
+        .iter()
+        .map(|p| {
+            let estimates: Vec<[f64; 2]> =
+                known.iter().map(|&(i, _)| [f64::from(p[[i, 0]]), f64::from(p[[i, 1]])]).collect();
+            let (rms_m, aligned_rms_m) = position_errors(&estimates, &true_positions);
+            TrajectoryError { records: known.len(), rms_m, aligned_rms_m }
+        })
+        .collect();
+    Ok(Some(errors))
 }
 
 /// The root mean square distance between `estimates` and `truth` (paired in order, metres):

@@ -219,8 +219,7 @@ impl<T: na::RealField> Factor<T> for OdometryEdge {
         let (s, c) = a[2].clone().sin_cos();
         let x = c.clone() * dx.clone() + s.clone() * dy.clone();
         let y = c * dy - s * dx;
-        let turn = b[2].clone() - a[2].clone() - real(self.step.yaw);
-        let turn = turn.clone().sin().atan2(turn.cos());
+        let turn = wrapped(b[2].clone() - a[2].clone() - real(self.step.yaw));
         let (em, er) = (real::<T>(self.error_m), real::<T>(self.error_rad));
         na::DVector::from_vec(vec![(x - real(self.step.x)) / em.clone(), (y - real(self.step.y)) / em, turn / er])
     }
@@ -248,12 +247,16 @@ impl<T: na::RealField> Factor<T> for ClosureEdge {
         } else {
             (zero.clone(), zero.clone())
         };
-        let turn = b[2].clone() - a[2].clone();
-        let turn = turn.clone().sin().atan2(turn.cos());
+        let turn = wrapped(b[2].clone() - a[2].clone());
         let beyond = turn.clone().abs() - real(self.heading_rad);
         let heading = if beyond > zero { beyond * turn.signum() / real(self.heading_error_rad) } else { T::zero() };
         na::DVector::from_vec(vec![x, y, heading])
     }
+}
+
+/// `a` wrapped into (-pi, pi], differentiably.
+fn wrapped<T: na::RealField>(a: T) -> T {
+    a.clone().sin().atan2(a.cos())
 }
 
 fn real<T: na::RealField>(v: f64) -> T {
@@ -353,17 +356,17 @@ pub fn propose_closures(embeddings: ArrayView2<'_, f32>, records: &[usize], conf
     assert_eq!(embeddings.nrows(), records.len(), "one record index per node");
     let gap = config.min_gap_records;
     let nearest = nearest_indices_batched(embeddings, embeddings, 1, |q, r| records[q].abs_diff(records[r]) < gap);
-    let mut mutual: Vec<(f32, Closure)> = (0..records.len())
+    let mut pairs: Vec<(f32, Closure)> = (0..records.len())
         .filter_map(|a| {
             let b = *nearest[a].first()?;
             let d = embeddings.row(a).iter().zip(embeddings.row(b)).map(|(x, y)| (x - y) * (x - y)).sum::<f32>();
             Some((d, Closure { a: a.min(b), b: a.max(b) }))
         })
         .collect();
-    mutual.sort_by(|x, y| x.0.total_cmp(&y.0).then((x.1.a, x.1.b).cmp(&(y.1.a, y.1.b))));
-    mutual.dedup_by_key(|x| x.1);
-    let keep = ((mutual.len() as f64) * config.closure_fraction).ceil() as usize;
-    let mut kept: Vec<Closure> = mutual.into_iter().take(keep).map(|(_, c)| c).collect();
+    pairs.sort_by(|x, y| x.0.total_cmp(&y.0).then((x.1.a, x.1.b).cmp(&(y.1.a, y.1.b))));
+    pairs.dedup_by_key(|x| x.1);
+    let keep = ((pairs.len() as f64) * config.closure_fraction).ceil() as usize;
+    let mut kept: Vec<Closure> = pairs.into_iter().take(keep).map(|(_, c)| c).collect();
     kept.sort_by_key(|c| (c.a, c.b));
     kept
 }

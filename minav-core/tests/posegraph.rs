@@ -229,8 +229,8 @@ fn a_robot_recording_goes_through_the_same_correction() {
     assert!(!correct_into(&ds, &processed, &other).unwrap().kept);
     // No ground truth on a robot: no trajectory error to measure; poses of another length are refused.
     let recorded = ds.poses.as_ref().unwrap();
-    assert_eq!(minav_core::metrics::trajectory_error(&rec, recorded.view()).unwrap(), None);
-    let e = minav_core::metrics::trajectory_error(&rec, Array2::zeros((3, 3)).view()).unwrap_err();
+    assert_eq!(minav_core::metrics::trajectory_errors(&rec, &[recorded.view()]).unwrap(), None);
+    let e = minav_core::metrics::trajectory_errors(&rec, &[Array2::zeros((3, 3)).view()]).unwrap_err();
     assert!(e.to_string().contains("600 rows"), "{e}");
     // No poses: refused by name.
     let mut blind = ds.clone();
