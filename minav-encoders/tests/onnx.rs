@@ -1,7 +1,7 @@
 //! The ONNX encoder against the burn DINOv3 encoder on the `tiny` fixture exported to ONNX
 //! (`tools/export_dinov3_onnx.py`). onnxruntime is found as `find_onnxruntime` documents
-//! (CI installs the `onnxruntime` wheel and sets `ORT_DYLIB_PATH`); without it this test fails
-//! with instructions rather than skipping.
+//! (`scripts/test` installs the `onnxruntime` wheel into a cache and sets `ORT_DYLIB_PATH`);
+//! without it this test fails with instructions rather than skipping.
 #![cfg(feature = "onnx")]
 
 use std::path::{Path, PathBuf};
