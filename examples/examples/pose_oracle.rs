@@ -10,13 +10,13 @@
 //! It reads the quickstart's processed dataset (for its actions, episodes and recorded poses),
 //! replaces every embedding with pose features ([`PoseFeatures`]: random Fourier features of
 //! the position plus the heading, so that cos >= 0.8 means about 0.3 m and a similar heading),
-//! trains on them with its own training config (by default the method's TD3+BC at the
-//! quickstart's settings before the thirtieth session, with four checkpoints; GCIVL with
+//! trains on them with its own training config (by default the method's TD3+BC, 256 wide,
+//! 20,000 updates, with four checkpoints; GCIVL with
 //! `[train] algorithm = "gcivl"`), drives three reference controllers that know the true poses
 //! (straight at the goal, along the shortest path, and that path sliding off walls) to
 //! calibrate what the pairs allow, and then, for every checkpoint:
-//! - drives the simulator from the quickstart's seeded start/goal pairs (200 by default; 50
-//!   before the fourteenth session, as in docs/results.md's earlier tables), the goal given as
+//! - drives the simulator from the quickstart's seeded start/goal pairs (200 by default;
+//!   fewer with `[eval] episodes` in the config), the goal given as
 //!   its pose features and arrival declared at S >= delta_done as usual;
 //! - probes the critic and actor on dataset states with goals at known distances: the mean
 //!   Q(s, pi(s, g), g) (GCIVL: V(s, g)) per metre of distance, how well the actor's translation
@@ -136,8 +136,8 @@ impl Default for OracleConfig {
     fn default() -> Self {
         Self {
             features: PoseFeatureConfig::default(),
-            // The quickstart's training before the thirtieth session (the method's TD3+BC, as
-            // docs/results.md's pose-oracle numbers were measured), with four checkpoints.
+            // The method's TD3+BC, 256 wide, 20,000 updates (the training docs/results.md's
+            // pose-oracle numbers were measured with), with four checkpoints.
             train: TrainConfig {
                 steps: 20_000,
                 checkpoint_every: 5_000,

@@ -104,7 +104,7 @@ pub fn render(figures: &Figures) -> Result<Vec<(String, RgbImage)>> {
 
 /// The sections a figure's `source` names, looked up in a Markdown page: the names are split
 /// at `;` once any parenthesised remark is removed, and each must begin a heading's text
-/// (`## Name (tenth session)` matches `Name`). A section runs from its heading to the next
+/// (`## Name (a remark)` matches `Name`). A section runs from its heading to the next
 /// heading of any level; lines inside fenced code blocks are never headings.
 ///
 /// # Errors

@@ -95,7 +95,7 @@ fn every_number_a_figure_draws_is_written_in_its_source_section() {
 #[test]
 fn sources_name_sections_and_numbers_are_read_as_written() {
     assert_eq!(figures::numbers_in("53.0/14.5%, 3,088 s, 15k; 0.3694. 7."), [53.0, 14.5, 3.0, 88.0, 15.0, 0.3694, 7.0]);
-    let page = "# Page\n\n## Noise (ninth session)\n\n| a | 6.0 / 2.5% |\n\n```sh\n# not a heading 9.5\n```\n\
+    let page = "# Page\n\n## Noise (pink and white)\n\n| a | 6.0 / 2.5% |\n\n```sh\n# not a heading 9.5\n```\n\
                 9.5\n\n### Budget\n\n1.5 and 0.25\n\n## Other\n\n4.0\n";
     let sections = figures::source_sections("Noise; Budget (a remark; with a semicolon)", page).unwrap();
     assert_eq!(sections.len(), 2);

@@ -154,7 +154,7 @@ impl OnnxEncoder {
         let library = find_onnxruntime(config.library.as_deref())?;
         let env = environment(&library)?;
         let model = config.model.clone();
-        let mut builder = Session::builder(&env).map_err(ort_error("creating a session", &model))?;
+        let mut builder = Session::builder(&env).map_err(ort_error("creating an onnxruntime session", &model))?;
         if config.threads > 0 {
             builder = builder
                 .with_intra_threads(config.threads)

@@ -66,7 +66,7 @@ pub enum LiveImages {
     /// 0.32 m as rendered; docs/results.md, "Live images as the recording stored them").
     #[default]
     AsStored,
-    /// As rendered (every evaluation before the thirty-seventh session).
+    /// As rendered, with no codec between the camera and the encoder.
     AsTaken,
 }
 

@@ -1,0 +1,198 @@
+//! The product speaks of what it does now. The README, `docs/`, the crate READMEs, the committed
+//! configs' comments, and the comments and string literals of the crates' and programs' sources
+//! (rustdoc, `--help`, error messages) say what the software does and reaches; how it got there
+//! lives in git. This test fails on wording that tells the development's history: work sessions,
+//! issue numbers, dates of work, "until now".
+
+use std::path::{Path, PathBuf};
+
+/// Phrases that tell history, matched case-insensitively at the start of a word.
+const HISTORY: &[&str] = &[
+    "session",
+    "issue's",
+    "commit history",
+    "until now",
+    "used to be",
+    "it used to",
+    "was the default",
+    "previously",
+    "when this was written",
+    "at the time of writing",
+];
+
+/// Words that contain a flagged phrase but name something else: onnxruntime's session.
+const ALLOWED: &[&str] = &["onnxruntime session"];
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+/// Where a phrase of [`HISTORY`], an issue number (`issue 12`, `issue #12`) or a date
+/// (`2026-12-13`) begins a word of `text`; what is found, for the message.
+fn history_in(text: &str) -> Vec<String> {
+    let lower = text.to_lowercase();
+    let mut cleaned = lower.clone();
+    for allowed in ALLOWED {
+        cleaned = cleaned.replace(allowed, &" ".repeat(allowed.len()));
+    }
+    let bytes = cleaned.as_bytes();
+    let word_start = |i: usize| i == 0 || !bytes[i - 1].is_ascii_alphanumeric();
+    let mut found = Vec::new();
+    for phrase in HISTORY {
+        for (i, _) in cleaned.match_indices(phrase) {
+            if word_start(i) {
+                found.push(format!("\"{phrase}\""));
+            }
+        }
+    }
+    for (i, _) in cleaned.match_indices("issue") {
+        let rest = cleaned[i + 5..].trim_start_matches([' ', '#']);
+        if word_start(i) && rest.len() < cleaned.len() - i - 5 && rest.starts_with(|c: char| c.is_ascii_digit()) {
+            found.push("an issue number".into());
+        }
+    }
+    for i in 0..bytes.len().saturating_sub(9) {
+        let d = |k: usize| bytes[i + k].is_ascii_digit();
+        if word_start(i)
+            && bytes[i] == b'2'
+            && bytes[i + 1] == b'0'
+            && d(2)
+            && d(3)
+            && bytes[i + 4] == b'-'
+            && d(5)
+            && d(6)
+            && bytes[i + 7] == b'-'
+            && d(8)
+            && d(9)
+        {
+            found.push(format!("the date {}", &text[i..i + 10]));
+        }
+    }
+    found
+}
+
+/// The comments and string literals of one line of Rust (what rustdoc, `--help` and error
+/// messages are made of), with the code between them left out. A string that spans lines is
+/// followed by `in_string`.
+fn prose_of_rust(line: &str, in_string: &mut bool) -> String {
+    let mut prose = String::new();
+    let mut chars = line.chars().peekable();
+    while let Some(c) = chars.next() {
+        if *in_string {
+            match c {
+                '\\' => {
+                    chars.next();
+                }
+                '"' => {
+                    *in_string = false;
+                    prose.push(' ');
+                }
+                _ => prose.push(c),
+            }
+        } else {
+            match c {
+                '/' if chars.peek() == Some(&'/') => {
+                    chars.next();
+                    prose.extend(chars);
+                    break;
+                }
+                '"' => *in_string = true,
+                // A character literal: '"' or '\'' must not open a string.
+                '\'' => {
+                    let rest: String = chars.clone().take(3).collect();
+                    if rest.starts_with("\"'") || rest.starts_with("\\'") || rest.starts_with("\\\"") {
+                        let skip = if rest.starts_with('\\') { 3 } else { 2 };
+                        for _ in 0..skip {
+                            chars.next();
+                        }
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+    prose
+}
+
+/// Every file the check reads: Markdown and committed configs whole, the prose of Rust sources
+/// outside tests.
+fn product_files() -> Vec<PathBuf> {
+    let root = root();
+    let mut files = vec![root.join("README.md")];
+    let mut stack = vec![root.join("docs"), root.join("examples/configs")];
+    for entry in std::fs::read_dir(&root).unwrap() {
+        let dir = entry.unwrap().path();
+        if dir.is_dir() {
+            if dir.join("README.md").is_file() {
+                files.push(dir.join("README.md"));
+            }
+            for sources in ["src", "examples", "benches"] {
+                if dir.join(sources).is_dir() {
+                    stack.push(dir.join(sources));
+                }
+            }
+        }
+    }
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+            } else if matches!(path.extension().and_then(|e| e.to_str()), Some("md" | "toml" | "rs")) {
+                files.push(path);
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+#[test]
+fn the_product_tells_no_development_history() {
+    let root = root();
+    let files = product_files();
+    assert!(files.iter().any(|f| f.ends_with("docs/results.md")), "docs/results.md is not among {files:?}");
+    assert!(files.iter().any(|f| f.ends_with("minav-core/src/lib.rs")));
+    let mut wrong = Vec::new();
+    for file in &files {
+        let text = std::fs::read_to_string(file).unwrap();
+        let rust = file.extension().is_some_and(|e| e == "rs");
+        let mut in_string = false;
+        for (n, line) in text.lines().enumerate() {
+            let prose = if rust { prose_of_rust(line, &mut in_string) } else { line.to_string() };
+            for what in history_in(&prose) {
+                let shown = file.strip_prefix(&root).unwrap().display();
+                wrong.push(format!("{shown}:{}: {what}: {}", n + 1, line.trim()));
+            }
+        }
+    }
+    assert!(
+        wrong.is_empty(),
+        "{} lines tell the development's history (say what the software does now; history lives in git):\n{}",
+        wrong.len(),
+        wrong.join("\n")
+    );
+}
+
+#[test]
+fn the_check_finds_history_and_passes_the_present() {
+    assert_eq!(history_in("since the thirtieth session").len(), 1);
+    assert_eq!(history_in("Sessions 3 and 4").len(), 1);
+    assert_eq!(history_in("see issue 46, or issue #7").len(), 2);
+    assert_eq!(history_in("Measured 2026-12-13 on").len(), 1);
+    assert_eq!(history_in("The defaults until now").len(), 1);
+    assert!(history_in("creating an onnxruntime session").is_empty());
+    assert!(history_in("the obsession of possession; issues with 2 m; 120-20-10").is_empty());
+    assert!(history_in("the actor, the only network used to act").is_empty());
+
+    let mut in_string = false;
+    assert_eq!(
+        prose_of_rust(r#"let session = x.session; // a "sessions" note"#, &mut in_string),
+        r#" a "sessions" note"#
+    );
+    assert_eq!(prose_of_rust(r#"f('"', "an error", session)"#, &mut in_string).trim(), "an error");
+    assert_eq!(prose_of_rust(r#"let s = "a string that"#, &mut in_string), "a string that");
+    assert!(in_string);
+    assert_eq!(prose_of_rust(r#"goes on"; let session = 1;"#, &mut in_string).trim(), "goes on");
+    assert!(!in_string);
+}
