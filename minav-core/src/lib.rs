@@ -129,3 +129,8 @@ pub use types::{Action, Observation, Pose2, RgbImage, Scan, VelocityLimits};
 
 /// The version of this crate, recorded in every `meta.json`.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// The README's examples, compiled and run as doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctests;

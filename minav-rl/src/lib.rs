@@ -79,3 +79,8 @@ pub use normalizer::Normalizer;
 pub use sampler::{FutureOffset, GoalMixture, HindsightConfig, HindsightGoalSampler};
 pub use td3bc::{Td3Bc, Td3BcConfig, TwinTarget};
 pub use train::{Algorithm, CriticReward, TrainConfig, train};
+
+/// The README's examples, compiled and run as doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctests;

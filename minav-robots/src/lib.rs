@@ -56,3 +56,8 @@ pub mod spec;
 pub mod streamer;
 #[cfg(all(feature = "limo", target_os = "linux", target_pointer_width = "64"))]
 pub mod v4l2;
+
+/// The README's examples, compiled and run as doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctests;
