@@ -196,3 +196,53 @@ fn the_check_finds_history_and_passes_the_present() {
     assert_eq!(prose_of_rust(r#"goes on"; let session = 1;"#, &mut in_string).trim(), "goes on");
     assert!(!in_string);
 }
+
+/// The numbers of a Markdown text: runs of digits with an optional decimal part.
+fn numbers(text: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    let mut current = String::new();
+    for c in text.chars().chain(std::iter::once(' ')) {
+        if c.is_ascii_digit() || (c == '.' && !current.is_empty() && !current.contains('.')) {
+            current.push(c);
+        } else if !current.is_empty() {
+            found.push(current.trim_end_matches('.').to_string());
+            current.clear();
+        }
+    }
+    found
+}
+
+/// The section of `markdown` from the `## ` heading that begins with `heading` to the next.
+fn section<'a>(markdown: &'a str, heading: &str) -> &'a str {
+    let start = markdown.find(&format!("\n## {heading}")).unwrap_or_else(|| panic!("no section \"{heading}\""));
+    let rest = &markdown[start + 1..];
+    let end = rest[3..].find("\n## ").map_or(rest.len(), |e| e + 3);
+    &rest[..end]
+}
+
+#[test]
+fn every_number_of_the_readme_results_is_in_the_results_page_with_its_command() {
+    let root = root();
+    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    let results = std::fs::read_to_string(root.join("docs/results.md")).unwrap();
+    let table: String = section(&readme, "Results").lines().filter(|l| l.starts_with('|')).collect();
+    let evidence = section(&results, "What the committed configurations reach");
+    let known = numbers(evidence);
+    let missing: Vec<String> = numbers(&table).into_iter().filter(|n| !known.contains(n)).collect();
+    assert!(
+        missing.is_empty(),
+        "numbers of the README's results table that docs/results.md's \"What the committed configurations reach\" does not give: {missing:?}"
+    );
+    assert!(numbers(&table).len() > 20, "the README's results table holds too few numbers: {table}");
+    for command in ["--example quickstart -- --out", "--odometry go2", "--recipe method", "recipe-8h-localized.toml"] {
+        assert!(evidence.contains(command), "docs/results.md's summary has no command with {command}");
+    }
+}
+
+#[test]
+fn numbers_are_read_as_written() {
+    assert_eq!(
+        numbers("83.5 / 88.5% in 12.2 min, 1,200 runs; `random:rooms:1`."),
+        ["83.5", "88.5", "12.2", "1", "200", "1"]
+    );
+}
