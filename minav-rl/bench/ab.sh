@@ -9,7 +9,7 @@
 #
 # Each revision is built in a temporary git worktree into this checkout's target directory (the
 # dependencies are shared, so only minav's crates build again). Both must have the bench's
-# `--recipe` mode (the twenty-fourth session's commits on); the script stops if one does not.
+# `--recipe` mode; the script stops if one does not.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 old=${1:?usage: ab.sh OLD [NEW] (git revisions; NEW defaults to the working tree)}

@@ -1,8 +1,8 @@
 //! The product speaks of what it does now. The README, `docs/`, the crate READMEs, the committed
 //! configs' comments, and the comments and string literals of the crates' and programs' sources
 //! (rustdoc, `--help`, error messages) say what the software does and reaches; how it got there
-//! lives in git. This test fails on wording that tells the development's history: work sessions,
-//! issue numbers, dates of work, "until now".
+//! lives in git. This test fails on wording that tells the development's history: counts of
+//! working periods, tracker numbers, dates of work, "until now".
 
 use std::path::{Path, PathBuf};
 
@@ -20,7 +20,8 @@ const HISTORY: &[&str] = &[
     "at the time of writing",
 ];
 
-/// Words that contain a flagged phrase but name something else: onnxruntime's session.
+/// Phrases that contain a flagged one but name something else: the onnxruntime object of
+/// that name.
 const ALLOWED: &[&str] = &["onnxruntime session"];
 
 fn root() -> PathBuf {
@@ -30,8 +31,7 @@ fn root() -> PathBuf {
 /// Where a phrase of [`HISTORY`], an issue number (`issue 12`, `issue #12`) or a date
 /// (`2026-12-13`) begins a word of `text`; what is found, for the message.
 fn history_in(text: &str) -> Vec<String> {
-    let lower = text.to_lowercase();
-    let mut cleaned = lower.clone();
+    let mut cleaned = text.to_lowercase();
     for allowed in ALLOWED {
         cleaned = cleaned.replace(allowed, &" ".repeat(allowed.len()));
     }
@@ -46,26 +46,18 @@ fn history_in(text: &str) -> Vec<String> {
         }
     }
     for (i, _) in cleaned.match_indices("issue") {
-        let rest = cleaned[i + 5..].trim_start_matches([' ', '#']);
-        if word_start(i) && rest.len() < cleaned.len() - i - 5 && rest.starts_with(|c: char| c.is_ascii_digit()) {
+        let after = &cleaned[i + "issue".len()..];
+        let number = after.trim_start_matches([' ', '#']);
+        if word_start(i) && number.len() < after.len() && number.starts_with(|c: char| c.is_ascii_digit()) {
             found.push("an issue number".into());
         }
     }
-    for i in 0..bytes.len().saturating_sub(9) {
-        let d = |k: usize| bytes[i + k].is_ascii_digit();
-        if word_start(i)
-            && bytes[i] == b'2'
-            && bytes[i + 1] == b'0'
-            && d(2)
-            && d(3)
-            && bytes[i + 4] == b'-'
-            && d(5)
-            && d(6)
-            && bytes[i + 7] == b'-'
-            && d(8)
-            && d(9)
-        {
-            found.push(format!("the date {}", &text[i..i + 10]));
+    // `d` stands for any digit.
+    let is_date =
+        |w: &[u8]| w.iter().zip(b"20dd-dd-dd").all(|(&c, &p)| if p == b'd' { c.is_ascii_digit() } else { c == p });
+    for (i, window) in bytes.windows(10).enumerate() {
+        if word_start(i) && is_date(window) {
+            found.push(format!("the date {}", &cleaned[i..i + 10]));
         }
     }
     found
@@ -114,19 +106,19 @@ fn prose_of_rust(line: &str, in_string: &mut bool) -> String {
     prose
 }
 
-/// Every file the check reads: Markdown and committed configs whole, the prose of Rust sources
-/// outside tests.
+/// Every file the check reads: Markdown, committed configs and scripts whole, the prose of Rust
+/// sources outside tests.
 fn product_files() -> Vec<PathBuf> {
     let root = root();
     let mut files = vec![root.join("README.md")];
-    let mut stack = vec![root.join("docs"), root.join("examples/configs")];
+    let mut stack = vec![root.join("docs"), root.join("examples/configs"), root.join("scripts"), root.join("bench")];
     for entry in std::fs::read_dir(&root).unwrap() {
         let dir = entry.unwrap().path();
         if dir.is_dir() {
             if dir.join("README.md").is_file() {
                 files.push(dir.join("README.md"));
             }
-            for sources in ["src", "examples", "benches"] {
+            for sources in ["src", "examples", "benches", "bench", "tools"] {
                 if dir.join(sources).is_dir() {
                     stack.push(dir.join(sources));
                 }
@@ -138,13 +130,21 @@ fn product_files() -> Vec<PathBuf> {
             let path = entry.unwrap().path();
             if path.is_dir() {
                 stack.push(path);
-            } else if matches!(path.extension().and_then(|e| e.to_str()), Some("md" | "toml" | "rs")) {
+            } else if matches!(path.extension().and_then(|e| e.to_str()), Some("md" | "toml" | "rs" | "sh" | "py"))
+                || is_script(&path)
+            {
                 files.push(path);
             }
         }
     }
     files.sort();
+    files.dedup();
     files
+}
+
+/// A file without an extension that starts with `#!` (`scripts/test`).
+fn is_script(path: &Path) -> bool {
+    path.extension().is_none() && std::fs::read(path).is_ok_and(|b| b.starts_with(b"#!"))
 }
 
 #[test]
@@ -153,6 +153,9 @@ fn the_product_tells_no_development_history() {
     let files = product_files();
     assert!(files.iter().any(|f| f.ends_with("docs/results.md")), "docs/results.md is not among {files:?}");
     assert!(files.iter().any(|f| f.ends_with("minav-core/src/lib.rs")));
+    assert!(
+        files.iter().any(|f| f.ends_with("scripts/test")) && files.iter().any(|f| f.ends_with("minav-rl/bench/ab.sh"))
+    );
     let mut wrong = Vec::new();
     for file in &files {
         let text = std::fs::read_to_string(file).unwrap();
