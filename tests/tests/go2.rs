@@ -192,20 +192,10 @@ impl FakeGo2 {
         Self { requests, control, quit, thread: Some(thread), domain }
     }
 
-    /// A driver config for this fake. These tests check the protocol, not the clock: RustDDS
-    /// delivers the first state sample and then none for 1-2 s while discovery completes, longer
-    /// on a loaded machine (a CI run saw 2.3 s at the end of the 10 s startup wait, a loaded run
-    /// here 7.8 s), so the freshness and startup timeouts are generous here. The silence test
-    /// puts the default freshness timeouts back to check the timeout itself.
+    /// A driver config for this fake: the defaults (0.5 s state timeout, 1 s range timeout,
+    /// 0.25 s range age) on the fake's domain.
     fn config(&self) -> Go2Config {
-        Go2Config {
-            domain: self.domain,
-            state_timeout_s: 5.0,
-            range_timeout_s: 5.0,
-            range_max_age_s: 5.0,
-            startup_timeout_s: 30.0,
-            ..Go2Config::default()
-        }
+        Go2Config { domain: self.domain, ..Go2Config::default() }
     }
 
     fn requests_since(&self, t: Instant) -> Vec<Request> {
@@ -278,6 +268,9 @@ fn lifecycle_moves_odometry_and_camera() {
     let pose = robot.observe().unwrap().pose.unwrap();
     assert!(pose.x > 0.3 && pose.y.abs() < 0.01, "odometry follows: {pose:?}");
     assert_eq!(robot.decode_errors(), 0);
+    let stats = robot.link_stats();
+    assert!(stats.state.samples > 50 && stats.state.longest_gap_s < 0.5, "the state stream held: {stats:?}");
+    assert_eq!((stats.sport_request_readers, stats.videohub_request_readers), (1, 1));
     assert!(fake.requests.lock().unwrap().iter().all(|(_, r)| r.lease_id == 0 && r.priority == 0));
     let t2 = Instant::now();
     robot.stop().unwrap();
@@ -372,7 +365,7 @@ fn a_collection_records_the_velocity_the_robot_measured() {
 #[test]
 fn a_peer_silent_mid_collection_is_stopped_and_its_recording_kept() {
     let fake = FakeGo2::start(71);
-    let config = Go2Config { state_timeout_s: 3.0, ..fake.config() };
+    let config = fake.config();
     let timeout = config.state_timeout_s;
     let robot = Go2Robot::open(config, None).unwrap();
     let dir = tempfile::tempdir().unwrap();
@@ -414,12 +407,7 @@ fn the_cloud_stands_in_for_range_info() {
 #[test]
 fn silence_stops_and_reports() {
     let fake = FakeGo2::start(64);
-    let defaults = Go2Config::default();
-    let config = Go2Config {
-        state_timeout_s: defaults.state_timeout_s,
-        range_timeout_s: defaults.range_timeout_s,
-        ..fake.config()
-    };
+    let config = fake.config();
     assert!(config.state_timeout_s < 0.8, "the silence below outlasts the state timeout");
     let mut robot = Go2Robot::open(config, None).unwrap();
     robot.command(Action::new(1.0, 0.0, 0.0).unwrap()).unwrap();

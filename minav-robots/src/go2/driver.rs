@@ -9,7 +9,7 @@ use std::time::Duration;
 use minav_core::clock::monotonic_s;
 use minav_core::{Action, Error, Observation, Pose2, Result, RgbImage, Robot, Scan, VelocityLimits};
 use rustdds::no_key::DataWriter;
-use rustdds::{DomainParticipant, TopicKind};
+use rustdds::{DataWriterStatus, DomainParticipant, StatusEvented, TopicKind};
 use serde::{Deserialize, Serialize};
 
 use super::cdr::CdrType;
@@ -124,8 +124,8 @@ pub struct Go2Config {
     /// The obstacle stop every streamed command is checked against (and the safety layer's
     /// default for this robot): [`Go2Config::default_safety`].
     pub safety: SafetyConfig,
-    /// How long opening waits for the first state (DDS discovery takes a few seconds).
-    /// Default 10 s.
+    /// How long opening waits for a steady state stream (DDS discovery takes up to a few
+    /// seconds). Default 10 s.
     pub startup_timeout_s: f64,
     /// Where the obstacle range comes from. Default auto.
     pub range_source: RangeSource,
@@ -214,6 +214,64 @@ impl Go2Config {
     }
 }
 
+/// How one topic's samples have arrived since the driver opened ([`Go2Robot::link_stats`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StreamStats {
+    /// Samples received.
+    pub samples: u64,
+    /// The longest time between two consecutive samples, s (0 before the second).
+    pub longest_gap_s: f64,
+    /// When the last sample arrived (the driver's monotonic clock, s).
+    pub last_s: Option<f64>,
+    /// When the current unbroken run began: the first sample after a gap longer than the
+    /// topic's timeout, or the first sample of all.
+    pub steady_since_s: Option<f64>,
+}
+
+impl StreamStats {
+    /// Counts a sample that arrived at `now`; a gap over `timeout_s` starts a new run.
+    pub fn record(&mut self, now: f64, timeout_s: f64) {
+        match self.last_s {
+            Some(last) => {
+                let gap = now - last;
+                self.longest_gap_s = self.longest_gap_s.max(gap);
+                if gap > timeout_s {
+                    self.steady_since_s = Some(now);
+                }
+            }
+            None => self.steady_since_s = Some(now),
+        }
+        self.samples += 1;
+        self.last_s = Some(now);
+    }
+
+    /// Whether samples have arrived with no gap over `timeout_s` for at least `span_s` up to
+    /// `now`, the last one within `timeout_s`.
+    pub fn steady_for(&self, span_s: f64, timeout_s: f64, now: f64) -> bool {
+        match (self.last_s, self.steady_since_s) {
+            (Some(last), Some(since)) => now - last <= timeout_s && now - since >= span_s,
+            _ => false,
+        }
+    }
+}
+
+/// How the robot's topics have arrived since the driver opened: a link check for bring-up.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LinkStats {
+    /// `rt/sportmodestate`.
+    pub state: StreamStats,
+    /// `rt/utlidar/range_info`.
+    pub range_info: StreamStats,
+    /// `rt/utlidar/cloud`.
+    pub cloud: StreamStats,
+    /// Samples of any topic that could not be decoded.
+    pub decode_errors: u64,
+    /// The readers of `rt/api/sport/request` matched now (the robot's sport service: 1).
+    pub sport_request_readers: i32,
+    /// The readers of `rt/api/videohub/request` matched now (the robot's camera service: 1).
+    pub videohub_request_readers: i32,
+}
+
 #[derive(Default)]
 struct State {
     sport: Option<(SportModeState, f64)>,
@@ -221,7 +279,7 @@ struct State {
     cloud: Option<(Scan, f64)>,
     cloud_error: Option<String>,
     responses: HashMap<i64, Response>,
-    decode_errors: u64,
+    stats: LinkStats,
 }
 
 struct Shared {
@@ -236,20 +294,25 @@ impl Shared {
 }
 
 fn health(s: &State, config: &Go2Config, now: f64) -> Result<()> {
+    health_reason(s, config, now).map_err(Error::Robot)
+}
+
+/// Why the driver must stop now, if it must: the state or the range is missing or stale.
+fn health_reason(s: &State, config: &Go2Config, now: f64) -> std::result::Result<(), String> {
     match &s.sport {
         Some((_, t)) if now - t <= config.state_timeout_s => {}
         Some((_, t)) => {
-            return Err(Error::Robot(format!(
+            return Err(format!(
                 "Go2: no {} for {:.2} s (timeout {} s); stopped",
                 topic::SPORT_MODE_STATE,
                 now - t,
                 config.state_timeout_s
-            )));
+            ));
         }
-        None => return Err(Error::Robot(format!("Go2: no {} received yet", topic::SPORT_MODE_STATE))),
+        None => return Err(format!("Go2: no {} received yet", topic::SPORT_MODE_STATE)),
     }
     if config.range_source != RangeSource::None && fresh_range(s, config, now).is_none() {
-        return Err(Error::Robot(format!(
+        return Err(format!(
             "Go2: no obstacle range ({}) for over {} s; stopped{}",
             match config.range_source {
                 RangeSource::RangeInfo => topic::RANGE_INFO.to_string(),
@@ -258,7 +321,24 @@ fn health(s: &State, config: &Go2Config, now: f64) -> Result<()> {
             },
             config.range_timeout_s,
             s.cloud_error.as_ref().map(|e| format!(" (last cloud: {e})")).unwrap_or_default()
-        )));
+        ));
+    }
+    Ok(())
+}
+
+/// Whether opening may return: the state (and the range, unless there is none) healthy, and the
+/// state arriving with no gap over its timeout for one whole timeout.
+fn steady(s: &State, config: &Go2Config, now: f64) -> std::result::Result<(), String> {
+    health_reason(s, config, now)?;
+    let (span, timeout) = (config.state_timeout_s, config.state_timeout_s);
+    if !s.stats.state.steady_for(span, timeout, now) {
+        return Err(format!(
+            "Go2: {} not yet steady ({} samples, the longest gap {:.2} s against the {} s timeout)",
+            topic::SPORT_MODE_STATE,
+            s.stats.state.samples,
+            s.stats.state.longest_gap_s,
+            config.state_timeout_s
+        ));
     }
     Ok(())
 }
@@ -298,13 +378,17 @@ fn fresh_range<'a>(s: &'a State, config: &Go2Config, now: f64) -> Option<Range<'
     }
 }
 
+/// The DDS side of the driver. Fields drop in order: the writers before the participant they
+/// belong to, so each can tell discovery it is gone.
 struct Link {
-    participant: DomainParticipant,
     sport: Mutex<DataWriter<Request, Xcdr1<Request>>>,
     video: Mutex<DataWriter<Request, Xcdr1<Request>>>,
+    /// The readers each request writer has matched: sport, videohub.
+    matched: Mutex<[i32; 2]>,
     shared: Arc<Shared>,
     next_id: AtomicI64,
     timeout_s: f64,
+    participant: DomainParticipant,
 }
 
 impl Link {
@@ -315,6 +399,21 @@ impl Link {
             .unwrap_or_else(|p| p.into_inner())
             .write(r, None)
             .map_err(|e| Error::Robot(format!("Go2: cannot send {what}: {e:?}")))
+    }
+
+    /// The readers of the sport and videohub requests matched now, from the writers' status
+    /// events.
+    fn matched_readers(&self) -> [i32; 2] {
+        let mut matched = self.matched.lock().unwrap_or_else(|p| p.into_inner());
+        for (k, writer) in [&self.sport, &self.video].into_iter().enumerate() {
+            let w = writer.lock().unwrap_or_else(|p| p.into_inner());
+            while let Some(status) = w.try_recv_status() {
+                if let DataWriterStatus::PublicationMatched { current, .. } = status {
+                    matched[k] = current.count();
+                }
+            }
+        }
+        *matched
     }
 
     fn id(&self) -> i64 {
@@ -375,7 +474,9 @@ impl FrameSource for VideoHub {
 /// A Unitree Go2 over DDS, implementing [`Robot`].
 ///
 /// Opening joins the domain, subscribes to the sport state, the range topics and the
-/// responses, and waits for the first state (and range, unless the range source is none).
+/// responses, and returns once the stream is steady: the state has arrived with no gap over
+/// `state_timeout_s` for one whole `state_timeout_s`, and a range is fresh (unless the range
+/// source is none). [`Go2Robot::link_stats`] tells how the topics have arrived since.
 /// Motion is a stream of Move requests (API 1008, no reply) at `command_rate_hz` from a
 /// [`StreamerThread`]; [`Robot::stop`] sends a zero Move and StopMove (1003).
 ///
@@ -453,6 +554,7 @@ impl Go2Robot {
         let shared = Arc::new(Shared { state: Mutex::new(State::default()), replies: Condvar::new() });
         let quit = Arc::new(AtomicBool::new(false));
         let (rx_shared, rx_quit, sector) = (shared.clone(), quit.clone(), config.cloud);
+        let (state_timeout, range_timeout) = (config.state_timeout_s, config.range_timeout_s);
         let receiver = std::thread::Builder::new()
             .name("minav-go2-receiver".into())
             .spawn(move || {
@@ -463,24 +565,33 @@ impl Go2Robot {
                     let mut s = rx_shared.lock();
                     loop {
                         match r_state.take_next_sample() {
-                            Ok(Some(x)) => s.sport = Some((x.into_value(), now)),
+                            Ok(Some(x)) => {
+                                s.sport = Some((x.into_value(), now));
+                                s.stats.state.record(now, state_timeout);
+                            }
                             Ok(None) => break,
                             Err(_) => errors += 1,
                         }
                     }
                     loop {
                         match r_range.take_next_sample() {
-                            Ok(Some(x)) => s.range = Some((x.into_value(), now)),
+                            Ok(Some(x)) => {
+                                s.range = Some((x.into_value(), now));
+                                s.stats.range_info.record(now, range_timeout);
+                            }
                             Ok(None) => break,
                             Err(_) => errors += 1,
                         }
                     }
                     loop {
                         match r_cloud.take_next_sample() {
-                            Ok(Some(x)) => match x.into_value().xyz() {
-                                Ok(points) => s.cloud = Some((sector.scan(&points), now)),
-                                Err(e) => s.cloud_error = Some(e),
-                            },
+                            Ok(Some(x)) => {
+                                s.stats.cloud.record(now, range_timeout);
+                                match x.into_value().xyz() {
+                                    Ok(points) => s.cloud = Some((sector.scan(&points), now)),
+                                    Err(e) => s.cloud_error = Some(e),
+                                }
+                            }
                             Ok(None) => break,
                             Err(_) => errors += 1,
                         }
@@ -502,7 +613,7 @@ impl Go2Robot {
                     if s.responses.len() > 256 {
                         s.responses.clear();
                     }
-                    s.decode_errors += errors;
+                    s.stats.decode_errors += errors;
                     drop(s);
                     if got_reply {
                         rx_shared.replies.notify_all();
@@ -514,22 +625,39 @@ impl Go2Robot {
         let start_id =
             std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(1, |d| d.as_nanos() as i64);
         let link = Arc::new(Link {
-            participant: dp,
             sport: Mutex::new(sport),
             video: Mutex::new(video),
+            matched: Mutex::new([0; 2]),
             shared: shared.clone(),
             next_id: AtomicI64::new(start_id),
             timeout_s: config.request_timeout_s,
+            participant: dp,
         });
+        let needs_videohub = camera.is_none();
         let camera = camera.unwrap_or_else(|| Box::new(VideoHub(link.clone())));
         let zero_link = link.clone();
         let stream = DriverStream::new("Go2", move || zero_link.send_move([0.0; 3]));
         let mut robot =
             Self { config: config.clone(), link: link.clone(), camera, stream, quit, receiver: Some(receiver) };
 
+        // Wait until the state stream is steady. The lock is taken for the check alone: held
+        // across the sleep, it would keep the receiver from storing what arrives.
         let deadline = monotonic_s() + config.startup_timeout_s;
-        while let Err(e) = health(&shared.lock(), &config, monotonic_s()) {
-            if monotonic_s() > deadline {
+        loop {
+            let now = monotonic_s();
+            let status = steady(&shared.lock(), &config, now).and_then(|()| {
+                // A request written before the robot's service has matched the writer is lost.
+                let [sport_readers, video_readers] = link.matched_readers();
+                match (sport_readers, video_readers) {
+                    (0, _) => Err(format!("Go2: the sport service has not matched {} yet", topic::SPORT_REQUEST)),
+                    (_, 0) if needs_videohub => {
+                        Err(format!("Go2: the camera service has not matched {} yet", topic::VIDEO_REQUEST))
+                    }
+                    _ => Ok(()),
+                }
+            });
+            let Err(e) = status else { break };
+            if now > deadline {
                 return Err(Error::Robot(format!(
                     "{e} (waited {} s on DDS domain {}{}: is the robot on, and the laptop's NIC at 192.168.123.99/24?)",
                     config.startup_timeout_s,
@@ -572,7 +700,14 @@ impl Go2Robot {
 
     /// Samples that could not be decoded so far.
     pub fn decode_errors(&self) -> u64 {
-        self.link.shared.lock().decode_errors
+        self.link.shared.lock().stats.decode_errors
+    }
+
+    /// How the state and range topics have arrived since opening: samples, the longest gap
+    /// between two, and when the last came. On a robot, the first check of the link.
+    pub fn link_stats(&self) -> LinkStats {
+        let [sport_request_readers, videohub_request_readers] = self.link.matched_readers();
+        LinkStats { sport_request_readers, videohub_request_readers, ..self.link.shared.lock().stats }
     }
 
     /// The latest sport mode state.
@@ -686,6 +821,28 @@ mod tests {
 
     fn point(point: [f64; 3]) -> PointStamped {
         PointStamped { header: Header { sec: 0, nanosec: 0, frame_id: String::new() }, point }
+    }
+
+    /// A run is steady once it has lasted the span with no gap over the timeout; a longer gap
+    /// starts a new run, and the longest gap is kept.
+    #[test]
+    fn a_stream_is_steady_after_an_unbroken_span() {
+        let mut st = StreamStats::default();
+        assert!(!st.steady_for(0.5, 0.5, 0.0));
+        for k in 0..10 {
+            st.record(k as f64 * 0.1, 0.5);
+        }
+        assert_eq!(st.samples, 10);
+        assert!((st.longest_gap_s - 0.1).abs() < 1e-9);
+        assert!(st.steady_for(0.5, 0.5, 0.9), "0.9 s unbroken");
+        assert!(!st.steady_for(0.5, 0.5, 1.5), "the last sample is 0.6 s old");
+        st.record(2.0, 0.5);
+        assert_eq!(st.steady_since_s, Some(2.0), "a 1.1 s gap starts a new run");
+        assert!((st.longest_gap_s - 1.1).abs() < 1e-9);
+        assert!(!st.steady_for(0.5, 0.5, 2.1));
+        st.record(2.3, 0.5);
+        st.record(2.6, 0.5);
+        assert!(st.steady_for(0.5, 0.5, 2.6));
     }
 
     /// `range_info`'s rays are right, front and left; a 0 is no reading unless configured to

@@ -14,4 +14,4 @@ pub mod dds;
 #[cfg(feature = "go2")]
 mod driver;
 #[cfg(feature = "go2")]
-pub use driver::{CloudSector, Go2Config, Go2Robot, RangeSource};
+pub use driver::{CloudSector, Go2Config, Go2Robot, LinkStats, RangeSource, StreamStats};
