@@ -27,7 +27,7 @@ use minav_core::Robot;
 use minav_core::recording::RecordingReader;
 use minav_noise::NoiseKind;
 use minav_robots::safety::SafetyLayer;
-use minav_robots::sim::{OdometryModel, SimConfig, SimRobot};
+use minav_robots::sim::{Grid, OdometryModel, SimConfig, SimRobot, coverage};
 
 #[derive(Parser, Debug)]
 #[command(about = "Collect an exploration recording")]
@@ -87,7 +87,8 @@ fn real_main(args: Args) -> Result<()> {
         bail!("--minutes must be a positive number, got {minutes}");
     }
     let odometry = args.odometry.as_deref().map(OdometryModel::from_arg).transpose().context("--odometry")?;
-    let (robot, extent): (Box<dyn Robot>, _) = match args.robot.hardware()? {
+    // The simulator's grid and robot radius, for measuring how much of the free space was visited.
+    let (robot, world): (Box<dyn Robot>, Option<(Grid, f64)>) = match args.robot.hardware()? {
         Some(_) if odometry.is_some() => bail!("--odometry sets the simulator's odometry; a robot has its own"),
         Some(robot) => (robot, None),
         None => {
@@ -101,9 +102,10 @@ fn real_main(args: Args) -> Result<()> {
                 (cfg.camera.height, cfg.camera.width) = minav_examples::parse_size(size).context("--camera")?;
             }
             cfg.streamer.action_rate_hz = args.action_rate_hz;
+            let radius_m = cfg.radius_m;
             let sim = SimRobot::new(cfg)?;
-            let extent = Some(sim.grid().extent());
-            (Box::new(sim), extent)
+            let world = Some((sim.grid().clone(), radius_m));
+            (Box::new(sim), world)
         }
     };
     let mut robot = SafetyLayer::new(robot, args.robot.safety_config()?)?;
@@ -147,9 +149,22 @@ fn real_main(args: Args) -> Result<()> {
         summary.safety_modified,
         100.0 * summary.safety_modified as f64 / s.records.max(1) as f64
     );
-    if let Some(extent) = extent {
-        let c = minav_core::metrics::recording_coverage(&args.out, extent, minav_core::metrics::COVERAGE_BINS_PER_M)?;
+    if let Some((grid, radius_m)) = &world {
+        let c = minav_core::metrics::recording_coverage(
+            &args.out,
+            grid.extent(),
+            minav_core::metrics::COVERAGE_BINS_PER_M,
+        )?;
         println!("  coverage, normalised entropy ({}): {}", c.bins(), c.summary());
+        let samples = coverage::recording_samples(&args.out)?;
+        let marks =
+            coverage::doubling_hours(samples.last().map_or(0.0, |s| s.0) - samples.first().map_or(0.0, |s| s.0));
+        for (what, patch_m) in [("cells", grid.cell_m()), ("patches of a quarter cell", grid.cell_m() / 4.0)] {
+            let curve = coverage::coverage_curve(grid, *radius_m, patch_m, &samples, &marks)?;
+            let at: Vec<String> =
+                curve.iter().map(|c| format!("{:.1}% by {:.2} h", 100.0 * c.fraction(), c.time_s / 3600.0)).collect();
+            println!("  free space visited, of {} {what}: {}", curve.first().map_or(0, |c| c.reachable), at.join(", "));
+        }
     }
     if let Some(e) = s.trajectory_error_m {
         println!("  recorded poses (odometry) off the truth by {e:.3} m rms over {} records", s.with_true_pose);

@@ -20,14 +20,12 @@ fn example(name: &str) -> PathBuf {
     path
 }
 
-fn run(name: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) {
+/// Runs the example `name` and returns what it printed on stdout.
+fn run(name: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) -> String {
     let out = Command::new(example(name)).args(args.iter().map(|a| a.as_ref())).output().unwrap();
-    assert!(
-        out.status.success(),
-        "{name} failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(out.status.success(), "{name} failed:\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    stdout
 }
 
 /// Every file under `dir` but the `meta.json`s, by path relative to it, with its bytes.
@@ -76,7 +74,10 @@ fn the_stages_one_by_one_give_the_quickstarts_data_checkpoints_and_episodes() {
     let r: [&dyn AsRef<std::ffi::OsStr>; 2] = [&"--recipe", &recipe];
     let (rec, processed, localized, runs) =
         (s.join("recording"), s.join("processed"), s.join("localized"), s.join("run"));
-    run("collect", &[r[0], r[1], &"--camera", &"64x64", &"--out", &rec]);
+    let said = run("collect", &[r[0], r[1], &"--camera", &"64x64", &"--out", &rec]);
+    // The simulator's collection says how much of the layout's free space it visited.
+    let cells = minav_robots::sim::Layout::builtin("simple").unwrap().free_cells().len();
+    assert!(said.contains(&format!("free space visited, of {cells} cells: ")), "{said}");
     run("process", &[r[0], r[1], &"--recording", &rec, &"--out", &processed]);
     run("localize", &[r[0], r[1], &"--data", &processed, &"--out", &localized]);
     run("train", &[r[0], r[1], &"--data", &localized, &"--out", &runs]);

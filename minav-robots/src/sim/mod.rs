@@ -25,6 +25,7 @@
 //! # Ok::<(), minav_core::Error>(())
 //! ```
 
+pub mod coverage;
 pub mod eval;
 pub mod generate;
 pub mod geometry;
