@@ -77,11 +77,8 @@ pub fn coverage_curve(
     let centre = |i: usize| (i as f64 + 0.5) * patch_m;
     let reachable: Vec<bool> = (0..ny)
         .flat_map(|j| (0..nx).map(move |i| (i, j)))
-        .map(|(i, j)| {
-            let (x, y) = (centre(i), centre(j));
-            let (row, col) = grid.cell_of(x, y);
-            !grid.layout().is_wall_i(row, col) && !grid.disc_collides(x, y, radius_m)
-        })
+        // A centre inside a wall cell overlaps it, so the disc test alone rules walls out.
+        .map(|(i, j)| !grid.disc_collides(centre(i), centre(j), radius_m))
         .collect();
     let total = reachable.iter().filter(|&&r| r).count();
     let mut seen = vec![false; reachable.len()];
